@@ -1,0 +1,514 @@
+"""The crank-motor plant: equations of motion, the compiled stepper and a small API.
+
+State ``x = (alpha, omega, p1, p2)``: crank angle [rad], speed [rad/s] and the
+absolute pressures of both muscles [Pa]. Discrete state: the valve coil (follows
+the optocoupler while its supply is on), the valve spool (follows the coil after
+the switching delay), and, in the vibration test, whether the operator still
+holds the shaft.
+
+The stepper is classical fixed-step RK4 on a grid of ``samples_per_step`` sample
+periods, compiled with numba. It lands exactly on every discontinuity (a spool
+switch, the release) by cutting the step there; optocoupler edges are located
+inside a step on the cubic Hermite interpolant of the angle, so commutation has
+full time resolution, not the sample period's. Every output sample between grid
+points is the cubic Hermite interpolant of the step (4th order, like the step).
+
+Use it directly::
+
+    from sim_backend.motor import simulate
+    run = simulate("running", supply_pressure_bar=7, spindle_pct=86, beta_deg=48,
+                   on_s=0.1, off_s=3.0, duration_s=5.0)
+    run.speed_rpm, run.p1_pa, run.t_s ...
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from numba.extending import register_jitable
+
+from . import physics as ph
+from .muscle import fit_force, fit_volume
+from .params import MotorParameters, load_motor_parameters
+
+BAR = 1e5
+RAD_S_TO_RPM = 30.0 / math.pi
+
+CONFIGURATIONS = ("running", "vibration")
+
+# ---------------------------------------------------------------- parameter vector
+(R, E, L0, INERTIA, VISC, COUL, WS, CHI, RGAS, TEMP, PAMB, PSUP,
+ C_IN_FWD, C_IN_REV, B_IN, FACTOR, C_OUT, B_OUT, LAM, TD, BETA, M2,
+ C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, N_PARAMS) = range(36)
+
+# ---------------------------------------------------------------- discrete state
+(D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
+ D_T_RELEASE, N_DISC) = range(10)
+
+#: columns of the true-state block written by the stepper
+STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve")
+
+
+@dataclass(frozen=True)
+class MotorSettings:
+    """What the operator sets by hand before a run (and which configuration is built).
+
+    ``running``: shaft with flywheel, both muscles, started and stopped by the
+    optocoupler supply. ``vibration``: shaft alone, muscle 2 removed, muscle 1 on
+    supply; the operator holds the shaft at ``displacement_deg`` from its rest
+    and lets go at ``release_at_s``.
+    """
+
+    configuration: str = "running"
+    supply_pressure_bar: float = 7.0
+    spindle_pct: float = 100.0
+    beta_deg: float = 0.0
+    displacement_deg: float = 0.0
+    release_at_s: float = math.inf
+
+    def __post_init__(self):
+        if self.configuration not in CONFIGURATIONS:
+            raise ValueError(f"configuration {self.configuration!r}; allowed: {', '.join(CONFIGURATIONS)}")
+        if not 0 < self.supply_pressure_bar <= 8:
+            raise ValueError(f"supply pressure {self.supply_pressure_bar} bar; allowed: above 0 up to 8 bar (the muscles' rating)")
+        if not 0 <= self.spindle_pct <= 100:
+            raise ValueError(f"spindle opening {self.spindle_pct} %; allowed: 0 to 100 %")
+        if not 0 <= self.beta_deg <= 80:
+            raise ValueError(f"pre-shift {self.beta_deg} deg; allowed: 0 to 80 deg")
+        if not -180 < self.displacement_deg < 180:
+            raise ValueError(f"displacement {self.displacement_deg} deg; allowed: -180 to 180 deg")
+
+
+def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
+    """The flat float64 vector the compiled functions read (indices above)."""
+    v = np.zeros(N_PARAMS)
+    v[R] = p.crank_radius_m
+    v[E] = math.radians(p.crank_phase_error_deg)
+    v[L0] = p.nominal_length_m
+    v[INERTIA] = p.running_kg_m2 if s.configuration == "running" else p.shaft_kg_m2
+    v[VISC] = p.viscous_n_m_s_per_rad
+    v[COUL] = p.coulomb_n_m
+    v[WS] = p.coulomb_smoothing_rad_per_s
+    v[CHI] = p.polytropic_exponent
+    v[RGAS] = p.gas_constant_j_per_kg_k
+    v[TEMP] = p.temperature_k
+    v[PAMB] = p.ambient_pa
+    v[PSUP] = p.ambient_pa + s.supply_pressure_bar * BAR
+    opening = s.spindle_pct / 100.0
+    if s.configuration == "vibration":
+        opening = 1.0  # the vibration test has no throttle setting: spindle fully open
+    v[C_IN_REV] = p.inlet_conductance_m3_per_s_pa  # back-flow passes the throttle's check valve freely
+    if p.model == "needle":
+        c_thr = ph.needle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
+                                      p.needle_opening_scale, p.needle_exponent)
+        v[C_IN_FWD] = ph.series_conductance(p.inlet_conductance_m3_per_s_pa, c_thr)
+        v[FACTOR] = 1.0
+    else:  # the report's factor of reduction
+        v[C_IN_FWD] = p.inlet_conductance_m3_per_s_pa
+        v[FACTOR] = opening
+    v[B_IN] = p.inlet_critical_ratio
+    v[C_OUT] = p.outlet_conductance_m3_per_s_pa
+    v[B_OUT] = p.outlet_critical_ratio
+    v[LAM] = p.laminar_ratio
+    v[TD] = p.switching_delay_s
+    v[BETA] = math.radians(s.beta_deg)
+    v[M2] = 1.0 if s.configuration == "running" else 0.0
+    v[C12:C4 + 1] = fit_force().as_tuple()
+    v[V1:V4 + 1] = fit_volume().as_tuple()
+    v[COS_E] = math.cos(v[E])
+    v[SIN_E] = math.sin(v[E])
+    return v
+
+
+# ---------------------------------------------------------------- equations
+@register_jitable
+def muscle_flows(p1, p2, spool, P):
+    """Net mass flows into muscle 1 and 2 [kg/s] for the valve position ``spool``.
+
+    Spool 0 (coil de-energised): muscle 1 on supply through the throttle, muscle 2
+    vented to ambient. Spool 1: the other way round. The one-way throttle limits
+    the flow *into* the muscles only; back-flow to the supply passes its check valve.
+    """
+    psup = P[PSUP]
+    if spool < 0.5:
+        p_in, p_out = p1, p2
+    else:
+        p_in, p_out = p2, p1
+    if psup >= p_in:
+        m_in = P[FACTOR] * ph.iso6358_mass_flow(psup, p_in, P[C_IN_FWD], P[B_IN], P[TEMP], P[LAM])
+    else:
+        m_in = ph.iso6358_mass_flow(psup, p_in, P[C_IN_REV], P[B_IN], P[TEMP], P[LAM])
+    m_out = -ph.iso6358_mass_flow(p_out, P[PAMB], P[C_OUT], P[B_OUT], P[TEMP], P[LAM])
+    if P[M2] < 0.5:  # vibration test: muscle 2 removed
+        if spool < 0.5:
+            return m_in, 0.0
+        return m_out, 0.0
+    if spool < 0.5:
+        return m_in, m_out
+    return m_out, m_in
+
+
+@register_jitable
+def muscle_forces(alpha, p1, p2, P):
+    """Strokes' slopes and pulls of both muscles: ``(ds1, F1, ds2, F2, s1, s2)``."""
+    s1, ds1, s2, ds2 = ph.crank_strokes(alpha, P[R], P[COS_E], P[SIN_E])
+    f1 = ph.muscle_force(s1, p1 - P[PAMB], P[C12], P[C11], P[C22], P[C21], P[C32], P[C31], P[C4])
+    f2 = 0.0
+    if P[M2] > 0.5:
+        f2 = ph.muscle_force(s2, p2 - P[PAMB], P[C12], P[C11], P[C22], P[C21], P[C32], P[C31], P[C4])
+    return ds1, f1, ds2, f2, s1, s2
+
+
+@register_jitable
+def motor_derivatives(alpha, omega, p1, p2, spool, held, P):
+    """``(alpha', omega', p1', p2')`` of the crank motor.
+
+    ``I alpha'' = F1 ds1/dalpha + F2 ds2/dalpha - T_loss(alpha')`` (virtual work,
+    MODEL.md) and the polytropic pressure equation for each muscle with
+    ``V' = dV/dl * dl/dt``, ``l = l0 - s``, ``dl/dt = -ds/dalpha * omega``.
+    While the operator holds the shaft (``held``) it does not move.
+    """
+    ds1, f1, ds2, f2, s1, s2 = muscle_forces(alpha, p1, p2, P)
+    m1, m2 = muscle_flows(p1, p2, spool, P)
+    if held > 0.5:
+        omega = 0.0
+        dalpha = 0.0
+        domega = 0.0
+    else:
+        dalpha = omega
+        torque = f1 * ds1 + f2 * ds2 - ph.loss_torque(omega, P[VISC], P[COUL], P[WS])
+        domega = torque / P[INERTIA]
+    l1 = P[L0] - s1
+    vol1 = ph.muscle_volume(l1, P[V1], P[V2], P[V3], P[V4])
+    dv1 = ph.muscle_volume_slope(l1, P[V1], P[V2], P[V3]) * (-ds1 * omega)
+    dp1 = ph.pressure_rate(p1, vol1, dv1, m1, P[CHI], P[RGAS], P[TEMP])
+    dp2 = 0.0
+    if P[M2] > 0.5:
+        l2 = P[L0] - s2
+        vol2 = ph.muscle_volume(l2, P[V1], P[V2], P[V3], P[V4])
+        dv2 = ph.muscle_volume_slope(l2, P[V1], P[V2], P[V3]) * (-ds2 * omega)
+        dp2 = ph.pressure_rate(p2, vol2, dv2, m2, P[CHI], P[RGAS], P[TEMP])
+    return dalpha, domega, dp1, dp2
+
+
+@njit(cache=True)
+def _hermite(x0, f0, x1, f1, h, s):
+    s2 = s * s
+    s3 = s2 * s
+    return ((2.0 * s3 - 3.0 * s2 + 1.0) * x0 + (s3 - 2.0 * s2 + s) * h * f0
+            + (-2.0 * s3 + 3.0 * s2) * x1 + (s3 - s2) * h * f1)
+
+
+@njit(cache=True)
+def _set_coil(d, coil, t_edge, P):
+    """The coil changed at ``t_edge``: the spool follows after the switching delay.
+
+    A newer coil change replaces a pending one, so a pulse shorter than the delay
+    never moves the spool (a real valve does not respond to it either).
+    """
+    d[D_COIL] = coil
+    if coil == d[D_SPOOL] and d[D_PENDING] < 0.5:
+        return
+    d[D_PENDING] = 1.0
+    d[D_T_PENDING] = t_edge + P[TD]
+    d[D_PENDING_VALUE] = coil
+
+
+@njit(cache=True)
+def set_supply(x, d, on, P):
+    """Optocoupler supply on/off from now (``d[D_T]``): the coil follows at once."""
+    d[D_SUPPLY] = 1.0 if on else 0.0
+    coil = 1.0 if (on and ph.optocoupler_lit(x[0], P[BETA])) else 0.0
+    if coil != d[D_COIL]:
+        _set_coil(d, coil, d[D_T], P)
+
+
+@njit(cache=True)
+def advance(x, d, P, n, dt, m, h_max, out, edges):
+    """Advance the plant by ``n`` sample periods of ``dt``; write the true states.
+
+    ``out[j] = (alpha, omega, p1, p2, spool)`` at ``t0 + j dt`` for ``j < n``
+    (right-continuous: a switch at a sample instant shows in that sample).
+    The RK4 grid is ``m`` sample periods; no step is longer than ``h_max``. ``edges`` receives the times of the
+    optocoupler edges in the block; returns how many there were (at most
+    ``len(edges)`` are kept).
+    """
+    tol = 1e-9 * dt
+    t0 = d[D_T]
+    t = t0
+    n_edges = 0
+    f = np.empty(4)
+    xs = np.empty(4)
+    k1 = np.empty(4)
+    f_valid = False
+    j = 0
+    first = 0
+    while first < n:
+        last = min(first + m, n)
+        t_end = t0 + last * dt
+        while True:
+            # events due now
+            if d[D_PENDING] > 0.5 and d[D_T_PENDING] <= t + tol:
+                d[D_SPOOL] = d[D_PENDING_VALUE]
+                d[D_PENDING] = 0.0
+                f_valid = False
+            if d[D_HELD] > 0.5 and d[D_T_RELEASE] <= t + tol:
+                d[D_HELD] = 0.0
+                f_valid = False
+            if t >= t_end - tol:
+                break
+            t_target = min(t_end, t + h_max)
+            if d[D_PENDING] > 0.5 and d[D_T_PENDING] < t_target:
+                t_target = d[D_T_PENDING]
+            if d[D_HELD] > 0.5 and d[D_T_RELEASE] < t_target:
+                t_target = d[D_T_RELEASE]
+            h = t_target - t
+            spool = d[D_SPOOL]
+            held = d[D_HELD]
+            if not f_valid:
+                a, b, c, e = motor_derivatives(x[0], x[1], x[2], x[3], spool, held, P)
+                f[0] = a; f[1] = b; f[2] = c; f[3] = e
+            # RK4
+            for i in range(4):
+                k1[i] = f[i]
+                xs[i] = x[i] + 0.5 * h * f[i]
+            a2, b2, c2, e2 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], spool, held, P)
+            xs[0] = x[0] + 0.5 * h * a2; xs[1] = x[1] + 0.5 * h * b2
+            xs[2] = x[2] + 0.5 * h * c2; xs[3] = x[3] + 0.5 * h * e2
+            a3, b3, c3, e3 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], spool, held, P)
+            xs[0] = x[0] + h * a3; xs[1] = x[1] + h * b3
+            xs[2] = x[2] + h * c3; xs[3] = x[3] + h * e3
+            a4, b4, c4, e4 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], spool, held, P)
+            x1a = x[0] + h / 6.0 * (k1[0] + 2.0 * a2 + 2.0 * a3 + a4)
+            x1w = x[1] + h / 6.0 * (k1[1] + 2.0 * b2 + 2.0 * b3 + b4)
+            x1p = x[2] + h / 6.0 * (k1[2] + 2.0 * c2 + 2.0 * c3 + c4)
+            x1q = x[3] + h / 6.0 * (k1[3] + 2.0 * e2 + 2.0 * e3 + e4)
+            g0, g1, g2, g3 = motor_derivatives(x1a, x1w, x1p, x1q, spool, held, P)
+            # optocoupler edge inside the step?
+            if d[D_SUPPLY] > 0.5:
+                coil = 1.0 if ph.optocoupler_lit(x1a, P[BETA]) else 0.0
+                if coil != d[D_COIL]:
+                    kb0 = math.floor((x[0] + P[BETA]) / math.pi)
+                    kb1 = math.floor((x1a + P[BETA]) / math.pi)
+                    a_cross = max(kb0, kb1) * math.pi - P[BETA]
+                    lo = 0.0
+                    hi = 1.0
+                    up = x1a > x[0]
+                    for _ in range(40):
+                        mid = 0.5 * (lo + hi)
+                        am = _hermite(x[0], k1[0], x1a, g0, h, mid)
+                        if (am < a_cross) == up:
+                            lo = mid
+                        else:
+                            hi = mid
+                    t_edge = t + hi * h
+                    if n_edges < edges.shape[0]:
+                        edges[n_edges] = t_edge
+                    n_edges += 1
+                    _set_coil(d, coil, t_edge, P)
+                    if d[D_PENDING] > 0.5 and d[D_T_PENDING] < t + h - tol:
+                        f_valid = True  # f at x is still valid: redo the step up to the switch
+                        continue
+            # output samples inside [t, t + h)
+            t_next = t + h - tol
+            while j < n and t0 + j * dt < t_next:
+                s = (t0 + j * dt - t) / h
+                s2 = s * s
+                s3 = s2 * s
+                h01 = -2.0 * s3 + 3.0 * s2
+                h00 = 1.0 - h01
+                h10 = (s3 - 2.0 * s2 + s) * h
+                h11 = (s3 - s2) * h
+                out[j, 0] = h00 * x[0] + h10 * k1[0] + h01 * x1a + h11 * g0
+                out[j, 1] = h00 * x[1] + h10 * k1[1] + h01 * x1w + h11 * g1
+                out[j, 2] = h00 * x[2] + h10 * k1[2] + h01 * x1p + h11 * g2
+                out[j, 3] = h00 * x[3] + h10 * k1[3] + h01 * x1q + h11 * g3
+                out[j, 4] = spool
+                j += 1
+            x[0] = x1a; x[1] = x1w; x[2] = x1p; x[3] = x1q
+            f[0] = g0; f[1] = g1; f[2] = g2; f[3] = g3
+            f_valid = True
+            t = t + h
+        first = last
+    d[D_T] = t0 + n * dt
+    return n_edges
+
+
+@njit(cache=True)
+def derived_outputs(states, P, out):
+    """Mass flows and forces for each true-state row: ``out[j] = (m1, m2, F1, F2)``."""
+    for j in range(states.shape[0]):
+        m1, m2 = muscle_flows(states[j, 2], states[j, 3], states[j, 4], P)
+        ds1, f1, ds2, f2, s1, s2 = muscle_forces(states[j, 0], states[j, 2], states[j, 3], P)
+        out[j, 0] = m1
+        out[j, 1] = m2
+        out[j, 2] = f1
+        out[j, 3] = f2
+
+
+# ---------------------------------------------------------------- the plant object
+class MotorPlant:
+    """The crank motor as a stateful object that advances in sample periods.
+
+    ``plant.advance(n)`` integrates ``n`` sample periods with the inputs as they
+    are and returns the true states of those samples (a view into a reused
+    buffer: copy what you keep). ``plant.set_optocoupler_supply(True)`` starts the
+    motor from the current instant.
+    """
+
+    def __init__(self, parameters: MotorParameters | str = "default",
+                 settings: MotorSettings | None = None, sample_rate_hz: float = 47_000.0,
+                 samples_per_step: int | None = None):
+        if isinstance(parameters, str):
+            parameters = load_motor_parameters(parameters)
+        self.parameters = parameters
+        self.settings = settings or MotorSettings()
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.dt = 1.0 / self.sample_rate_hz
+        self.P = pack_parameters(parameters, self.settings)
+        self.h_max = stable_step_s(self.P)
+        if samples_per_step is None:
+            samples_per_step = max(1, min(MAX_SAMPLES_PER_STEP, int(self.h_max / self.dt)))
+        if samples_per_step < 1:
+            raise ValueError("samples_per_step must be >= 1")
+        self.samples_per_step = int(samples_per_step)
+        self.x, self.d = initial_state(self.P, self.settings)
+        self.samples = 0
+        self._buf = np.empty((0, len(STATE_COLUMNS)))
+        self._edges = np.empty(0)
+        self.edge_times_s: list[float] = []
+
+    @property
+    def time_s(self) -> float:
+        return self.samples * self.dt
+
+    @property
+    def optocoupler_supply(self) -> bool:
+        return bool(self.d[D_SUPPLY] > 0.5)
+
+    def set_optocoupler_supply(self, on: bool) -> None:
+        set_supply(self.x, self.d, bool(on), self.P)
+
+    def advance(self, n: int, out: np.ndarray | None = None) -> np.ndarray:
+        """True states of the next ``n`` samples, shape ``(n, 5)``, columns STATE_COLUMNS."""
+        if out is None:
+            if self._buf.shape[0] < n:
+                self._buf = np.empty((n, len(STATE_COLUMNS)))
+            out = self._buf[:n]
+        edges = self._edges
+        if edges.shape[0] < 16 + n // 100:
+            edges = self._edges = np.empty(16 + n // 100)
+        ne = advance(self.x, self.d, self.P, n, self.dt, self.samples_per_step, self.h_max, out, edges)
+        if ne > edges.shape[0]:
+            raise RuntimeError(f"{ne} optocoupler edges in {n} samples: the shaft turns faster than the model allows")
+        self.edge_times_s.extend(edges[:ne].tolist())
+        # the stepper's clock is t0 + n dt; keep it exact in samples to avoid drift
+        self.samples += n
+        self.d[D_T] = self.samples * self.dt
+        return out
+
+    def derived(self, states: np.ndarray) -> np.ndarray:
+        """``(m1, m2, F1, F2)`` for true-state rows, shape ``(n, 4)``."""
+        out = np.empty((states.shape[0], 4))
+        derived_outputs(np.ascontiguousarray(states), self.P, out)
+        return out
+
+
+#: longest RK4 grid in sample periods, whatever the stability bound allows
+MAX_SAMPLES_PER_STEP = 32
+#: RK4 is stable on the negative real axis up to |lambda h| = 2.785; keep a margin
+RK4_STABLE_LAMBDA_H = 2.0
+
+
+def stable_step_s(P: np.ndarray) -> float:
+    """Longest stable RK4 step [s] for these parameters.
+
+    The stiffest mode is a muscle settling in the laminar branch of the valve flow:
+    ``lambda = chi R T / V_min * dm'/dp`` with ``dm'/dp = C rho0 sqrt(T0/T)
+    sqrt(1 - x_l^2) / (1 - r_l)`` at the joint (independent of the pressure), the
+    smallest muscle volume (full length) and the largest conductance. The Coulomb
+    regularisation adds ``Tc / (w_s I)``.
+    """
+    c = max(P[C_IN_FWD] * P[FACTOR], P[C_IN_REV], P[C_OUT])
+    b = max(P[B_IN], P[B_OUT])
+    xl = (P[LAM] - b) / (1.0 - b)
+    dm_dp = c * ph.RHO0_KG_M3 * math.sqrt(ph.T0_K / P[TEMP]) * math.sqrt(1.0 - xl * xl) / (1.0 - P[LAM])
+    v_min = ph.muscle_volume(P[L0], P[V1], P[V2], P[V3], P[V4])
+    lam_gas = P[CHI] * P[RGAS] * P[TEMP] / v_min * dm_dp
+    lam_friction = P[COUL] / (P[WS] * P[INERTIA]) + P[VISC] / P[INERTIA]
+    return RK4_STABLE_LAMBDA_H / max(lam_gas, lam_friction)
+
+
+def initial_state(P: np.ndarray, s: MotorSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The rig at rest before a run: muscle 1 on supply holds the shaft at its rest angle
+    (``alpha = e``), muscle 2 at ambient; in the vibration test the operator holds
+    the shaft turned by the displacement."""
+    x = np.array([P[E], 0.0, P[PSUP], P[PAMB]])
+    d = np.zeros(N_DISC)
+    d[D_T_RELEASE] = math.inf
+    if s.configuration == "vibration":
+        x[0] = P[E] + math.radians(s.displacement_deg)
+        d[D_HELD] = 1.0
+        d[D_T_RELEASE] = s.release_at_s
+    return x, d
+
+
+# ---------------------------------------------------------------- one-call API
+@dataclass
+class MotorRun:
+    """True states of a simulated run, one row per sample (``t_s[j] = j / rate``)."""
+
+    sample_rate_hz: float
+    t_s: np.ndarray
+    alpha_rad: np.ndarray
+    omega_rad_s: np.ndarray
+    p1_pa: np.ndarray
+    p2_pa: np.ndarray
+    valve: np.ndarray
+    mdot1_kg_s: np.ndarray
+    mdot2_kg_s: np.ndarray
+    force1_n: np.ndarray
+    force2_n: np.ndarray
+    edge_times_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+
+    @property
+    def speed_rpm(self) -> np.ndarray:
+        return self.omega_rad_s * RAD_S_TO_RPM
+
+
+def simulate(configuration: str = "running", *, parameters: MotorParameters | str = "default",
+             supply_pressure_bar: float = 7.0, spindle_pct: float = 100.0, beta_deg: float = 0.0,
+             displacement_deg: float = 20.0, on_s: float = 0.1, off_s: float | None = None,
+             release_at_s: float = 0.1, duration_s: float = 2.0, sample_rate_hz: float = 47_000.0,
+             samples_per_step: int | None = None, derived: bool = True) -> MotorRun:
+    """Run the plant from rest and return every true state at every sample.
+
+    ``running``: the optocoupler supply goes on at ``on_s`` and off at ``off_s``
+    (never, if None). ``vibration``: the shaft is held at ``displacement_deg``
+    and released at ``release_at_s``.
+    """
+    vib = configuration == "vibration"
+    settings = MotorSettings(configuration=configuration, supply_pressure_bar=supply_pressure_bar,
+                             spindle_pct=spindle_pct, beta_deg=beta_deg,
+                             displacement_deg=displacement_deg if vib else 0.0,
+                             release_at_s=release_at_s if vib else math.inf)
+    plant = MotorPlant(parameters, settings, sample_rate_hz, samples_per_step)
+    n_total = int(round(duration_s * sample_rate_hz))
+    states = np.empty((n_total, len(STATE_COLUMNS)))
+    marks = sorted({0, n_total} | ({int(round(on_s * sample_rate_hz))} if not vib else set())
+                   | ({int(round(off_s * sample_rate_hz))} if (off_s is not None and not vib) else set()))
+    marks = [k for k in marks if 0 <= k <= n_total]
+    for a, b in zip(marks[:-1], marks[1:]):
+        if not vib:
+            if a == int(round(on_s * sample_rate_hz)):
+                plant.set_optocoupler_supply(True)
+            if off_s is not None and a == int(round(off_s * sample_rate_hz)):
+                plant.set_optocoupler_supply(False)
+        plant.advance(b - a, out=states[a:b])
+    der = plant.derived(states) if derived else np.full((n_total, 4), np.nan)
+    return MotorRun(sample_rate_hz, np.arange(n_total) / sample_rate_hz,
+                    states[:, 0], states[:, 1], states[:, 2], states[:, 3], states[:, 4],
+                    der[:, 0], der[:, 1], der[:, 2], der[:, 3], np.asarray(plant.edge_times_s))
