@@ -46,7 +46,7 @@ CONFIGURATIONS = ("running", "vibration")
 
 # ---------------------------------------------------------------- discrete state
 (D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
- D_T_RELEASE, N_DISC) = range(10)
+ D_T_RELEASE, D_DIRECT, N_DISC) = range(11)
 
 #: columns of the true-state block written by the stepper
 STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve")
@@ -218,10 +218,13 @@ def _set_coil(d, coil, t_edge, P):
 
 
 @njit(cache=True)
-def set_supply(x, d, on, P):
-    """Optocoupler supply on/off from now (``d[D_T]``): the coil follows at once."""
-    d[D_SUPPLY] = 1.0 if on else 0.0
-    coil = 1.0 if (on and ph.optocoupler_lit(x[0], P[BETA])) else 0.0
+def set_inputs(x, d, supply, direct, P):
+    """Set the plant's inputs from now (``d[D_T]``): the optocoupler supply, and a
+    direct drive of the valve coil wired in parallel with the optocoupler's
+    transistor (the ``valve`` role). The coil follows at once, the spool after the delay."""
+    d[D_SUPPLY] = 1.0 if supply else 0.0
+    d[D_DIRECT] = 1.0 if direct else 0.0
+    coil = 1.0 if (direct or (supply and ph.optocoupler_lit(x[0], P[BETA]))) else 0.0
     if coil != d[D_COIL]:
         _set_coil(d, coil, d[D_T], P)
 
@@ -288,7 +291,7 @@ def advance(x, d, P, n, dt, m, h_max, out, edges):
             x1q = x[3] + h / 6.0 * (k1[3] + 2.0 * e2 + 2.0 * e3 + e4)
             g0, g1, g2, g3 = motor_derivatives(x1a, x1w, x1p, x1q, spool, held, P)
             # optocoupler edge inside the step?
-            if d[D_SUPPLY] > 0.5:
+            if d[D_SUPPLY] > 0.5 and d[D_DIRECT] < 0.5:
                 coil = 1.0 if ph.optocoupler_lit(x1a, P[BETA]) else 0.0
                 if coil != d[D_COIL]:
                     kb0 = math.floor((x[0] + P[BETA]) / math.pi)
@@ -389,8 +392,21 @@ class MotorPlant:
     def optocoupler_supply(self) -> bool:
         return bool(self.d[D_SUPPLY] > 0.5)
 
+    @property
+    def valve_direct(self) -> bool:
+        return bool(self.d[D_DIRECT] > 0.5)
+
     def set_optocoupler_supply(self, on: bool) -> None:
-        set_supply(self.x, self.d, bool(on), self.P)
+        """Optocoupler supply on (the motor starts) or off (the valve falls back)."""
+        set_inputs(self.x, self.d, bool(on), self.valve_direct, self.P)
+
+    def set_valve_direct(self, on: bool) -> None:
+        """Energise the 5/2 valve's coil directly, whatever the optocoupler says."""
+        set_inputs(self.x, self.d, self.optocoupler_supply, bool(on), self.P)
+
+    def optocoupler_lit(self, alpha_rad: np.ndarray) -> np.ndarray:
+        """Whether the optocoupler is lit at these angles (its supply aside)."""
+        return np.floor((alpha_rad + self.P[BETA]) / math.pi) % 2 == 0
 
     def advance(self, n: int, out: np.ndarray | None = None) -> np.ndarray:
         """True states of the next ``n`` samples, shape ``(n, 5)``, columns STATE_COLUMNS."""

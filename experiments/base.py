@@ -1,0 +1,172 @@
+"""What every protocol runs on: a :class:`Session` over an opened :class:`drivers.Rig`.
+
+A protocol reads the analog stream in blocks through ``session.read()`` and acts
+between blocks (``session.set_output``). The session is the one place where
+samples and commands cross: it records blocks and events into a sink (the run
+file), reports progress, and carries the operator's stop requests. Protocols see
+only the driver Protocols and the session, never a backend.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from drivers.protocols import Rig, SupportsTrueStates
+
+
+class Abort(Exception):
+    """Stop now: the rig has been put in its safe state (second Ctrl-C, SIGTERM)."""
+
+
+class RecordSink(Protocol):
+    """Where a session records: the run-file writer implements it."""
+
+    def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None: ...
+
+    def append_event(self, t_s: float, kind: str, detail: str = "") -> None: ...
+
+
+@dataclass
+class Block:
+    """One block of the stream: ``data[i]`` holds role ``roles[i]`` in volts."""
+
+    data: np.ndarray
+    first_sample: int
+    sample_rate_hz: float
+    sim_states: dict | None = None
+
+    @property
+    def n(self) -> int:
+        return self.data.shape[1]
+
+    @property
+    def t0_s(self) -> float:
+        return self.first_sample / self.sample_rate_hz
+
+    def copy(self) -> "Block":
+        states = {k: v.copy() for k, v in self.sim_states.items()} if self.sim_states else None
+        return Block(self.data.copy(), self.first_sample, self.sample_rate_hz, states)
+
+
+@dataclass
+class Progress:
+    phase: str
+    t_s: float
+    speed_rpm: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class Session:
+    """A protocol's handle on the rig, the record and the operator."""
+
+    def __init__(self, rig: Rig, sink: RecordSink, progress: Callable[[Progress], None] | None = None):
+        self.rig = rig
+        self.sink = sink
+        self.progress = progress or (lambda p: None)
+        self.roles = rig.analog.roles
+        self.rate = rig.analog.sample_rate_hz
+        self.block_samples = rig.wiring.block_samples
+        self.rpm_per_volt = rig.wiring.rpm_per_volt
+        self._buffer = np.empty((len(self.roles), self.block_samples))
+        self._true = rig if isinstance(rig, SupportsTrueStates) else None
+        #: stream sample that is sample 0 of the record
+        self.record_origin = 0
+        self.recorded = 0
+        self.phase = "idle"
+        self.stop_requested = False
+        self.abort_requested = False
+        self.last_speed_rpm: float | None = None
+
+    # -- time
+    @property
+    def samples(self) -> int:
+        """Samples read from the stream so far."""
+        return self.rig.analog.samples_read
+
+    @property
+    def t_s(self) -> float:
+        """Now, on the record's clock (sample 0 of the record is t = 0)."""
+        return (self.samples - self.record_origin) / self.rate
+
+    # -- the stream
+    def start(self) -> None:
+        self.rig.analog.start()
+
+    def read(self, record: bool = True) -> Block:
+        """The next block (a reused buffer: ``.copy()`` what you keep). Recorded unless told."""
+        self._check_abort()
+        first = self.samples
+        self.rig.analog.read_into(self._buffer)
+        states = self._true.true_states() if self._true is not None else None
+        block = Block(self._buffer, first, self.rate, states)
+        self._check_abort()
+        if record:
+            self.record(block)
+        speed = self.speed_rpm(block)
+        if speed is not None:
+            self.last_speed_rpm = float(speed[-min(len(speed), 470):].mean())
+        self.progress(Progress(self.phase, self.t_s, self.last_speed_rpm))
+        return block
+
+    def record(self, block: Block) -> None:
+        if self.recorded == 0:
+            self.record_origin = block.first_sample
+        self.sink.append_block(block.data, block.sim_states)
+        self.recorded += block.n
+
+    def speed_rpm(self, block: Block) -> np.ndarray | None:
+        """The tacho row of a block in rpm (``n = k_n U``), or None if no tacho is wired."""
+        if "tacho" not in self.roles:
+            return None
+        return block.data[self.roles.index("tacho")] * self.rpm_per_volt
+
+    def read_for(self, duration_s: float, *, until: Callable[[], bool] | None = None,
+                 record: bool = True) -> None:
+        """Read blocks for ``duration_s`` (stream time), or until ``until()`` is true."""
+        end = self.samples + int(round(duration_s * self.rate))
+        while self.samples < end:
+            if until is not None and until():
+                return
+            self.read(record=record)
+
+    # -- outputs and events
+    def set_output(self, role: str, value: bool, kind: str | None = None, detail: str = "") -> None:
+        """Write a digital output now, and record it as an event of ``kind``."""
+        self._check_abort()
+        self.rig.outputs.write(role, value)
+        self.event(kind or "output", detail or f"{role}={'on' if value else 'off'}")
+
+    def event(self, kind: str, detail: str = "", t_s: float | None = None) -> None:
+        self.sink.append_event(self.t_s if t_s is None else t_s, kind, detail)
+
+    def enter(self, phase: str) -> None:
+        self.phase = phase
+        self.event("phase", phase)
+        self.progress(Progress(phase, self.t_s, self.last_speed_rpm))
+
+    # -- the operator
+    def request_stop(self) -> None:
+        """First Ctrl-C: end the experiment gracefully (the protocol decides how)."""
+        self.stop_requested = True
+
+    def request_abort(self) -> None:
+        """Second Ctrl-C: safe state now; the protocol stops at the next block."""
+        self.abort_requested = True
+        self.rig.outputs.safe_state()
+
+    def _check_abort(self) -> None:
+        if self.abort_requested:
+            raise Abort("aborted by the operator")
+
+
+def steady(means: list[float], tolerance: float, min_rpm: float = 30.0) -> bool:
+    """True when the last block means agree within ``tolerance`` (relative) above ``min_rpm``."""
+    if len(means) < 2:
+        return False
+    m = float(np.mean(means))
+    return m > min_rpm and (max(means) - min(means)) <= tolerance * m and math.isfinite(m)

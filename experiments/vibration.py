@@ -1,0 +1,81 @@
+"""The vibration test: one muscle as an air spring, the shaft alone, a ring-down.
+
+The operator removes muscle 2 and the flywheel, turns the shaft by the initial
+displacement and lets go. The protocol arms a trigger on the speed signal, keeps a
+pre-trigger buffer while it waits (not recorded), and records from
+``pre_trigger_s`` before the trigger to ``ringdown_s`` after it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import Block, Session
+
+
+@dataclass
+class VibrationTest:
+    pressure_bar: float
+    displacement_deg: float
+    pre_trigger_s: float = 0.1
+    ringdown_s: float = 1.5
+    #: how long to wait for the operator to let go
+    wait_s: float = 120.0
+    trigger_rpm: float = 20.0
+    #: the simulated operator lets go this long after the trigger is armed
+    release_after_s: float = 0.5
+
+    protocol = "vibration"
+    rig = "motor"
+
+    def manual_settings(self) -> dict:
+        return {"configuration": "vibration", "pressure_bar": self.pressure_bar,
+                "displacement_deg": self.displacement_deg, "release_after_s": self.release_after_s}
+
+    def prompts(self) -> list[str]:
+        return [
+            "Remove muscle 2 and the flywheel; optocoupler supply off (muscle 1 on supply).",
+            f"Set the supply pressure to {self.pressure_bar:g} bar (relative).",
+            f"Turn the shaft by {self.displacement_deg:g} deg and hold it; let go once the trigger is armed.",
+        ]
+
+    def durations(self) -> dict:
+        return {"pre_trigger_s": self.pre_trigger_s, "ringdown_s": self.ringdown_s,
+                "wait_s": self.wait_s, "trigger_rpm": self.trigger_rpm}
+
+    def run(self, s: Session) -> None:
+        s.start()
+        s.phase = "armed"
+        keep = max(1, int(np.ceil(self.pre_trigger_s * s.rate / s.block_samples)) + 1)
+        pre: deque[Block] = deque(maxlen=keep)
+        waited_until = s.samples + int(round(self.wait_s * s.rate))
+        trigger_sample = None
+        while s.samples < waited_until and not s.stop_requested:
+            block = s.read(record=False)
+            pre.append(block.copy())
+            speed = np.abs(s.speed_rpm(block))
+            above = np.flatnonzero(speed > self.trigger_rpm)
+            if above.size:
+                trigger_sample = block.first_sample + int(above[0])
+                break
+        if trigger_sample is None:
+            # record what there is, so the file says what happened
+            for b in pre:
+                s.record(b)
+            reason = "stop requested" if s.stop_requested else f"no release within {self.wait_s:g} s"
+            s.event("no_trigger", reason)
+            return
+        first = trigger_sample - int(round(self.pre_trigger_s * s.rate))
+        for b in pre:
+            if b.first_sample + b.n > first:
+                s.record(b)
+        s.event("armed", f"trigger at {self.trigger_rpm:g} rpm", t_s=0.0)
+        s.event("trigger", f"|speed| > {self.trigger_rpm:g} rpm",
+                t_s=(trigger_sample - s.record_origin) / s.rate)
+        s.enter("ring-down")
+        end = trigger_sample + int(round(self.ringdown_s * s.rate))
+        while s.samples < end and not s.stop_requested:
+            s.read()

@@ -1,0 +1,172 @@
+"""Ring-downs: logarithmic decrement, Lehr damping and natural frequency.
+
+Arrays in, dataclasses out; no file I/O (MODEL.md "Analysis the lab does").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+
+
+def log_decrement(x_n: float, x_nk: float, k: int) -> float:
+    """``theta = (1/k) ln(x_n / x_(n+k))`` between two peaks ``k`` periods apart."""
+    if k < 1:
+        raise ValueError("k must be >= 1")
+    if x_n <= 0 or x_nk <= 0:
+        raise ValueError("peaks must be positive")
+    return math.log(x_n / x_nk) / k
+
+
+def damping_ratio(theta: float) -> float:
+    """Lehr's damping ratio ``D = theta / sqrt(4 pi^2 + theta^2)``."""
+    return theta / math.sqrt(4.0 * math.pi**2 + theta**2)
+
+
+def natural_frequency(t_n: float, t_nk: float, k: int) -> float:
+    """``f = k / (t_(n+k) - t_n)`` [Hz]."""
+    if t_nk <= t_n:
+        raise ValueError("the later peak must come later")
+    return k / (t_nk - t_n)
+
+
+def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 200.0, order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth low-pass (``sosfiltfilt``), the lab's 200 Hz by default."""
+    if cutoff_hz >= fs / 2:
+        return np.asarray(x, dtype=float)
+    sos = signal.butter(order, cutoff_hz, fs=fs, output="sos")
+    if len(x) <= 3 * (2 * sos.shape[0] + 1):
+        return np.asarray(x, dtype=float)
+    return signal.sosfiltfilt(sos, x)
+
+
+def noise_rms(x: np.ndarray) -> float:
+    """Robust noise level of a signal from its first differences (MAD, Gaussian-scaled)."""
+    if len(x) < 3:
+        return 0.0
+    d = np.diff(x)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
+
+
+def dominant_frequency(x: np.ndarray, fs: float, fmin: float = 0.5) -> float | None:
+    """Frequency of the largest spectral peak above ``fmin`` (Hann window)."""
+    n = len(x)
+    if n < 16:
+        return None
+    spec = np.abs(np.fft.rfft((x - np.mean(x)) * np.hanning(n)))
+    freqs = np.fft.rfftfreq(n, 1.0 / fs)
+    ok = freqs >= fmin
+    if not ok.any() or spec[ok].max() <= 0:
+        return None
+    i = np.flatnonzero(ok)[np.argmax(spec[ok])]
+    if 0 < i < len(spec) - 1:  # parabolic interpolation of the peak
+        a, b, c = np.log(spec[i - 1:i + 2] + 1e-300)
+        denom = a - 2 * b + c
+        if denom != 0:
+            return float((i + 0.5 * (a - c) / denom) * fs / n)
+    return float(freqs[i])
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    freqs_hz: np.ndarray
+    amplitude: np.ndarray
+    peak_freqs_hz: np.ndarray
+
+
+def spectrum(x: np.ndarray, fs: float, n_peaks: int = 5, fmax_hz: float = 200.0) -> Spectrum:
+    """Amplitude spectrum (Hann window) with its strongest peaks below ``fmax_hz``."""
+    n = len(x)
+    w = np.hanning(n)
+    amp = 2.0 * np.abs(np.fft.rfft((x - np.mean(x)) * w)) / max(w.sum(), 1e-300)
+    freqs = np.fft.rfftfreq(n, 1.0 / fs)
+    keep = freqs <= fmax_hz
+    freqs, amp = freqs[keep], amp[keep]
+    if len(amp) < 3:
+        return Spectrum(freqs, amp, np.empty(0))
+    idx, props = signal.find_peaks(amp, prominence=0.05 * amp.max())
+    order = np.argsort(props["prominences"])[::-1][:n_peaks]
+    return Spectrum(freqs, amp, np.sort(freqs[idx[order]]))
+
+
+@dataclass(frozen=True)
+class RingDown:
+    """Result of :func:`analyse_ringdown`. Figures are None when they could not be found."""
+
+    theta: float | None                 # least-squares fit of ln(peak) against period number
+    theta_two_point: float | None       # the lab's method: first and last peak used
+    damping_ratio: float | None
+    frequency_hz: float | None
+    n_periods: int                      # k: periods between the first and last peak used
+    peak_times_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    peak_values: np.ndarray = field(default_factory=lambda: np.empty(0))
+    used: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
+    baseline: float = 0.0
+    stick_time_s: float | None = None   # where the oscillation ends in a stick (None: it does not)
+    envelope_a0: float | None = None    # fitted envelope a0 * exp(-theta * f * (t - t0))
+    envelope_t0: float | None = None
+
+
+def analyse_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
+                     cutoff_hz: float | None = 200.0, min_snr: float = 8.0,
+                     min_peaks: int = 3) -> RingDown:
+    """Log decrement, damping and frequency of a ring-down ``x(t)`` (e.g. speed in rpm).
+
+    Steps: zero-phase low-pass; baseline from the tail; positive peaks one period
+    apart (the period from the spectrum); peaks below ``min_snr`` times the noise
+    are not used, nor those after the oscillation ends in a stick (Coulomb
+    friction: the peaks stop shrinking geometrically, the signal goes flat).
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if fs is None:
+        fs = 1.0 / np.median(np.diff(t)) if len(t) > 1 else 1.0
+    empty = RingDown(None, None, None, None, 0)
+    if len(x) < 16:
+        return empty
+    noise = noise_rms(x)
+    y = lowpass(x, fs, cutoff_hz) if cutoff_hz else x
+    tail = y[-max(8, len(y) // 10):]
+    baseline = float(np.median(tail))
+    y = y - baseline
+    f_est = dominant_frequency(y, fs)
+    if f_est is None or f_est <= 0:
+        return RingDown(None, None, None, None, 0, baseline=baseline)
+    # the filter lowers white noise by sqrt(bandwidth ratio)
+    noise_f = noise * math.sqrt(min(1.0, 2.0 * (cutoff_hz or fs / 2) / fs)) if cutoff_hz else noise
+    threshold = max(min_snr * noise_f, 1e-12)
+    idx, _ = signal.find_peaks(y, distance=max(1, int(0.6 * fs / f_est)), height=threshold)
+    # the oscillation ends where |y| stays below the threshold for good
+    above = np.flatnonzero(np.abs(y) > threshold)
+    stick = float(t[above[-1]]) if above.size and above[-1] < len(y) - int(0.5 * fs / f_est) else None
+    peaks_t, peaks_v = t[idx], y[idx]
+    used = np.ones(len(idx), bool)
+    if stick is not None:
+        used &= peaks_t <= stick
+    # with Coulomb friction the last peaks drop faster than geometric: stop where the
+    # ratio of successive peaks falls well below the median ratio
+    if used.sum() >= 4:
+        v = peaks_v[used]
+        ratios = v[1:] / v[:-1]
+        med = np.median(ratios)
+        bad = np.flatnonzero(ratios < 0.5 * med)
+        if bad.size:
+            cut = np.flatnonzero(used)[bad[0] + 1]
+            used[cut:] = False
+    if used.sum() < min_peaks:
+        return RingDown(None, None, None, None, 0, peaks_t, peaks_v, used, baseline, stick)
+    ut, uv = peaks_t[used], peaks_v[used]
+    # period numbers from the times (robust to a missed peak)
+    period = np.median(np.diff(ut))
+    k = np.rint((ut - ut[0]) / period).astype(int)
+    slope, intercept = np.polyfit(k, np.log(uv), 1)
+    theta = float(-slope)
+    n_periods = int(k[-1])
+    theta2 = log_decrement(uv[0], uv[-1], n_periods) if n_periods >= 1 else None
+    ft, _ = np.polyfit(k, ut, 1)
+    freq = float(1.0 / ft) if ft > 0 else None
+    return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peaks_t, peaks_v, used,
+                    baseline, stick, float(math.exp(intercept)), float(ut[0]))

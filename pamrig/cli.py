@@ -1,0 +1,179 @@
+"""The ``pamrig`` command. Heavy imports live inside the commands, so ``--help`` is fast."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+
+BACKEND_CHOICES = click.Choice(["sim", "daqmx", "serial"])
+
+
+class _Progress:
+    """One status line on a terminal (stderr); phase changes only elsewhere."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.tty = sys.stderr.isatty()
+        self.phase = None
+        self.last_len = 0
+
+    def __call__(self, p) -> None:
+        speed = "" if p.speed_rpm is None else f"  {p.speed_rpm:7.1f} rpm"
+        if self.tty:
+            line = f"{self.name}  {p.phase:<13} t = {p.t_s:6.2f} s{speed}"
+            sys.stderr.write("\r" + line.ljust(self.last_len))
+            sys.stderr.flush()
+            self.last_len = len(line)
+        elif p.phase != self.phase:
+            click.echo(f"{self.name}: {p.phase} at t = {p.t_s:.2f} s", err=True)
+        self.phase = p.phase
+
+    def done(self) -> None:
+        if self.tty and self.last_len:
+            sys.stderr.write("\n")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="pamrig")
+def main() -> None:
+    """Run, record and analyse experiments on the lab's pneumatic-muscle rigs.
+
+    Without a configuration every command runs on the simulated rig:
+    `pamrig run p7a15sp86` records runs/p7a15sp86v1.h5.
+    """
+
+
+@main.command()
+@click.argument("name")
+@click.option("--backend", type=BACKEND_CHOICES, default=None, help="Override the configured backend.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for the run file (default: runs/).")
+@click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="pamrig.toml to use.")
+@click.option("--yes", is_flag=True, help="Skip the operator prompts on real hardware.")
+@click.option("--realtime", is_flag=True, help="Simulated rig: deliver blocks at the DAQ's pace.")
+@click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
+@click.option("--params", "parameters", default=None,
+              help="Simulated rig's parameter set: default, report, or a .toml path.")
+@click.option("--rest-s", type=float, help="Running test: rest before the start [s] (0.2).")
+@click.option("--max-accel-s", type=float, help="Running test: longest acceleration before steady [s] (5).")
+@click.option("--steady-s", type=float, help="Running test: steady recording window [s] (2).")
+@click.option("--runout-s", type=float, help="Running test: run-out after switch-off [s] (3).")
+@click.option("--pre-trigger-s", type=float, help="Vibration test: kept before the trigger [s] (0.1).")
+@click.option("--ringdown-s", type=float, help="Vibration test: recorded after the trigger [s] (1.5).")
+@click.option("--wait-s", type=float, help="Vibration test: longest wait for the release [s] (120).")
+@click.option("--release-after-s", type=float, help="Simulated vibration test: the operator lets go after [s] (0.5).")
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, **durations):
+    """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
+
+    NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
+    vibration test p<bar>a<degrees>[v<n>]. Without a version the next free one is
+    used; a run file is never overwritten. Exit status: 0 done, 1 failed, 2 bad
+    name or option, 130 interrupted.
+    """
+    from .runner import RunFailed, RunRequest, UsageProblem
+    from .runner import run as run_experiment
+
+    request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
+                         realtime=realtime, seed=seed, parameters=parameters,
+                         durations={k: v for k, v in durations.items() if v is not None})
+    progress = _Progress(name)
+
+    def confirm(line: str) -> None:
+        click.echo(line)
+        click.prompt("press Enter when done", default="", show_default=False)
+
+    try:
+        outcome = run_experiment(request, echo=lambda m: click.echo("\n" + m, err=True),
+                                 progress=progress, confirm=confirm)
+    except UsageProblem as exc:
+        progress.done()
+        raise click.UsageError(str(exc)) from None
+    except RunFailed as exc:
+        progress.done()
+        click.echo(f"Error: {exc}", err=True)
+        sys.exit(1)
+    progress.done()
+    click.echo(f"{outcome.path}  ({outcome.status})")
+    if outcome.message:
+        click.echo(f"{'Error' if outcome.status == 'failed' else 'Note'}: {outcome.message}", err=True)
+    if outcome.status != "failed":
+        from .analyze import analyze_path, headline
+        try:
+            click.echo(headline(analyze_path(outcome.path)))
+        except Exception as exc:  # the run is recorded; the figures are a bonus
+            click.echo(f"(no figures: {exc})", err=True)
+    sys.exit(outcome.exit_code)
+
+
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
+@click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
+              help="Analyse the tacho signal (default) or a simulated run's true speed.")
+def analyze(files, as_json, source):
+    """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration."""
+    import json
+
+    from .analyze import METRIC_KEYS, analyze_run
+    from .runfile import RunFile, RunFileError
+
+    failed = False
+    for path in files:
+        try:
+            with RunFile(path) as rf:
+                if source == "sim" and not rf.has_sim:
+                    raise RunFileError(f"{path}: not a simulated run (no /sim group)")
+                fa = analyze_run(rf, source=source)
+        except RunFileError as exc:
+            click.echo(f"Error: {exc}", err=True)
+            failed = True
+            continue
+        if as_json:
+            click.echo(json.dumps(fa.as_json()))
+        else:
+            click.echo(f"{fa.name}  ({fa.protocol}, {fa.status})")
+            for k in METRIC_KEYS:
+                v = fa.metrics.get(k)
+                if v is not None:
+                    click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+    if failed:
+        sys.exit(1)
+
+
+@main.command()
+def devices():
+    """List the NI-DAQmx devices this PC sees, or say why there are none."""
+    from drivers.daqmx import list_devices
+
+    from drivers.errors import DriverError
+    try:
+        found = list_devices()
+    except DriverError as exc:
+        click.echo(f"No NI-DAQmx devices: {exc}")
+        return
+    if not found:
+        click.echo("No NI-DAQmx devices found (is the USB-6009 plugged in?).")
+    for line in found:
+        click.echo(line)
+
+
+@main.command()
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("pamrig.toml"),
+              show_default=True)
+@click.option("--force", is_flag=True, help="Replace an existing file.")
+def init(output, force):
+    """Write a commented pamrig.toml for the rig PC."""
+    from .config import TEMPLATE
+    if output.exists() and not force:
+        raise click.UsageError(f"{output} exists; use --force to replace it")
+    output.write_text(TEMPLATE, encoding="utf-8")
+    click.echo(f"wrote {output}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

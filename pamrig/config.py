@@ -1,0 +1,231 @@
+"""``pamrig.toml``: which backend, how each role is wired, rates and limits.
+
+Found via ``--config``, then ``./pamrig.toml``, then the user's config directory.
+Absent means the simulated rig with the lab's defaults. Every error names the key.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import click
+
+from drivers.wiring import KINDS, RIG_ROLES, TERMINALS, Channel, Wiring, default_wiring
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+BACKENDS = ("sim", "daqmx", "serial")
+FILE_NAME = "pamrig.toml"
+#: the USB-6009's analog-input ranges (differential); single-ended is +-10 V only
+DAQ_RANGES_V = (1.0, 1.25, 2.0, 2.5, 4.0, 5.0, 10.0, 20.0)
+
+
+class ConfigError(ValueError):
+    """The configuration is wrong; the message names the key."""
+
+
+@dataclass
+class Config:
+    backend: str = "sim"
+    wiring: dict[str, Wiring] = field(default_factory=lambda: {r: default_wiring(r) for r in RIG_ROLES})
+    max_pressure_bar: float = 8.0
+    out_dir: Path = Path("runs")
+    sim_parameters: str = "default"
+    sim_seed: int | None = None
+    serial_port: str | None = None
+    serial_baud: int = 115200
+    source: str = "built-in defaults (simulated rig)"
+
+    def as_dict(self) -> dict:
+        return {
+            "backend": self.backend, "source": self.source, "max_pressure_bar": self.max_pressure_bar,
+            "sim": {"parameters": self.sim_parameters, "seed": self.sim_seed},
+            "serial": {"port": self.serial_port, "baud": self.serial_baud},
+            "rigs": {rig: {"sample_rate_hz": w.sample_rate_hz, "block_s": w.block_s,
+                           "rpm_per_volt": w.rpm_per_volt,
+                           "channels": {r: vars(c) for r, c in w.channels.items()}}
+                     for rig, w in self.wiring.items()},
+        }
+
+
+def find_config(explicit: str | Path | None) -> Path | None:
+    if explicit:
+        p = Path(explicit)
+        if not p.is_file():
+            raise ConfigError(f"--config {p}: no such file")
+        return p
+    here = Path.cwd() / FILE_NAME
+    if here.is_file():
+        return here
+    user = Path(click.get_app_dir("pamrig")) / FILE_NAME
+    if user.is_file():
+        return user
+    return None
+
+
+def load_config(explicit: str | Path | None = None) -> Config:
+    path = find_config(explicit)
+    if path is None:
+        return Config()
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return config_from_dict(doc, str(path))
+
+
+def _get(doc: dict, key: str, types, where: str, default=None):
+    if key not in doc:
+        return default
+    v = doc[key]
+    if isinstance(v, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
+        raise ConfigError(f"{where}{key}: expected {_type_names(types)}, got {v!r}")
+    if not isinstance(v, types):
+        raise ConfigError(f"{where}{key}: expected {_type_names(types)}, got {v!r}")
+    return v
+
+
+def _type_names(types) -> str:
+    types = types if isinstance(types, tuple) else (types,)
+    return " or ".join({int: "a number", float: "a number", str: "a string", bool: "true/false",
+                        dict: "a table"}.get(t, t.__name__) for t in types)
+
+
+TOP_KEYS = {"backend", "out_dir", "limits", "sim", "serial", "motor", "arm"}
+
+
+def config_from_dict(doc: dict, source: str = "config") -> Config:
+    unknown = sorted(set(doc) - TOP_KEYS)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {unknown[0]!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
+    cfg = Config(source=source)
+    backend = _get(doc, "backend", str, "", "sim")
+    if backend not in BACKENDS:
+        raise ConfigError(f"{source}: backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
+    cfg.backend = backend
+    cfg.out_dir = Path(_get(doc, "out_dir", str, "", "runs"))
+    limits = _get(doc, "limits", dict, "", {})
+    for k in limits:
+        if k != "max_pressure_bar":
+            raise ConfigError(f"{source}: limits.{k} is unknown; allowed: limits.max_pressure_bar")
+    mp = _get(limits, "max_pressure_bar", (int, float), "limits.", 8.0)
+    if not 0 < mp <= 8:
+        raise ConfigError(f"{source}: limits.max_pressure_bar = {mp}; allowed: above 0 up to 8 (the muscles' rating)")
+    cfg.max_pressure_bar = float(mp)
+    sim = _get(doc, "sim", dict, "", {})
+    for k in sim:
+        if k not in ("parameters", "seed"):
+            raise ConfigError(f"{source}: sim.{k} is unknown; allowed: sim.parameters, sim.seed")
+    cfg.sim_parameters = _get(sim, "parameters", str, "sim.", "default")
+    cfg.sim_seed = _get(sim, "seed", int, "sim.", None)
+    serial = _get(doc, "serial", dict, "", {})
+    for k in serial:
+        if k not in ("port", "baud"):
+            raise ConfigError(f"{source}: serial.{k} is unknown; allowed: serial.port, serial.baud")
+    cfg.serial_port = _get(serial, "port", str, "serial.", None)
+    cfg.serial_baud = _get(serial, "baud", int, "serial.", 115200)
+    for rig in ("motor", "arm"):
+        if rig in doc:
+            cfg.wiring[rig] = _wiring(rig, _get(doc, rig, dict, ""), source)
+    return cfg
+
+
+def _wiring(rig: str, doc: dict, source: str) -> Wiring:
+    base = default_wiring(rig)
+    roles = RIG_ROLES[rig]
+    allowed = {"sample_rate_hz", "block_s", "rpm_per_volt", *roles}
+    unknown = sorted(set(doc) - allowed)
+    if unknown:
+        raise ConfigError(f"{source}: {rig}.{unknown[0]} is unknown; allowed: {', '.join(sorted(allowed))}")
+    rate = float(_get(doc, "sample_rate_hz", (int, float), f"{rig}.", base.sample_rate_hz))
+    if not 1 <= rate <= 48_000:
+        raise ConfigError(f"{source}: {rig}.sample_rate_hz = {rate:g}; allowed: 1 to 48000 (USB-6009)")
+    block_s = float(_get(doc, "block_s", (int, float), f"{rig}.", base.block_s))
+    if not 0.01 <= block_s <= 1.0:
+        raise ConfigError(f"{source}: {rig}.block_s = {block_s:g}; allowed: 0.01 to 1 s (about 0.1 s is advised)")
+    kn = float(_get(doc, "rpm_per_volt", (int, float), f"{rig}.", base.rpm_per_volt))
+    if not kn > 0:
+        raise ConfigError(f"{source}: {rig}.rpm_per_volt = {kn:g}; allowed: > 0")
+    channels = dict(base.channels) if not any(r in doc for r in roles) else {}
+    for role in roles:
+        if role not in doc:
+            continue
+        channels[role] = _channel(rig, role, _get(doc, role, dict, f"{rig}."), roles[role], source)
+    return Wiring(rig, channels, sample_rate_hz=rate, block_s=block_s, rpm_per_volt=kn)
+
+
+CHANNEL_KEYS = {"channel", "kind", "range_v", "terminal", "scale", "offset", "units"}
+
+
+def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str) -> Channel:
+    where = f"{rig}.{role}."
+    unknown = sorted(set(doc) - CHANNEL_KEYS)
+    if unknown:
+        raise ConfigError(f"{source}: {where}{unknown[0]} is unknown; allowed: {', '.join(sorted(CHANNEL_KEYS))}")
+    channel = _get(doc, "channel", str, where)
+    if not channel:
+        raise ConfigError(f"{source}: {where}channel is missing (e.g. \"Dev1/ai0\")")
+    kind = _get(doc, "kind", str, where, kinds[0])
+    if kind not in kinds:
+        raise ConfigError(f"{source}: {where}kind = {kind!r}; allowed for {role}: {', '.join(kinds)}")
+    assert kind in KINDS
+    range_v = _get(doc, "range_v", (int, float), where, 10.0 if kind == "ai" else None)
+    if kind == "ai" and float(range_v) not in DAQ_RANGES_V:
+        raise ConfigError(f"{source}: {where}range_v = {range_v}; allowed: {', '.join(f'{r:g}' for r in DAQ_RANGES_V)} (USB-6009)")
+    terminal = _get(doc, "terminal", str, where, "diff")
+    if terminal not in TERMINALS:
+        raise ConfigError(f"{source}: {where}terminal = {terminal!r}; allowed: {', '.join(TERMINALS)}")
+    return Channel(role, kind, channel, float(range_v) if range_v is not None else None, terminal,
+                   float(_get(doc, "scale", (int, float), where, 1.0)),
+                   float(_get(doc, "offset", (int, float), where, 0.0)),
+                   _get(doc, "units", str, where, "V"))
+
+
+TEMPLATE = '''\
+# pamrig.toml: the rig PC's configuration (pamrig init wrote this file).
+# pamrig looks for it via --config, then in the working directory, then in the
+# user's config directory. Without one, pamrig runs the simulated rig.
+
+# Which backend drives the rig: "sim" (simulated), "daqmx" (NI USB-6009), "serial".
+backend = "sim"
+
+# Where run files go (runs/<name>.h5).
+out_dir = "runs"
+
+[limits]
+# Requests above this are refused before any output is touched (muscles: 0 to 8 bar).
+max_pressure_bar = 8.0
+
+[sim]
+# Parameter set of the simulated rig: "default", "report", or a path to a .toml.
+parameters = "default"
+# seed = 1          # fixes the simulated sensor noise
+
+[serial]
+# port = "/dev/ttyACM0"
+baud = 115200
+
+[motor]
+sample_rate_hz = 47000      # the lab sampled the tacho at 47 kHz (USB-6009: 48 kS/s at most)
+block_s = 0.1               # read about ten blocks a second (NI's advice)
+rpm_per_volt = 713.0        # tachogenerator constant k_n
+
+[motor.tacho]
+channel = "Dev1/ai0"        # differential pair AI0+/AI0-
+terminal = "diff"
+range_v = 5.0               # +-5 V: 3500 rpm at 713 rpm/V
+
+[motor.optocoupler_supply]
+channel = "Dev1/port0/line0"   # drives the optocoupler's 5 V supply: on = motor runs
+
+# Record the optocoupler too (hardware-timed on an analog input):
+# [motor.optocoupler]
+# channel = "Dev1/ai1"
+# kind = "ai"
+# range_v = 10.0
+'''

@@ -1,0 +1,297 @@
+"""Run files: one HDF5 file per run, streamed with SWMR and readable after a crash.
+
+Format ``pamrig-run``, format_version 1 (docs/file-format.md). The writer creates
+every dataset first, switches to SWMR mode, then appends and flushes block by
+block: if the process dies, the file holds everything but the block in flight and
+its ``status`` still says ``running``. On a clean close the file is reopened
+normally to set ``status`` and ``finished_utc``.
+
+:class:`RunFile` is the one reader everything else uses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+FORMAT = "pamrig-run"
+FORMAT_VERSION = 1
+STATUSES = ("running", "complete", "aborted", "failed")
+KIND_LEN = 32
+DETAIL_LEN = 256
+CHUNK_SAMPLES = 16384
+
+EVENT_DTYPE = np.dtype([
+    ("t_s", "<f8"),
+    ("kind", h5py.string_dtype("utf-8", KIND_LEN)),
+    ("detail", h5py.string_dtype("utf-8", DETAIL_LEN)),
+])
+
+
+class RunFileError(ValueError):
+    """Not a pamrig run file, or one of a format version this pamrig cannot read."""
+
+
+def utc_now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _fixed(text: str, size: int) -> bytes:
+    """UTF-8 bytes of ``text`` cut to ``size`` bytes on a character boundary."""
+    raw = text.encode("utf-8")
+    if len(raw) <= size:
+        return raw
+    return raw[:size].decode("utf-8", errors="ignore").encode("utf-8")
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    """A dataset to stream: its name under its group, units, rate and type."""
+
+    name: str
+    units: str
+    sample_rate_hz: float
+    dtype: str = "<f4"
+    attrs: tuple[tuple[str, object], ...] = ()
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    return str(o)
+
+
+def to_json(obj) -> str:
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+    return json.dumps(clean(obj), default=_json_default, sort_keys=True)
+
+
+class RunWriter:
+    """Streams one run into ``path``; never overwrites a file (exclusive create)."""
+
+    def __init__(self, path: Path, *, name: str, protocol: str, rig: str, backend: str,
+                 parameters: dict, config: dict, signals: list[SignalSpec],
+                 sim_signals: list[SignalSpec] | None = None, model_parameters: dict | None = None,
+                 pamrig_version: str = ""):
+        self.path = Path(path)
+        self._f = h5py.File(self.path, "x", libver="latest")
+        f = self._f
+        try:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["name"] = name
+            f.attrs["protocol"] = protocol
+            f.attrs["rig"] = rig
+            f.attrs["backend"] = backend
+            f.attrs["status"] = "running"
+            f.attrs["started_utc"] = utc_now()
+            f.attrs["finished_utc"] = ""
+            f.attrs["parameters"] = to_json(parameters)
+            f.attrs["config"] = to_json(config)
+            f.attrs["pamrig_version"] = pamrig_version
+            self._signals = [self._create(f.require_group("signals"), s) for s in signals]
+            self._sim = []
+            if sim_signals:
+                g = f.require_group("sim")
+                g.attrs["model_parameters"] = to_json(model_parameters or {})
+                self._sim = [self._create(g, s) for s in sim_signals]
+            self._events = f.create_dataset("events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE,
+                                            chunks=(256,))
+            f.swmr_mode = True
+        except BaseException:
+            f.close()
+            self.path.unlink(missing_ok=True)
+            raise
+        self.samples_written = 0
+        self.sim_samples_written = 0
+        self._closed = False
+
+    @staticmethod
+    def _create(group: h5py.Group, s: SignalSpec) -> h5py.Dataset:
+        ds = group.create_dataset(s.name, shape=(0,), maxshape=(None,), dtype=s.dtype,
+                                  chunks=(CHUNK_SAMPLES,))
+        ds.attrs["units"] = s.units
+        ds.attrs["sample_rate_hz"] = float(s.sample_rate_hz)
+        for k, v in s.attrs:
+            ds.attrs[k] = v
+        return ds
+
+    @staticmethod
+    def _append(ds: h5py.Dataset, start: int, values: np.ndarray) -> None:
+        n = values.shape[0]
+        ds.resize((start + n,))
+        ds[start:start + n] = values
+
+    def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None:
+        """Append one block: ``data[i]`` is signal ``i``'s samples; ``sim_states`` by name."""
+        n = data.shape[1]
+        for ds, row in zip(self._signals, data):
+            self._append(ds, self.samples_written, row)
+        self.samples_written += n
+        if self._sim and sim_states is not None:
+            m = None
+            for ds in self._sim:
+                values = sim_states[ds.name.rsplit("/", 1)[-1]]
+                self._append(ds, self.sim_samples_written, values)
+                m = values.shape[0]
+            self.sim_samples_written += m or 0
+        self._f.flush()
+
+    def append_event(self, t_s: float, kind: str, detail: str = "") -> None:
+        row = np.array([(t_s, _fixed(kind, KIND_LEN), _fixed(detail, DETAIL_LEN))], dtype=EVENT_DTYPE)
+        n = self._events.shape[0]
+        self._events.resize((n + 1,))
+        self._events[n:n + 1] = row
+        self._f.flush()
+
+    def close(self, status: str) -> None:
+        """End the stream and record the final status (``complete``, ``aborted``, ``failed``)."""
+        if self._closed:
+            return
+        if status not in STATUSES:
+            raise ValueError(f"status {status!r}; allowed: {', '.join(STATUSES)}")
+        self._closed = True
+        try:
+            self._f.flush()
+        finally:
+            self._f.close()
+        with h5py.File(self.path, "r+", libver="latest") as f:
+            f.attrs["status"] = status
+            f.attrs["finished_utc"] = utc_now()
+
+
+# ---------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    kind: str
+    detail: str
+
+
+class RunFile:
+    """Read a run file (also one still being written, or left by a crash).
+
+    ``RunFile(path)`` checks the format and version; then ``.name``, ``.protocol``,
+    ``.status``, ``.parameters`` (dict), ``.config`` (dict), ``.events``,
+    ``.signal("tacho_v")``, ``.sample_rate("tacho_v")``, ``.sim("p1_pa")``.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        try:
+            self._f = h5py.File(self.path, "r", libver="latest", swmr=True)
+        except FileNotFoundError:
+            raise RunFileError(f"{self.path}: no such file") from None
+        except OSError as exc:
+            raise RunFileError(f"{self.path}: not an HDF5 file ({exc})") from None
+        a = self._f.attrs
+        fmt = _text(a.get("format"))
+        if fmt != FORMAT:
+            self._f.close()
+            raise RunFileError(f"{self.path}: not a pamrig run file (format {fmt!r}, expected {FORMAT!r})")
+        version = a.get("format_version")
+        if version is None or int(version) != FORMAT_VERSION:
+            self._f.close()
+            raise RunFileError(f"{self.path}: run-file format_version {version} is not supported; "
+                               f"this pamrig reads format_version {FORMAT_VERSION}")
+        self.format_version = int(version)
+        self.name = _text(a["name"])
+        self.protocol = _text(a["protocol"])
+        self.rig = _text(a["rig"])
+        self.backend = _text(a["backend"])
+        self.status = _text(a["status"])
+        self.started_utc = _text(a.get("started_utc", ""))
+        self.finished_utc = _text(a.get("finished_utc", ""))
+        self.pamrig_version = _text(a.get("pamrig_version", ""))
+        self.parameters = json.loads(_text(a.get("parameters", "{}")))
+        self.config = json.loads(_text(a.get("config", "{}")))
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> "RunFile":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # signals
+    @property
+    def signal_names(self) -> list[str]:
+        return list(self._f["signals"].keys()) if "signals" in self._f else []
+
+    def _ds(self, group: str, name: str) -> h5py.Dataset:
+        try:
+            ds = self._f[group][name]
+        except KeyError:
+            raise RunFileError(f"{self.path}: no {group} dataset {name!r}") from None
+        ds.refresh()
+        return ds
+
+    def signal(self, name: str) -> np.ndarray:
+        return self._ds("signals", name)[...]
+
+    def signal_attrs(self, name: str) -> dict:
+        return {k: _plain(v) for k, v in self._ds("signals", name).attrs.items()}
+
+    def sample_rate(self, name: str, group: str = "signals") -> float:
+        return float(self._ds(group, name).attrs["sample_rate_hz"])
+
+    def n_samples(self, name: str = "tacho_v") -> int:
+        return int(self._ds("signals", name).shape[0])
+
+    # simulated runs
+    @property
+    def has_sim(self) -> bool:
+        return "sim" in self._f
+
+    @property
+    def sim_names(self) -> list[str]:
+        return list(self._f["sim"].keys()) if self.has_sim else []
+
+    def sim(self, name: str) -> np.ndarray:
+        return self._ds("sim", name)[...]
+
+    @property
+    def model_parameters(self) -> dict:
+        return json.loads(_text(self._f["sim"].attrs.get("model_parameters", "{}"))) if self.has_sim else {}
+
+    # events
+    @property
+    def events(self) -> list[Event]:
+        ds = self._f["events"]
+        ds.refresh()
+        rows = ds[...]
+        return [Event(float(r["t_s"]), _text(r["kind"]), _text(r["detail"])) for r in rows]
+
+    def event_times(self, kind: str) -> list[float]:
+        return [e.t_s for e in self.events if e.kind == kind]
+
+
+def _text(v) -> str:
+    if isinstance(v, bytes):
+        return v.decode("utf-8", errors="replace")
+    return "" if v is None else str(v)
+
+
+def _plain(v):
+    if isinstance(v, bytes):
+        return v.decode("utf-8", errors="replace")
+    if isinstance(v, np.generic):
+        return v.item()
+    return v

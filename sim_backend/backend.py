@@ -1,0 +1,238 @@
+"""The simulated rig behind the driver Protocols.
+
+``open_rig(wiring)`` returns a :class:`SimMotorRig` whose analog stream advances
+the plant by exactly the samples it returns (DESIGN.md "The clock"): ``read_into``
+of ``n`` samples integrates ``n`` sample periods with the outputs as they were
+last written, so a write between two blocks acts from the first sample of the
+next one. Lockstep (default) runs as fast as the model; ``realtime=True`` returns
+each block no earlier than the real DAQ would, and overflows like it if the reader
+falls more than the device buffer behind.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from drivers.errors import DeviceTimeoutError, SamplesLostError, WiringError
+from drivers.wiring import Wiring
+
+from .motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
+from .params import MotorParameters, load_motor_parameters
+
+#: resolution of the USB-6009's analog inputs in differential mode
+ADC_BITS = 14
+#: the optocoupler output when lit [V]
+OPTO_HIGH_V = 5.0
+#: what the simulated operator does when nobody says: let go 0.5 s after the trigger is armed
+DEFAULT_RELEASE_AFTER_S = 0.5
+#: onboard + host buffer of a continuous task, in seconds of samples (NI's default for this rate range is larger)
+DEVICE_BUFFER_S = 1.0
+
+SIM_UNITS = {
+    "crank_angle_rad": "rad", "speed_rad_s": "rad/s", "p1_pa": "Pa", "p2_pa": "Pa",
+    "mdot1_kg_s": "kg/s", "mdot2_kg_s": "kg/s", "force1_n": "N", "force2_n": "N", "valve": "1",
+}
+
+
+def quantise(volts: np.ndarray, range_v: float, bits: int = ADC_BITS) -> np.ndarray:
+    """An ADC of ``bits`` over ``[-range_v, +range_v)``: round to the code, clip at the rails."""
+    lsb = 2.0 * range_v / (1 << bits)
+    codes = np.clip(np.rint(volts / lsb), -(1 << (bits - 1)), (1 << (bits - 1)) - 1)
+    return codes * lsb
+
+
+class SimAnalogStream:
+    """The tacho (and the optocoupler, when wired to an analog input) of the simulated motor."""
+
+    def __init__(self, rig: "SimMotorRig"):
+        self._rig = rig
+        wiring = rig.wiring
+        self._channels = wiring.of_kind("ai")
+        for c in self._channels:
+            if c.role not in ("tacho", "optocoupler"):
+                raise WiringError(f"the simulated motor has no analog signal for role {c.role!r}; it has: tacho, optocoupler")
+        self._rate = wiring.sample_rate_hz
+        self._read = 0
+        self._t0_wall: float | None = None
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(c.role for c in self._channels)
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self._rate
+
+    @property
+    def samples_read(self) -> int:
+        return self._read
+
+    def start(self) -> None:
+        self._rig._ensure_plant()
+        self._t0_wall = time.monotonic()
+
+    def stop(self) -> None:
+        self._t0_wall = None
+
+    def read_into(self, buffer: np.ndarray, timeout_s: float = 10.0) -> int:
+        if self._t0_wall is None:
+            raise WiringError("read before start(): start the analog stream first")
+        if buffer.ndim != 2 or buffer.shape[0] != len(self._channels):
+            raise ValueError(f"buffer must have shape ({len(self._channels)}, n), got {buffer.shape}")
+        n = buffer.shape[1]
+        rig = self._rig
+        if rig.realtime:
+            due = self._t0_wall + (self._read + n) / self._rate
+            now = time.monotonic()
+            behind = now - due
+            if behind > DEVICE_BUFFER_S:
+                raise SamplesLostError(
+                    f"samples lost: the reader fell {behind:.2f} s behind the {self._rate:.0f} S/s stream "
+                    f"(device buffer {DEVICE_BUFFER_S:.1f} s)")
+            if due - now > timeout_s:
+                raise DeviceTimeoutError(f"{n} samples need {due - now:.2f} s, more than the {timeout_s} s timeout")
+            if due > now:
+                time.sleep(due - now)
+        supply = rig.plant.optocoupler_supply
+        states = rig.plant.advance(n)
+        rig._last_states = states
+        rng = rig.rng
+        p: MotorParameters = rig.parameters
+        for row, c in enumerate(self._channels):
+            if c.role == "tacho":
+                v = states[:, 1] * (RAD_S_TO_RPM / p.rpm_per_volt) + p.offset_v
+                if p.noise_v > 0:
+                    v = v + rng.normal(0.0, p.noise_v, n)
+            else:
+                lit = rig.plant.optocoupler_lit(states[:, 0]) if supply else np.zeros(n, bool)
+                v = np.where(lit, OPTO_HIGH_V, 0.0) + rng.normal(0.0, 0.002, n)
+            buffer[row] = quantise(v, c.range_v or 10.0)
+        self._read += n
+        return n
+
+
+class SimOutputs:
+    def __init__(self, rig: "SimMotorRig"):
+        self._rig = rig
+        for c in rig.wiring.of_kind("do"):
+            if c.role not in ("optocoupler_supply", "valve"):
+                raise WiringError(f"the simulated motor has no output for role {c.role!r}; it has: optocoupler_supply, valve")
+        self._roles = tuple(c.role for c in rig.wiring.of_kind("do"))
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return self._roles
+
+    def write(self, role: str, value: bool) -> None:
+        if role not in self._roles:
+            raise WiringError(f"role {role!r} is not wired to an output; wired: {', '.join(self._roles) or 'none'}")
+        plant = self._rig._ensure_plant()
+        if role == "optocoupler_supply":
+            plant.set_optocoupler_supply(bool(value))
+        else:
+            plant.set_valve_direct(bool(value))
+
+    def safe_state(self) -> None:
+        plant = self._rig.plant
+        if plant is not None:
+            plant.set_optocoupler_supply(False)
+            plant.set_valve_direct(False)
+
+
+class SimInputs:
+    def __init__(self, rig: "SimMotorRig"):
+        self._rig = rig
+        self._roles = tuple(c.role for c in rig.wiring.of_kind("di"))
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return self._roles
+
+    def read(self, role: str) -> bool:
+        if role != "optocoupler" or role not in self._roles:
+            raise WiringError(f"role {role!r} is not wired to a digital input; wired: {', '.join(self._roles) or 'none'}")
+        plant = self._rig._ensure_plant()
+        return bool(plant.optocoupler_supply and plant.optocoupler_lit(np.array([plant.x[0]]))[0])
+
+
+class SimMotorRig:
+    """The simulated crank motor as a :class:`drivers.Rig`."""
+
+    backend = "sim"
+    rig = "motor"
+    true_state_units = SIM_UNITS
+
+    def __init__(self, wiring: Wiring, parameters: MotorParameters | str = "default",
+                 seed: int | None = None, realtime: bool = False):
+        if wiring.rig != "motor":
+            raise WiringError(f"SimMotorRig needs the motor's wiring, got {wiring.rig!r}")
+        self.wiring = wiring
+        self.parameters = load_motor_parameters(parameters) if isinstance(parameters, str) else parameters
+        self.rng = np.random.default_rng(seed)
+        self.realtime = realtime
+        self.settings = MotorSettings()
+        self.plant: MotorPlant | None = None
+        self._last_states = np.empty((0, 5))
+        self.analog = SimAnalogStream(self)
+        self.outputs = SimOutputs(self)
+        self.inputs = SimInputs(self)
+
+    # -- manual settings: the simulated operator does them
+    def apply_manual_settings(self, settings: dict) -> None:
+        """Set up the plant as the operator would: ``configuration``, ``pressure_bar``,
+        ``spindle_pct``, ``beta_deg``, ``displacement_deg``, ``release_after_s``."""
+        if self.plant is not None and self.plant.samples > 0:
+            raise WiringError("manual settings must be applied before the acquisition starts")
+        release_after = settings.get("release_after_s", DEFAULT_RELEASE_AFTER_S)
+        self.settings = MotorSettings(
+            configuration=settings.get("configuration", "running"),
+            supply_pressure_bar=float(settings.get("pressure_bar", 7.0)),
+            spindle_pct=float(settings.get("spindle_pct", 100.0)),
+            beta_deg=float(settings.get("beta_deg", 0.0)),
+            displacement_deg=float(settings.get("displacement_deg", 0.0)),
+            release_at_s=float(release_after) if release_after is not None else math.inf,
+        )
+        self.plant = MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
+
+    def _ensure_plant(self) -> MotorPlant:
+        if self.plant is None:
+            self.plant = MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
+        return self.plant
+
+    # -- true states for the run file
+    def true_states(self) -> dict[str, np.ndarray]:
+        s = self._last_states
+        der = self.plant.derived(s) if self.plant is not None else np.empty((0, 4))
+        return {
+            "crank_angle_rad": s[:, 0], "speed_rad_s": s[:, 1], "p1_pa": s[:, 2], "p2_pa": s[:, 3],
+            "mdot1_kg_s": der[:, 0], "mdot2_kg_s": der[:, 1], "force1_n": der[:, 2],
+            "force2_n": der[:, 3], "valve": s[:, 4],
+        }
+
+    def model_parameters(self) -> dict:
+        return {"parameters": self.parameters.as_dict(),
+                "settings": {k: (None if isinstance(v, float) and math.isinf(v) else v)
+                             for k, v in vars(self.settings).items()},
+                "samples_per_step": self._ensure_plant().samples_per_step}
+
+    # -- lifetime
+    def close(self) -> None:
+        self.outputs.safe_state()
+        self.analog.stop()
+
+    def __enter__(self) -> "SimMotorRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_rig(wiring: Wiring, *, parameters: MotorParameters | str = "default", seed: int | None = None,
+             realtime: bool = False, **_ignored) -> SimMotorRig:
+    """Open the simulated rig named by ``wiring.rig``."""
+    if wiring.rig == "motor":
+        return SimMotorRig(wiring, parameters=parameters, seed=seed, realtime=realtime)
+    raise WiringError(f"the simulated backend has no {wiring.rig!r} rig yet; it has: motor")
