@@ -92,6 +92,18 @@ def spectrum(x: np.ndarray, fs: float, n_peaks: int = 5, fmax_hz: float = 200.0)
     return Spectrum(freqs, amp, np.sort(freqs[idx[order]]))
 
 
+def _crossing_frequency(y: np.ndarray, fs: float, threshold: float) -> float | None:
+    """Frequency from the upward zero crossings while the oscillation is above ``threshold``."""
+    loud = np.flatnonzero(np.abs(y) > threshold)
+    if loud.size < 2:
+        return None
+    seg = y[loud[0]:loud[-1] + 1]
+    up = np.flatnonzero((seg[:-1] < 0) & (seg[1:] >= 0))
+    if up.size < 2:
+        return None
+    return float(fs / np.median(np.diff(up)))
+
+
 @dataclass(frozen=True)
 class RingDown:
     """Result of :func:`analyse_ringdown`. Figures are None when they could not be found."""
@@ -129,15 +141,20 @@ def analyse_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
         return empty
     noise = noise_rms(x)
     y = lowpass(x, fs, cutoff_hz) if cutoff_hz else x
-    tail = y[-max(8, len(y) // 10):]
-    baseline = float(np.median(tail))
-    y = y - baseline
-    f_est = dominant_frequency(y, fs)
-    if f_est is None or f_est <= 0:
-        return RingDown(None, None, None, None, 0, baseline=baseline)
+    baseline = float(np.median(y[-max(8, len(y) // 10):]))
     # the filter lowers white noise by sqrt(bandwidth ratio)
     noise_f = noise * math.sqrt(min(1.0, 2.0 * (cutoff_hz or fs / 2) / fs)) if cutoff_hz else noise
     threshold = max(min_snr * noise_f, 1e-12)
+    f_est = _crossing_frequency(y - baseline, fs, threshold)
+    if f_est is None:
+        f_est = dominant_frequency(y - baseline, fs, fmin=max(0.5, 3.0 * fs / len(y)))
+    if f_est is None or f_est <= 0:
+        return RingDown(None, None, None, None, 0, baseline=baseline)
+    # the offset: mean over the last whole periods (or the flat tail after a stick)
+    span = int(round(2 * fs / f_est))
+    if len(y) > 3 * span:
+        baseline = float(np.mean(y[-span:]))
+    y = y - baseline
     idx, _ = signal.find_peaks(y, distance=max(1, int(0.6 * fs / f_est)), height=threshold)
     # the oscillation ends where |y| stays below the threshold for good
     above = np.flatnonzero(np.abs(y) > threshold)
@@ -162,11 +179,12 @@ def analyse_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     # period numbers from the times (robust to a missed peak)
     period = np.median(np.diff(ut))
     k = np.rint((ut - ut[0]) / period).astype(int)
-    slope, intercept = np.polyfit(k, np.log(uv), 1)
+    # ln(peak) has an error of about noise / peak: weight each peak by its size
+    slope, intercept = np.polyfit(k, np.log(uv), 1, w=uv / uv.max())
     theta = float(-slope)
     n_periods = int(k[-1])
     theta2 = log_decrement(uv[0], uv[-1], n_periods) if n_periods >= 1 else None
-    ft, _ = np.polyfit(k, ut, 1)
+    ft, _ = np.polyfit(k, ut, 1, w=uv / uv.max())
     freq = float(1.0 / ft) if ft > 0 else None
     return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peaks_t, peaks_v, used,
                     baseline, stick, float(math.exp(intercept)), float(ut[0]))

@@ -1,0 +1,70 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pamrig.analysis import (analyse_ringdown, damping_ratio, log_decrement, natural_frequency,
+                             steady_state)
+
+
+def test_the_labs_worked_example_p7a40v1():
+    theta = log_decrement(641.2, 14.92, 8)
+    assert theta == pytest.approx(0.4701, abs=1e-4)
+    assert damping_ratio(theta) == pytest.approx(0.0746, abs=1e-4)
+    assert natural_frequency(0.09889, 0.5734, 8) == pytest.approx(16.9, abs=0.05)
+
+
+def _ringdown(d, f, fs=47000.0, amp=600.0, noise=1.0, offset=1.0, duration=None, seed=0):
+    wn = 2 * math.pi * f / math.sqrt(1 - d * d)
+    wd = wn * math.sqrt(1 - d * d)
+    duration = duration or min(3.0, 6.0 / (d * wn))
+    t = np.arange(int(duration * fs)) / fs
+    x = amp * np.exp(-d * wn * t) * np.sin(wd * t)
+    rng = np.random.default_rng(seed)
+    return t, x + offset + rng.normal(0, noise, t.size)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(0.02, 0.25), st.floats(3.0, 25.0), st.integers(0, 1000))
+def test_recovers_damping_and_frequency_of_noisy_ringdowns(d, f, seed):
+    t, x = _ringdown(d, f, seed=seed)
+    r = analyse_ringdown(t, x)
+    assert r.damping_ratio == pytest.approx(d, rel=0.04)
+    assert r.frequency_hz == pytest.approx(f, rel=0.01)
+    assert r.n_periods >= 2
+    assert r.theta_two_point == pytest.approx(r.theta, rel=0.1)
+
+
+def test_coulomb_stick_is_detected_and_its_peaks_not_used():
+    fs, f, d = 47000.0, 10.0, 0.05
+    t, x = _ringdown(d, f, noise=0.5, offset=0.0, duration=2.0)
+    # friction stops the shaft after 0.8 s: flat from there
+    x = np.where(t < 0.8, x, 0.0) + np.random.default_rng(1).normal(0, 0.5, t.size) * (t >= 0.8)
+    r = analyse_ringdown(t, x)
+    assert r.stick_time_s == pytest.approx(0.8, abs=0.1)
+    assert np.all(r.peak_times_s[r.used] < 0.8)
+    assert r.damping_ratio == pytest.approx(d, rel=0.05)
+
+
+def test_no_oscillation_gives_no_figures():
+    t = np.arange(47000) / 47000
+    r = analyse_ringdown(t, np.random.default_rng(0).normal(0, 1.0, t.size))
+    assert r.theta is None and r.damping_ratio is None and r.frequency_hz is None
+
+
+@pytest.mark.parametrize("omega0, ripple", [(600.0, 40.0), (1200.0, 60.0), (300.0, 5.0)])
+def test_steady_state_of_a_synthetic_ripple(omega0, ripple):
+    fs = 47000.0
+    t = np.arange(int(2.0 * fs)) / fs
+    rev_hz = omega0 / 60.0
+    # two switching strokes per revolution: the ripple runs at twice the shaft frequency
+    speed = omega0 + 0.5 * ripple * np.sin(2 * math.pi * 2 * rev_hz * t)
+    speed += np.random.default_rng(0).normal(0, 1.0, t.size)
+    ss = steady_state(t, speed, fs)
+    assert ss.omega0_rpm == pytest.approx(omega0, rel=0.002)
+    # peak-to-peak is biased up by the filtered noise (1 rpm white noise: a few tenths of an rpm)
+    assert ss.ripple_rpm == pytest.approx(ripple, rel=0.03, abs=0.4)
+    assert ss.non_uniformity == pytest.approx(ripple / omega0, rel=0.03, abs=0.4 / omega0)
+    assert ss.revolutions == int(2.0 * rev_hz) or ss.revolutions == int(2.0 * rev_hz) - 1

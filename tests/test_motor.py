@@ -1,0 +1,172 @@
+"""The simulated crank motor as a whole: energy, speeds, frequencies, and the fast
+path against the scipy reference."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_backend import physics as ph
+from sim_backend.motor import MotorPlant, MotorSettings, simulate
+from sim_backend.params import ParameterError, load_motor_parameters
+from sim_backend.reference import simulate_reference
+
+LAB_VIBRATION_HZ = {5: 9.6, 6: 12.1, 7: 14.6, 8: 16.6}  # MODEL.md, a20 runs
+
+
+@pytest.fixture(scope="module")
+def lossless():
+    return load_motor_parameters("default").replace(viscous_n_m_s_per_rad=0.0, coulomb_n_m=0.0)
+
+
+def _muscle_work(run, params):
+    """Work of both muscles on the shaft, integrated from the true states (trapezoid)."""
+    r, e = params.crank_radius_m, math.radians(params.crank_phase_error_deg)
+    ds1 = -r * np.sin(run.alpha_rad - e)
+    ds2 = r * np.sin(run.alpha_rad)
+    power = (run.force1_n * ds1 + run.force2_n * ds2) * run.omega_rad_s
+    return np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(run.t_s))])
+
+
+def test_energy_balance_without_losses(lossless):
+    run = simulate("running", parameters=lossless, supply_pressure_bar=6, spindle_pct=71,
+                   beta_deg=16, on_s=0.05, off_s=1.0, duration_s=1.5)
+    kinetic = 0.5 * lossless.running_kg_m2 * run.omega_rad_s**2
+    work = _muscle_work(run, lossless)
+    scale = kinetic.max()
+    assert scale > 1.0  # it really ran (joules)
+    assert np.max(np.abs(work - (kinetic - kinetic[0]))) < 2e-3 * scale
+
+
+def test_energy_balance_vibration(lossless):
+    run = simulate("vibration", parameters=lossless, supply_pressure_bar=7, displacement_deg=40,
+                   release_at_s=0.02, duration_s=0.3)
+    kinetic = 0.5 * lossless.shaft_kg_m2 * run.omega_rad_s**2
+    work = _muscle_work(run, lossless)
+    assert kinetic.max() > 0.1
+    assert np.max(np.abs(work - kinetic)) < 2e-3 * kinetic.max()
+
+
+def test_losses_take_energy_out():
+    p = load_motor_parameters("default")
+    run = simulate("vibration", parameters=p, supply_pressure_bar=7, displacement_deg=40,
+                   release_at_s=0.02, duration_s=0.6)
+    kinetic = 0.5 * p.shaft_kg_m2 * run.omega_rad_s**2
+    assert (kinetic - _muscle_work(run, p))[-1] < -0.05  # the work done exceeds what is left
+
+
+def test_muscle_one_holds_the_shaft_at_rest():
+    plant = MotorPlant("default", MotorSettings(supply_pressure_bar=7))
+    states = plant.advance(4700)
+    e = math.radians(plant.parameters.crank_phase_error_deg)
+    assert np.allclose(states[:, 0], e, atol=1e-6)
+    assert np.allclose(states[:, 1], 0.0, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def steady_speeds():
+    speeds = {}
+    for p in (5, 6, 7, 8):
+        run = simulate("running", supply_pressure_bar=p, spindle_pct=71, beta_deg=16,
+                       on_s=0.05, duration_s=4.0, derived=False)
+        speeds[p] = run.speed_rpm
+    return speeds
+
+
+def test_motor_reaches_a_steady_speed_faster_at_higher_pressure(steady_speeds):
+    n = 47000
+    means = {}
+    for p, w in steady_speeds.items():
+        late, later = w[2 * n:3 * n].mean(), w[3 * n:4 * n].mean()
+        assert late > 200
+        assert abs(later - late) < 0.01 * late       # steady
+        means[p] = later
+    assert means[5] < means[6] < means[7] < means[8]
+    assert 300 < means[8] < 1500                     # the order the rig shows
+
+
+def test_the_sign_of_the_asymmetry_decides_whether_the_motor_starts():
+    kw = dict(supply_pressure_bar=7, spindle_pct=71, beta_deg=0, on_s=0.05, duration_s=1.0,
+              derived=False)
+    forwards = simulate("running", **kw)
+    assert forwards.speed_rpm[-4700:].mean() > 200
+    p = load_motor_parameters("default").replace(crank_phase_error_deg=-3.0)
+    stuck = simulate("running", parameters=p, **kw)
+    # resting 3 deg before the switch point, the optocoupler stays dark: muscle 1 holds on
+    assert np.abs(stuck.speed_rpm).max() < 1.0
+
+
+def test_vibration_frequency_rises_with_pressure_near_the_lab_values():
+    freqs = {}
+    for p in (5, 6, 7, 8):
+        run = simulate("vibration", supply_pressure_bar=p, displacement_deg=20, release_at_s=0.02,
+                       duration_s=1.0, derived=False)
+        w = run.omega_rad_s[run.t_s > 0.02]
+        up = np.flatnonzero((w[:-1] < 0) & (w[1:] >= 0))
+        freqs[p] = 47000 / np.median(np.diff(up[:4]))
+    assert freqs[5] < freqs[6] < freqs[7] < freqs[8]
+    for p, f in freqs.items():
+        # the model rings about 30 % above the lab's figures (see docs/model.md)
+        assert 0.8 * LAB_VIBRATION_HZ[p] < f < 1.5 * LAB_VIBRATION_HZ[p]
+
+
+def test_fast_path_agrees_with_the_reference_integration():
+    kw = dict(supply_pressure_bar=7, spindle_pct=86, beta_deg=48, on_s=0.05, off_s=0.5,
+              duration_s=0.8)
+    fast = simulate("running", **kw)
+    ref = simulate_reference("running", **kw)
+    diff = fast.speed_rpm - ref.speed_rpm
+    assert np.sqrt(np.mean(diff**2)) < 0.005 * np.mean(np.abs(ref.speed_rpm))
+    assert len(fast.edge_times_s) == len(ref.edge_times_s) > 5
+    assert np.max(np.abs(fast.edge_times_s - ref.edge_times_s)) < 2 / 47000
+    assert np.max(np.abs(fast.p1_pa - ref.p1_pa)) < 0.005 * 8e5
+
+
+def test_fast_path_agrees_with_the_reference_vibration():
+    kw = dict(supply_pressure_bar=6, displacement_deg=40, release_at_s=0.01, duration_s=0.3)
+    fast, ref = simulate("vibration", **kw), simulate_reference("vibration", **kw)
+    assert np.max(np.abs(fast.speed_rpm - ref.speed_rpm)) < 1e-3 * np.abs(ref.speed_rpm).max()
+
+
+def test_step_size_does_not_change_the_answer():
+    kw = dict(supply_pressure_bar=8, spindle_pct=57, beta_deg=32, on_s=0.05, duration_s=1.0,
+              derived=False)
+    fine, coarse = simulate("running", samples_per_step=1, **kw), simulate("running", **kw)
+    assert np.max(np.abs(fine.speed_rpm - coarse.speed_rpm)) < 0.05
+
+
+def test_valve_follows_the_optocoupler_after_the_delay():
+    p = load_motor_parameters("default")
+    run = simulate("running", supply_pressure_bar=7, spindle_pct=86, beta_deg=0, on_s=0.05,
+                   duration_s=0.5)
+    edges = run.edge_times_s
+    switches = run.t_s[1:][np.diff(run.valve) != 0]
+    # first switch: supply on at 0.05 s (muscle 1 rests where the optocoupler is lit)
+    assert switches[0] == pytest.approx(0.05 + p.switching_delay_s, abs=1.5 / 47000)
+    for t_sw, t_edge in zip(switches[1:], edges):
+        assert t_sw == pytest.approx(t_edge + p.switching_delay_s, abs=1.5 / 47000)
+
+
+def test_report_parameter_set_is_the_published_one():
+    rep = load_motor_parameters("report")
+    assert rep.viscous_n_m_s_per_rad == 0.035 and rep.coulomb_n_m == 0.0 and rep.model == "factor"
+    run = simulate("running", parameters=rep, supply_pressure_bar=8, spindle_pct=100, beta_deg=0,
+                   on_s=0.05, duration_s=3.0, derived=False)
+    assert 300 < run.speed_rpm[-47000:].mean() < 900   # MODEL.md: roughly 600 rpm at 8 bar
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(ParameterError, match="throttle.model"):
+        load_motor_parameters("default").replace(model="magic")
+    with pytest.raises(ParameterError, match="no parameter set"):
+        load_motor_parameters("nonsense")
+    with pytest.raises(ValueError, match="8 bar"):
+        MotorSettings(supply_pressure_bar=9)
+
+
+def test_stable_step_bound_follows_the_conductance():
+    base = MotorPlant("default")
+    big = MotorPlant(load_motor_parameters("default").replace(outlet_conductance_m3_per_s_pa=4e-8))
+    assert big.h_max == pytest.approx(base.h_max / 4, rel=1e-6)
+    assert big.samples_per_step < base.samples_per_step
+    assert ph.RHO0_KG_M3 == 1.185
