@@ -80,6 +80,7 @@ class Session:
         self.phase = "idle"
         self.stop_requested = False
         self.abort_requested = False
+        self.abort_reason = ""
         self.last_speed_rpm: float | None = None
 
     # -- time
@@ -154,14 +155,15 @@ class Session:
         """First Ctrl-C: end the experiment gracefully (the protocol decides how)."""
         self.stop_requested = True
 
-    def request_abort(self) -> None:
+    def request_abort(self, reason: str = "aborted by the operator") -> None:
         """Second Ctrl-C: safe state now; the protocol stops at the next block."""
         self.abort_requested = True
+        self.abort_reason = reason
         self.rig.outputs.safe_state()
 
     def _check_abort(self) -> None:
         if self.abort_requested:
-            raise Abort("aborted by the operator")
+            raise Abort(self.abort_reason)
 
 
 def steady(means: list[float], tolerance: float, min_rpm: float = 30.0) -> bool:

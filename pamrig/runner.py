@@ -191,7 +191,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
                 echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")
 
         def on_sigterm(signum, frame):
-            session.request_abort()
+            session.request_abort("terminated (SIGTERM)")
 
         try:
             previous[signal.SIGINT] = signal.signal(signal.SIGINT, on_sigint)

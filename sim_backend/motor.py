@@ -381,6 +381,7 @@ class MotorPlant:
         self.x, self.d = initial_state(self.P, self.settings)
         self.samples = 0
         self._buf = np.empty((0, len(STATE_COLUMNS)))
+        _compile_now(self.P, self.dt)
         self._edges = np.empty(0)
         self.edge_times_s: list[float] = []
 
@@ -456,6 +457,15 @@ def stable_step_s(P: np.ndarray) -> float:
     lam_gas = P[CHI] * P[RGAS] * P[TEMP] / v_min * dm_dp
     lam_friction = P[COUL] / (P[WS] * P[INERTIA]) + P[VISC] / P[INERTIA]
     return RK4_STABLE_LAMBDA_H / max(lam_gas, lam_friction)
+
+
+def _compile_now(P: np.ndarray, dt: float) -> None:
+    """Compile (or load from numba's cache) every kernel before a clock starts running:
+    a first call must not stall a paced stream."""
+    x, d = np.zeros(4), np.zeros(N_DISC)
+    advance(x, d, P, 0, dt, 1, 1.0, np.empty((0, len(STATE_COLUMNS))), np.empty(1))
+    set_inputs(x, d, False, False, P)
+    derived_outputs(np.empty((0, len(STATE_COLUMNS))), P, np.empty((0, 4)))
 
 
 def initial_state(P: np.ndarray, s: MotorSettings) -> tuple[np.ndarray, np.ndarray]:
