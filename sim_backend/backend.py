@@ -97,7 +97,9 @@ class SimAnalogStream:
             if due > now:
                 time.sleep(due - now)
         supply = rig.plant.optocoupler_supply
-        states = rig.plant.advance(n)
+        if rig._derived.shape[0] != n:
+            rig._derived = np.empty((n, 4))
+        states = rig.plant.advance(n, derived=rig._derived)
         rig._last_states = states
         rng = rig.rng
         p: MotorParameters = rig.parameters
@@ -176,6 +178,7 @@ class SimMotorRig:
         self.settings = MotorSettings()
         self.plant: MotorPlant | None = None
         self._last_states = np.empty((0, 5))
+        self._derived = np.empty((0, 4))
         self.analog = SimAnalogStream(self)
         self.outputs = SimOutputs(self)
         self.inputs = SimInputs(self)
@@ -205,7 +208,7 @@ class SimMotorRig:
     # -- true states for the run file
     def true_states(self) -> dict[str, np.ndarray]:
         s = self._last_states
-        der = self.plant.derived(s) if self.plant is not None else np.empty((0, 4))
+        der = self._derived[:s.shape[0]]
         return {
             "crank_angle_rad": s[:, 0], "speed_rad_s": s[:, 1], "p1_pa": s[:, 2], "p2_pa": s[:, 3],
             "mdot1_kg_s": der[:, 0], "mdot2_kg_s": der[:, 1], "force1_n": der[:, 2],

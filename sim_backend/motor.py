@@ -48,6 +48,8 @@ CONFIGURATIONS = ("running", "vibration")
 (D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
  D_T_RELEASE, D_DIRECT, N_DISC) = range(11)
 
+_NO_DERIVED = np.empty((0, 4))
+
 #: columns of the true-state block written by the stepper
 STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve")
 
@@ -154,7 +156,13 @@ def muscle_flows(p1, p2, spool, P):
 @register_jitable
 def muscle_forces(alpha, p1, p2, P):
     """Strokes' slopes and pulls of both muscles: ``(ds1, F1, ds2, F2, s1, s2)``."""
-    s1, ds1, s2, ds2 = ph.crank_strokes(alpha, P[R], P[COS_E], P[SIN_E])
+    return muscle_forces_cs(math.cos(alpha), math.sin(alpha), p1, p2, P)
+
+
+@register_jitable
+def muscle_forces_cs(ca, sa, p1, p2, P):
+    """:func:`muscle_forces` from ``cos(alpha)`` and ``sin(alpha)``."""
+    s1, ds1, s2, ds2 = ph.crank_strokes_cs(ca, sa, P[R], P[COS_E], P[SIN_E])
     f1 = ph.muscle_force(s1, p1 - P[PAMB], P[C12], P[C11], P[C22], P[C21], P[C32], P[C31], P[C4])
     f2 = 0.0
     if P[M2] > 0.5:
@@ -230,11 +238,12 @@ def set_inputs(x, d, supply, direct, P):
 
 
 @njit(cache=True)
-def advance(x, d, P, n, dt, m, h_max, out, edges):
+def advance(x, d, P, n, dt, m, h_max, out, der, edges):
     """Advance the plant by ``n`` sample periods of ``dt``; write the true states.
 
     ``out[j] = (alpha, omega, p1, p2, spool)`` at ``t0 + j dt`` for ``j < n``
-    (right-continuous: a switch at a sample instant shows in that sample).
+    (right-continuous: a switch at a sample instant shows in that sample), and,
+    unless ``der`` has no rows, ``der[j] = (m1, m2, F1, F2)`` of that sample.
     The RK4 grid is ``m`` sample periods; no step is longer than ``h_max``. ``edges`` receives the times of the
     optocoupler edges in the block; returns how many there were (at most
     ``len(edges)`` are kept).
@@ -317,6 +326,10 @@ def advance(x, d, P, n, dt, m, h_max, out, edges):
                         continue
             # output samples inside [t, t + h)
             t_next = t + h - tol
+            want_der = der.shape[0] > 0
+            if want_der:
+                c0 = math.cos(x[0])
+                s0 = math.sin(x[0])
             while j < n and t0 + j * dt < t_next:
                 s = (t0 + j * dt - t) / h
                 s2 = s * s
@@ -330,6 +343,19 @@ def advance(x, d, P, n, dt, m, h_max, out, edges):
                 out[j, 2] = h00 * x[2] + h10 * k1[2] + h01 * x1p + h11 * g2
                 out[j, 3] = h00 * x[3] + h10 * k1[3] + h01 * x1q + h11 * g3
                 out[j, 4] = spool
+                if want_der:
+                    delta = out[j, 0] - x[0]
+                    if abs(delta) < 0.2:
+                        ca, sa = ph.cos_sin_near(c0, s0, delta)
+                    else:
+                        ca = math.cos(out[j, 0])
+                        sa = math.sin(out[j, 0])
+                    m1, m2 = muscle_flows(out[j, 2], out[j, 3], spool, P)
+                    _a, f1, _b, f2, _c, _d = muscle_forces_cs(ca, sa, out[j, 2], out[j, 3], P)
+                    der[j, 0] = m1
+                    der[j, 1] = m2
+                    der[j, 2] = f1
+                    der[j, 3] = f2
                 j += 1
             x[0] = x1a; x[1] = x1w; x[2] = x1p; x[3] = x1q
             f[0] = g0; f[1] = g1; f[2] = g2; f[3] = g3
@@ -338,18 +364,6 @@ def advance(x, d, P, n, dt, m, h_max, out, edges):
         first = last
     d[D_T] = t0 + n * dt
     return n_edges
-
-
-@njit(cache=True)
-def derived_outputs(states, P, out):
-    """Mass flows and forces for each true-state row: ``out[j] = (m1, m2, F1, F2)``."""
-    for j in range(states.shape[0]):
-        m1, m2 = muscle_flows(states[j, 2], states[j, 3], states[j, 4], P)
-        ds1, f1, ds2, f2, s1, s2 = muscle_forces(states[j, 0], states[j, 2], states[j, 3], P)
-        out[j, 0] = m1
-        out[j, 1] = m2
-        out[j, 2] = f1
-        out[j, 3] = f2
 
 
 # ---------------------------------------------------------------- the plant object
@@ -409,28 +423,32 @@ class MotorPlant:
         """Whether the optocoupler is lit at these angles (its supply aside)."""
         return np.floor((alpha_rad + self.P[BETA]) / math.pi) % 2 == 0
 
-    def advance(self, n: int, out: np.ndarray | None = None) -> np.ndarray:
-        """True states of the next ``n`` samples, shape ``(n, 5)``, columns STATE_COLUMNS."""
+    def advance(self, n: int, out: np.ndarray | None = None,
+                derived: np.ndarray | None = None) -> np.ndarray:
+        """True states of the next ``n`` samples, shape ``(n, 5)``, columns STATE_COLUMNS.
+
+        With ``derived`` (shape ``(n, 4)``) the mass flows and forces of every
+        sample are written there too, ``(m1, m2, F1, F2)``.
+        """
         if out is None:
             if self._buf.shape[0] < n:
                 self._buf = np.empty((n, len(STATE_COLUMNS)))
             out = self._buf[:n]
+        if derived is None:
+            derived = _NO_DERIVED
+        elif derived.shape != (n, 4):
+            raise ValueError(f"derived must have shape ({n}, 4), got {derived.shape}")
         edges = self._edges
         if edges.shape[0] < 16 + n // 100:
             edges = self._edges = np.empty(16 + n // 100)
-        ne = advance(self.x, self.d, self.P, n, self.dt, self.samples_per_step, self.h_max, out, edges)
+        ne = advance(self.x, self.d, self.P, n, self.dt, self.samples_per_step, self.h_max, out,
+                     derived, edges)
         if ne > edges.shape[0]:
             raise RuntimeError(f"{ne} optocoupler edges in {n} samples: the shaft turns faster than the model allows")
         self.edge_times_s.extend(edges[:ne].tolist())
         # the stepper's clock is t0 + n dt; keep it exact in samples to avoid drift
         self.samples += n
         self.d[D_T] = self.samples * self.dt
-        return out
-
-    def derived(self, states: np.ndarray) -> np.ndarray:
-        """``(m1, m2, F1, F2)`` for true-state rows, shape ``(n, 4)``."""
-        out = np.empty((states.shape[0], 4))
-        derived_outputs(np.ascontiguousarray(states), self.P, out)
         return out
 
 
@@ -463,9 +481,8 @@ def _compile_now(P: np.ndarray, dt: float) -> None:
     """Compile (or load from numba's cache) every kernel before a clock starts running:
     a first call must not stall a paced stream."""
     x, d = np.zeros(4), np.zeros(N_DISC)
-    advance(x, d, P, 0, dt, 1, 1.0, np.empty((0, len(STATE_COLUMNS))), np.empty(1))
+    advance(x, d, P, 0, dt, 1, 1.0, np.empty((0, len(STATE_COLUMNS))), np.empty((0, 4)), np.empty(1))
     set_inputs(x, d, False, False, P)
-    derived_outputs(np.empty((0, len(STATE_COLUMNS))), P, np.empty((0, 4)))
 
 
 def initial_state(P: np.ndarray, s: MotorSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -524,17 +541,18 @@ def simulate(configuration: str = "running", *, parameters: MotorParameters | st
     plant = MotorPlant(parameters, settings, sample_rate_hz, samples_per_step)
     n_total = int(round(duration_s * sample_rate_hz))
     states = np.empty((n_total, len(STATE_COLUMNS)))
-    marks = sorted({0, n_total} | ({int(round(on_s * sample_rate_hz))} if not vib else set())
-                   | ({int(round(off_s * sample_rate_hz))} if (off_s is not None and not vib) else set()))
-    marks = [k for k in marks if 0 <= k <= n_total]
+    der = np.empty((n_total, 4)) if derived else None
+    on = int(round(on_s * sample_rate_hz)) if not vib else None
+    off = int(round(off_s * sample_rate_hz)) if (off_s is not None and not vib) else None
+    marks = sorted({0, n_total} | {k for k in (on, off) if k is not None and 0 <= k <= n_total})
     for a, b in zip(marks[:-1], marks[1:]):
-        if not vib:
-            if a == int(round(on_s * sample_rate_hz)):
-                plant.set_optocoupler_supply(True)
-            if off_s is not None and a == int(round(off_s * sample_rate_hz)):
-                plant.set_optocoupler_supply(False)
-        plant.advance(b - a, out=states[a:b])
-    der = plant.derived(states) if derived else np.full((n_total, 4), np.nan)
+        if a == on:
+            plant.set_optocoupler_supply(True)
+        if a == off:
+            plant.set_optocoupler_supply(False)
+        plant.advance(b - a, out=states[a:b], derived=der[a:b] if derived else None)
+    if not derived:  # not computed: one read-only NaN column stands for all four
+        der = np.broadcast_to(np.full(1, np.nan), (n_total, 4))
     return MotorRun(sample_rate_hz, np.arange(n_total) / sample_rate_hz,
                     states[:, 0], states[:, 1], states[:, 2], states[:, 3], states[:, 4],
                     der[:, 0], der[:, 1], der[:, 2], der[:, 3], np.asarray(plant.edge_times_s))

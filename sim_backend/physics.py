@@ -37,8 +37,12 @@ def crank_strokes(alpha, r, cos_e, sin_e):
     the phase error ``e`` of crank 1 as the documented start asymmetry, passed as
     ``cos e`` and ``sin e``). Returns ``(s1, ds1/dalpha, s2, ds2/dalpha)`` in m and m/rad.
     """
-    ca = math.cos(alpha)
-    sa = math.sin(alpha)
+    return crank_strokes_cs(math.cos(alpha), math.sin(alpha), r, cos_e, sin_e)
+
+
+@register_jitable
+def crank_strokes_cs(ca, sa, r, cos_e, sin_e):
+    """:func:`crank_strokes` from ``cos(alpha)`` and ``sin(alpha)``."""
     # cos(alpha - e) and sin(alpha - e) by the angle-difference identities
     s1 = r + r * (ca * cos_e + sa * sin_e)
     ds1 = -r * (sa * cos_e - ca * sin_e)
@@ -46,6 +50,19 @@ def crank_strokes(alpha, r, cos_e, sin_e):
     s2 = r - r * ca
     ds2 = r * sa
     return s1, ds1, s2, ds2
+
+
+@register_jitable
+def cos_sin_near(c0, s0, delta):
+    """``(cos, sin)`` of ``a0 + delta`` from ``cos a0``, ``sin a0`` and a small ``delta``.
+
+    Taylor series of ``cos delta`` and ``sin delta`` to the 8th order (error below
+    3e-13 for ``|delta| <= 0.1``); beyond ``|delta| > 0.2`` use ``math.cos``.
+    """
+    d2 = delta * delta
+    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 / 40320.0)))
+    sd = delta * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 / 5040.0)))
+    return c0 * cd - s0 * sd, s0 * cd + c0 * sd
 
 
 @register_jitable

@@ -170,3 +170,31 @@ def test_stable_step_bound_follows_the_conductance():
     assert big.h_max == pytest.approx(base.h_max / 4, rel=1e-6)
     assert big.samples_per_step < base.samples_per_step
     assert ph.RHO0_KG_M3 == 1.185
+
+
+def test_logged_forces_and_flows_match_the_equations():
+    """The stepper's per-sample forces and flows against the interpreted functions."""
+    from sim_backend.motor import muscle_flows, pack_parameters
+    from sim_backend.muscle import fit_force
+
+    p = load_motor_parameters("default")
+    run = simulate("running", supply_pressure_bar=7, spindle_pct=86, beta_deg=48, on_s=0.05,
+                   duration_s=0.6)
+    P = pack_parameters(p, MotorSettings(supply_pressure_bar=7, spindle_pct=86, beta_deg=48))
+    r, e = p.crank_radius_m, math.radians(p.crank_phase_error_deg)
+    s1 = r + r * np.cos(run.alpha_rad - e)
+    s2 = r - r * np.cos(run.alpha_rad)
+    fit = fit_force()
+    assert np.allclose(run.force1_n, fit(s1, run.p1_pa - p.ambient_pa), atol=1e-6)
+    assert np.allclose(run.force2_n, fit(s2, run.p2_pa - p.ambient_pa), atol=1e-6)
+    for j in range(0, len(run.t_s), 997):
+        m1, m2 = muscle_flows(run.p1_pa[j], run.p2_pa[j], run.valve[j], P)
+        assert (run.mdot1_kg_s[j], run.mdot2_kg_s[j]) == pytest.approx((m1, m2), rel=1e-9, abs=1e-15)
+
+
+def test_cos_sin_near():
+    for a0 in (0.0, 1.0, -2.5, 900.0):
+        for delta in (0.0, 1e-3, 0.05, -0.1, 0.19):
+            c, s = ph.cos_sin_near(math.cos(a0), math.sin(a0), delta)
+            assert c == pytest.approx(math.cos(a0 + delta), abs=1e-11)
+            assert s == pytest.approx(math.sin(a0 + delta), abs=1e-11)
