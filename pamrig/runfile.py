@@ -26,6 +26,8 @@ STATUSES = ("running", "complete", "aborted", "failed")
 KIND_LEN = 32
 DETAIL_LEN = 256
 CHUNK_SAMPLES = 16384
+#: per-dataset chunk cache of the writer: two chunks, enough to combine block writes
+CHUNK_CACHE_BYTES = 2 * CHUNK_SAMPLES * 8
 
 EVENT_DTYPE = np.dtype([
     ("t_s", "<f8"),
@@ -89,7 +91,7 @@ class RunWriter:
                  sim_signals: list[SignalSpec] | None = None, model_parameters: dict | None = None,
                  pamrig_version: str = ""):
         self.path = Path(path)
-        self._f = h5py.File(self.path, "x", libver="latest")
+        self._f = h5py.File(self.path, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
         f = self._f
         try:
             f.attrs["format"] = FORMAT

@@ -199,6 +199,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         except ValueError:  # not the main thread: no signal handling
             pass
         experiment.run(session)
+        session.event("end", f"{session.samples - session.record_origin} samples acquired")
         if session.stop_requested:
             status, code = "aborted", EXIT_INTERRUPTED
         else:
