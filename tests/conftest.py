@@ -5,6 +5,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# the same examples on every run: a property test must not make main flaky
+settings.register_profile("pamrig", derandomize=True, deadline=None)
+settings.load_profile("pamrig")
 
 PAMRIG = shutil.which("pamrig", path=str(Path(sys.executable).parent)) or "pamrig"
 

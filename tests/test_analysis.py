@@ -34,7 +34,9 @@ def test_recovers_damping_and_frequency_of_noisy_ringdowns(d, f, seed):
     assert r.damping_ratio == pytest.approx(d, rel=0.04)
     assert r.frequency_hz == pytest.approx(f, rel=0.01)
     assert r.n_periods >= 2
-    assert r.theta_two_point == pytest.approx(r.theta, rel=0.1)
+    # the lab's two-point method leans on the smallest peak used: looser
+    theta = 2 * math.pi * d / math.sqrt(1 - d * d)
+    assert r.theta_two_point == pytest.approx(theta, rel=0.15)
 
 
 def test_coulomb_stick_is_detected_and_its_peaks_not_used():

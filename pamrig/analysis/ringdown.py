@@ -183,7 +183,10 @@ def analyse_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     slope, intercept = np.polyfit(k, np.log(uv), 1, w=uv / uv.max())
     theta = float(-slope)
     n_periods = int(k[-1])
-    theta2 = log_decrement(uv[0], uv[-1], n_periods) if n_periods >= 1 else None
+    # the lab's two-point method, from the first peak to the last one well clear of the noise
+    clear = np.flatnonzero(uv >= 3.0 * threshold)
+    last = clear[-1] if clear.size and k[clear[-1]] >= 1 else len(uv) - 1
+    theta2 = log_decrement(uv[0], uv[last], int(k[last])) if k[last] >= 1 else None
     ft, _ = np.polyfit(k, ut, 1, w=uv / uv.max())
     freq = float(1.0 / ft) if ft > 0 else None
     return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peaks_t, peaks_v, used,
