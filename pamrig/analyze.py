@@ -42,13 +42,56 @@ def _clean(v):
     return v
 
 
+class SignalView:
+    """Samples ``a:b`` of a 1-D dataset, sliceable without reading the rest."""
+
+    def __init__(self, ds, a: int, b: int):
+        self.ds, self.a, self.b = ds, a, b
+
+    def __len__(self) -> int:
+        return self.b - self.a
+
+    def __getitem__(self, sl: slice):
+        start, stop, _ = sl.indices(len(self))
+        return self.ds[self.a + start:self.a + stop]
+
+
+@dataclass
+class SpeedSource:
+    """Where the speed comes from: the tacho (volts times k_n) or the sim's true speed."""
+
+    ds: object
+    scale: float
+    fs: float
+
+    def __len__(self) -> int:
+        return self.ds.shape[0]
+
+    def index(self, t_s: float) -> int:
+        return int(min(max(0, round(t_s * self.fs)), len(self)))
+
+    def window(self, t_from: float, t_to: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(t_s, speed_rpm)`` between two times (clipped to the recording)."""
+        a, b = self.index(t_from), self.index(t_to)
+        return np.arange(a, b) / self.fs, np.asarray(self.ds[a:b], dtype=float) * self.scale
+
+    def view(self, t_from: float, t_to: float) -> SignalView:
+        return SignalView(self.ds, self.index(t_from), self.index(t_to))
+
+
+def speed_source(run: RunFile, source: str = "tacho") -> SpeedSource:
+    if source == "sim":
+        ds = run.dataset("speed_rad_s", group="sim")
+        return SpeedSource(ds, 30.0 / math.pi, float(ds.attrs["sample_rate_hz"]))
+    ds = run.dataset("tacho_v")
+    return SpeedSource(ds, float(ds.attrs.get("rpm_per_volt", 713.0)), float(ds.attrs["sample_rate_hz"]))
+
+
 def speed_rpm(run: RunFile) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(t_s, speed_rpm, fs)`` from the tacho voltage and the file's k_n."""
-    u = run.signal("tacho_v")
-    attrs = run.signal_attrs("tacho_v")
-    fs = float(attrs["sample_rate_hz"])
-    kn = float(attrs.get("rpm_per_volt", 713.0))
-    return np.arange(len(u)) / fs, u.astype(float) * kn, fs
+    """``(t_s, speed_rpm, fs)`` of the whole recording, from the tacho and the file's k_n."""
+    src = speed_source(run)
+    t, v = src.window(0.0, len(src) / src.fs)
+    return t, v, src.fs
 
 
 def _ring(prefix: str, r: an.RingDown) -> dict:
@@ -56,40 +99,49 @@ def _ring(prefix: str, r: an.RingDown) -> dict:
             f"{prefix}frequency_hz": r.frequency_hz}
 
 
+#: how much of a recording each analysis reads at most [s]
+RINGDOWN_S, ACCEL_S, RUNOUT_S = 20.0, 30.0, 60.0
+
+
 def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
-    """All figures of a motor run; ``source="sim"`` uses the simulated true speed instead."""
+    """All figures of a motor run; ``source="sim"`` uses the simulated true speed instead.
+
+    Only the windows each figure needs are read, so a long recording costs little memory.
+    """
     metrics = {k: None for k in METRIC_KEYS}
     details: dict = {}
     if run.rig != "motor" or "tacho_v" not in run.signal_names:
         return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
-    t, speed, fs = speed_rpm(run)
-    if source == "sim":
-        speed = run.sim("speed_rad_s").astype(float) * 30.0 / math.pi
-        t = np.arange(len(speed)) / fs
+    src = speed_source(run, source)
+    fs = src.fs
     if run.protocol == "vibration":
         trig = run.event_times("trigger")
-        i0 = int(np.searchsorted(t, trig[0])) if trig else 0
-        r = an.analyse_ringdown(t[i0:], speed[i0:], fs=fs)
+        t0 = trig[0] if trig else 0.0
+        t, v = src.window(t0, t0 + RINGDOWN_S)
+        r = an.analyse_ringdown(t, v, fs=fs)
         metrics.update(_ring("", r))
         details["ringdown"] = r
     elif run.protocol == "running":
         starts = run.event_times("start")
         offs = run.event_times("switch_off")
         phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
+        t_off = offs[0] if offs else None
         if starts:
-            acc = an.acceleration(t, speed, starts[0], fs)
+            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf)
+            t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
+            acc = an.acceleration(t, v, starts[0], fs)
             metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
             metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
             details["acceleration"] = acc
-        t_off = offs[0] if offs else None
         if "steady" in phases and t_off is not None and t_off > phases["steady"]:
-            a, b = np.searchsorted(t, [phases["steady"], t_off])
-            ss = an.steady_state(t[a:b], speed[a:b], fs)
+            ss = an.steady_state(src.view(phases["steady"], t_off), fs, t0_s=phases["steady"],
+                                 scale=src.scale)
             metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm,
                            non_uniformity=ss.non_uniformity)
             details["steady"] = ss
         if t_off is not None:
-            ro = an.runout(t, speed, t_off, fs)
+            t, v = src.window(t_off, t_off + RUNOUT_S)
+            ro = an.runout(t, v, t_off, fs)
             metrics.update(_ring("runout_", ro))
             details["runout"] = ro
     return FileAnalysis(run.name, run.protocol, run.status, metrics, details)

@@ -245,6 +245,10 @@ class RunFile:
         ds.refresh()
         return ds
 
+    def dataset(self, name: str, group: str = "signals") -> h5py.Dataset:
+        """The HDF5 dataset itself, to read slices of a long recording."""
+        return self._ds(group, name)
+
     def signal(self, name: str) -> np.ndarray:
         return self._ds("signals", name)[...]
 

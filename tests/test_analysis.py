@@ -64,9 +64,29 @@ def test_steady_state_of_a_synthetic_ripple(omega0, ripple):
     # two switching strokes per revolution: the ripple runs at twice the shaft frequency
     speed = omega0 + 0.5 * ripple * np.sin(2 * math.pi * 2 * rev_hz * t)
     speed += np.random.default_rng(0).normal(0, 1.0, t.size)
-    ss = steady_state(t, speed, fs)
+    ss = steady_state(speed, fs)
     assert ss.omega0_rpm == pytest.approx(omega0, rel=0.002)
     # peak-to-peak is biased up by the filtered noise (1 rpm white noise: a few tenths of an rpm)
     assert ss.ripple_rpm == pytest.approx(ripple, rel=0.03, abs=0.4)
     assert ss.non_uniformity == pytest.approx(ripple / omega0, rel=0.03, abs=0.4 / omega0)
     assert ss.revolutions == int(2.0 * rev_hz) or ss.revolutions == int(2.0 * rev_hz) - 1
+
+
+def test_chunked_steady_state_equals_the_whole_signal_computation():
+    """Chunks of 10 s with margins give what filtering the whole signal gives."""
+    from scipy.integrate import cumulative_trapezoid
+
+    from pamrig.analysis import lowpass
+
+    fs = 47000.0
+    t = np.arange(int(25.0 * fs)) / fs
+    speed = 800 + 30 * np.sin(2 * math.pi * 26.7 * t) + 8 * np.sin(2 * math.pi * 3.1 * t)
+    speed += np.random.default_rng(2).normal(0, 2.0, t.size)
+    ss = steady_state(speed, fs)
+    y = lowpass(speed, fs)
+    turns = cumulative_trapezoid(y, t, initial=0) * math.pi / 30 / (2 * math.pi)
+    edges = np.searchsorted(turns, np.arange(int(turns[-1]) + 1))
+    p2p = [y[a:b].max() - y[a:b].min() for a, b in zip(edges[:-1], edges[1:])]
+    assert ss.revolutions == len(p2p)
+    assert ss.ripple_rpm == pytest.approx(np.mean(p2p), rel=1e-3)
+    assert ss.omega0_rpm == pytest.approx(y[:edges[-1]].mean(), rel=1e-6)

@@ -35,27 +35,77 @@ class SteadyState:
     t_to_s: float | None = None
 
 
-def steady_state(t: np.ndarray, speed_rpm: np.ndarray, fs: float, cutoff_hz: float = 200.0) -> SteadyState:
-    """omega0, delta-omega and lambda over whole revolutions of a steady window."""
-    y = lowpass(speed_rpm, fs, cutoff_hz)
-    if len(y) < 4 or np.mean(y) <= 0:
+def _filtered_chunks(x, fs: float, cutoff_hz: float, scale: float, chunk_s: float = 10.0,
+                     margin_s: float = 0.25):
+    """Zero-phase low-passed ``scale * x`` in chunks ``(start, segment)``.
+
+    Each chunk is filtered with ``margin_s`` of signal on both sides and the margins
+    dropped, so the result equals filtering the whole signal (to well below the
+    noise: the filter's impulse response has died out within the margin), while
+    memory stays bounded whatever the recording's length. ``x`` may be any
+    sliceable 1-D array (a numpy array, a memory map, an HDF5 dataset).
+    """
+    n = len(x)
+    step = max(1, int(chunk_s * fs))
+    margin = int(margin_s * fs)
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        lo, hi = max(0, a - margin), min(n, b + margin)
+        seg = lowpass(np.asarray(x[lo:hi], dtype=float) * scale, fs, cutoff_hz)
+        yield a, seg[a - lo:a - lo + (b - a)]
+
+
+def steady_state(speed_rpm, fs: float, t0_s: float = 0.0, cutoff_hz: float = 200.0,
+                 scale: float = 1.0) -> SteadyState:
+    """omega0, delta-omega and lambda over the whole revolutions of a steady window.
+
+    ``speed_rpm`` (times ``scale``, e.g. the tacho volts times k_n) starts at
+    ``t0_s``; it is processed in chunks, so a recording of any length fits in memory.
+    """
+    turns_carry = 0.0
+    last_value = None
+    rev_max: list[float] = []
+    rev_min: list[float] = []
+    rev_sum: list[float] = []
+    rev_n: list[int] = []
+    cur = None  # [rev index, max, min, sum, n]
+    for start, y in _filtered_chunks(speed_rpm, fs, cutoff_hz, scale):
+        # angle in turns, continued across chunks (trapezoid)
+        prev = y[0] if last_value is None else last_value
+        incr = np.empty_like(y)
+        incr[0] = 0.5 * (prev + y[0]) / fs if last_value is not None else 0.0
+        incr[1:] = 0.5 * (y[1:] + y[:-1]) / fs
+        turns = turns_carry + np.cumsum(incr) * RPM_TO_RAD_S / (2 * math.pi)
+        turns_carry, last_value = float(turns[-1]), float(y[-1])
+        rev = np.floor(turns).astype(np.int64)
+        bounds = np.flatnonzero(np.diff(rev)) + 1
+        starts = np.concatenate([[0], bounds])
+        mx = np.maximum.reduceat(y, starts)
+        mn = np.minimum.reduceat(y, starts)
+        sm = np.add.reduceat(y, starts)
+        cnt = np.diff(np.concatenate([starts, [len(y)]]))
+        for k, i in enumerate(starts):
+            r = int(rev[i])
+            if cur is not None and cur[0] == r:
+                cur[1] = max(cur[1], mx[k]); cur[2] = min(cur[2], mn[k])
+                cur[3] += sm[k]; cur[4] += cnt[k]
+                continue
+            if cur is not None:
+                rev_max.append(cur[1]); rev_min.append(cur[2]); rev_sum.append(cur[3]); rev_n.append(cur[4])
+            cur = [r, mx[k], mn[k], sm[k], cnt[k]]
+    # revolutions count from the window's start; the last, unfinished one is left out
+    if not rev_n:
         return SteadyState(None, None, None, 0)
-    turns = cumulative_trapezoid(y * RPM_TO_RAD_S, t, initial=0.0) / (2 * math.pi)
-    n_rev = int(math.floor(turns[-1]))
-    if n_rev < 1:
+    mx_a, mn_a = np.array(rev_max), np.array(rev_min)
+    sums, counts = np.array(rev_sum), np.array(rev_n)
+    if np.sum(sums) <= 0:
         return SteadyState(None, None, None, 0)
-    edges = np.searchsorted(turns, np.arange(n_rev + 1))
-    p2p, means = [], []
-    for a, b in zip(edges[:-1], edges[1:]):
-        seg = y[a:b]
-        if len(seg) < 2:
-            continue
-        p2p.append(seg.max() - seg.min())
-        means.append(seg.mean())
-    omega0 = float(np.mean(y[edges[0]:edges[-1]]))
-    ripple = float(np.mean(p2p))
-    return SteadyState(omega0, ripple, ripple / omega0 if omega0 > 0 else None, len(p2p),
-                       float(t[edges[0]]), float(t[edges[-1] - 1]))
+    omega0 = float(np.sum(sums) / np.sum(counts))
+    ripple = float(np.mean(mx_a - mn_a))
+    t_from = t0_s
+    t_to = t0_s + float(np.sum(counts)) / fs
+    return SteadyState(omega0, ripple, ripple / omega0 if omega0 > 0 else None, len(counts),
+                       t_from, t_to)
 
 
 @dataclass(frozen=True)
