@@ -146,6 +146,34 @@ def analyze(files, as_json, source):
 
 
 @main.command()
+@click.argument("target", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="HTML file to write (default: beside the run file, or DIR/report.html).")
+def report(target, output):
+    """An HTML report of a run FILE, or a campaign report of every run file in a DIR."""
+    from .runfile import RunFileError
+
+    import matplotlib
+    matplotlib.use("Agg")
+    from .report import campaign_report, file_report_html
+
+    if target.is_dir():
+        out = output or target / "report.html"
+        path, csvs, skipped = campaign_report(target, out)
+        click.echo(f"wrote {path}" + "".join(f"\nwrote {c}" for c in csvs))
+        for s in skipped:
+            click.echo(f"skipped {s}", err=True)
+        return
+    out = output or target.with_suffix(".html")
+    try:
+        page = file_report_html(target)
+    except RunFileError as exc:
+        raise click.ClickException(str(exc)) from None
+    out.write_text(page, encoding="utf-8")
+    click.echo(f"wrote {out}")
+
+
+@main.command()
 def devices():
     """List the NI-DAQmx devices this PC sees, or say why there are none."""
     from drivers.daqmx import list_devices

@@ -1,0 +1,335 @@
+"""HTML reports of run files: one page per run, or a campaign over a folder.
+
+Self-contained pages (PNG plots embedded as data URIs, matplotlib's Agg backend,
+no pyplot state). Every string that comes from a file is escaped, so a name,
+detail or parameter in a file cannot inject markup into a report.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from . import analysis as an
+from .analyze import METRIC_KEYS, FileAnalysis, analyze_run, speed_source
+from .runfile import RunFile, RunFileError
+
+STYLE = """
+body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
+h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em}
+table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}
+th{background:#eee}td.l,th.l{text-align:left}img{max-width:100%}
+.status-complete{color:#060}.status-aborted{color:#a60}.status-failed,.status-running{color:#a00}
+code{background:#f4f4f4;padding:0 .2em}
+"""
+
+FIGURE_LABELS = {
+    "theta": "theta (log decrement)", "damping_ratio": "D (Lehr)", "frequency_hz": "f [Hz]",
+    "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
+    "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
+    "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
+    "runout_frequency_hz": "run-out f [Hz]",
+}
+PROTOCOL_KEYS = {
+    "vibration": ("theta", "damping_ratio", "frequency_hz"),
+    "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
+                "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
+}
+#: longest stretch of a signal drawn at full resolution; longer ones are reduced to min/max envelopes
+MAX_POINTS = 20000
+
+
+def esc(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _png(fig: Figure) -> str:
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=96, bbox_inches="tight")
+    return f'<img alt="" src="data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()}">'
+
+
+def _reduce(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
+    """Min/max envelope of a long signal (so plots of long runs stay small and honest)."""
+    if len(y) <= max_points:
+        return t, y
+    k = int(math.ceil(len(y) / (max_points // 2)))
+    n = len(y) // k * k
+    yy = y[:n].reshape(-1, k)
+    tt = t[:n].reshape(-1, k)[:, 0]
+    return np.repeat(tt, 2), np.column_stack([yy.min(1), yy.max(1)]).ravel()
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return esc(v)
+
+
+# ---------------------------------------------------------------- one run
+def _speed_plot(run: RunFile, fa: FileAnalysis) -> str:
+    src = speed_source(run)
+    t, v = src.window(0.0, len(src) / src.fs)
+    fig = Figure(figsize=(10, 3.6))
+    ax = fig.add_subplot()
+    ax.plot(*_reduce(t, v), lw=0.6, color="#1f77b4", label="tacho")
+    colours = {"start": "g", "switch_off": "r", "trigger": "m", "steady": "c", "stop": "k"}
+    for e in run.events:
+        if e.kind in colours:
+            ax.axvline(e.t_s, color=colours[e.kind], lw=1, ls="--", label=e.kind)
+    handles, labels = ax.get_legend_handles_labels()
+    uniq = dict(zip(labels, handles))
+    ax.legend(uniq.values(), uniq.keys(), loc="upper right", fontsize=8)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("speed [rpm]")
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _ringdown_plot(run: RunFile, r: an.RingDown, t_from: float, t_to: float, title: str) -> str:
+    src = speed_source(run)
+    t, v = src.window(t_from, t_to)
+    fig = Figure(figsize=(10, 3.4))
+    ax = fig.add_subplot()
+    ax.plot(*_reduce(t, v - r.baseline), lw=0.6, color="#1f77b4", label="speed - offset")
+    if len(r.peak_times_s):
+        ax.plot(r.peak_times_s[r.used], r.peak_values[r.used], "o", color="g", ms=4, label="peaks used")
+        ax.plot(r.peak_times_s[~r.used], r.peak_values[~r.used], "x", color="r", ms=5, label="peaks not used")
+    if r.theta is not None and r.frequency_hz and r.envelope_a0:
+        te = np.linspace(r.envelope_t0, r.peak_times_s[r.used][-1], 200)
+        ax.plot(te, r.envelope_a0 * np.exp(-r.theta * r.frequency_hz * (te - r.envelope_t0)),
+                color="orange", label=f"envelope, theta = {r.theta:.3f}")
+    if r.stick_time_s is not None:
+        ax.axvline(r.stick_time_s, color="k", ls=":", label="stick")
+    ax.set_title(title)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("speed [rpm]")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _spectrum_plot(run: RunFile, t_from: float, t_to: float) -> tuple[str, np.ndarray]:
+    src = speed_source(run)
+    _, v = src.window(t_from, t_to)
+    sp = an.spectrum(v, src.fs)
+    fig = Figure(figsize=(10, 3.0))
+    ax = fig.add_subplot()
+    ax.plot(sp.freqs_hz, sp.amplitude, lw=0.8)
+    for f in sp.peak_freqs_hz:
+        ax.axvline(f, color="r", lw=0.6, ls="--")
+    ax.set_xlabel("f [Hz]")
+    ax.set_ylabel("amplitude [rpm]")
+    ax.set_title("spectrum of the ring-down; harmonic peaks: " + ", ".join(f"{f:.1f} Hz" for f in sp.peak_freqs_hz))
+    ax.grid(alpha=0.3)
+    return _png(fig), sp.peak_freqs_hz
+
+
+def _steady_plot(run: RunFile, ss: an.SteadyState) -> str:
+    src = speed_source(run)
+    t0 = ss.t_from_s
+    span = 0.5 if ss.omega0_rpm is None else min(ss.t_to_s - t0, max(0.3, 4 * 60.0 / ss.omega0_rpm))
+    t, v = src.window(t0, t0 + span)
+    y = an.lowpass(v, src.fs)
+    fig = Figure(figsize=(10, 3.2))
+    ax = fig.add_subplot()
+    ax.plot(t, v, lw=0.4, color="#bbb", label="tacho")
+    ax.plot(t, y, lw=1.0, color="#1f77b4", label="200 Hz low-pass")
+    ax.axhline(ss.omega0_rpm, color="g", label=f"omega0 = {ss.omega0_rpm:.1f} rpm")
+    for s in (-0.5, 0.5):
+        ax.axhline(ss.omega0_rpm + s * ss.ripple_rpm, color="orange", ls="--",
+                   label=f"omega0 +- delta-omega/2 ({ss.ripple_rpm:.1f} rpm)" if s > 0 else None)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("speed [rpm]")
+    ax.set_title("steady state (first revolutions of the window)")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def _internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
+    fs = run.sample_rate("speed_rad_s", "sim")
+    span = 60.0 / omega0_rpm if omega0_rpm else 0.2   # two cycles (half-turns) = one revolution
+    a, b = int(t_from * fs), int((t_from + max(span, 0.02)) * fs)
+    t = np.arange(a, b) / fs
+    g = {k: run.dataset(k, "sim")[a:b] for k in ("p1_pa", "p2_pa", "mdot1_kg_s", "mdot2_kg_s",
+                                                 "force1_n", "force2_n", "valve")}
+    amb = run.model_parameters.get("parameters", {}).get("ambient_pa", 101325.0)
+    fig = Figure(figsize=(10, 7))
+    axs = fig.subplots(4, 1, sharex=True)
+    axs[0].plot(t, (g["p1_pa"] - amb) / 1e5, label="p1")
+    axs[0].plot(t, (g["p2_pa"] - amb) / 1e5, label="p2")
+    axs[0].set_ylabel("pressure [bar rel]")
+    axs[1].plot(t, g["mdot1_kg_s"] * 1e3, label="muscle 1")
+    axs[1].plot(t, g["mdot2_kg_s"] * 1e3, label="muscle 2")
+    axs[1].set_ylabel("mass flow [g/s]")
+    axs[2].plot(t, g["force1_n"], label="F1")
+    axs[2].plot(t, g["force2_n"], label="F2")
+    axs[2].set_ylabel("force [N]")
+    axs[3].step(t, g["valve"], where="post", color="k")
+    axs[3].set_ylabel("valve")
+    axs[3].set_xlabel("t [s]")
+    for ax in axs[:3]:
+        ax.legend(fontsize=8, loc="upper right")
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    axs[0].set_title("simulated internal signals over two cycles")
+    return _png(fig)
+
+
+def _peaks_line(peaks: np.ndarray) -> str:
+    listed = ", ".join(f"{f:.1f} Hz" for f in peaks) or "none found"
+    return f"<p>Spectrum: harmonic peaks at {listed}.</p>"
+
+
+def _table(rows: list[tuple[str, str]]) -> str:
+    return "<table>" + "".join(f'<tr><th class="l">{esc(k)}</th><td class="l">{v}</td></tr>' for k, v in rows) + "</table>"
+
+
+def file_report_html(path: Path) -> str:
+    """The HTML page of one run file."""
+    with RunFile(path) as run:
+        fa = analyze_run(run)
+        parts = [f"<h1>{esc(run.name)} &mdash; {esc(run.protocol)} test</h1>",
+                 _table([("file", esc(path.name)), ("status", f'<span class="status-{esc(run.status)}">{esc(run.status)}</span>'),
+                         ("rig", esc(run.rig)), ("backend", esc(run.backend)),
+                         ("started (UTC)", esc(run.started_utc)), ("finished (UTC)", esc(run.finished_utc)),
+                         ("pamrig", esc(run.pamrig_version)),
+                         ("samples", f"{run.n_samples()} at {run.sample_rate('tacho_v'):g} S/s")])]
+        keys = PROTOCOL_KEYS.get(run.protocol, METRIC_KEYS)
+        parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k])) for k in keys]))
+        parts.append("<h2>Speed</h2>" + _speed_plot(run, fa))
+        if run.protocol == "vibration" and "ringdown" in fa.details:
+            trig = run.event_times("trigger")
+            t0 = trig[0] if trig else 0.0
+            end = run.n_samples() / run.sample_rate("tacho_v")
+            parts.append("<h2>Ring-down</h2>" + _ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
+            img, peaks = _spectrum_plot(run, t0, end)
+            parts.append(img + _peaks_line(peaks))
+        if run.protocol == "running":
+            ss = fa.details.get("steady")
+            if ss is not None and ss.omega0_rpm is not None:
+                parts.append("<h2>Steady state</h2>" + _steady_plot(run, ss))
+                if run.has_sim:
+                    parts.append("<h2>Inside the simulated rig</h2>" + _internal_plot(run, ss.t_from_s, ss.omega0_rpm))
+            offs = run.event_times("switch_off")
+            ro = fa.details.get("runout")
+            if offs and ro is not None:
+                end = min(run.n_samples() / run.sample_rate("tacho_v"), offs[0] + 60.0)
+                parts.append("<h2>Run-out</h2>" + _ringdown_plot(run, ro, offs[0], end, "run-out after switch-off"))
+                img, peaks = _spectrum_plot(run, offs[0], end)
+                parts.append(img + _peaks_line(peaks))
+        parts.append("<h2>Events</h2><table><tr><th>t [s]</th><th class='l'>kind</th><th class='l'>detail</th></tr>"
+                     + "".join(f"<tr><td>{e.t_s:.4f}</td><td class='l'>{esc(e.kind)}</td><td class='l'>{esc(e.detail)}</td></tr>"
+                               for e in run.events) + "</table>")
+        parts.append("<h2>Parameters</h2>" + _table([(k, esc(json.dumps(v))) for k, v in sorted(run.parameters.items())]))
+        if run.has_sim:
+            mp = run.model_parameters
+            parts.append("<h2>Model parameters</h2>" + _table(
+                [(k, esc(v)) for k, v in sorted(mp.get("parameters", {}).items())]
+                + [(f"setting: {k}", esc(v)) for k, v in sorted(mp.get("settings", {}).items())]))
+        parts.append("<h2>Configuration</h2><pre>" + esc(json.dumps(run.config, indent=2)) + "</pre>")
+        title = esc(run.name)
+    return _page(title, parts)
+
+
+def _page(title: str, parts: list[str]) -> str:
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{title}</title>"
+            f"<style>{STYLE}</style></head><body>" + "\n".join(parts) + "</body></html>\n")
+
+
+# ---------------------------------------------------------------- a campaign
+def _sort_key(fa: FileAnalysis, params: dict):
+    return (params.get("pressure_bar", 0), params.get("setting", params.get("displacement_deg", 0)),
+            params.get("spindle_pct", 0), params.get("version") or 0, fa.name)
+
+
+def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str]]:
+    """Write ``out`` (HTML) and one CSV per protocol beside it; returns (html, csvs, skipped)."""
+    results: dict[str, list[tuple[FileAnalysis, dict]]] = {}
+    skipped: list[str] = []
+    for path in sorted(folder.glob("*.h5")):
+        try:
+            with RunFile(path) as run:
+                fa = analyze_run(run)
+                params = dict(run.parameters)
+        except (RunFileError, OSError, KeyError) as exc:
+            skipped.append(f"{path.name}: {exc}")
+            continue
+        results.setdefault(fa.protocol, []).append((fa, params))
+    parts = [f"<h1>Campaign {esc(folder.name or folder.resolve().name)}</h1>",
+             f"<p>{sum(len(v) for v in results.values())} run files in <code>{esc(folder)}</code>.</p>"]
+    csvs = []
+    for protocol, rows in sorted(results.items()):
+        rows.sort(key=lambda r: _sort_key(*r))
+        keys = PROTOCOL_KEYS.get(protocol, METRIC_KEYS)
+        header = "".join(f"<th>{esc(fa.name)}</th>" for fa, _ in rows)
+        body = "".join("<tr><th class='l'>" + esc(FIGURE_LABELS[k]) + "</th>"
+                       + "".join(f"<td>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows) + "</tr>" for k in keys)
+        status = "<tr><th class='l'>status</th>" + "".join(f"<td>{esc(fa.status)}</td>" for fa, _ in rows) + "</tr>"
+        parts.append(f"<h2>{esc(protocol)} tests</h2><table><tr><th class='l'>figure</th>{header}</tr>{body}{status}</table>")
+        csv_path = out.with_name(f"{out.stem}_{protocol}.csv")
+        with open(csv_path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["figure", *[fa.name for fa, _ in rows]])
+            for k in keys:
+                w.writerow([k, *["" if fa.metrics[k] is None else fa.metrics[k] for fa, _ in rows]])
+            w.writerow(["status", *[fa.status for fa, _ in rows]])
+        csvs.append(csv_path)
+        parts.append(f"<p>Table as CSV: <code>{esc(csv_path.name)}</code></p>")
+        if protocol == "running":
+            parts.append(_campaign_running_plot(rows))
+        elif protocol == "vibration":
+            parts.append(_campaign_vibration_plot(rows))
+    if skipped:
+        parts.append("<h2>Files not read</h2><ul>" + "".join(f"<li>{esc(s)}</li>" for s in skipped) + "</ul>")
+    out.write_text(_page(esc(f"campaign {folder}"), parts), encoding="utf-8")
+    return out, csvs, skipped
+
+
+def _campaign_running_plot(rows) -> str:
+    fig = Figure(figsize=(10, 3.6))
+    ax1, ax2 = fig.subplots(1, 2)
+    by_p: dict[float, list] = {}
+    for fa, params in rows:
+        by_p.setdefault(params.get("pressure_bar"), []).append((params.get("spindle_pct"), fa.metrics))
+    for p, pts in sorted(by_p.items(), key=lambda kv: kv[0] or 0):
+        pts.sort(key=lambda x: x[0] or 0)
+        sp = [x[0] for x in pts]
+        ax1.plot(sp, [np.nan if m["omega0_rpm"] is None else m["omega0_rpm"] for _, m in pts], "o-", label=f"{p:g} bar")
+        ax2.plot(sp, [np.nan if m["non_uniformity"] is None else m["non_uniformity"] for _, m in pts], "o-", label=f"{p:g} bar")
+    ax1.set_xlabel("throttle opening [%]"); ax1.set_ylabel("omega0 [rpm]")
+    ax2.set_xlabel("throttle opening [%]"); ax2.set_ylabel("lambda")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3); ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def _campaign_vibration_plot(rows) -> str:
+    fig = Figure(figsize=(10, 3.6))
+    ax1, ax2 = fig.subplots(1, 2)
+    by_d: dict[float, list] = {}
+    for fa, params in rows:
+        by_d.setdefault(params.get("displacement_deg"), []).append((params.get("pressure_bar"), fa.metrics))
+    for d, pts in sorted(by_d.items(), key=lambda kv: kv[0] or 0):
+        pts.sort(key=lambda x: x[0] or 0)
+        ps = [x[0] for x in pts]
+        ax1.plot(ps, [np.nan if m["frequency_hz"] is None else m["frequency_hz"] for _, m in pts], "o-", label=f"a{d}")
+        ax2.plot(ps, [np.nan if m["damping_ratio"] is None else m["damping_ratio"] for _, m in pts], "o-", label=f"a{d}")
+    ax1.set_xlabel("pressure [bar]"); ax1.set_ylabel("f [Hz]")
+    ax2.set_xlabel("pressure [bar]"); ax2.set_ylabel("D")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3); ax.legend(fontsize=8)
+    return _png(fig)
