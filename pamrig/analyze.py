@@ -100,7 +100,7 @@ def _ring(prefix: str, r: an.RingDown) -> dict:
 
 
 #: how much of a recording each analysis reads at most [s]
-RINGDOWN_S, ACCEL_S, RUNOUT_S = 20.0, 30.0, 60.0
+RINGDOWN_S, ACCEL_S, RUNOUT_S = 20.0, 10.0, 30.0
 
 
 def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
@@ -127,7 +127,8 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
         phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
         t_off = offs[0] if offs else None
         if starts:
-            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf)
+            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
+                        max(phases.get("steady", math.inf), starts[0] + 1.0))
             t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
             acc = an.acceleration(t, v, starts[0], fs)
             metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm

@@ -35,7 +35,7 @@ class SteadyState:
     t_to_s: float | None = None
 
 
-def _filtered_chunks(x, fs: float, cutoff_hz: float, scale: float, chunk_s: float = 10.0,
+def _filtered_chunks(x, fs: float, cutoff_hz: float, scale: float, chunk_s: float = 5.0,
                      margin_s: float = 0.25):
     """Zero-phase low-passed ``scale * x`` in chunks ``(start, segment)``.
 
