@@ -80,5 +80,5 @@ def default_wiring(rig: str = "motor") -> Wiring:
             "SV_i2": Channel("SV_i2", "do", "Dev1/port0/line1"),
             "SV_o1": Channel("SV_o1", "do", "Dev1/port0/line2"),
             "SV_o2": Channel("SV_o2", "do", "Dev1/port0/line3"),
-        }, sample_rate_hz=1000.0)
+        }, sample_rate_hz=1000.0, block_s=0.005)
     raise ValueError(f"unknown rig {rig!r}; allowed: {', '.join(RIG_ROLES)}")

@@ -126,6 +126,11 @@ class Session:
             return None
         return block.data[self.roles.index("tacho")] * self.rpm_per_volt
 
+    def physical(self, block: Block, role: str) -> np.ndarray:
+        """A role's row of a block in physical units (``scale * volts + offset`` of its channel)."""
+        ch = self.rig.wiring.channels[role]
+        return block.data[self.roles.index(role)] * ch.scale + ch.offset
+
     def read_for(self, duration_s: float, *, until: Callable[[], bool] | None = None,
                  record: bool = True) -> None:
         """Read blocks for ``duration_s`` (stream time), or until ``until()`` is true."""

@@ -14,6 +14,8 @@ METRIC_KEYS = (
     "theta", "damping_ratio", "frequency_hz",
     "omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
     "runout_theta", "runout_damping_ratio", "runout_frequency_hz",
+    "rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
+    "valve_switches_per_s", "tracking_rms_deg",
 )
 
 
@@ -110,6 +112,8 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
     """
     metrics = {k: None for k in METRIC_KEYS}
     details: dict = {}
+    if run.rig == "arm":
+        return analyze_arm(run, metrics)
     if run.rig != "motor" or "tacho_v" not in run.signal_names:
         return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
     src = speed_source(run, source)
@@ -148,6 +152,35 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
     return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
 
 
+def analyze_arm(run: RunFile, metrics: dict) -> FileAnalysis:
+    """Step and tracking figures of an arm run (``angle_deg`` and the valve events)."""
+    details: dict = {}
+    if "angle_deg" not in run.signal_names:
+        return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+    a = run.signal("angle_deg").astype(float)
+    fs = run.sample_rate("angle_deg")
+    t = np.arange(len(a)) / fs
+    switches = np.array(run.event_times("valve"))
+    targets = [e for e in run.events if e.kind == "target"]
+    params = run.parameters
+    if run.protocol == "arm-step" and targets:
+        r = an.step_response(t, a, targets[0].t_s, float(targets[0].detail), switches)
+        metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
+                       steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
+                       valve_switches_per_s=r.valve_switches_per_s)
+        details["step"] = r
+    elif run.protocol == "arm-sine" and targets:
+        t0, amp, period = targets[0].t_s, float(targets[0].detail), float(params.get("period_s", 4.0))
+        sel = t >= t0 + 0.5 * period   # after the first half period
+        target = amp * np.sin(2 * math.pi * (t - t0) / period)
+        metrics["tracking_rms_deg"] = an.tracking_rms_deg(a[sel], target[sel]) if sel.any() else None
+        dur = t[-1] - t0
+        metrics["valve_switches_per_s"] = float(np.sum(switches >= t0) / dur) if dur > 0 else None
+    elif len(t):
+        metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / fs))
+    return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+
+
 def analyze_path(path) -> FileAnalysis:
     with RunFile(path) as run:
         return analyze_run(run)
@@ -163,6 +196,15 @@ def headline(fa: FileAnalysis) -> str:
     if fa.protocol == "vibration":
         return (f"theta {f('theta', '.3f')}, D {f('damping_ratio', '.4f')}, "
                 f"f {f('frequency_hz', '.2f')} Hz")
+    if fa.protocol == "arm-step":
+        return (f"rise time {f('rise_time_s', '.3f')} s, overshoot {f('overshoot_deg', '.2f')} deg, "
+                f"steady-state error {f('steady_state_error_deg', '.2f')} deg, settled after "
+                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s")
+    if fa.protocol == "arm-sine":
+        return (f"tracking error {f('tracking_rms_deg', '.2f')} deg rms, "
+                f"{f('valve_switches_per_s', '.1f')} valve switches/s")
+    if fa.protocol == "arm-sequence":
+        return f"{f('valve_switches_per_s', '.2f')} valve commands/s"
     if fa.protocol == "running":
         return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "
                 f"lambda {f('non_uniformity', '.4f')}, cycles to 500 rpm {f('cycles_to_500rpm', 'd')}, "

@@ -67,11 +67,18 @@ def main() -> None:
 @click.option("--ringdown-s", type=float, help="Vibration test: recorded after the trigger [s] (1.5).")
 @click.option("--wait-s", type=float, help="Vibration test: longest wait for the release [s] (120).")
 @click.option("--release-after-s", type=float, help="Simulated vibration test: the operator lets go after [s] (0.5).")
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, **durations):
+@click.option("--duration-s", type=float, help="arm-sequence: length of the run [s] (10).")
+@click.option("--pre-s", type=float, help="arm-step/arm-sine: settling at 0 deg before the target [s] (2).")
+@click.option("--hold-s", type=float, help="arm-step/arm-sine: time on the target [s] (4).")
+@click.option("--period-s", type=float, help="arm-sine: period of the sine [s] (4).")
+@click.option("--schedule", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="arm-sequence: a valve schedule file (lines 't_s, valve, open|close').")
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, **durations):
     """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
 
     NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
-    vibration test p<bar>a<degrees>[v<n>]. Without a version the next free one is
+    vibration test p<bar>a<degrees>[v<n>]; the arm: arm-sequence, arm-step<deg>,
+    arm-sine<deg> (m for minus: arm-stepm20). Without a version the next free one is
     used; a run file is never overwritten. Exit status: 0 done, 1 failed, 2 bad
     name or option, 130 interrupted.
     """
@@ -79,7 +86,7 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, **durat
     from .runner import run as run_experiment
 
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
-                         realtime=realtime, seed=seed, parameters=parameters,
+                         realtime=realtime, seed=seed, parameters=parameters, schedule=schedule,
                          durations={k: v for k, v in durations.items() if v is not None})
     progress = _Progress(name)
 

@@ -146,8 +146,8 @@ def _wiring(rig: str, doc: dict, source: str) -> Wiring:
     if not 1 <= rate <= 48_000:
         raise ConfigError(f"{source}: {rig}.sample_rate_hz = {rate:g}; allowed: 1 to 48000 (USB-6009)")
     block_s = float(_get(doc, "block_s", (int, float), f"{rig}.", base.block_s))
-    if not 0.01 <= block_s <= 1.0:
-        raise ConfigError(f"{source}: {rig}.block_s = {block_s:g}; allowed: 0.01 to 1 s (about 0.1 s is advised)")
+    if not 0.001 <= block_s <= 1.0:
+        raise ConfigError(f"{source}: {rig}.block_s = {block_s:g}; allowed: 0.001 to 1 s (about 0.1 s is advised for the motor)")
     kn = float(_get(doc, "rpm_per_volt", (int, float), f"{rig}.", base.rpm_per_volt))
     if not kn > 0:
         raise ConfigError(f"{source}: {rig}.rpm_per_volt = {kn:g}; allowed: > 0")

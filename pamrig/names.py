@@ -21,10 +21,13 @@ SUFFIXES = ("acc", "ss", "ro", "f", "accf", "ssf", "rof")
 
 _NUM = r"\d+(?:\.\d+)?"
 _RUNNING = re.compile(rf"^p(?P<p>{_NUM})a(?P<a>\d+)sp(?P<sp>\d+)(?:v(?P<v>\d+))?(?P<suffix>[a-z]+)?$")
+_ARM = re.compile(r"^arm-(?P<kind>sequence|step|sine)(?P<m>m)?(?P<deg>\d+(?:\.\d+)?)?(?:v(?P<v>\d+))?$")
 _VIBRATION = re.compile(rf"^p(?P<p>{_NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$")
 
 GRAMMAR = ("running test p<bar>a<setting>sp<percent>[v<n>] (e.g. p7a15sp86), "
-           "vibration test p<bar>a<degrees>[v<n>] (e.g. p8a40)")
+           "vibration test p<bar>a<degrees>[v<n>] (e.g. p8a40), "
+           "arm arm-sequence, arm-step<deg> or arm-sine<deg> (m for minus, e.g. arm-stepm20)")
+MAX_ARM_DEG = 27.0
 
 
 class NameError_(ValueError):
@@ -118,7 +121,44 @@ class VibrationName:
                 "version": self.version}
 
 
-ExperimentName = RunningName | VibrationName
+@dataclass(frozen=True)
+class ArmName:
+    """``arm-sequence``, ``arm-step<deg>``, ``arm-sine<deg>`` (``m`` = minus) ``[v<n>]``."""
+
+    kind: str
+    target_deg: float | None = None
+    version: int | None = None
+
+    rig = "arm"
+    suffix = ""
+
+    @property
+    def protocol(self) -> str:
+        return f"arm-{self.kind}"
+
+    @property
+    def base(self) -> str:
+        if self.target_deg is None:
+            return f"arm-{self.kind}"
+        sign = "m" if self.target_deg < 0 else ""
+        return f"arm-{self.kind}{sign}{_fmt_number(abs(self.target_deg))}"
+
+    def format(self) -> str:
+        v = f"v{self.version}" if self.version is not None else ""
+        return f"{self.base}{v}"
+
+    def with_version(self, version: int) -> "ArmName":
+        return replace(self, version=version)
+
+    def parameters(self) -> dict:
+        return {"kind": self.kind, "target_deg": self.target_deg, "version": self.version}
+
+    @property
+    def pressure_bar(self) -> float:
+        return 0.0  # the arm's supply is the configured one, below the muscles' rating
+
+
+ExperimentName = RunningName | VibrationName | ArmName
 
 
 def parse(text: str) -> ExperimentName:
@@ -126,6 +166,24 @@ def parse(text: str) -> ExperimentName:
     name = text.strip()
     if not name:
         raise NameError_(f"empty experiment name; allowed: {GRAMMAR}")
+    if name.startswith("arm"):
+        m = _ARM.match(name)
+        if not m:
+            raise NameError_(f"not an arm experiment name: {name!r}; allowed: arm-sequence, arm-step<deg>, "
+                             f"arm-sine<deg> (m for minus, up to {MAX_ARM_DEG:g} deg), optional v<n>")
+        kind = m["kind"]
+        version = _check_version(m["v"], name)
+        if kind == "sequence":
+            if m["deg"] or m["m"]:
+                raise NameError_(f"{name}: arm-sequence takes no angle")
+            return ArmName(kind, None, version)
+        if not m["deg"]:
+            raise NameError_(f"{name}: arm-{kind} needs a target angle, e.g. arm-{kind}20 or arm-{kind}m20")
+        deg = float(m["deg"]) * (-1 if m["m"] else 1)
+        if abs(deg) > MAX_ARM_DEG:
+            raise NameError_(f"{name}: target {deg:g} deg; allowed: -{MAX_ARM_DEG:g} to {MAX_ARM_DEG:g} deg "
+                             f"(the arm reaches +-28.1 deg at most)")
+        return ArmName(kind, deg, version)
     m = _RUNNING.match(name)
     if m:
         p = _check_pressure(m["p"], name)

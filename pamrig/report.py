@@ -38,11 +38,18 @@ FIGURE_LABELS = {
     "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
     "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
     "runout_frequency_hz": "run-out f [Hz]",
+    "rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
+    "steady_state_error_deg": "steady-state error [deg]", "settling_time_s": "settling time (+-1 deg) [s]",
+    "valve_switches_per_s": "valve switches per s", "tracking_rms_deg": "tracking error rms [deg]",
 }
 PROTOCOL_KEYS = {
     "vibration": ("theta", "damping_ratio", "frequency_hz"),
     "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
                 "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
+    "arm-step": ("rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
+                 "valve_switches_per_s"),
+    "arm-sine": ("tracking_rms_deg", "valve_switches_per_s"),
+    "arm-sequence": ("valve_switches_per_s",),
 }
 #: longest stretch of a signal drawn at full resolution; longer ones are reduced to min/max envelopes
 MAX_POINTS = 20000
@@ -194,6 +201,49 @@ def _peaks_line(peaks: np.ndarray) -> str:
     return f"<p>Spectrum: harmonic peaks at {listed}.</p>"
 
 
+def _arm_plot(run: RunFile) -> str:
+    fs = run.sample_rate("angle_deg")
+    angle = run.signal("angle_deg")
+    t = np.arange(len(angle)) / fs
+    fig = Figure(figsize=(10, 7.5))
+    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2, 1.6]})
+    axs[0].plot(t, angle, lw=0.8, label="angle")
+    targets = [e for e in run.events if e.kind == "target"]
+    if targets and run.protocol in ("arm-step", "arm-sine"):
+        t0, amp = targets[0].t_s, float(targets[0].detail)
+        if run.protocol == "arm-step":
+            target = np.where(t >= t0, amp, 0.0)
+        else:
+            target = np.where(t >= t0, amp * np.sin(2 * np.pi * (t - t0) / float(run.parameters.get("period_s", 4.0))), 0.0)
+        axs[0].plot(t, target, "k--", lw=1, label="target")
+    axs[0].set_ylabel("angle [deg]")
+    axs[0].legend(fontsize=8)
+    for name in ("p1_bar", "p2_bar"):
+        if name in run.signal_names:
+            axs[1].plot(t, run.signal(name), lw=0.8, label=name.replace("_bar", ""))
+    axs[1].set_ylabel("pressure [bar rel]")
+    axs[1].legend(fontsize=8)
+    state = {v: 0 for v in ("SV_i1", "SV_o1", "SV_i2", "SV_o2")}
+    times = {v: [0.0] for v in state}
+    values = {v: [0] for v in state}
+    for e in run.events:
+        if e.kind == "valve" and "=" in e.detail:
+            v, action = e.detail.split("=", 1)
+            if v in state:
+                times[v].append(e.t_s)
+                values[v].append(1 if action == "open" else 0)
+    for k, v in enumerate(state):
+        times[v].append(t[-1] if len(t) else 0.0)
+        values[v].append(values[v][-1])
+        axs[2].step(times[v], np.array(values[v]) * 0.8 + 1.2 * k, where="post", lw=1)
+    axs[2].set_yticks([1.2 * k + 0.4 for k in range(4)], list(state))
+    axs[2].set_xlabel("t [s]")
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    axs[0].set_title("arm: angle, target, pressures and valve commands")
+    return _png(fig)
+
+
 def _table(rows: list[tuple[str, str]]) -> str:
     return "<table>" + "".join(f'<tr><th class="l">{esc(k)}</th><td class="l">{v}</td></tr>' for k, v in rows) + "</table>"
 
@@ -207,10 +257,13 @@ def file_report_html(path: Path) -> str:
                          ("rig", esc(run.rig)), ("backend", esc(run.backend)),
                          ("started (UTC)", esc(run.started_utc)), ("finished (UTC)", esc(run.finished_utc)),
                          ("pamrig", esc(run.pamrig_version)),
-                         ("samples", f"{run.n_samples()} at {run.sample_rate('tacho_v'):g} S/s")])]
+                         ("signals", esc(", ".join(run.signal_names)))])]
         keys = PROTOCOL_KEYS.get(run.protocol, METRIC_KEYS)
         parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k])) for k in keys]))
-        parts.append("<h2>Speed</h2>" + _speed_plot(run, fa))
+        if run.rig == "arm":
+            parts.append("<h2>Angle, pressures, valves</h2>" + _arm_plot(run))
+        else:
+            parts.append("<h2>Speed</h2>" + _speed_plot(run, fa))
         if run.protocol == "vibration" and "ringdown" in fa.details:
             trig = run.event_times("trigger")
             t0 = trig[0] if trig else 0.0

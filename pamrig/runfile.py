@@ -158,8 +158,7 @@ class RunWriter:
         row = np.array([(t_s, _fixed(kind, KIND_LEN), _fixed(detail, DETAIL_LEN))], dtype=EVENT_DTYPE)
         n = self._events.shape[0]
         self._events.resize((n + 1,))
-        self._events[n:n + 1] = row
-        self._f.flush()
+        self._events[n:n + 1] = row  # flushed with the next block (or on close)
 
     def close(self, status: str) -> None:
         """End the stream and record the final status (``complete``, ``aborted``, ``failed``)."""

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import errno
 import math
+
+import numpy as np
 import signal
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,11 +19,12 @@ from pathlib import Path
 from drivers.errors import DriverError
 from drivers.protocols import SupportsManualSettings, SupportsTrueStates
 from drivers.registry import open_backend
-from experiments import Abort, Progress, RunningTest, Session, VibrationTest
+from experiments import (Abort, ArmClosedLoop, ArmSequence, Progress, RunningTest, Session,
+                         VibrationTest, load_schedule)
 
 from . import __version__
 from .config import Config, ConfigError, load_config
-from .names import ExperimentName, NameError_, RunningName, VibrationName, next_version, parse
+from .names import ArmName, ExperimentName, NameError_, RunningName, VibrationName, next_version, parse
 from .runfile import RunWriter, SignalSpec
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -31,6 +34,7 @@ DURATION_LIMITS = {
     "rest_s": (0.0, 60.0), "max_accel_s": (0.1, 120.0), "steady_s": (0.0, 600.0),
     "runout_s": (0.0, 120.0), "pre_trigger_s": (0.0, 5.0), "ringdown_s": (0.1, 60.0),
     "wait_s": (0.1, 3600.0), "release_after_s": (0.0, 3600.0),
+    "duration_s": (0.1, 3600.0), "pre_s": (0.0, 60.0), "hold_s": (0.1, 600.0), "period_s": (0.2, 600.0),
 }
 
 
@@ -53,6 +57,7 @@ class RunRequest:
     seed: int | None = None
     parameters: str | None = None
     durations: dict = field(default_factory=dict)
+    schedule: str | Path | None = None
 
 
 @dataclass
@@ -64,7 +69,7 @@ class RunOutcome:
     message: str = ""
 
 
-def build_experiment(name: ExperimentName, durations: dict):
+def build_experiment(name: ExperimentName, durations: dict, schedule: str | Path | None = None):
     """The protocol object of a parsed name, with phase durations applied."""
     for key, value in durations.items():
         lo, hi = DURATION_LIMITS.get(key, (None, None))
@@ -78,8 +83,21 @@ def build_experiment(name: ExperimentName, durations: dict):
     elif isinstance(name, VibrationName):
         allowed = {"pre_trigger_s", "ringdown_s", "wait_s", "release_after_s"}
         exp = VibrationTest(name.pressure_bar, name.displacement_deg)
+    elif isinstance(name, ArmName) and name.kind == "sequence":
+        allowed = {"duration_s"}
+        exp = ArmSequence()
+        if schedule is not None:
+            try:
+                exp.schedule = tuple(load_schedule(schedule))
+            except (OSError, ValueError) as exc:
+                raise UsageProblem(f"--schedule: {exc}") from None
+    elif isinstance(name, ArmName):
+        allowed = {"pre_s", "hold_s"} | ({"period_s"} if name.kind == "sine" else set())
+        exp = ArmClosedLoop(name.kind, name.target_deg)
     else:  # pragma: no cover - parse() returns one of the above
         raise UsageProblem(f"no protocol for {name!r}")
+    if schedule is not None and not isinstance(exp, ArmSequence):
+        raise UsageProblem("--schedule applies to arm-sequence only")
     for key, value in durations.items():
         if key not in allowed:
             raise UsageProblem(f"--{key.replace('_', '-')} does not apply to a {exp.protocol} test; "
@@ -106,7 +124,7 @@ def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
                            f"(limits.max_pressure_bar = {cfg.max_pressure_bar:g} bar); refused")
     if request.backend is not None:
         cfg.backend = request.backend
-    experiment = build_experiment(name, request.durations)
+    experiment = build_experiment(name, request.durations, request.schedule)
     out_dir = Path(request.out_dir) if request.out_dir is not None else cfg.out_dir
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -132,14 +150,34 @@ def _signal_specs(rig, session_roles: tuple[str, ...], rate: float) -> list[Sign
             specs.append(SignalSpec("optocoupler", "V", rate))
         else:
             ch = rig.wiring.channels[role]
-            specs.append(SignalSpec(f"{role}_v", "V", rate, attrs=(("scale", ch.scale), ("offset", ch.offset),
-                                                                   ("physical_units", ch.units))))
+            specs.append(SignalSpec(f"{role}_{ch.units.lower()}", ch.units, rate,
+                                    attrs=(("volts_scale", ch.scale), ("volts_offset", ch.offset))))
     return specs
 
 
+class _CalibratedSink:
+    """Records the physical value ``scale * volts + offset`` of every calibrated role."""
+
+    def __init__(self, writer: RunWriter, rig, roles: tuple[str, ...]):
+        self.writer = writer
+        chans = [rig.wiring.channels[r] for r in roles]
+        self.scale = np.array([1.0 if r in ("tacho", "optocoupler") else c.scale for r, c in zip(roles, chans)])[:, None]
+        self.offset = np.array([0.0 if r in ("tacho", "optocoupler") else c.offset for r, c in zip(roles, chans)])[:, None]
+        self.identity = bool(np.all(self.scale == 1.0) and np.all(self.offset == 0.0))
+
+    def append_block(self, data, sim_states=None) -> None:
+        self.writer.append_block(data if self.identity else data * self.scale + self.offset, sim_states)
+
+    def append_event(self, t_s, kind, detail="") -> None:
+        self.writer.append_event(t_s, kind, detail)
+
+
 def _sim_specs(rig, rate: float) -> list[SignalSpec]:
-    return [SignalSpec(k, u, rate, dtype="<f8" if k == "crank_angle_rad" else ("i1" if k == "valve" else "<f4"))
-            for k, u in rig.true_state_units.items()]
+    def dtype(name: str, units: str) -> str:
+        if name == "crank_angle_rad":
+            return "<f8"
+        return "i1" if units == "1" else "<f4"   # valve states
+    return [SignalSpec(k, u, rate, dtype=dtype(k, u)) for k, u in rig.true_state_units.items()]
 
 
 def run(request: RunRequest, *, echo: Callable[[str], None] = print,
@@ -180,7 +218,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
                            sim_signals=_sim_specs(rig, rate) if sim else None,
                            model_parameters=rig.model_parameters() if sim else None,
                            pamrig_version=__version__)
-        session = Session(rig, writer, progress)
+        session = Session(rig, _CalibratedSink(writer, rig, rig.analog.roles), progress)
 
         def on_sigint(signum, frame):
             if session.stop_requested:

@@ -19,6 +19,7 @@ import numpy as np
 from drivers.errors import DeviceTimeoutError, SamplesLostError, WiringError
 from drivers.wiring import Wiring
 
+from .arm import VALVES, ArmParameters, ArmPlant, load_arm_parameters
 from .motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
 from .params import MotorParameters, load_motor_parameters
 
@@ -44,19 +45,47 @@ def quantise(volts: np.ndarray, range_v: float, bits: int = ADC_BITS) -> np.ndar
     return codes * lsb
 
 
-class SimAnalogStream:
-    """The tacho (and the optocoupler, when wired to an analog input) of the simulated motor."""
+class _Pacer:
+    """Real-time pacing of a simulated stream: a block is returned no earlier than the
+    DAQ would deliver it, and a reader more than the device buffer behind loses samples."""
 
-    def __init__(self, rig: "SimMotorRig"):
+    def __init__(self, rate: float):
+        self.rate = rate
+        self.t0: float | None = None
+
+    def start(self) -> None:
+        self.t0 = time.monotonic()
+
+    def wait(self, samples_done: int, n: int, timeout_s: float) -> None:
+        due = self.t0 + (samples_done + n) / self.rate
+        now = time.monotonic()
+        behind = now - due
+        if behind > DEVICE_BUFFER_S:
+            raise SamplesLostError(
+                f"samples lost: the reader fell {behind:.2f} s behind the {self.rate:.0f} S/s stream "
+                f"(device buffer {DEVICE_BUFFER_S:.1f} s)")
+        if due - now > timeout_s:
+            raise DeviceTimeoutError(f"{n} samples need {due - now:.2f} s, more than the {timeout_s} s timeout")
+        if due > now:
+            time.sleep(due - now)
+
+
+class _SimStream:
+    """What every simulated analog stream shares: roles, the count, start, pacing."""
+
+    allowed_roles: tuple[str, ...] = ()
+
+    def __init__(self, rig):
         self._rig = rig
-        wiring = rig.wiring
-        self._channels = wiring.of_kind("ai")
+        self._channels = rig.wiring.of_kind("ai")
         for c in self._channels:
-            if c.role not in ("tacho", "optocoupler"):
-                raise WiringError(f"the simulated motor has no analog signal for role {c.role!r}; it has: tacho, optocoupler")
-        self._rate = wiring.sample_rate_hz
+            if c.role not in self.allowed_roles:
+                raise WiringError(f"the simulated {rig.rig} has no analog signal for role {c.role!r}; "
+                                  f"it has: {', '.join(self.allowed_roles)}")
+        self._rate = rig.wiring.sample_rate_hz
         self._read = 0
-        self._t0_wall: float | None = None
+        self._pacer = _Pacer(self._rate)
+        self._started = False
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -72,30 +101,35 @@ class SimAnalogStream:
 
     def start(self) -> None:
         self._rig._ensure_plant()
-        self._t0_wall = time.monotonic()
+        self._pacer.start()
+        self._started = True
 
     def stop(self) -> None:
-        self._t0_wall = None
+        self._started = False
 
     def read_into(self, buffer: np.ndarray, timeout_s: float = 10.0) -> int:
-        if self._t0_wall is None:
+        if not self._started:
             raise WiringError("read before start(): start the analog stream first")
         if buffer.ndim != 2 or buffer.shape[0] != len(self._channels):
             raise ValueError(f"buffer must have shape ({len(self._channels)}, n), got {buffer.shape}")
         n = buffer.shape[1]
+        if self._rig.realtime:
+            self._pacer.wait(self._read, n, timeout_s)
+        self._fill(buffer, n)
+        self._read += n
+        return n
+
+    def _fill(self, buffer: np.ndarray, n: int) -> None:  # pragma: no cover - overridden
+        raise WiringError("no signals")
+
+
+class SimAnalogStream(_SimStream):
+    """The tacho (and the optocoupler, when wired to an analog input) of the simulated motor."""
+
+    allowed_roles = ("tacho", "optocoupler")
+
+    def _fill(self, buffer: np.ndarray, n: int) -> None:
         rig = self._rig
-        if rig.realtime:
-            due = self._t0_wall + (self._read + n) / self._rate
-            now = time.monotonic()
-            behind = now - due
-            if behind > DEVICE_BUFFER_S:
-                raise SamplesLostError(
-                    f"samples lost: the reader fell {behind:.2f} s behind the {self._rate:.0f} S/s stream "
-                    f"(device buffer {DEVICE_BUFFER_S:.1f} s)")
-            if due - now > timeout_s:
-                raise DeviceTimeoutError(f"{n} samples need {due - now:.2f} s, more than the {timeout_s} s timeout")
-            if due > now:
-                time.sleep(due - now)
         supply = rig.plant.optocoupler_supply
         if rig._derived.shape[0] != n:
             rig._derived = np.empty((n, 4))
@@ -112,8 +146,6 @@ class SimAnalogStream:
                 lit = rig.plant.optocoupler_lit(states[:, 0]) if supply else np.zeros(n, bool)
                 v = np.where(lit, OPTO_HIGH_V, 0.0) + rng.normal(0.0, 0.002, n)
             buffer[row] = quantise(v, c.range_v or 10.0)
-        self._read += n
-        return n
 
 
 class SimOutputs:
@@ -233,9 +265,117 @@ class SimMotorRig:
         self.close()
 
 
-def open_rig(wiring: Wiring, *, parameters: MotorParameters | str = "default", seed: int | None = None,
-             realtime: bool = False, **_ignored) -> SimMotorRig:
-    """Open the simulated rig named by ``wiring.rig``."""
+# ---------------------------------------------------------------- the arm
+ARM_SIM_UNITS = {"p1_pa": "Pa", "p2_pa": "Pa", "angle_rad": "rad", "q1_m3_s": "m^3/s", "q2_m3_s": "m^3/s",
+                 **{v: "1" for v in VALVES}}
+ARM_INLETS = ("SV_i1", "SV_i2")
+
+
+class SimArmStream(_SimStream):
+    """The arm's angle and pressure transducers: volts = (physical - offset) / scale."""
+
+    allowed_roles = ("angle", "p1", "p2")
+
+    def _fill(self, buffer: np.ndarray, n: int) -> None:
+        rig = self._rig
+        states = rig.plant.advance(n)
+        rig._last_states = states
+        p: ArmParameters = rig.parameters
+        rng = rig.rng
+        for row, c in enumerate(self._channels):
+            if c.role == "angle":
+                phys = np.degrees(states[:, 2]) + rng.normal(0.0, p.angle_noise_deg, n)
+            else:
+                col = 0 if c.role == "p1" else 1
+                phys = (states[:, col] - p.ambient_pa) / 1e5 + rng.normal(0.0, p.pressure_noise_bar, n)
+            buffer[row] = quantise((phys - c.offset) / c.scale, c.range_v or 10.0)
+
+
+class SimArmOutputs:
+    def __init__(self, rig: "SimArmRig"):
+        self._rig = rig
+        for c in rig.wiring.of_kind("do"):
+            if c.role not in VALVES:
+                raise WiringError(f"the simulated arm has no output for role {c.role!r}; it has: {', '.join(VALVES)}")
+        self._roles = tuple(c.role for c in rig.wiring.of_kind("do"))
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return self._roles
+
+    def write(self, role: str, value: bool) -> None:
+        if role not in self._roles:
+            raise WiringError(f"role {role!r} is not wired to an output; wired: {', '.join(self._roles) or 'none'}")
+        self._rig._ensure_plant().set_valve(role, bool(value))
+
+    def safe_state(self) -> None:
+        """Inlets closed (DESIGN.md); outlets keep their state, so no muscle is refilled."""
+        plant = self._rig.plant
+        if plant is not None:
+            for v in ARM_INLETS:
+                plant.set_valve(v, False)
+
+
+class SimArmRig:
+    """The simulated antagonistic arm as a :class:`drivers.Rig`."""
+
+    backend = "sim"
+    rig = "arm"
+    true_state_units = ARM_SIM_UNITS
+
+    def __init__(self, wiring: Wiring, parameters: ArmParameters | str = "default",
+                 seed: int | None = None, realtime: bool = False):
+        self.wiring = wiring
+        self.parameters = load_arm_parameters(parameters) if isinstance(parameters, str) else parameters
+        self.rng = np.random.default_rng(seed)
+        self.realtime = realtime
+        self.plant: ArmPlant | None = None
+        self._last_states = np.empty((0, 9))
+        self.analog = SimArmStream(self)
+        self.outputs = SimArmOutputs(self)
+        self.inputs = SimInputs(self)
+
+    def apply_manual_settings(self, settings: dict) -> None:
+        """The arm has no manual settings but the supply pressure (``pressure_bar``)."""
+        if "pressure_bar" in settings and settings["pressure_bar"] is not None:
+            self.parameters = self.parameters.replace(supply_pressure_bar=float(settings["pressure_bar"]))
+        self.plant = ArmPlant(self.parameters, self.wiring.sample_rate_hz)
+
+    def _ensure_plant(self) -> ArmPlant:
+        if self.plant is None:
+            self.plant = ArmPlant(self.parameters, self.wiring.sample_rate_hz)
+        return self.plant
+
+    def true_states(self) -> dict[str, np.ndarray]:
+        s = self._last_states
+        out = {"p1_pa": s[:, 0], "p2_pa": s[:, 1], "angle_rad": s[:, 2], "q1_m3_s": s[:, 3], "q2_m3_s": s[:, 4]}
+        for k, v in enumerate(VALVES):
+            out[v] = s[:, 5 + k]
+        return out
+
+    def model_parameters(self) -> dict:
+        return {"parameters": self.parameters.as_dict()}
+
+    def close(self) -> None:
+        self.outputs.safe_state()
+        self.analog.stop()
+
+    def __enter__(self) -> "SimArmRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_rig(wiring: Wiring, *, parameters=None, seed: int | None = None,
+             realtime: bool = False, **_ignored):
+    """Open the simulated rig named by ``wiring.rig``. ``parameters``: a parameter set
+    (name, path or object) of that rig; the motor's ``"default"`` when None."""
     if wiring.rig == "motor":
-        return SimMotorRig(wiring, parameters=parameters, seed=seed, realtime=realtime)
-    raise WiringError(f"the simulated backend has no {wiring.rig!r} rig yet; it has: motor")
+        return SimMotorRig(wiring, parameters=parameters or "default", seed=seed, realtime=realtime)
+    if wiring.rig == "arm":
+        arm_params = parameters if isinstance(parameters, ArmParameters) else "default"
+        if isinstance(parameters, str) and parameters not in ("default",):
+            arm_params = parameters if parameters.endswith(".toml") else "default"
+        return SimArmRig(wiring, parameters=arm_params, seed=seed, realtime=realtime)
+    raise WiringError(f"the simulated backend has no {wiring.rig!r} rig; it has: motor, arm")

@@ -1,0 +1,277 @@
+"""The arm actuator's protocols: the published valve sequence, steps, tracking.
+
+All of them run on the driver Protocols only: each block they read the angle and
+both pressures and set the four valves (SV_i1, SV_o1, SV_i2, SV_o2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from .base import Session
+
+VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
+
+#: the published run (MODEL.md): t [s], valve, open?
+PUBLISHED_SEQUENCE: tuple[tuple[float, str, bool], ...] = (
+    (0.5, "SV_i1", True), (0.5, "SV_i2", True),
+    (2.0, "SV_i1", False), (2.0, "SV_o1", True),
+    (4.0, "SV_o1", False), (4.0, "SV_i1", True),
+    (6.0, "SV_i2", False), (6.0, "SV_o2", True),
+    (8.0, "SV_o2", False), (8.0, "SV_i2", True),
+)
+
+
+# ---------------------------------------------------------------- the static characteristic
+def characteristic_deg(dp_bar: float) -> float:
+    """The lab's measured static characteristic, used as an odd function of ``dp = p1 - p2``:
+    ``sign(dp) (28.1225 - 27.1489 e^-|dp| + 4.658 |dp| e^-|dp|)`` (MODEL.md). The simulated
+    rig uses the same relation (``sim_backend.arm.characteristic_deg``)."""
+    x = abs(dp_bar)
+    g = 28.1225 - 27.1489 * math.exp(-x) + 4.658 * x * math.exp(-x)
+    return math.copysign(g, dp_bar)
+
+
+#: the largest angle the characteristic reaches (at dp -> 6.8 bar) [deg]
+MAX_ANGLE_DEG = 28.12
+
+
+def inverse_characteristic_bar(angle_deg: float) -> float:
+    """``dp`` [bar] that holds ``angle_deg`` (Newton on the rising branch, |dp| < 6.8 bar)."""
+    target = abs(angle_deg)
+    if target < 0.9736:  # below the step at dp = 0: the smallest pressure difference
+        return math.copysign(0.02 * target / 0.9736, angle_deg)
+    if target >= MAX_ANGLE_DEG:
+        raise ValueError(f"{angle_deg} deg is beyond the arm's range (+-{MAX_ANGLE_DEG} deg)")
+    x = 0.5
+    for _ in range(50):
+        g = 28.1225 - 27.1489 * math.exp(-x) + 4.658 * x * math.exp(-x)
+        slope = math.exp(-x) * (27.1489 + 4.658 - 4.658 * x)
+        step = (g - target) / slope
+        x = min(max(x - step, 1e-6), 6.8)
+        if abs(step) < 1e-10:
+            break
+    return math.copysign(x, angle_deg)
+
+
+# ---------------------------------------------------------------- schedules
+def load_schedule(path: str | Path) -> list[tuple[float, str, bool]]:
+    """A valve schedule file: one line per command, ``t_s, valve, open|close`` (``#`` comments).
+
+    Example (the first seconds of the published run)::
+
+        # t_s, valve, action
+        0.5, SV_i1, open
+        0.5, SV_i2, open
+        2.0, SV_i1, close
+        2.0, SV_o1, open
+    """
+    rows = []
+    for lineno, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        where = f"{path}:{lineno}"
+        if len(parts) != 3:
+            raise ValueError(f"{where}: expected 't_s, valve, open|close', got {line!r}")
+        try:
+            t = float(parts[0])
+        except ValueError:
+            raise ValueError(f"{where}: time {parts[0]!r} is not a number") from None
+        if not (math.isfinite(t) and t >= 0):
+            raise ValueError(f"{where}: time {parts[0]} must be >= 0")
+        if parts[1] not in VALVES:
+            raise ValueError(f"{where}: valve {parts[1]!r}; allowed: {', '.join(VALVES)}")
+        if parts[2] not in ("open", "close"):
+            raise ValueError(f"{where}: action {parts[2]!r}; allowed: open, close")
+        rows.append((t, parts[1], parts[2] == "open"))
+    if not rows:
+        raise ValueError(f"{path}: no valve commands")
+    return sorted(rows, key=lambda r: r[0])
+
+
+def _measure(s: Session, block) -> tuple[float, float, float]:
+    """Angle [deg] and pressures [bar] of a block: the mean of its last samples."""
+    tail = slice(-max(1, min(block.n, 3)), None)
+    return (float(np.mean(s.physical(block, "angle")[tail])),
+            float(np.mean(s.physical(block, "p1")[tail])),
+            float(np.mean(s.physical(block, "p2")[tail])))
+
+
+@dataclass
+class ArmSequence:
+    """Open-loop valve schedule (the published run by default); ends at ``duration_s``."""
+
+    schedule: tuple[tuple[float, str, bool], ...] = PUBLISHED_SEQUENCE
+    duration_s: float = 10.0
+    protocol = "arm-sequence"
+    rig = "arm"
+
+    def manual_settings(self) -> dict:
+        return {"configuration": "arm"}
+
+    def prompts(self) -> list[str]:
+        return ["Open the supply to the arm's valve block; all four valves closed; arm free to move."]
+
+    def durations(self) -> dict:
+        return {"duration_s": self.duration_s, "schedule": [list(r) for r in self.schedule]}
+
+    def run(self, s: Session) -> None:
+        s.start()
+        s.enter("sequence")
+        pending = deque(self.schedule)
+        while s.t_s < self.duration_s and not s.stop_requested:
+            while pending and pending[0][0] <= s.t_s + 1e-9:
+                t, valve, is_open = pending.popleft()
+                s.set_output(valve, is_open, kind="valve", detail=f"{valve}={'open' if is_open else 'close'}")
+            s.read()
+
+
+# ---------------------------------------------------------------- closed loop
+class Controller(Protocol):
+    """Each block: the measured angle and pressures in, the four valve states out."""
+
+    def reset(self) -> None: ...
+
+    def update(self, dt_s: float, angle_deg: float, p1_bar: float, p2_bar: float,
+               target_deg: float) -> dict[str, bool]: ...
+
+
+@dataclass
+class ThreePositionController:
+    """Three-position control of both muscle pressures with a deadband, dead-time aware.
+
+    The target angle becomes a pressure difference through the inverse static
+    characteristic, split around ``mean_bar``: ``p1* = mean + dp/2``, ``p2* = mean - dp/2``.
+    Each muscle is filled (inlet open), held (both closed) or vented (outlet open) on
+    the *predicted* pressure error: the measured pressure plus what the valve commands
+    still travelling through the lines (the last ``dead_time_s``) will add, from a simple
+    rate model ``k sqrt(pressure drop)``. A slow integral on the angle error corrects
+    the characteristic's mismatch. The valves switch only when the predicted error
+    leaves the deadband, which bounds the switching rate.
+    """
+
+    mean_bar: float = 3.0
+    supply_bar: float = 6.0
+    deadband_bar: float = 0.025
+    dead_time_s: float = 0.02
+    #: filling and venting rates of a muscle, bar/s per sqrt(bar) of pressure drop (tuned on the sim)
+    fill_k: float = 6.0
+    vent_k: float = 6.5
+    integral_bar_per_deg_s: float = 0.02
+    integral_limit_bar: float = 0.5
+    _history: deque = field(default_factory=deque, repr=False)
+    _integral: float = 0.0
+    _state: dict = field(default_factory=dict, repr=False)
+
+    def reset(self) -> None:
+        self._history.clear()
+        self._integral = 0.0
+        self._state = {v: False for v in VALVES}
+
+    def _rate(self, p: float, inlet: bool, outlet: bool) -> float:
+        r = 0.0
+        if inlet:
+            r += self.fill_k * math.sqrt(max(self.supply_bar - p, 0.0))
+        if outlet:
+            r -= self.vent_k * math.sqrt(max(p, 0.0))
+        return r
+
+    def update(self, dt_s, angle_deg, p1_bar, p2_bar, target_deg):
+        if not self._state:
+            self.reset()
+        target = max(-MAX_ANGLE_DEG + 1.0, min(MAX_ANGLE_DEG - 1.0, target_deg))
+        err = target - angle_deg
+        if abs(err) < 3.0:   # integrate near the target only (no wind-up during a step)
+            self._integral += self.integral_bar_per_deg_s * err * dt_s
+            self._integral = max(-self.integral_limit_bar, min(self.integral_limit_bar, self._integral))
+        dp = inverse_characteristic_bar(target) + self._integral
+        targets = (self.mean_bar + dp / 2, self.mean_bar - dp / 2)
+        # what the commands still in the lines will add before they show
+        in_flight = [0.0, 0.0]
+        for (d_t, cmd) in self._history:
+            in_flight[0] += self._rate(p1_bar, cmd["SV_i1"], cmd["SV_o1"]) * d_t
+            in_flight[1] += self._rate(p2_bar, cmd["SV_i2"], cmd["SV_o2"]) * d_t
+        new = {}
+        for k, (p, inlet, outlet) in enumerate(((p1_bar, "SV_i1", "SV_o1"), (p2_bar, "SV_i2", "SV_o2"))):
+            e = targets[k] - (p + in_flight[k])
+            if e > self.deadband_bar:
+                new[inlet], new[outlet] = True, False
+            elif e < -self.deadband_bar:
+                new[inlet], new[outlet] = False, True
+            else:
+                new[inlet], new[outlet] = False, False
+        self._history.append((dt_s, dict(new)))
+        total = sum(d for d, _ in self._history)
+        while self._history and total - self._history[0][0] >= self.dead_time_s - 1e-12:
+            total -= self._history.popleft()[0]
+        self._state = new
+        return new
+
+
+@dataclass
+class ArmClosedLoop:
+    """Closed-loop position control: a step (``kind="step"``) or a sine (``kind="sine"``).
+
+    ``pre_s`` with target 0 (both muscles brought to the mean pressure), then the
+    target: a step to ``target_deg`` held for ``hold_s``, or ``target_deg sin(2 pi t / period_s)``.
+    """
+
+    kind: str
+    target_deg: float
+    pre_s: float = 2.0
+    hold_s: float = 4.0
+    period_s: float = 4.0
+    controller: Controller = field(default_factory=ThreePositionController)
+
+    rig = "arm"
+
+    @property
+    def protocol(self) -> str:
+        return f"arm-{self.kind}"
+
+    def manual_settings(self) -> dict:
+        return {"configuration": "arm"}
+
+    def prompts(self) -> list[str]:
+        return ["Open the supply to the arm's valve block; all four valves closed; arm free to move."]
+
+    def durations(self) -> dict:
+        return {"target_deg": self.target_deg, "pre_s": self.pre_s, "hold_s": self.hold_s,
+                "period_s": self.period_s, "controller": type(self.controller).__name__}
+
+    def target_at(self, t_s: float) -> float:
+        if t_s < self.pre_s:
+            return 0.0
+        if self.kind == "step":
+            return self.target_deg
+        return self.target_deg * math.sin(2 * math.pi * (t_s - self.pre_s) / self.period_s)
+
+    def run(self, s: Session) -> None:
+        s.start()
+        s.enter("settle")
+        self.controller.reset()
+        state = {v: False for v in VALVES}
+        dt = s.block_samples / s.rate
+        stepped = False
+        end = self.pre_s + self.hold_s
+        block = s.read()
+        while s.t_s < end and not s.stop_requested:
+            if not stepped and s.t_s >= self.pre_s:
+                stepped = True
+                s.enter("step" if self.kind == "step" else "track")
+                s.event("target", f"{self.target_deg:g}")
+            angle, p1, p2 = _measure(s, block)
+            cmd = self.controller.update(dt, angle, p1, p2, self.target_at(s.t_s))
+            for v in VALVES:
+                if cmd[v] != state[v]:
+                    s.set_output(v, cmd[v], kind="valve", detail=f"{v}={'open' if cmd[v] else 'close'}")
+                    state[v] = cmd[v]
+            block = s.read()
