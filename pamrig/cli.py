@@ -118,11 +118,99 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
 
 
 @main.command()
+@click.argument("patterns", nargs=-1, required=True)
+@click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
+              help="Runs at once on the simulated rig (default: the number of cores).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs"),
+              show_default=True, help="Folder for the run files and the campaign report.")
+@click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path), default=None)
+@click.option("--backend", type=BACKEND_CHOICES, default=None)
+@click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise (the same for every run).")
+@click.option("--params", "parameters", default=None, help="Simulated rig's parameter set.")
+@click.option("--steady-s", type=float, help="Running tests: steady recording window [s].")
+@click.option("--runout-s", type=float, help="Running tests: run-out [s].")
+@click.option("--ringdown-s", type=float, help="Vibration tests: ring-down [s].")
+@click.option("--yes", is_flag=True, help="Real hardware: skip the operator prompts.")
+@click.option("--report/--no-report", default=True, show_default=True, help="Write the campaign report at the end.")
+def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, report):
+    """Run a grid of experiments, e.g. 'p{5..8}a05sp{43,57,71,86,100}' (quote it).
+
+    Runs whose file exists (any version) are skipped. On the simulated rig the runs go in
+    parallel processes; on real hardware one after another, with the operator prompts.
+    Ends with the campaign report of the folder (report.html and CSV tables).
+    """
+    import os
+    import time
+
+    from .config import ConfigError, load_config
+    from .sweep import PatternError, plan, run_sweep, sequential
+
+    try:
+        cfg = load_config(config)
+        todo, skipped = plan(list(patterns), out_dir)
+    except (PatternError, ConfigError) as exc:
+        raise click.UsageError(str(exc)) from None
+    chosen = backend or cfg.backend
+    extra = []
+    for flag, value in (("--seed", seed), ("--params", parameters), ("--steady-s", steady_s),
+                        ("--runout-s", runout_s), ("--ringdown-s", ringdown_s), ("--backend", backend),
+                        ("--config", config)):
+        if value is not None:
+            extra += [flag, str(value)]
+    if not todo:
+        click.echo(f"nothing to run: all {len(skipped)} runs have files in {out_dir}")
+    else:
+        click.echo(f"{len(todo)} runs to do, {len(skipped)} skipped (files exist) -> {out_dir}")
+    t0 = time.monotonic()
+
+    def progress(done, total, name, code):
+        state = {0: "done", 130: "interrupted", 2: "refused"}.get(code, "FAILED")
+        click.echo(f"[{done}/{total}] {name} {state}  ({time.monotonic() - t0:.1f} s)")
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if todo and chosen == "sim":
+        failed = run_sweep(todo, out_dir, jobs or os.cpu_count() or 1, extra, progress)
+    elif todo:
+        from .runner import RunFailed, RunRequest, UsageProblem
+        from .runner import run as run_experiment
+
+        def one(name: str) -> int:
+            click.echo(f"--- {name}")
+            try:
+                outcome = run_experiment(RunRequest(name=name, backend=backend, out_dir=out_dir, config=config,
+                                                    yes=yes, seed=seed, parameters=parameters),
+                                         echo=lambda m: click.echo(m, err=True),
+                                         confirm=lambda line: click.prompt(line + "  [Enter]", default="",
+                                                                           show_default=False))
+            except UsageProblem as exc:
+                click.echo(f"Error: {exc}", err=True)
+                return 2
+            except RunFailed as exc:
+                click.echo(f"Error: {exc}", err=True)
+                return 1
+            return outcome.exit_code
+        failed = sequential(todo, one, progress)
+    else:
+        failed = []
+    for name, code, message in failed:
+        click.echo(f"{name}: exit {code} {message}", err=True)
+    if report:
+        import matplotlib
+        matplotlib.use("Agg")
+        from .report import campaign_report
+        path, csvs, _ = campaign_report(out_dir, out_dir / "report.html")
+        click.echo(f"campaign report: {path}")
+    if failed:
+        sys.exit(1)
+
+
+@main.command()
 @click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
 @click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
               help="Analyse the tacho signal (default) or a simulated run's true speed.")
-def analyze(files, as_json, source):
+@click.option("--peaks", is_flag=True, help="Also list the ring-down peaks (for computing by hand).")
+def analyze(files, as_json, source, peaks):
     """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration."""
     import json
 
@@ -148,6 +236,14 @@ def analyze(files, as_json, source):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+            if peaks:
+                for label in ("ringdown", "runout"):
+                    r = fa.details.get(label)
+                    if r is None or not len(r.peak_times_s):
+                        continue
+                    click.echo(f"  peaks of the {label} (t [s], speed - offset [rpm], used):")
+                    for t, v, u in zip(r.peak_times_s, r.peak_values, r.used):
+                        click.echo(f"    {t:9.5f}  {v:9.2f}  {'yes' if u else 'no'}")
     if failed:
         sys.exit(1)
 

@@ -1,0 +1,133 @@
+"""Campaigns: a grid of named experiments, run in parallel on the simulated rig.
+
+``expand("p{5..8}a05sp{43,57}")`` gives the names; :func:`run_sweep` runs the ones
+without a run file yet, each in its own ``pamrig run`` process (so a crash or a
+Ctrl-C in one run leaves the others and their files alone), then writes the
+campaign report.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from .names import NameError_, existing_versions, parse
+
+_GROUP = re.compile(r"\{([^{}]*)\}")
+_RANGE = re.compile(r"^(-?\d+)\.\.(-?\d+)(?:\.\.(\d+))?$")
+MAX_RUNS = 1000
+
+
+class PatternError(ValueError):
+    """A pattern that cannot be expanded; the message says why."""
+
+
+def _alternatives(body: str, pattern: str) -> list[str]:
+    m = _RANGE.match(body)
+    if m:
+        a, b = int(m[1]), int(m[2])
+        step = int(m[3]) if m[3] else 1
+        if step <= 0:
+            raise PatternError(f"{pattern}: the step of {{{body}}} must be positive")
+        width = len(m[1]) if m[1].startswith("0") and len(m[1]) > 1 else 0
+        values = range(a, b + 1, step) if a <= b else range(a, b - 1, -step)
+        return [str(v).zfill(width) for v in values]
+    items = body.split(",")
+    if len(items) < 2 or any(i == "" for i in items):
+        raise PatternError(f"{pattern}: {{{body}}} must be a range a..b or a list x,y")
+    return items
+
+
+def expand(pattern: str) -> list[str]:
+    """Brace expansion as in the shell: ``{a..b}``, ``{a..b..step}``, ``{x,y,z}``."""
+    parts = _GROUP.split(pattern)
+    if "{" in "".join(parts[0::2]) or "}" in "".join(parts[0::2]):
+        raise PatternError(f"{pattern}: unbalanced or nested braces")
+    choices = [[p] if i % 2 == 0 else _alternatives(p, pattern) for i, p in enumerate(parts)]
+    names = ["".join(c) for c in itertools.product(*choices)]
+    if len(names) > MAX_RUNS:
+        raise PatternError(f"{pattern}: {len(names)} runs; at most {MAX_RUNS} in one sweep")
+    return names
+
+
+@dataclass
+class SweepResult:
+    ran: list[str]
+    skipped: list[str]
+    failed: list[tuple[str, int, str]]
+    report: Path | None
+
+
+def plan(patterns: list[str], out_dir: Path) -> tuple[list[str], list[str]]:
+    """The names to run and those skipped because a run file exists (any version)."""
+    names: list[str] = []
+    for p in patterns:
+        for n in expand(p):
+            try:
+                parsed = parse(n)
+            except NameError_ as exc:
+                raise PatternError(str(exc)) from None
+            if parsed.suffix:
+                raise PatternError(f"{n}: suffixes name parts of a recording; a sweep records whole runs")
+            if n not in names:
+                names.append(n)
+    todo, skipped = [], []
+    for n in names:
+        parsed = parse(n)
+        exists = (out_dir / f"{n}.h5").exists() if parsed.version else bool(existing_versions(out_dir, parsed.base))
+        (skipped if exists else todo).append(n)
+    return todo, skipped
+
+
+def run_sweep(names: list[str], out_dir: Path, jobs: int, extra_args: list[str],
+              progress: Callable[[int, int, str, int], None]) -> list[tuple[str, int, str]]:
+    """Run ``pamrig run NAME --out OUT_DIR EXTRA...`` for each name, ``jobs`` at a time."""
+    failed: list[tuple[str, int, str]] = []
+    total = len(names)
+    done = 0
+
+    def one(name: str) -> tuple[str, int, str]:
+        cmd = [sys.executable, "-m", "pamrig.cli", "run", name, "--out", str(out_dir), *extra_args]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        last = (res.stderr.strip().splitlines() or [""])[-1] if res.returncode else ""
+        return name, res.returncode, last
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        futures = [pool.submit(one, n) for n in names]
+        try:
+            for fut in as_completed(futures):
+                name, code, message = fut.result()
+                done += 1
+                if code != 0:
+                    failed.append((name, code, message))
+                progress(done, total, name, code)
+        except KeyboardInterrupt:
+            for f in futures:
+                f.cancel()
+            raise
+    return failed
+
+
+def sequential(names: list[str], run_one: Callable[[str], int],
+               progress: Callable[[int, int, str, int], None]) -> list[tuple[str, int, str]]:
+    """Run one after another in this process (real hardware: the operator is prompted)."""
+    failed = []
+    for k, n in enumerate(names, 1):
+        code = run_one(n)
+        if code != 0:
+            failed.append((n, code, ""))
+        progress(k, len(names), n, code)
+        if code == 130:
+            break
+    return failed
+
+
+def elapsed_since(t0: float) -> str:
+    return f"{time.monotonic() - t0:.1f} s"
