@@ -1,11 +1,341 @@
-"""Serial microcontroller-board backend — not in this release yet."""
+"""Serial microcontroller-board backend (pyserial), protocol in drivers/serial_protocol.py.
+
+Every byte crosses at one boundary (:meth:`SerialBoard._send` / :meth:`_receive`),
+logged at debug level. Every wait has a deadline of its own: pyserial's ``read``
+returns after its short timeout, and the loops here end at their deadline whatever
+arrives (pyserial's ``readline`` would not: it never times out while bytes keep coming).
+
+Opening a port pulses DTR on most USB-serial chips, which resets an Arduino-style
+board into its bootloader for a second or two: pamrig opens the port with DTR and RTS
+low and repeats its HELLO until the board answers or the deadline passes.
+"""
 
 from __future__ import annotations
 
-from .errors import BackendUnavailableError
+import logging
+import re
+import time
+from collections import deque
+
+import numpy as np
+
+from . import serial_protocol as sp
+from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
+                     SamplesLostError, WiringError)
 from .wiring import Wiring
 
+log = logging.getLogger(__name__)
 
-def open_rig(wiring: Wiring, **_options):
-    raise BackendUnavailableError("the serial board backend is not in this pamrig release yet; "
-                                  "use --backend sim")
+HANDSHAKE_S = 4.0
+REPLY_S = 0.5
+WATCHDOG_MS = 500
+KEEPALIVE_S = 0.15
+SAFE_OUTPUTS = {"optocoupler_supply": False, "valve": False, "SV_i1": False, "SV_i2": False}
+#: board pins of each role when the wiring names USB-6009 channels instead of board pins
+DEFAULT_PINS = {
+    "motor": {"tacho": "adc0", "optocoupler": "adc1", "optocoupler_supply": "out0", "valve": "out1"},
+    "arm": {"angle": "adc0", "p1": "adc1", "p2": "adc2", "SV_i1": "out0", "SV_o1": "out1",
+            "SV_i2": "out2", "SV_o2": "out3"},
+}
+_PIN = re.compile(r"^(adc|out|in)(\d+)$")
+
+
+def board_pin(rig: str, role: str, channel: str, kind: str) -> int:
+    """The pin number of a role: from ``adcN``/``outN``/``inN``, or the board's default."""
+    m = _PIN.match(channel) or _PIN.match(DEFAULT_PINS.get(rig, {}).get(role, ""))
+    want = {"ai": "adc", "do": "out", "di": "in"}[kind]
+    if not m or m[1] != want:
+        raise WiringError(f"{rig}.{role}: channel {channel!r} is not a board pin; use {want}0, {want}1, ...")
+    return int(m[2])
+
+
+class SerialBoard:
+    """The protocol over one port: handshake, commands with replies, the sample stream."""
+
+    def __init__(self, port: str, baud: int = 115200, handshake_s: float | None = None):
+        try:
+            import serial
+        except ImportError as exc:  # pragma: no cover - pyserial is a dependency
+            raise DeviceNotFoundError(f"the pyserial package is missing ({exc})") from None
+        self._serial_mod = serial
+        self.port_name = port
+        self._ser = serial.Serial()
+        self._ser.port = port
+        self._ser.baudrate = baud
+        self._ser.timeout = 0.02
+        self._ser.write_timeout = 1.0
+        self._ser.dtr = False   # before open: no reset pulse on boards that honour it
+        self._ser.rts = False
+        try:
+            self._ser.open()
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceNotFoundError(f"cannot open the serial port {port}: {exc}") from None
+        self._decoder = sp.Decoder()
+        self._seq_out = 0
+        self._seq_in: int | None = None
+        self.samples: deque = deque()
+        self.replies: deque = deque()
+        self.last_sent = 0.0
+        self.streaming = False
+        try:
+            self.info = self._handshake(HANDSHAKE_S if handshake_s is None else handshake_s)
+        except BaseException:
+            self._ser.close()
+            raise
+
+    # -- the one boundary
+    def _send(self, ftype: int, payload: bytes = b"") -> None:
+        data = sp.encode(ftype, self._seq_out, payload)
+        self._seq_out = (self._seq_out + 1) & 0xFF
+        log.debug("-> %s seq %d %s", sp.NAMES.get(ftype, ftype), self._seq_out, data.hex())
+        try:
+            self._ser.write(data)
+        except (self._serial_mod.SerialException, OSError) as exc:
+            raise DeviceLostError(f"the serial port {self.port_name} went away: {exc}") from None
+        self.last_sent = time.monotonic()
+
+    def _receive(self) -> list[sp.Frame]:
+        try:
+            data = self._ser.read(max(1, self._ser.in_waiting))
+        except (self._serial_mod.SerialException, OSError, TypeError) as exc:
+            raise DeviceLostError(f"the serial port {self.port_name} went away: {exc}") from None
+        if data:
+            log.debug("<- %d bytes %s", len(data), data[:64].hex())
+        return self._decoder.feed(data)
+
+    # -- dispatch
+    def _check_stream(self, frame: sp.Frame) -> None:
+        if self._seq_in is not None and frame.seq != (self._seq_in + 1) & 0xFF:
+            previous, self._seq_in = self._seq_in, frame.seq
+            raise SamplesLostError(f"sequence gap on the serial link: frame {frame.seq} after {previous} "
+                                   f"({(frame.seq - previous - 1) & 0xFF} frames lost)")
+        self._seq_in = frame.seq
+
+    def _pump(self, strict: bool = True) -> None:
+        frames = self._receive()
+        if strict and (self._decoder.dropped or self._decoder.bad_frames):
+            dropped, bad = self._decoder.dropped, self._decoder.bad_frames
+            self._decoder.dropped = self._decoder.bad_frames = 0   # so the safe state can still be sent
+            raise DriverError(f"garbage on the serial link: {dropped} bytes that are not frames "
+                              f"({bad} with a bad checksum)")
+        for f in frames:
+            if strict:
+                self._check_stream(f)
+            else:
+                self._seq_in = f.seq
+            if f.type == sp.SAMPLES:
+                self.samples.append(f)
+            elif f.type == sp.ERROR:
+                code, msg = sp.unpack_error(f.payload)
+                raise DriverError(f"the board reports: {sp.ERROR_NAMES.get(code, f'error {code}')}"
+                                  f"{': ' + msg if msg else ''}")
+            else:
+                self.replies.append(f)
+
+    def request(self, ftype: int, payload: bytes = b"", reply: int = sp.ACK, timeout_s: float = REPLY_S,
+                strict: bool = True) -> sp.Frame:
+        """Send a command and wait for its reply. ``strict=False`` (the safe state after a
+        link fault) tolerates garbage and gaps on the way, to get the command through."""
+        self._send(ftype, payload)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._pump(strict)
+            while self.replies:
+                f = self.replies.popleft()
+                if f.type == reply:
+                    return f
+                log.debug("unexpected %s while waiting for %s", f.name, sp.NAMES.get(reply))
+        raise DeviceTimeoutError(f"the board did not answer {sp.NAMES.get(ftype)} within {timeout_s:g} s "
+                                 f"(port {self.port_name})")
+
+    def _handshake(self, timeout_s: float) -> sp.BoardInfo:
+        deadline = time.monotonic() + timeout_s
+        self._ser.reset_input_buffer()
+        while time.monotonic() < deadline:
+            self._send(sp.HELLO, bytes([sp.VERSION]))
+            wait = min(deadline, time.monotonic() + REPLY_S)
+            while time.monotonic() < wait:
+                for f in self._receive():   # boot messages and garbage are allowed here
+                    if f.type == sp.HELLO_ACK:
+                        info = sp.BoardInfo.unpack(f.payload)
+                        if info.version != sp.VERSION:
+                            raise DriverError(f"the board speaks protocol version {info.version}; "
+                                              f"pamrig speaks {sp.VERSION}")
+                        self._decoder = sp.Decoder()   # from here on, every byte must be a frame
+                        self._seq_in = f.seq
+                        log.info("board %s on %s: %s", info.name, self.port_name, info)
+                        return info
+        raise DeviceTimeoutError(f"no pamrig board answers on {self.port_name} within {timeout_s:g} s "
+                                 f"(is it the right port, and is the board's firmware running?)")
+
+    def keepalive(self) -> None:
+        if time.monotonic() - self.last_sent > KEEPALIVE_S:
+            self._send(sp.PING)
+
+    def close(self) -> None:
+        try:
+            if self._ser.is_open:
+                self._ser.close()
+        except Exception as exc:  # the port may already be gone
+            log.debug("closing %s: %s", self.port_name, exc)
+
+
+class SerialAnalogStream:
+    def __init__(self, rig: "SerialRig"):
+        self._rig = rig
+        self._read = 0
+        self._next_index = 0
+        self._pending = np.empty((0, len(rig.ai_roles)))
+        self._lsb = rig.board.info.adc_range_v / (1 << (rig.board.info.adc_bits - 1))
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return self._rig.ai_roles
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return self._rig.wiring.sample_rate_hz
+
+    @property
+    def samples_read(self) -> int:
+        return self._read
+
+    def start(self) -> None:
+        self._rig.board.request(sp.START)
+        self._rig.board.streaming = True
+
+    def stop(self) -> None:
+        board = self._rig.board
+        if board.streaming:
+            board.streaming = False
+            try:
+                board._send(sp.STOP)
+            except DriverError as exc:
+                log.debug("stop: %s", exc)
+
+    def read_into(self, buffer: np.ndarray, timeout_s: float = 10.0) -> int:
+        if buffer.ndim != 2 or buffer.shape[0] != len(self.roles):
+            raise ValueError(f"buffer must have shape ({len(self.roles)}, n), got {buffer.shape}")
+        n = buffer.shape[1]
+        board = self._rig.board
+        deadline = time.monotonic() + timeout_s
+        have = self._pending.shape[0]
+        chunks = [self._pending] if have else []
+        while have < n:
+            if time.monotonic() > deadline:
+                held = board._decoder.pending
+                why = f" ({held} bytes of a truncated frame)" if held else ""
+                raise DeviceTimeoutError(f"the board sent no samples for {timeout_s:g} s{why}: "
+                                         f"stalled, or the link is broken")
+            board.keepalive()
+            board._pump()
+            while board.samples:
+                first, codes = sp.unpack_samples(board.samples.popleft().payload, len(self.roles))
+                if first != self._next_index & 0xFFFFFFFF:
+                    raise SamplesLostError(f"samples lost on the serial link: expected sample {self._next_index}, "
+                                           f"the board sent {first}")
+                self._next_index += codes.shape[0]
+                chunks.append(codes * self._lsb)
+                have += codes.shape[0]
+        data = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
+        buffer[:] = data[:n].T
+        self._pending = data[n:]
+        self._read += n
+        return n
+
+
+class SerialOutputs:
+    def __init__(self, rig: "SerialRig"):
+        self._rig = rig
+        self._mask = 0
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(self._rig.out_pins)
+
+    def _write(self, strict: bool = True) -> None:
+        self._rig.board.request(sp.SET_OUTPUTS, self._mask.to_bytes(2, "little"), strict=strict)
+
+    def write(self, role: str, value: bool) -> None:
+        if role not in self._rig.out_pins:
+            raise WiringError(f"role {role!r} is not wired to an output; wired: {', '.join(self.roles) or 'none'}")
+        bit = 1 << self._rig.out_pins[role]
+        self._mask = (self._mask | bit) if value else (self._mask & ~bit)
+        self._write()
+
+    def safe_state(self) -> None:
+        for role, pin in self._rig.out_pins.items():
+            if role in SAFE_OUTPUTS and not SAFE_OUTPUTS[role]:
+                self._mask &= ~(1 << pin)
+        self._write(strict=False)
+
+
+class SerialInputs:
+    def __init__(self, rig: "SerialRig"):
+        self._rig = rig
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(self._rig.in_pins)
+
+    def read(self, role: str) -> bool:
+        if role not in self._rig.in_pins:
+            raise WiringError(f"role {role!r} is not wired to a digital input; wired: {', '.join(self.roles) or 'none'}")
+        f = self._rig.board.request(sp.GET_INPUTS, reply=sp.INPUTS)
+        return bool(int.from_bytes(f.payload[:2], "little") >> self._rig.in_pins[role] & 1)
+
+
+class SerialRig:
+    backend = "serial"
+
+    def __init__(self, wiring: Wiring, port: str | None, baud: int = 115200):
+        if not port:
+            raise WiringError("the serial backend needs a port: --port /dev/ttyACM0 (or [serial] port in pamrig.toml)")
+        self.wiring = wiring
+        self.rig = wiring.rig
+        ai = wiring.of_kind("ai")
+        self.ai_roles = tuple(c.role for c in ai)
+        adc_pins = tuple(board_pin(self.rig, c.role, c.channel, "ai") for c in ai)
+        self.out_pins = {c.role: board_pin(self.rig, c.role, c.channel, "do") for c in wiring.of_kind("do")}
+        self.in_pins = {c.role: board_pin(self.rig, c.role, c.channel, "di") for c in wiring.of_kind("di")}
+        self.board = SerialBoard(port, baud)
+        try:
+            info = self.board.info
+            if wiring.sample_rate_hz > info.max_rate_hz:
+                raise WiringError(f"{wiring.sample_rate_hz:g} S/s is more than the board {info.name!r} "
+                                  f"streams ({info.max_rate_hz} S/s at most)")
+            if adc_pins and max(adc_pins) >= info.n_adc:
+                raise WiringError(f"the board has {info.n_adc} analog inputs; the wiring uses adc{max(adc_pins)}")
+            if self.out_pins and max(self.out_pins.values()) >= info.n_out:
+                raise WiringError(f"the board has {info.n_out} outputs; the wiring uses out{max(self.out_pins.values())}")
+            per_frame = max(1, min(int(wiring.sample_rate_hz // 100), (sp.MAX_PAYLOAD - 6) // (2 * max(1, len(adc_pins)))))
+            self.board.request(sp.CONFIGURE, sp.Config(int(wiring.sample_rate_hz), adc_pins, per_frame,
+                                                       WATCHDOG_MS).pack())
+            self.analog = SerialAnalogStream(self)
+            self.outputs = SerialOutputs(self)
+            self.inputs = SerialInputs(self)
+            self.outputs.safe_state()
+        except BaseException:
+            self.board.close()
+            raise
+
+    def close(self) -> None:
+        """Safe state, stop the stream, close the port; if the board cannot be reached,
+        its watchdog puts it in the safe state by itself."""
+        try:
+            self.outputs.safe_state()
+        except DriverError as exc:
+            log.warning("could not set the safe state over the link (%s); the board's watchdog will", exc)
+        finally:
+            self.analog.stop()
+            self.board.close()
+
+    def __enter__(self) -> "SerialRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_rig(wiring: Wiring, *, port: str | None = None, baud: int = 115200, **_options) -> SerialRig:
+    return SerialRig(wiring, port, baud)

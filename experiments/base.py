@@ -73,6 +73,8 @@ class Session:
         self.block_samples = rig.wiring.block_samples
         self.rpm_per_volt = rig.wiring.rpm_per_volt
         self._buffer = np.empty((len(self.roles), self.block_samples))
+        #: a block later than this is a stalled device
+        self.read_timeout_s = max(2.0, 10 * self.block_samples / self.rate)
         self._true = rig if isinstance(rig, SupportsTrueStates) else None
         #: stream sample that is sample 0 of the record
         self.record_origin = 0
@@ -102,7 +104,7 @@ class Session:
         """The next block (a reused buffer: ``.copy()`` what you keep). Recorded unless told."""
         self._check_abort()
         first = self.samples
-        self.rig.analog.read_into(self._buffer)
+        self.rig.analog.read_into(self._buffer, timeout_s=self.read_timeout_s)
         states = self._true.true_states() if self._true is not None else None
         block = Block(self._buffer, first, self.rate, states)
         self._check_abort()

@@ -73,7 +73,8 @@ def main() -> None:
 @click.option("--period-s", type=float, help="arm-sine: period of the sine [s] (4).")
 @click.option("--schedule", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="arm-sequence: a valve schedule file (lines 't_s, valve, open|close').")
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, **durations):
+@click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, port, **durations):
     """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
 
     NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
@@ -86,7 +87,7 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
     from .runner import run as run_experiment
 
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
-                         realtime=realtime, seed=seed, parameters=parameters, schedule=schedule,
+                         realtime=realtime, seed=seed, parameters=parameters, schedule=schedule, port=port,
                          durations={k: v for k, v in durations.items() if v is not None})
     progress = _Progress(name)
 
@@ -274,6 +275,42 @@ def report(target, output):
         raise click.ClickException(str(exc)) from None
     out.write_text(page, encoding="utf-8")
     click.echo(f"wrote {out}")
+
+
+@main.command()
+@click.argument("name", required=False, default="p7a15sp86")
+@click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
+@click.option("--params", "parameters", default=None, help="The simulated motor's parameter set.")
+@click.option("--fault", type=click.Choice(["garbage", "truncate", "stall", "vanish", "gap"]), default=None,
+              help="Misbehave once, for testing the link.")
+def emulate(name, seed, parameters, fault):
+    """Emulate a pamrig serial board on a pseudo-terminal, driving the simulated rig.
+
+    NAME sets up the emulated rig as the operator would for that experiment (pressure,
+    throttle, half-disc; default p7a15sp86). Then, in another terminal:
+    pamrig run NAME --backend serial --port PORT --yes
+    """
+    import time
+
+    from .names import NameError_, parse
+    from .runner import UsageProblem, build_experiment
+    from sim_backend.emulator import BoardEmulator
+
+    try:
+        exp = build_experiment(parse(name), {})
+    except (NameError_, UsageProblem) as exc:
+        raise click.UsageError(str(exc)) from None
+    emu = BoardEmulator(exp.rig, settings=exp.manual_settings(), parameters=parameters, seed=seed, fault=fault)
+    emu.start()
+    click.echo(f"emulated pamrig board ({exp.rig}, set up for {name}) on {emu.port}")
+    click.echo(f"run: pamrig run {name} --backend serial --port {emu.port} --yes    (Ctrl-C here to stop)")
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
 
 
 @main.command()

@@ -58,6 +58,7 @@ class RunRequest:
     parameters: str | None = None
     durations: dict = field(default_factory=dict)
     schedule: str | Path | None = None
+    port: str | None = None
 
 
 @dataclass
@@ -191,7 +192,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
     options = {"seed": request.seed if request.seed is not None else cfg.sim_seed,
                "realtime": request.realtime,
                "parameters": request.parameters or cfg.sim_parameters,
-               "port": cfg.serial_port, "baud": cfg.serial_baud}
+               "port": request.port or cfg.serial_port, "baud": cfg.serial_baud}
     try:
         rig = open_backend(cfg.backend, wiring, **options)
     except DriverError as exc:
@@ -256,10 +257,17 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
     finally:
         try:
             rig.outputs.safe_state()
+        except Exception as exc:  # the device may be gone: say so, keep the file
+            message = message or f"could not put the rig in its safe state: {exc}"
+            status, code = "failed", EXIT_FAILED
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-            rig.close()
+            try:
+                rig.close()
+            except Exception as exc:
+                message = message or f"closing the rig failed: {exc}"
+                status, code = "failed", EXIT_FAILED
             if writer is not None:
                 try:
                     if message and status != "complete":

@@ -1,0 +1,254 @@
+"""A pamrig serial board, emulated on a real pseudo-terminal, driving the simulated rig.
+
+Hardware in the loop over a real serial link: the emulator opens a pty pair, speaks the
+board protocol (drivers/serial_protocol.py) on the master side, and runs the simulated
+plant — its outputs are the rig's inputs (out0 = optocoupler supply, out1 = valve; on
+the arm out0..out3 = SV_i1, SV_o1, SV_i2, SV_o2), its ADC channels sample the rig's
+sensors, paced by the wall clock. Point the serial backend at ``emulator.port``.
+
+Like real firmware it has a watchdog: when the host is silent for the configured time
+while streaming, the outputs go to the safe state and an ERROR frame says so.
+For tests it can misbehave on purpose (``fault=...``, after ``fault_after`` frames).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import threading
+import time
+import tty
+
+import numpy as np
+
+from drivers import serial_protocol as sp
+from drivers.wiring import Channel, Wiring
+
+from .backend import SimArmRig, SimMotorRig
+
+log = logging.getLogger(__name__)
+
+FAULTS = ("garbage", "truncate", "stall", "vanish", "gap")
+ADC_BITS = 16
+ADC_RANGE_V = 10.0
+MAX_RATE = 50_000
+OUTBOX_LIMIT = 256 * 1024
+
+MOTOR_PINS = {"adc": ("tacho", "optocoupler"), "out": ("optocoupler_supply", "valve")}
+ARM_PINS = {"adc": ("angle", "p1", "p2"), "out": ("SV_i1", "SV_o1", "SV_i2", "SV_o2")}
+
+
+class BoardEmulator:
+    """Run with ``with BoardEmulator(...) as emu: ... emu.port ...`` or ``start()``/``stop()``."""
+
+    def __init__(self, rig: str = "motor", settings: dict | None = None, parameters=None, seed: int | None = None,
+                 fault: str | None = None, fault_after: int = 20):
+        if fault is not None and fault not in FAULTS:
+            raise ValueError(f"fault {fault!r}; allowed: {', '.join(FAULTS)}")
+        self.rig_name = rig
+        self.settings = settings or {}
+        self.parameters = parameters
+        self.seed = seed
+        self.fault = fault
+        self.fault_after = fault_after
+        self.pins = MOTOR_PINS if rig == "motor" else ARM_PINS
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        #: bytes waiting to go out: a board's transmit buffer (it never blocks on a slow host)
+        self._outbox = bytearray()
+        self.overflowed = False
+        self.port = os.ttyname(self.slave)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._seq = 0
+        self.frames_sent = 0
+        self.outputs_mask = 0
+        self.watchdog_tripped = False
+        self.safe_states = 0
+        self.received: list[sp.Frame] = []
+
+    # -- lifetime
+    def start(self) -> "BoardEmulator":
+        self._thread = threading.Thread(target=self._serve, name="pamrig-board-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5)
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "BoardEmulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- the board
+    def _send(self, ftype: int, payload: bytes = b"") -> None:
+        if ftype == sp.SAMPLES and len(self._outbox) > OUTBOX_LIMIT:
+            # the host does not read: like firmware, drop the frame (the host sees the gap)
+            if not self.overflowed:
+                self.overflowed = True
+                log.warning("emulated board: transmit buffer full, dropping samples")
+            self._seq = (self._seq + 1) & 0xFF
+            return
+        data = sp.encode(ftype, self._seq, payload)
+        self._seq = (self._seq + 1) & 0xFF
+        self.frames_sent += 1
+        self._raw(data)
+
+    def _raw(self, data: bytes) -> None:
+        self._outbox += data
+        self._flush()
+
+    def _flush(self) -> None:
+        while self._outbox and self.master >= 0:
+            try:
+                n = os.write(self.master, self._outbox)
+            except BlockingIOError:
+                return
+            del self._outbox[:n]
+
+    def _make_rig(self, cfg: sp.Config):
+        adc_roles = [self.pins["adc"][p] for p in cfg.adc_pins]
+        channels = {r: Channel(r, "ai", f"adc{self.pins['adc'].index(r)}", range_v=ADC_RANGE_V, terminal="rse")
+                    for r in adc_roles}
+        for k, r in enumerate(self.pins["out"]):
+            channels[r] = Channel(r, "do", f"out{k}")
+        wiring = Wiring(self.rig_name, channels, sample_rate_hz=float(cfg.rate_hz))
+        if self.rig_name == "motor":
+            rig = SimMotorRig(wiring, parameters=self.parameters or "default", seed=self.seed)
+            rig.apply_manual_settings(self.settings)
+        else:
+            rig = SimArmRig(wiring, seed=self.seed)
+            rig.apply_manual_settings(self.settings)
+        return rig
+
+    def _apply_outputs(self, rig) -> None:
+        for k, role in enumerate(self.pins["out"]):
+            if role in rig.outputs.roles:
+                rig.outputs.write(role, bool(self.outputs_mask >> k & 1))
+
+    def _serve(self) -> None:
+        decoder = sp.Decoder()
+        info = sp.BoardInfo(sp.VERSION, len(self.pins["adc"]), len(self.pins["out"]), 1, MAX_RATE, ADC_BITS,
+                            ADC_RANGE_V, f"pamrig-emulator ({self.rig_name})")
+        cfg: sp.Config | None = None
+        rig = None
+        streaming = False
+        t0 = 0.0
+        sent_samples = 0
+        last_heard = time.monotonic()
+        buf = None
+        try:
+            while not self._stop.is_set():
+                self._flush()
+                r, _, _ = select.select([self.master], [], [], 0.002)
+                if r:
+                    try:
+                        data = os.read(self.master, 65536)
+                    except BlockingIOError:
+                        data = b""
+                    except OSError:
+                        return
+                    for f in decoder.feed(data):
+                        last_heard = time.monotonic()
+                        self.received.append(f)
+                        if f.type == sp.HELLO:
+                            self._send(sp.HELLO_ACK, info.pack())
+                        elif f.type == sp.CONFIGURE:
+                            try:
+                                cfg = sp.Config.unpack(f.payload)
+                                if not 0 < cfg.rate_hz <= MAX_RATE or any(p >= info.n_adc for p in cfg.adc_pins):
+                                    raise ValueError("rate or pins out of range")
+                                rig = self._make_rig(cfg)
+                                buf = np.empty((len(cfg.adc_pins), cfg.samples_per_frame))
+                                self._send(sp.ACK, bytes([sp.CONFIGURE]))
+                            except (ValueError, IndexError) as exc:
+                                self._send(sp.ERROR, sp.pack_error(sp.ERR_BAD_CONFIG, str(exc)))
+                        elif f.type == sp.START:
+                            if rig is None:
+                                self._send(sp.ERROR, sp.pack_error(sp.ERR_NOT_CONFIGURED))
+                                continue
+                            rig.analog.start()
+                            self._apply_outputs(rig)
+                            streaming, t0, sent_samples = True, time.monotonic(), 0
+                            self._send(sp.ACK, bytes([sp.START]))
+                        elif f.type == sp.STOP:
+                            streaming = False
+                            self._send(sp.ACK, bytes([sp.STOP]))
+                        elif f.type == sp.SET_OUTPUTS:
+                            self.outputs_mask = int.from_bytes(f.payload[:2], "little")
+                            if rig is not None:
+                                self._apply_outputs(rig)
+                            self._send(sp.ACK, bytes([sp.SET_OUTPUTS]))
+                        elif f.type == sp.GET_INPUTS:
+                            self._send(sp.INPUTS, (0).to_bytes(2, "little"))
+                        elif f.type == sp.PING:
+                            self._send(sp.ACK, bytes([sp.PING]))
+                        else:
+                            self._send(sp.ERROR, sp.pack_error(sp.ERR_UNKNOWN_TYPE, f"type 0x{f.type:02X}"))
+                now = time.monotonic()
+                if streaming and cfg is not None and now - last_heard > cfg.watchdog_ms / 1000.0:
+                    self._go_safe(rig)
+                    streaming = False
+                    self.watchdog_tripped = True
+                    self._send(sp.ERROR, sp.pack_error(sp.ERR_WATCHDOG, f"no frame for {cfg.watchdog_ms} ms"))
+                    continue
+                if streaming and cfg is not None:
+                    due = int((now - t0) * cfg.rate_hz)
+                    while sent_samples + cfg.samples_per_frame <= due:
+                        rig.analog.read_into(buf)
+                        codes = np.clip(np.rint(buf.T / ADC_RANGE_V * (1 << (ADC_BITS - 1))), -32768, 32767).astype("<i2")
+                        if self._misbehave(sent_samples, codes):
+                            if self.fault in ("stall", "vanish"):
+                                return
+                        else:
+                            self._send(sp.SAMPLES, sp.pack_samples(sent_samples, codes))
+                        sent_samples += cfg.samples_per_frame
+        finally:
+            if rig is not None:
+                self._go_safe(rig)
+
+    def _go_safe(self, rig) -> None:
+        self.outputs_mask = 0
+        self.safe_states += 1
+        if rig is not None:
+            rig.outputs.safe_state()
+
+    def _misbehave(self, first: int, codes: np.ndarray) -> bool:
+        """Do the configured fault once, after ``fault_after`` sample frames; True if the
+        frame was not sent normally."""
+        if self.fault is None or self.frames_sent < self.fault_after:
+            return False
+        fault, self.fault = self.fault, "done"
+        if fault == "done":
+            return False
+        if fault == "garbage":
+            self._raw(b"\x00\x13garbage\xff" * 3)
+            return False
+        if fault == "truncate":
+            frame = sp.encode(sp.SAMPLES, self._seq, sp.pack_samples(first, codes))
+            self._raw(frame[: len(frame) // 2])
+            self.fault = "stall"
+            return True
+        if fault == "gap":
+            self._seq = (self._seq + 3) & 0xFF
+            return False
+        if fault == "vanish":
+            self.fault = "vanish"
+            os.close(self.slave)
+            os.close(self.master)
+            self.master = self.slave = -1
+            return True
+        self.fault = "stall"   # stall: stop sending, keep the port open
+        return True
