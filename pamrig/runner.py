@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from drivers.errors import DriverError
+from drivers.errors import DriverError, WiringError
 from drivers.protocols import SupportsManualSettings, SupportsTrueStates
 from drivers.registry import open_backend
 from experiments import (Abort, ArmClosedLoop, ArmSequence, Progress, RunningTest, Session,
@@ -195,6 +195,8 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
                "port": request.port or cfg.serial_port, "baud": cfg.serial_baud}
     try:
         rig = open_backend(cfg.backend, wiring, **options)
+    except WiringError as exc:  # the configuration or the options do not fit the rig
+        raise UsageProblem(str(exc)) from None
     except DriverError as exc:
         raise RunFailed(str(exc)) from None
     except ValueError as exc:  # e.g. a bad simulation parameter file

@@ -111,5 +111,5 @@ def test_registry_knows_the_backends_and_refuses_others():
         open_backend("x", default_wiring("motor"))
     with pytest.raises(DeviceNotFoundError, match="--backend sim"):
         open_backend("daqmx", default_wiring("motor"))
-    with pytest.raises(DeviceNotFoundError, match="--backend sim"):
+    with pytest.raises(WiringError, match="needs a port"):
         open_backend("serial", default_wiring("motor"))
