@@ -19,6 +19,7 @@ import logging
 
 import numpy as np
 
+from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
 from .wiring import Wiring
@@ -114,23 +115,10 @@ def check_wiring(wiring: Wiring) -> None:
                               f"({', '.join(f'{r:g}' for r in allowed)} V)")
 
 
-class DaqmxAnalogStream:
+class DaqmxAnalogStream(HardwareStream):
     def __init__(self, rig: "DaqmxRig"):
-        self._rig = rig
-        self._read = 0
+        super().__init__(rig)
         self._started = False
-
-    @property
-    def roles(self) -> tuple[str, ...]:
-        return self._rig.ai_roles
-
-    @property
-    def sample_rate_hz(self) -> float:
-        return self._rig.wiring.sample_rate_hz
-
-    @property
-    def samples_read(self) -> int:
-        return self._read
 
     def start(self) -> None:
         try:

@@ -20,6 +20,7 @@ from collections import deque
 import numpy as np
 
 from . import serial_protocol as sp
+from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
 from .wiring import Wiring
@@ -180,25 +181,12 @@ class SerialBoard:
             log.debug("closing %s: %s", self.port_name, exc)
 
 
-class SerialAnalogStream:
+class SerialAnalogStream(HardwareStream):
     def __init__(self, rig: "SerialRig"):
-        self._rig = rig
-        self._read = 0
+        super().__init__(rig)
         self._next_index = 0
         self._pending = np.empty((0, len(rig.ai_roles)))
         self._lsb = rig.board.info.adc_range_v / (1 << (rig.board.info.adc_bits - 1))
-
-    @property
-    def roles(self) -> tuple[str, ...]:
-        return self._rig.ai_roles
-
-    @property
-    def sample_rate_hz(self) -> float:
-        return self._rig.wiring.sample_rate_hz
-
-    @property
-    def samples_read(self) -> int:
-        return self._read
 
     def start(self) -> None:
         self._rig.board.request(sp.START)

@@ -352,37 +352,32 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
     return out, csvs, skipped
 
 
-def _campaign_running_plot(rows) -> str:
+def _campaign_plot(rows, group_key: str, x_key: str, keys: tuple[str, str], xlabel: str,
+                   ylabels: tuple[str, str], label) -> str:
+    """Two panels of figures against ``x_key``, one line per value of ``group_key``."""
     fig = Figure(figsize=(10, 3.6))
-    ax1, ax2 = fig.subplots(1, 2)
-    by_p: dict[float, list] = {}
+    axes = fig.subplots(1, 2)
+    groups: dict = {}
     for fa, params in rows:
-        by_p.setdefault(params.get("pressure_bar"), []).append((params.get("spindle_pct"), fa.metrics))
-    for p, pts in sorted(by_p.items(), key=lambda kv: kv[0] or 0):
+        groups.setdefault(params.get(group_key), []).append((params.get(x_key), fa.metrics))
+    for g, pts in sorted(groups.items(), key=lambda kv: kv[0] or 0):
         pts.sort(key=lambda x: x[0] or 0)
-        sp = [x[0] for x in pts]
-        ax1.plot(sp, [np.nan if m["omega0_rpm"] is None else m["omega0_rpm"] for _, m in pts], "o-", label=f"{p:g} bar")
-        ax2.plot(sp, [np.nan if m["non_uniformity"] is None else m["non_uniformity"] for _, m in pts], "o-", label=f"{p:g} bar")
-    ax1.set_xlabel("throttle opening [%]"); ax1.set_ylabel("omega0 [rpm]")
-    ax2.set_xlabel("throttle opening [%]"); ax2.set_ylabel("lambda")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3); ax.legend(fontsize=8)
+        xs = [x for x, _ in pts]
+        for ax, key in zip(axes, keys):
+            ax.plot(xs, [np.nan if m[key] is None else m[key] for _, m in pts], "o-", label=label(g))
+    for ax, ylabel in zip(axes, ylabels):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     return _png(fig)
+
+
+def _campaign_running_plot(rows) -> str:
+    return _campaign_plot(rows, "pressure_bar", "spindle_pct", ("omega0_rpm", "non_uniformity"),
+                          "throttle opening [%]", ("omega0 [rpm]", "lambda"), lambda p: f"{p:g} bar")
 
 
 def _campaign_vibration_plot(rows) -> str:
-    fig = Figure(figsize=(10, 3.6))
-    ax1, ax2 = fig.subplots(1, 2)
-    by_d: dict[float, list] = {}
-    for fa, params in rows:
-        by_d.setdefault(params.get("displacement_deg"), []).append((params.get("pressure_bar"), fa.metrics))
-    for d, pts in sorted(by_d.items(), key=lambda kv: kv[0] or 0):
-        pts.sort(key=lambda x: x[0] or 0)
-        ps = [x[0] for x in pts]
-        ax1.plot(ps, [np.nan if m["frequency_hz"] is None else m["frequency_hz"] for _, m in pts], "o-", label=f"a{d}")
-        ax2.plot(ps, [np.nan if m["damping_ratio"] is None else m["damping_ratio"] for _, m in pts], "o-", label=f"a{d}")
-    ax1.set_xlabel("pressure [bar]"); ax1.set_ylabel("f [Hz]")
-    ax2.set_xlabel("pressure [bar]"); ax2.set_ylabel("D")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3); ax.legend(fontsize=8)
-    return _png(fig)
+    return _campaign_plot(rows, "displacement_deg", "pressure_bar", ("frequency_hz", "damping_ratio"),
+                          "pressure [bar]", ("f [Hz]", "D"), lambda d: f"a{d}")

@@ -148,12 +148,17 @@ class SimAnalogStream(_SimStream):
             buffer[row] = quantise(v, c.range_v or 10.0)
 
 
-class SimOutputs:
-    def __init__(self, rig: "SimMotorRig"):
+class _SimOutputs:
+    """Digital outputs of a simulated rig: the roles it has, each write acting on the plant."""
+
+    allowed: tuple[str, ...] = ()
+
+    def __init__(self, rig):
         self._rig = rig
         for c in rig.wiring.of_kind("do"):
-            if c.role not in ("optocoupler_supply", "valve"):
-                raise WiringError(f"the simulated motor has no output for role {c.role!r}; it has: optocoupler_supply, valve")
+            if c.role not in self.allowed:
+                raise WiringError(f"the simulated {rig.rig} has no output for role {c.role!r}; "
+                                  f"it has: {', '.join(self.allowed)}")
         self._roles = tuple(c.role for c in rig.wiring.of_kind("do"))
 
     @property
@@ -163,11 +168,20 @@ class SimOutputs:
     def write(self, role: str, value: bool) -> None:
         if role not in self._roles:
             raise WiringError(f"role {role!r} is not wired to an output; wired: {', '.join(self._roles) or 'none'}")
-        plant = self._rig._ensure_plant()
+        self._apply(self._rig._ensure_plant(), role, bool(value))
+
+    def _apply(self, plant, role: str, value: bool) -> None:  # pragma: no cover - overridden
+        raise WiringError(role)
+
+
+class SimOutputs(_SimOutputs):
+    allowed = ("optocoupler_supply", "valve")
+
+    def _apply(self, plant, role: str, value: bool) -> None:
         if role == "optocoupler_supply":
-            plant.set_optocoupler_supply(bool(value))
+            plant.set_optocoupler_supply(value)
         else:
-            plant.set_valve_direct(bool(value))
+            plant.set_valve_direct(value)
 
     def safe_state(self) -> None:
         plant = self._rig.plant
@@ -291,22 +305,11 @@ class SimArmStream(_SimStream):
             buffer[row] = quantise((phys - c.offset) / c.scale, c.range_v or 10.0)
 
 
-class SimArmOutputs:
-    def __init__(self, rig: "SimArmRig"):
-        self._rig = rig
-        for c in rig.wiring.of_kind("do"):
-            if c.role not in VALVES:
-                raise WiringError(f"the simulated arm has no output for role {c.role!r}; it has: {', '.join(VALVES)}")
-        self._roles = tuple(c.role for c in rig.wiring.of_kind("do"))
+class SimArmOutputs(_SimOutputs):
+    allowed = VALVES
 
-    @property
-    def roles(self) -> tuple[str, ...]:
-        return self._roles
-
-    def write(self, role: str, value: bool) -> None:
-        if role not in self._roles:
-            raise WiringError(f"role {role!r} is not wired to an output; wired: {', '.join(self._roles) or 'none'}")
-        self._rig._ensure_plant().set_valve(role, bool(value))
+    def _apply(self, plant, role: str, value: bool) -> None:
+        plant.set_valve(role, value)
 
     def safe_state(self) -> None:
         """Inlets closed (DESIGN.md); outlets keep their state, so no muscle is refilled."""
