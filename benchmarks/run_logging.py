@@ -77,8 +77,10 @@ def paced(seconds: float) -> None:
     print(f"  CPU share of one core while streaming: {100 * share:.1f} % (mean over {wall[-1] - wall[i0]:.0f} s)")
     steps = [f"{w:.0f}s:{m:.0f}" for w, m in list(zip(wall, rss))[::max(1, len(wall) // 8)]]
     print(f"  resident memory over time [MiB]: {' '.join(steps)}; peak {peak:.0f} MiB")
-    quarter = next(m for w, m in zip(wall, rss) if w >= wall[-1] / 4)
-    print(f"  memory growth from a quarter of the run to its end: {rss[-1] - quarter:+.1f} MiB")
+    def at(frac: float) -> float:
+        return next(m for w, m in zip(wall, rss) if w >= frac * wall[-1])
+    print(f"  memory growth while streaming, from 25 % to 90 % of the run: {at(0.9) - at(0.25):+.1f} MiB "
+          f"(the peak includes the figures computed after the run)")
 
 def lockstep(repeats: int) -> None:
     times, rig_s = [], None
