@@ -198,3 +198,14 @@ def test_cos_sin_near():
             c, s = ph.cos_sin_near(math.cos(a0), math.sin(a0), delta)
             assert c == pytest.approx(math.cos(a0 + delta), abs=1e-11)
             assert s == pytest.approx(math.sin(a0 + delta), abs=1e-11)
+
+
+def test_opening_the_throttle_further_makes_the_motor_slower():
+    """The lab's finding (MODEL.md): fastest near 57 %, a sharp drop below, slower above."""
+    speed = {}
+    for sp in (43, 57, 100):
+        run = simulate("running", supply_pressure_bar=7, spindle_pct=sp, beta_deg=32, on_s=0.05,
+                       duration_s=2.5, derived=False)
+        speed[sp] = run.speed_rpm[-47000:].mean()
+    assert speed[57] > 1.08 * speed[43]
+    assert speed[100] < 0.99 * speed[57]

@@ -179,7 +179,7 @@ def test_run_over_the_serial_link(in_tmp):
         rpm = r.signal("tacho_v") * 713.0
         t_off = r.event_times("switch_off")[0]
         steady = rpm[int((t_off - 0.4) * 47000):int(t_off * 47000)]
-        assert 1000 < steady.mean() < 1300              # the simulated rig ran at ~1180 rpm
+        assert 750 < steady.mean() < 950                # the simulated rig runs p7a15sp86 at ~854 rpm
 
 
 @pytest.mark.parametrize("fault, says", [
