@@ -101,6 +101,17 @@ def _ring(prefix: str, r: an.RingDown) -> dict:
             f"{prefix}frequency_hz": r.frequency_hz}
 
 
+def _optocoupler_edges(run: RunFile, t_from: float, t_to: float) -> np.ndarray | None:
+    """Times of the optocoupler's edges (half-turns), when its signal was recorded."""
+    if "optocoupler" not in run.signal_names:
+        return None
+    ds = run.dataset("optocoupler")
+    fs = float(ds.attrs["sample_rate_hz"])
+    a, b = int(max(0, t_from * fs)), int(min(ds.shape[0], t_to * fs))
+    lit = np.asarray(ds[a:b]) > 2.5   # a 0 / 5 V signal
+    return (a + 1 + np.flatnonzero(lit[1:] != lit[:-1])) / fs
+
+
 #: how much of a recording each analysis reads at most [s]
 RINGDOWN_S, ACCEL_S, RUNOUT_S = 20.0, 10.0, 30.0
 
@@ -134,7 +145,7 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
             t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
                         max(phases.get("steady", math.inf), starts[0] + 1.0))
             t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
-            acc = an.acceleration(t, v, starts[0], fs)
+            acc = an.acceleration(t, v, starts[0], fs, half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
             metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
             metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
             details["acceleration"] = acc

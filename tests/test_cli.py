@@ -182,3 +182,28 @@ def test_devices_says_why_there_are_none(in_tmp):
     res = invoke("devices")
     assert res.exit_code == 0
     assert "NI-DAQmx" in res.output
+
+
+def test_cycles_to_500rpm_from_the_recorded_optocoupler(in_tmp):
+    """With the optocoupler recorded, half-turns come from its edges; they agree with the
+    integrated angle."""
+    (in_tmp / "pamrig.toml").write_text(
+        '[motor]\nsample_rate_hz = 24000\n[motor.tacho]\nchannel = "Dev1/ai0"\nrange_v = 5.0\n'
+        '[motor.optocoupler]\nchannel = "Dev1/ai1"\nrange_v = 10.0\nterminal = "rse"\n'
+        '[motor.optocoupler_supply]\nchannel = "Dev1/port0/line0"\n')
+    res = invoke("run", "p5a05sp57", "--seed", "1", *SHORT)
+    assert res.exit_code == 0, res.output
+    path = in_tmp / "runs" / "p5a05sp57v1.h5"
+    with RunFile(path) as r:
+        assert "optocoupler" in r.signal_names and r.sample_rate("optocoupler") == 24000
+        from pamrig.analyze import _optocoupler_edges
+        edges = _optocoupler_edges(r, 0.0, 2.0)
+        assert len(edges) > 10
+    with_opto = json.loads(invoke("analyze", str(path), "--json").output)
+    assert with_opto["cycles_to_500rpm"] == 1          # at 5 bar more than one cycle, as on the rig
+    from pamrig.analysis import acceleration
+    from pamrig.analyze import speed_rpm
+    with RunFile(path) as r:
+        t, v, fs = speed_rpm(r)
+        start = r.event_times("start")[0]
+    assert acceleration(t, v, start, fs).cycles_to_500rpm == 1   # from the integrated angle

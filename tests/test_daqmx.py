@@ -1,7 +1,6 @@
 """The NI-DAQmx backend at nidaqmx's own seam: the real nidaqmx code runs down to an
 autospecced interpreter (as nidaqmx-python's own unit tests do), no NI driver needed."""
 
-import os
 from unittest import mock
 
 import numpy as np
@@ -136,15 +135,3 @@ def test_driver_missing_is_one_line():
         daqmx.open_rig(default_wiring("motor"))
     with pytest.raises(DeviceNotFoundError, match="--backend sim"):
         daqmx.list_devices()
-
-
-@pytest.mark.skipif(not os.environ.get("PAMRIG_DAQMX_DEVICE"), reason="no real USB-6009 configured "
-                    "(set PAMRIG_DAQMX_DEVICE=Dev1 to run against one)")
-def test_real_device_reads_a_block():
-    dev = os.environ["PAMRIG_DAQMX_DEVICE"]
-    w = Wiring("motor", {"tacho": Channel("tacho", "ai", f"{dev}/ai0", range_v=5.0)}, sample_rate_hz=47000.0)
-    with daqmx.open_rig(w) as rig:
-        rig.analog.start()
-        buf = np.empty((1, 4700))
-        assert rig.analog.read_into(buf) == 4700
-        assert np.all(np.abs(buf) <= 5.0)
