@@ -22,7 +22,7 @@ import numpy as np
 from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
-from .wiring import Wiring
+from .wiring import SAFE_OUTPUTS, Wiring
 
 log = logging.getLogger(__name__)
 
@@ -33,8 +33,6 @@ DIFF_RANGES_V = (1.0, 1.25, 2.0, 2.5, 4.0, 5.0, 10.0, 20.0)
 RSE_RANGES_V = (10.0,)
 #: the host buffer of the continuous task, in seconds of samples
 BUFFER_S = 2.0
-#: the value each output role takes in the safe state; other roles keep theirs
-SAFE_OUTPUTS = {"optocoupler_supply": False, "valve": False, "SV_i1": False, "SV_i2": False}
 
 # DAQmx error codes (nidaqmx.error_codes.DAQmxErrors)
 SAMPLES_NO_LONGER_AVAILABLE = -200279

@@ -23,7 +23,7 @@ from . import serial_protocol as sp
 from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
-from .wiring import Wiring
+from .wiring import SAFE_OUTPUTS, Wiring
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +31,6 @@ HANDSHAKE_S = 4.0
 REPLY_S = 0.5
 WATCHDOG_MS = 500
 KEEPALIVE_S = 0.15
-SAFE_OUTPUTS = {"optocoupler_supply": False, "valve": False, "SV_i1": False, "SV_i2": False}
 #: board pins of each role when the wiring names USB-6009 channels instead of board pins
 DEFAULT_PINS = {
     "motor": {"tacho": "adc0", "optocoupler": "adc1", "optocoupler_supply": "out0", "valve": "out1"},

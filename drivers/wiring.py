@@ -27,6 +27,11 @@ RIG_ROLES: dict[str, dict[str, tuple[str, ...]]] = {
 }
 
 
+#: the value each output role takes in the safe state (DESIGN.md "Safety"): optocoupler
+#: supply and valve coil off, the arm's inlets closed; roles not listed keep their state
+SAFE_OUTPUTS = {"optocoupler_supply": False, "valve": False, "SV_i1": False, "SV_i2": False}
+
+
 @dataclass(frozen=True)
 class Channel:
     """One role's physical channel: ``"Dev1/ai0"``, ``"Dev1/port0/line1"`` or a board pin."""

@@ -17,7 +17,9 @@ import numpy as np
 
 from .base import Session, steady
 
+#: the throttle spindle: 14 turns from closed (0 %) to fully open (100 %)
 SPINDLE_TURNS = 14.0
+#: the half-disc setting a = 0 to 2.5 spans beta = 0 to 80 deg
 BETA_DEG_PER_SETTING = 32.0
 
 

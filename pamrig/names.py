@@ -13,10 +13,11 @@ import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+
+from experiments.running import BETA_DEG_PER_SETTING, SPINDLE_TURNS
+
 MAX_PRESSURE_BAR = 8.0
 MAX_SETTING = 2.5
-BETA_DEG_PER_SETTING = 32.0
-SPINDLE_TURNS = 14.0
 SUFFIXES = ("acc", "ss", "ro", "f", "accf", "ssf", "rof")
 
 _NUM = r"\d+(?:\.\d+)?"

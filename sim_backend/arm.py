@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
-from .params import _read_toml, parameters_from_dict, ParameterError
+from .params import ParameterError, parameters_from_dict, read_parameter_toml
 
 BAR = 1e5
 VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
@@ -86,7 +86,7 @@ class ArmParameters:
 
 
 def load_arm_parameters(name_or_path: str = "default") -> ArmParameters:
-    doc, source = _read_toml(name_or_path, "arm")
+    doc, source = read_parameter_toml(name_or_path, "arm")
     return parameters_from_dict(doc, ArmParameters, source)
 
 

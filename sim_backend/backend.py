@@ -377,8 +377,7 @@ def open_rig(wiring: Wiring, *, parameters=None, seed: int | None = None,
     if wiring.rig == "motor":
         return SimMotorRig(wiring, parameters=parameters or "default", seed=seed, realtime=realtime)
     if wiring.rig == "arm":
-        arm_params = parameters if isinstance(parameters, ArmParameters) else "default"
-        if isinstance(parameters, str) and parameters not in ("default",):
-            arm_params = parameters if parameters.endswith(".toml") else "default"
-        return SimArmRig(wiring, parameters=arm_params, seed=seed, realtime=realtime)
+        # the motor's set names ("default", "report") mean the arm's default set
+        own = isinstance(parameters, ArmParameters) or (isinstance(parameters, str) and parameters.endswith(".toml"))
+        return SimArmRig(wiring, parameters=parameters if own else "default", seed=seed, realtime=realtime)
     raise WiringError(f"the simulated backend has no {wiring.rig!r} rig; it has: motor, arm")

@@ -128,7 +128,7 @@ def parameters_from_dict(doc: dict, cls=MotorParameters, source: str = "paramete
     return p
 
 
-def _read_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, str]:
+def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
@@ -140,5 +140,5 @@ def _read_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, str]:
 
 def load_motor_parameters(name_or_path: str | Path = "default") -> MotorParameters:
     """Read a crank-motor parameter set: ``"default"``, ``"report"`` or a TOML path."""
-    doc, source = _read_toml(name_or_path, "motor")
+    doc, source = read_parameter_toml(name_or_path, "motor")
     return parameters_from_dict(doc, MotorParameters, source)
