@@ -231,12 +231,15 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
                 session.request_stop()
                 echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")
 
-        def on_sigterm(signum, frame):
-            session.request_abort("terminated (SIGTERM)")
+        def on_terminate(signum, frame):
+            # SIGTERM, or SIGHUP when the terminal goes away: safe state now, keep the file
+            session.request_abort(f"terminated ({signal.Signals(signum).name})")
 
         try:
             previous[signal.SIGINT] = signal.signal(signal.SIGINT, on_sigint)
-            previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, on_sigterm)
+            for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+                if sig is not None:
+                    previous[sig] = signal.signal(sig, on_terminate)
         except ValueError:  # not the main thread: no signal handling
             pass
         experiment.run(session)

@@ -83,3 +83,18 @@ def test_second_sigint_stops_at_once_in_the_safe_state(tmp_path):
         t_off = r.event_times("switch_off")[0]
         assert r.n_samples() / RATE < t_off + 2.0
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_terminate_or_hangup_stops_safely_and_keeps_the_file(tmp_path, sig):
+    proc = pamrig_process(["run", "p7a15sp86", "--realtime", "--steady-s", "30"], tmp_path)
+    path = tmp_path / "runs" / "p7a15sp86v1.h5"
+    _wait_for_samples(path, RATE)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    with RunFile(path) as r:
+        assert r.status == "aborted"
+        abort = [e for e in r.events if e.kind == "abort"]
+        assert abort and signal.Signals(sig).name in abort[0].detail
+    assert "Traceback" not in err
