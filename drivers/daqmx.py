@@ -81,7 +81,7 @@ def _system():
     nidaqmx = _import()
     try:
         system = nidaqmx.system.System.local()
-        system.driver_version  # touches the driver library
+        _ = system.driver_version  # touches the driver library
     except nidaqmx.errors.DaqNotFoundError:
         raise DeviceNotFoundError(NO_DRIVER) from None
     except nidaqmx.errors.DaqError as exc:
@@ -235,22 +235,8 @@ class DaqmxRig:
                 samps_per_chan=self.buffer_samples)
             self.ai_reader = nidaqmx.stream_readers.AnalogMultiChannelReader(self.ai_task.in_stream)
             self.ai_reader.verify_array_shape = False   # read_into checks the shape itself
-            self.do_task = self.do_writer = None
-            if self.do_roles:
-                self.do_task = self._task(nidaqmx, "pamrig-do")
-                for ch in wiring.of_kind("do"):
-                    self.do_task.do_channels.add_do_chan(ch.channel, name_to_assign_to_lines=ch.role,
-                                                         line_grouping=c.LineGrouping.CHAN_PER_LINE)
-                self.do_writer = nidaqmx.stream_writers.DigitalMultiChannelWriter(self.do_task.out_stream)
-                self.do_writer.verify_array_shape = False
-            self.di_task = self.di_reader = None
-            if self.di_roles:
-                self.di_task = self._task(nidaqmx, "pamrig-di")
-                for ch in wiring.of_kind("di"):
-                    self.di_task.di_channels.add_di_chan(ch.channel, name_to_assign_to_lines=ch.role,
-                                                         line_grouping=c.LineGrouping.CHAN_PER_LINE)
-                self.di_reader = nidaqmx.stream_readers.DigitalMultiChannelReader(self.di_task.in_stream)
-                self.di_reader.verify_array_shape = False
+            self.do_task, self.do_writer = self._digital(nidaqmx, "do", nidaqmx.stream_writers.DigitalMultiChannelWriter)
+            self.di_task, self.di_reader = self._digital(nidaqmx, "di", nidaqmx.stream_readers.DigitalMultiChannelReader)
             self.analog = DaqmxAnalogStream(self)
             self.outputs = DaqmxOutputs(self)
             self.inputs = DaqmxInputs(self)
@@ -266,6 +252,22 @@ class DaqmxRig:
         task = nidaqmx.Task(name)
         self._tasks.append(task)
         return task
+
+    def _digital(self, nidaqmx, kind: str, stream_class):
+        """A software-timed task with one line per role of ``kind`` ("do"/"di"), and its stream
+        writer or reader; ``(None, None)`` when no role of that kind is wired."""
+        channels = self.wiring.of_kind(kind)
+        if not channels:
+            return None, None
+        task = self._task(nidaqmx, f"pamrig-{kind}")
+        lines = task.do_channels if kind == "do" else task.di_channels
+        add = lines.add_do_chan if kind == "do" else lines.add_di_chan
+        for ch in channels:
+            add(ch.channel, name_to_assign_to_lines=ch.role,
+                line_grouping=nidaqmx.constants.LineGrouping.CHAN_PER_LINE)
+        stream = stream_class(task.out_stream if kind == "do" else task.in_stream)
+        stream.verify_array_shape = False   # our arrays have the task's shape by construction
+        return task, stream
 
     def mapped(self, exc: Exception) -> DriverError:
         return exc if isinstance(exc, DriverError) else map_error(exc)

@@ -46,6 +46,19 @@ class Channel:
     offset: float = 0.0
     units: str = "V"
 
+    @property
+    def calibrated(self) -> bool:
+        """True when the role is recorded in physical units rather than volts."""
+        return self.units != "V"
+
+    def physical(self, volts):
+        """``scale * volts + offset``: the physical value of a reading."""
+        return volts * self.scale + self.offset
+
+    def volts(self, physical):
+        """The reading that a physical value gives (the inverse of :meth:`physical`)."""
+        return (physical - self.offset) / self.scale
+
 
 @dataclass(frozen=True)
 class Wiring:
@@ -60,9 +73,6 @@ class Wiring:
 
     def of_kind(self, kind: str) -> tuple[Channel, ...]:
         return tuple(c for c in self.channels.values() if c.kind == kind)
-
-    def has(self, role: str) -> bool:
-        return role in self.channels
 
     @property
     def block_samples(self) -> int:

@@ -130,8 +130,7 @@ class Session:
 
     def physical(self, block: Block, role: str) -> np.ndarray:
         """A role's row of a block in physical units (``scale * volts + offset`` of its channel)."""
-        ch = self.rig.wiring.channels[role]
-        return block.data[self.roles.index(role)] * ch.scale + ch.offset
+        return self.rig.wiring.channels[role].physical(block.data[self.roles.index(role)])
 
     def read_for(self, duration_s: float, *, until: Callable[[], bool] | None = None,
                  record: bool = True) -> None:

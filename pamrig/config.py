@@ -180,10 +180,12 @@ def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str
     terminal = _get(doc, "terminal", str, where, "diff")
     if terminal not in TERMINALS:
         raise ConfigError(f"{source}: {where}terminal = {terminal!r}; allowed: {', '.join(TERMINALS)}")
+    units = _get(doc, "units", str, where, "V")
+    if role in ("tacho", "optocoupler") and units != "V":
+        raise ConfigError(f"{source}: {where}units = {units!r}; the {role} is recorded in volts (allowed: \"V\")")
     return Channel(role, kind, channel, float(range_v) if range_v is not None else None, terminal,
                    float(_get(doc, "scale", (int, float), where, 1.0)),
-                   float(_get(doc, "offset", (int, float), where, 0.0)),
-                   _get(doc, "units", str, where, "V"))
+                   float(_get(doc, "offset", (int, float), where, 0.0)), units)
 
 
 TEMPLATE = '''\

@@ -27,7 +27,8 @@ from .config import Config, ConfigError, load_config
 from .names import ArmName, ExperimentName, NameError_, RunningName, VibrationName, next_version, parse
 from .runfile import RunWriter, SignalSpec
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: exit statuses (a bad name or option exits 2, through click)
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 #: phase-duration options of each protocol, with their limits (seconds unless named)
 DURATION_LIMITS = {
@@ -157,17 +158,17 @@ def _signal_specs(rig, session_roles: tuple[str, ...], rate: float) -> list[Sign
 
 
 class _CalibratedSink:
-    """Records the physical value ``scale * volts + offset`` of every calibrated role."""
+    """Records each role in its channel's units: volts, or ``scale * volts + offset``."""
 
     def __init__(self, writer: RunWriter, rig, roles: tuple[str, ...]):
         self.writer = writer
-        chans = [rig.wiring.channels[r] for r in roles]
-        self.scale = np.array([1.0 if r in ("tacho", "optocoupler") else c.scale for r, c in zip(roles, chans)])[:, None]
-        self.offset = np.array([0.0 if r in ("tacho", "optocoupler") else c.offset for r, c in zip(roles, chans)])[:, None]
-        self.identity = bool(np.all(self.scale == 1.0) and np.all(self.offset == 0.0))
+        self.channels = [rig.wiring.channels[r] for r in roles]
+        self.identity = not any(c.calibrated for c in self.channels)
 
     def append_block(self, data, sim_states=None) -> None:
-        self.writer.append_block(data if self.identity else data * self.scale + self.offset, sim_states)
+        if not self.identity:
+            data = np.stack([c.physical(row) if c.calibrated else row for c, row in zip(self.channels, data)])
+        self.writer.append_block(data, sim_states)
 
     def append_event(self, t_s, kind, detail="") -> None:
         self.writer.append_event(t_s, kind, detail)

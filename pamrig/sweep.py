@@ -12,10 +12,8 @@ import itertools
 import re
 import subprocess
 import sys
-import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
 from pathlib import Path
 
 from .names import NameError_, existing_versions, parse
@@ -55,14 +53,6 @@ def expand(pattern: str) -> list[str]:
     if len(names) > MAX_RUNS:
         raise PatternError(f"{pattern}: {len(names)} runs; at most {MAX_RUNS} in one sweep")
     return names
-
-
-@dataclass
-class SweepResult:
-    ran: list[str]
-    skipped: list[str]
-    failed: list[tuple[str, int, str]]
-    report: Path | None
 
 
 def plan(patterns: list[str], out_dir: Path) -> tuple[list[str], list[str]]:
@@ -128,6 +118,3 @@ def sequential(names: list[str], run_one: Callable[[str], int],
             break
     return failed
 
-
-def elapsed_since(t0: float) -> str:
-    return f"{time.monotonic() - t0:.1f} s"

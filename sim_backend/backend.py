@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from drivers.errors import DeviceTimeoutError, SamplesLostError, WiringError
-from drivers.wiring import Wiring
+from drivers.wiring import SAFE_OUTPUTS, Wiring
 
 from .arm import VALVES, ArmParameters, ArmPlant, load_arm_parameters
 from .motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
@@ -173,6 +173,15 @@ class _SimOutputs:
     def _apply(self, plant, role: str, value: bool) -> None:  # pragma: no cover - overridden
         raise WiringError(role)
 
+    def safe_state(self) -> None:
+        """Every input of the plant that has a safe value (``drivers.wiring.SAFE_OUTPUTS``)
+        to it, wired or not; the other roles keep their state."""
+        plant = self._rig.plant
+        if plant is not None:
+            for role in self.allowed:
+                if role in SAFE_OUTPUTS:
+                    self._apply(plant, role, SAFE_OUTPUTS[role])
+
 
 class SimOutputs(_SimOutputs):
     allowed = ("optocoupler_supply", "valve")
@@ -182,12 +191,6 @@ class SimOutputs(_SimOutputs):
             plant.set_optocoupler_supply(value)
         else:
             plant.set_valve_direct(value)
-
-    def safe_state(self) -> None:
-        plant = self._rig.plant
-        if plant is not None:
-            plant.set_optocoupler_supply(False)
-            plant.set_valve_direct(False)
 
 
 class SimInputs:
@@ -206,23 +209,50 @@ class SimInputs:
         return bool(plant.optocoupler_supply and plant.optocoupler_lit(np.array([plant.x[0]]))[0])
 
 
-class SimMotorRig:
-    """The simulated crank motor as a :class:`drivers.Rig`."""
+class _SimRig:
+    """What both simulated rigs share: wiring, noise, pacing, the plant's lifetime."""
 
     backend = "sim"
+    rig = ""
+
+    def __init__(self, wiring: Wiring, seed: int | None, realtime: bool):
+        if wiring.rig != self.rig:
+            raise WiringError(f"the simulated {self.rig} needs the {self.rig}'s wiring, got {wiring.rig!r}")
+        self.wiring = wiring
+        self.rng = np.random.default_rng(seed)
+        self.realtime = realtime
+        self.plant = None
+
+    def _new_plant(self):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _ensure_plant(self):
+        if self.plant is None:
+            self.plant = self._new_plant()
+        return self.plant
+
+    def close(self) -> None:
+        self.outputs.safe_state()
+        self.analog.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SimMotorRig(_SimRig):
+    """The simulated crank motor as a :class:`drivers.Rig`."""
+
     rig = "motor"
     true_state_units = SIM_UNITS
 
     def __init__(self, wiring: Wiring, parameters: MotorParameters | str = "default",
                  seed: int | None = None, realtime: bool = False):
-        if wiring.rig != "motor":
-            raise WiringError(f"SimMotorRig needs the motor's wiring, got {wiring.rig!r}")
-        self.wiring = wiring
+        super().__init__(wiring, seed, realtime)
         self.parameters = load_motor_parameters(parameters) if isinstance(parameters, str) else parameters
-        self.rng = np.random.default_rng(seed)
-        self.realtime = realtime
         self.settings = MotorSettings()
-        self.plant: MotorPlant | None = None
         self._last_states = np.empty((0, 5))
         self._derived = np.empty((0, 4))
         self.analog = SimAnalogStream(self)
@@ -244,12 +274,10 @@ class SimMotorRig:
             displacement_deg=float(settings.get("displacement_deg", 0.0)),
             release_at_s=float(release_after) if release_after is not None else math.inf,
         )
-        self.plant = MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
+        self.plant = self._new_plant()
 
-    def _ensure_plant(self) -> MotorPlant:
-        if self.plant is None:
-            self.plant = MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
-        return self.plant
+    def _new_plant(self) -> MotorPlant:
+        return MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
 
     # -- true states for the run file
     def true_states(self) -> dict[str, np.ndarray]:
@@ -267,22 +295,10 @@ class SimMotorRig:
                              for k, v in vars(self.settings).items()},
                 "samples_per_step": self._ensure_plant().samples_per_step}
 
-    # -- lifetime
-    def close(self) -> None:
-        self.outputs.safe_state()
-        self.analog.stop()
-
-    def __enter__(self) -> "SimMotorRig":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
 
 # ---------------------------------------------------------------- the arm
 ARM_SIM_UNITS = {"p1_pa": "Pa", "p2_pa": "Pa", "angle_rad": "rad", "q1_m3_s": "m^3/s", "q2_m3_s": "m^3/s",
                  **{v: "1" for v in VALVES}}
-ARM_INLETS = ("SV_i1", "SV_i2")
 
 
 class SimArmStream(_SimStream):
@@ -302,7 +318,7 @@ class SimArmStream(_SimStream):
             else:
                 col = 0 if c.role == "p1" else 1
                 phys = (states[:, col] - p.ambient_pa) / 1e5 + rng.normal(0.0, p.pressure_noise_bar, n)
-            buffer[row] = quantise((phys - c.offset) / c.scale, c.range_v or 10.0)
+            buffer[row] = quantise(c.volts(phys), c.range_v or 10.0)
 
 
 class SimArmOutputs(_SimOutputs):
@@ -311,28 +327,17 @@ class SimArmOutputs(_SimOutputs):
     def _apply(self, plant, role: str, value: bool) -> None:
         plant.set_valve(role, value)
 
-    def safe_state(self) -> None:
-        """Inlets closed (DESIGN.md); outlets keep their state, so no muscle is refilled."""
-        plant = self._rig.plant
-        if plant is not None:
-            for v in ARM_INLETS:
-                plant.set_valve(v, False)
 
-
-class SimArmRig:
+class SimArmRig(_SimRig):
     """The simulated antagonistic arm as a :class:`drivers.Rig`."""
 
-    backend = "sim"
     rig = "arm"
     true_state_units = ARM_SIM_UNITS
 
     def __init__(self, wiring: Wiring, parameters: ArmParameters | str = "default",
                  seed: int | None = None, realtime: bool = False):
-        self.wiring = wiring
+        super().__init__(wiring, seed, realtime)
         self.parameters = load_arm_parameters(parameters) if isinstance(parameters, str) else parameters
-        self.rng = np.random.default_rng(seed)
-        self.realtime = realtime
-        self.plant: ArmPlant | None = None
         self._last_states = np.empty((0, 9))
         self.analog = SimArmStream(self)
         self.outputs = SimArmOutputs(self)
@@ -342,12 +347,10 @@ class SimArmRig:
         """The arm has no manual settings but the supply pressure (``pressure_bar``)."""
         if "pressure_bar" in settings and settings["pressure_bar"] is not None:
             self.parameters = self.parameters.replace(supply_pressure_bar=float(settings["pressure_bar"]))
-        self.plant = ArmPlant(self.parameters, self.wiring.sample_rate_hz)
+        self.plant = self._new_plant()
 
-    def _ensure_plant(self) -> ArmPlant:
-        if self.plant is None:
-            self.plant = ArmPlant(self.parameters, self.wiring.sample_rate_hz)
-        return self.plant
+    def _new_plant(self) -> ArmPlant:
+        return ArmPlant(self.parameters, self.wiring.sample_rate_hz)
 
     def true_states(self) -> dict[str, np.ndarray]:
         s = self._last_states
@@ -358,16 +361,6 @@ class SimArmRig:
 
     def model_parameters(self) -> dict:
         return {"parameters": self.parameters.as_dict()}
-
-    def close(self) -> None:
-        self.outputs.safe_state()
-        self.analog.stop()
-
-    def __enter__(self) -> "SimArmRig":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def open_rig(wiring: Wiring, *, parameters=None, seed: int | None = None,

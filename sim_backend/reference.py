@@ -90,7 +90,7 @@ def simulate_reference(configuration: str = "running", *, parameters: MotorParam
             last = np.searchsorted(t_samples, t_next, "left")
             sp, hd = spool, held
             t_eval = np.append(t_samples[first:last], t_next)
-            sol = solve_ivp(lambda _t, y: motor_derivatives(y[0], y[1], y[2], y[3], sp, hd, P),
+            sol = solve_ivp(lambda _t, y, sp=sp, hd=hd: motor_derivatives(y[0], y[1], y[2], y[3], sp, hd, P),
                             (t, t_next), x, method="RK45", rtol=rtol, atol=atol,
                             t_eval=t_eval, events=events or None, max_step=1e-3)
             if not sol.success:

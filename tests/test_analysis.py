@@ -40,7 +40,7 @@ def test_recovers_damping_and_frequency_of_noisy_ringdowns(d, f, seed):
 
 
 def test_coulomb_stick_is_detected_and_its_peaks_not_used():
-    fs, f, d = 47000.0, 10.0, 0.05
+    f, d = 10.0, 0.05
     t, x = _ringdown(d, f, noise=0.5, offset=0.0, duration=2.0)
     # friction stops the shaft after 0.8 s: flat from there
     x = np.where(t < 0.8, x, 0.0) + np.random.default_rng(1).normal(0, 0.5, t.size) * (t >= 0.8)

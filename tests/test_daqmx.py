@@ -127,7 +127,7 @@ def test_driver_missing_is_one_line():
     # no mock: this machine has no NI-DAQmx driver (the test is skipped where one is)
     try:
         import nidaqmx.system
-        nidaqmx.system.System.local().driver_version
+        _ = nidaqmx.system.System.local().driver_version
         pytest.skip("an NI-DAQmx driver is installed here")
     except Exception:
         pass

@@ -1,7 +1,6 @@
 """The serial board: the codec, scripted exchanges, and the backend against an emulated
 board on a real pty (hardware in the loop), with faults."""
 
-import struct
 import time
 from contextlib import contextmanager
 from unittest import mock

@@ -37,7 +37,7 @@ class SteadyState:
 
 def _filtered_chunks(x, fs: float, cutoff_hz: float, scale: float, chunk_s: float = 5.0,
                      margin_s: float = 0.25):
-    """Zero-phase low-passed ``scale * x`` in chunks ``(start, segment)``.
+    """Zero-phase low-passed ``scale * x``, chunk after chunk.
 
     Each chunk is filtered with ``margin_s`` of signal on both sides and the margins
     dropped, so the result equals filtering the whole signal (to well below the
@@ -52,7 +52,7 @@ def _filtered_chunks(x, fs: float, cutoff_hz: float, scale: float, chunk_s: floa
         b = min(n, a + step)
         lo, hi = max(0, a - margin), min(n, b + margin)
         seg = lowpass(np.asarray(x[lo:hi], dtype=float) * scale, fs, cutoff_hz)
-        yield a, seg[a - lo:a - lo + (b - a)]
+        yield seg[a - lo:a - lo + (b - a)]
 
 
 def steady_state(speed_rpm, fs: float, t0_s: float = 0.0, cutoff_hz: float = 200.0,
@@ -69,7 +69,7 @@ def steady_state(speed_rpm, fs: float, t0_s: float = 0.0, cutoff_hz: float = 200
     rev_sum: list[float] = []
     rev_n: list[int] = []
     cur = None  # [rev index, max, min, sum, n]
-    for start, y in _filtered_chunks(speed_rpm, fs, cutoff_hz, scale):
+    for y in _filtered_chunks(speed_rpm, fs, cutoff_hz, scale):
         # angle in turns, continued across chunks (trapezoid)
         prev = y[0] if last_value is None else last_value
         incr = np.empty_like(y)
