@@ -1,5 +1,4 @@
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +10,23 @@ from hypothesis import settings
 settings.register_profile("pamrig", derandomize=True, deadline=None)
 settings.load_profile("pamrig")
 
-PAMRIG = shutil.which("pamrig", path=str(Path(sys.executable).parent)) or "pamrig"
+#: the tree under test: subprocesses run its code, not whatever pamrig is installed
+ROOT = Path(__file__).resolve().parent.parent
+#: ``pamrig`` as a subprocess command line, from the tree under test
+PAMRIG = [sys.executable, "-m", "pamrig"]
+
+
+def tree_env(cwd, **extra) -> dict:
+    """Environment for a subprocess of the tree under test (the tree first on the path)."""
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    return dict(os.environ, PYTHONPATH=path, XDG_CONFIG_HOME=str(Path(cwd) / "xdg"),
+                PYTHONUNBUFFERED="1", **extra)
+
+
+def run_pamrig(args, cwd, timeout=120, **kw) -> subprocess.CompletedProcess:
+    """Run ``pamrig ARGS`` from the tree under test to its end, within ``timeout`` seconds."""
+    return subprocess.run([*PAMRIG, *args], cwd=cwd, env=tree_env(cwd), capture_output=True,
+                          text=True, timeout=timeout, **kw)
 
 
 @pytest.fixture
@@ -24,6 +39,5 @@ def in_tmp(tmp_path, monkeypatch):
 
 def pamrig_process(args, cwd, **kw):
     """Start ``pamrig ARGS`` as a real process (for signals and crashes)."""
-    env = dict(os.environ, XDG_CONFIG_HOME=str(Path(cwd) / "xdg"), PYTHONUNBUFFERED="1")
-    return subprocess.Popen([PAMRIG, *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+    return subprocess.Popen([*PAMRIG, *args], cwd=cwd, env=tree_env(cwd), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
