@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import analysis as an
-from .runfile import RunFile
+from .runfile import RunFile, RunFileError
+from .validate import damaged
 
 METRIC_KEYS = (
     "theta", "damping_ratio", "frequency_hz",
@@ -28,10 +29,13 @@ class FileAnalysis:
     status: str
     metrics: dict
     details: dict = field(default_factory=dict)
+    #: why a figure of this protocol is missing, by key (never a bare n/a)
+    reasons: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
         return {"name": self.name, "protocol": self.protocol, "status": self.status,
-                **{k: _clean(v) for k, v in self.metrics.items()}}
+                **{k: _clean(v) for k, v in self.metrics.items()},
+                "reasons": {k: self.reasons[k] for k in self.reasons if self.metrics.get(k) is None}}
 
 
 def _clean(v):
@@ -45,17 +49,17 @@ def _clean(v):
 
 
 class SignalView:
-    """Samples ``a:b`` of a 1-D dataset, sliceable without reading the rest."""
+    """Samples ``a:b`` of a speed source in rpm, sliceable without reading the rest."""
 
-    def __init__(self, ds, a: int, b: int):
-        self.ds, self.a, self.b = ds, a, b
+    def __init__(self, src, a: int, b: int):
+        self.src, self.a, self.b = src, a, b
 
     def __len__(self) -> int:
         return self.b - self.a
 
     def __getitem__(self, sl: slice):
         start, stop, _ = sl.indices(len(self))
-        return self.ds[self.a + start:self.a + stop]
+        return self.src.read(self.a + start, self.a + stop)
 
 
 @dataclass
@@ -65,6 +69,10 @@ class SpeedSource:
     ds: object
     scale: float
     fs: float
+    #: |speed| [rpm] beyond which a sample is damage, not a measurement (None: no check)
+    limit: float | None = None
+    path: str = ""
+    name: str = ""
 
     def __len__(self) -> int:
         return self.ds.shape[0]
@@ -75,18 +83,39 @@ class SpeedSource:
     def window(self, t_from: float, t_to: float) -> tuple[np.ndarray, np.ndarray]:
         """``(t_s, speed_rpm)`` between two times (clipped to the recording)."""
         a, b = self.index(t_from), self.index(t_to)
-        return np.arange(a, b) / self.fs, np.asarray(self.ds[a:b], dtype=float) * self.scale
+        return np.arange(a, b) / self.fs, self.read(a, b)
+
+    def read(self, a: int, b: int) -> np.ndarray:
+        """Samples ``a:b`` as speed [rpm]; a sample no input could have read is refused."""
+        v = np.asarray(self.ds[a:b], dtype=float) * self.scale
+        if self.limit is not None and len(v):
+            bad = ~(np.abs(v) <= self.limit)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise damaged(self.path, f"{self.name} holds {int(bad.sum())} sample(s) no input range "
+                                         f"reads (first {v[i] / self.scale:g} at t = {(a + i) / self.fs:.4f} s)")
+        return v
 
     def view(self, t_from: float, t_to: float) -> SignalView:
-        return SignalView(self.ds, self.index(t_from), self.index(t_to))
+        return SignalView(self, self.index(t_from), self.index(t_to))
+
+
+#: the widest analog input range of the supported devices (USB-6009: +-20 V) [V]
+MAX_INPUT_V = 20.0
+#: a simulated speed beyond this is damage [rad/s] (about 100 000 rpm)
+MAX_SPEED_RAD_S = 1.0e4
 
 
 def speed_source(run: RunFile, source: str = "tacho") -> SpeedSource:
     if source == "sim":
         ds = run.dataset("speed_rad_s", group="sim")
-        return SpeedSource(ds, 30.0 / math.pi, float(ds.attrs["sample_rate_hz"]))
+        return SpeedSource(ds, 30.0 / math.pi, run.sample_rate("speed_rad_s", "sim"), MAX_SPEED_RAD_S * 30.0 / math.pi,
+                           str(run.path), "/sim/speed_rad_s")
     ds = run.dataset("tacho_v")
-    return SpeedSource(ds, float(ds.attrs.get("rpm_per_volt", 713.0)), float(ds.attrs["sample_rate_hz"]))
+    # the file's k_n and units, as checked on opening (a tacho in mV is converted, never misread)
+    scale = float(run.signal_attrs("tacho_v")["rpm_per_volt"]) * run.volts_per_unit("tacho_v")
+    return SpeedSource(ds, scale, run.sample_rate("tacho_v"), MAX_INPUT_V * abs(float(
+        run.signal_attrs("tacho_v")["rpm_per_volt"])), str(run.path), "/signals/tacho_v")
 
 
 def speed_rpm(run: RunFile) -> tuple[np.ndarray, np.ndarray, float]:
@@ -116,80 +145,171 @@ def _optocoupler_edges(run: RunFile, t_from: float, t_to: float) -> np.ndarray |
 RINGDOWN_S, ACCEL_S, RUNOUT_S = 20.0, 10.0, 30.0
 
 
+#: the figures each protocol has (a missing one of these always has a reason)
+PROTOCOL_KEYS = {
+    "vibration": ("theta", "damping_ratio", "frequency_hz"),
+    "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
+                "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
+    "arm-step": ("rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
+                 "valve_switches_per_s"),
+    "arm-sine": ("tracking_rms_deg", "valve_switches_per_s"),
+    "arm-sequence": ("valve_switches_per_s",),
+}
+RING_KEYS = ("theta", "damping_ratio", "frequency_hz")
+#: fewer samples than this hold no figure
+MIN_SAMPLES = 16
+
+
+class _Figures:
+    """Collects figures, and for each missing one the reason."""
+
+    def __init__(self, protocol: str):
+        self.metrics = {k: None for k in METRIC_KEYS}
+        self.details: dict = {}
+        self.reasons: dict = {}
+        self.keys = PROTOCOL_KEYS.get(protocol, ())
+
+    def why(self, keys, reason: str) -> None:
+        for k in keys:
+            if self.metrics.get(k) is None:
+                self.reasons.setdefault(k, reason)
+
+    def attempt(self, keys, fn) -> None:
+        """Run ``fn()``; an error in it is the reason of ``keys``, not a traceback."""
+        try:
+            fn()
+        except RunFileError:
+            raise
+        except Exception as exc:  # a figure that cannot be computed says why
+            self.why(keys, f"could not be computed ({type(exc).__name__}: {exc})")
+
+    def result(self, run: RunFile, fallback: str) -> FileAnalysis:
+        self.why(self.keys, fallback)
+        if not self.keys and run.protocol not in PROTOCOL_KEYS:
+            self.reasons["protocol"] = f"no figures are defined for protocol {run.protocol!r}"
+        return FileAnalysis(run.name, run.protocol, run.status, self.metrics, self.details, self.reasons)
+
+
 def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
     """All figures of a motor run; ``source="sim"`` uses the simulated true speed instead.
 
     Only the windows each figure needs are read, so a long recording costs little memory.
+    A figure that cannot be found gets a reason (``FileAnalysis.reasons``).
     """
-    metrics = {k: None for k in METRIC_KEYS}
-    details: dict = {}
     if run.rig == "arm":
-        return analyze_arm(run, metrics)
+        return analyze_arm(run)
+    fig = _Figures(run.protocol)
     if run.rig != "motor" or "tacho_v" not in run.signal_names:
-        return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+        return fig.result(run, f"no analysis for rig {run.rig!r} without a tacho signal")
     src = speed_source(run, source)
     fs = src.fs
+    if len(src) < MIN_SAMPLES:
+        return fig.result(run, f"only {len(src)} sample(s) recorded")
+    events = run.events
     if run.protocol == "vibration":
-        trig = run.event_times("trigger")
-        t0 = trig[0] if trig else 0.0
-        t, v = src.window(t0, t0 + RINGDOWN_S)
-        r = an.analyse_ringdown(t, v, fs=fs)
-        metrics.update(_ring("", r))
-        details["ringdown"] = r
+        trig = [e.t_s for e in events if e.kind == "trigger"]
+        if not trig:
+            why = [e.detail for e in events if e.kind == "no_trigger"]
+            return fig.result(run, "no release: " + (why[0] if why else "no trigger event in the file"))
+
+        def ring():
+            t, v = src.window(trig[0], trig[0] + RINGDOWN_S)
+            r = an.analyse_ringdown(t, v, fs=fs)
+            fig.metrics.update(_ring("", r))
+            fig.details["ringdown"] = r
+            fig.why(RING_KEYS, _ring_reason(r, "ring-down"))
+        fig.attempt(RING_KEYS, ring)
     elif run.protocol == "running":
-        starts = run.event_times("start")
-        offs = run.event_times("switch_off")
-        phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
+        starts = [e.t_s for e in events if e.kind == "start"]
+        offs = [e.t_s for e in events if e.kind == "switch_off"]
+        phases = {e.detail: e.t_s for e in events if e.kind == "phase"}
         t_off = offs[0] if offs else None
+        acc_keys = ("cycles_to_500rpm", "speed_rpm_at_0p16s")
+        ss_keys = ("omega0_rpm", "ripple_rpm", "non_uniformity")
+        ro_keys = tuple("runout_" + k for k in RING_KEYS)
         if starts:
-            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
-                        max(phases.get("steady", math.inf), starts[0] + 1.0))
-            t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
-            acc = an.acceleration(t, v, starts[0], fs, half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
-            metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
-            metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
-            details["acceleration"] = acc
+            def accel():
+                t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
+                            max(phases.get("steady", math.inf), starts[0] + 1.0))
+                t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
+                acc = an.acceleration(t, v, starts[0], fs,
+                                      half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
+                fig.metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
+                fig.metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
+                fig.details["acceleration"] = acc
+                fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm")
+                fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
+            fig.attempt(acc_keys, accel)
+        else:
+            fig.why(acc_keys, "no start event in the file (the motor was never started)")
         if "steady" in phases and t_off is not None and t_off > phases["steady"]:
-            ss = an.steady_state(src.view(phases["steady"], t_off), fs, t0_s=phases["steady"],
-                                 scale=src.scale)
-            metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm,
-                           non_uniformity=ss.non_uniformity)
-            details["steady"] = ss
+            def steady():
+                ss = an.steady_state(src.view(phases["steady"], t_off), fs, t0_s=phases["steady"])
+                fig.metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm,
+                                   non_uniformity=ss.non_uniformity)
+                fig.details["steady"] = ss
+                fig.why(ss_keys, f"no whole revolution in the steady window ({ss.revolutions} found)")
+            fig.attempt(ss_keys, steady)
+        else:
+            timeout = [e.detail for e in events if e.kind in ("steady_timeout", "error")]
+            fig.why(ss_keys, "no steady state: " + timeout[0] if timeout else
+                    "no steady window in the file (no steady phase before a switch_off)")
         if t_off is not None:
-            t, v = src.window(t_off, t_off + RUNOUT_S)
-            ro = an.runout(t, v, t_off, fs)
-            metrics.update(_ring("runout_", ro))
-            details["runout"] = ro
-    return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+            def runout():
+                t, v = src.window(t_off, t_off + RUNOUT_S)
+                ro = an.runout(t, v, t_off, fs)
+                fig.metrics.update(_ring("runout_", ro))
+                fig.details["runout"] = ro
+                fig.why(ro_keys, _ring_reason(ro, "run-out"))
+            fig.attempt(ro_keys, runout)
+        else:
+            fig.why(ro_keys, "no switch_off event in the file")
+    return fig.result(run, "not found in the recording")
 
 
-def analyze_arm(run: RunFile, metrics: dict) -> FileAnalysis:
+def _ring_reason(r: an.RingDown, what: str) -> str:
+    used = int(np.sum(r.used)) if r.used is not None and len(r.used) else 0
+    if not len(r.peak_times_s):
+        return f"no oscillation found in the {what} (no peak above 8x the noise)"
+    return f"the {what} holds {used} usable peak(s); at least 3 are needed"
+
+
+def analyze_arm(run: RunFile, metrics: dict | None = None) -> FileAnalysis:
     """Step and tracking figures of an arm run (``angle_deg`` and the valve events)."""
-    details: dict = {}
+    fig = _Figures(run.protocol)
     if "angle_deg" not in run.signal_names:
-        return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
-    a = run.signal("angle_deg").astype(float)
+        return fig.result(run, "no angle_deg signal in the file")
     fs = run.sample_rate("angle_deg")
+    if run.n_samples("angle_deg") < MIN_SAMPLES:
+        return fig.result(run, f"only {run.n_samples('angle_deg')} sample(s) recorded")
+    a = run.signal("angle_deg").astype(float)
     t = np.arange(len(a)) / fs
     switches = np.array(run.event_times("valve"))
     targets = [e for e in run.events if e.kind == "target"]
     params = run.parameters
-    if run.protocol == "arm-step" and targets:
-        r = an.step_response(t, a, targets[0].t_s, float(targets[0].detail), switches)
-        metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
-                       steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
-                       valve_switches_per_s=r.valve_switches_per_s)
-        details["step"] = r
-    elif run.protocol == "arm-sine" and targets:
-        t0, amp, period = targets[0].t_s, float(targets[0].detail), float(params.get("period_s", 4.0))
-        sel = t >= t0 + 0.5 * period   # after the first half period
-        target = amp * np.sin(2 * math.pi * (t - t0) / period)
-        metrics["tracking_rms_deg"] = an.tracking_rms_deg(a[sel], target[sel]) if sel.any() else None
-        dur = t[-1] - t0
-        metrics["valve_switches_per_s"] = float(np.sum(switches >= t0) / dur) if dur > 0 else None
-    elif len(t):
-        metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / fs))
-    return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+    metrics = fig.metrics
+
+    def arm():
+        if run.protocol == "arm-step" and targets:
+            r = an.step_response(t, a, targets[0].t_s, float(targets[0].detail), switches)
+            metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
+                           steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
+                           valve_switches_per_s=r.valve_switches_per_s)
+            fig.details["step"] = r
+        elif run.protocol == "arm-sine" and targets:
+            t0, amp, period = targets[0].t_s, float(targets[0].detail), float(params.get("period_s", 4.0))
+            sel = t >= t0 + 0.5 * period   # after the first half period
+            target = amp * np.sin(2 * math.pi * (t - t0) / period)
+            metrics["tracking_rms_deg"] = an.tracking_rms_deg(a[sel], target[sel]) if sel.any() else None
+            fig.why(("tracking_rms_deg",), "the recording ends within the first half period")
+            dur = t[-1] - t0
+            metrics["valve_switches_per_s"] = float(np.sum(switches >= t0) / dur) if dur > 0 else None
+        elif run.protocol in ("arm-step", "arm-sine"):
+            fig.why(fig.keys, "no target event in the file")
+        elif len(t):
+            metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / fs))
+    fig.attempt(fig.keys, arm)
+    return fig.result(run, "not found in the recording")
 
 
 def analyze_path(path) -> FileAnalysis:
@@ -200,10 +320,21 @@ def analyze_path(path) -> FileAnalysis:
 def headline(fa: FileAnalysis) -> str:
     """One line of the figures that matter most for this protocol."""
     m = fa.metrics
+    missing: list[str] = []
 
     def f(key, fmt):
         v = m.get(key)
-        return "n/a" if v is None else format(v, fmt)
+        if v is None:
+            reason = fa.reasons.get(key, "not found")
+            if reason not in missing:
+                missing.append(reason)
+            return "n/a"
+        return format(v, fmt)
+    line = _headline(fa, f)
+    return line + (f"  (n/a: {'; '.join(missing)})" if missing else "")
+
+
+def _headline(fa: FileAnalysis, f) -> str:
     if fa.protocol == "vibration":
         return (f"theta {f('theta', '.3f')}, D {f('damping_ratio', '.4f')}, "
                 f"f {f('frequency_hz', '.2f')} Hz")

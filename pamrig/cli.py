@@ -37,7 +37,68 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def _quiet_streams() -> None:
+    """stdout or stderr is gone (a closed pipe, ``| head -1``): write nothing more, fail nothing."""
+    import os
+    for name in ("stdout", "stderr"):
+        try:
+            getattr(sys, name).flush()
+        except (OSError, ValueError):
+            try:
+                setattr(sys, name, open(os.devnull, "w"))
+            except OSError:
+                pass
+
+
+def one_line(text: str) -> str:
+    """An error message as one line (click's messages may span several)."""
+    return " ".join(str(text).split())
+
+
+class _Main(click.Group):
+    """The ``pamrig`` group: every error is one line and the exit codes are those of docs/cli.md.
+
+    click prints a usage error as Usage / Try / blank / Error; pamrig prints
+    ``Error: <what is wrong and what is allowed>`` (exit 2). Ctrl-C before a run has
+    started exits 130; a closed stdout or stderr never turns into a traceback."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        extra.pop("standalone_mode", None)
+        try:
+            try:
+                rv = super().main(args, prog_name=prog_name, standalone_mode=False, **extra)
+            except click.UsageError as exc:
+                cmd = exc.ctx.command_path if exc.ctx is not None else "pamrig"
+                _echo_err(f"Error: {cmd}: {one_line(exc.format_message())}")
+                sys.exit(2)
+            except click.ClickException as exc:
+                _echo_err(f"Error: {one_line(exc.format_message())}")
+                sys.exit(exc.exit_code)
+            except click.Abort as exc:
+                if isinstance(exc.__context__, EOFError):
+                    _echo_err("Error: no answer to the prompt (input closed); use --yes to skip the prompts")
+                    sys.exit(1)
+                _echo_err("interrupted")
+                sys.exit(130)
+            except KeyboardInterrupt:
+                _echo_err("interrupted")
+                sys.exit(130)
+            except BrokenPipeError:
+                _quiet_streams()
+                sys.exit(0)
+            sys.exit(rv if isinstance(rv, int) else 0)
+        finally:
+            _quiet_streams()
+
+
+def _echo_err(line: str) -> None:
+    try:
+        click.echo(line, err=True)
+    except (OSError, ValueError):
+        pass
+
+
+@click.group(cls=_Main, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="pamrig")
 def main() -> None:
     """Run, record and analyse experiments on the lab's pneumatic-muscle rigs.
@@ -206,27 +267,32 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
 
 
 @main.command()
-@click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
 @click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
               help="Analyse the tacho signal (default) or a simulated run's true speed.")
 @click.option("--peaks", is_flag=True, help="Also list the ring-down peaks (for computing by hand).")
 def analyze(files, as_json, source, peaks):
-    """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration."""
+    """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration.
+
+    A file that cannot be read is one line on stderr and the next file follows;
+    the exit status is then 1."""
     import json
 
-    from .analyze import METRIC_KEYS, analyze_run
+    from .analyze import METRIC_KEYS, PROTOCOL_KEYS, analyze_run
     from .runfile import RunFile, RunFileError
+
+    def one(path):
+        with RunFile(path) as rf:
+            if source == "sim" and not rf.has_sim:
+                raise RunFileError(f"{path}: not a simulated run (no /sim group); use --source tacho")
+            return analyze_run(rf, source=source)
 
     failed = False
     for path in files:
-        try:
-            with RunFile(path) as rf:
-                if source == "sim" and not rf.has_sim:
-                    raise RunFileError(f"{path}: not a simulated run (no /sim group)")
-                fa = analyze_run(rf, source=source)
-        except RunFileError as exc:
-            click.echo(f"Error: {exc}", err=True)
+        fa = read_safely(path, one)
+        if isinstance(fa, str):
+            click.echo(f"Error: {fa}", err=True)
             failed = True
             continue
         if as_json:
@@ -237,6 +303,11 @@ def analyze(files, as_json, source, peaks):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+                elif k in PROTOCOL_KEYS.get(fa.protocol, ()):
+                    click.echo(f"  {k:<22} n/a: {fa.reasons.get(k, 'not found')}")
+            for k, why in fa.reasons.items():
+                if k not in METRIC_KEYS:
+                    click.echo(f"  {k:<22} {why}")
             if peaks:
                 for label in ("ringdown", "runout"):
                     r = fa.details.get(label)
@@ -249,31 +320,69 @@ def analyze(files, as_json, source, peaks):
         sys.exit(1)
 
 
+def read_safely(path, fn):
+    """``fn(path)``, or the one line saying why the file could not be read (never a traceback)."""
+    from .runfile import RunFileError
+    from .validate import damaged
+    try:
+        return fn(path)
+    except RunFileError as exc:
+        return one_line(exc)
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError) as exc:
+        return one_line(damaged(path, f"{type(exc).__name__}: {exc}"))
+    except MemoryError:
+        return f"{path}: too large to read into memory"
+
+
+def _output_path(output: Path, option: str = "-o") -> Path:
+    """Refuse an output file whose folder does not exist or is not a folder (exit 2)."""
+    parent = output.parent if str(output.parent) else Path(".")
+    if not parent.is_dir():
+        raise click.BadParameter(f"{output}: the folder {parent} does not exist", param_hint=option)
+    if output.is_dir():
+        raise click.BadParameter(f"{output} is a folder; give a file name", param_hint=option)
+    return output
+
+
+def _write(output: Path, text: str) -> None:
+    try:
+        output.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise click.ClickException(f"cannot write {output}: {exc.strerror or exc}") from None
+
+
 @main.command()
 @click.argument("target", type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="HTML file to write (default: beside the run file, or DIR/report.html).")
 def report(target, output):
-    """An HTML report of a run FILE, or a campaign report of every run file in a DIR."""
-    from .runfile import RunFileError
+    """An HTML report of a run FILE, or a campaign report of every run file in a DIR.
 
+    A damaged file is one line (in a DIR it is listed and left out); exit status 1."""
+    if output is not None:
+        _output_path(output)
     import matplotlib
     matplotlib.use("Agg")
     from .report import campaign_report, file_report_html
 
     if target.is_dir():
         out = output or target / "report.html"
-        path, csvs, skipped = campaign_report(target, out)
+        try:
+            path, csvs, skipped = campaign_report(target, out)
+        except OSError as exc:
+            raise click.ClickException(f"cannot write the report {out}: {exc.strerror or exc}") from None
         click.echo(f"wrote {path}" + "".join(f"\nwrote {c}" for c in csvs))
         for s in skipped:
-            click.echo(f"skipped {s}", err=True)
+            click.echo(f"Error: {s}", err=True)
+        if skipped:
+            sys.exit(1)
         return
     out = output or target.with_suffix(".html")
-    try:
-        page = file_report_html(target)
-    except RunFileError as exc:
-        raise click.ClickException(str(exc)) from None
-    out.write_text(page, encoding="utf-8")
+    page = read_safely(target, file_report_html)
+    if isinstance(page, str) and not page.startswith("<!DOCTYPE"):
+        click.echo(f"Error: {page}", err=True)
+        sys.exit(1)
+    _write(out, page)
     click.echo(f"wrote {out}")
 
 
@@ -337,9 +446,10 @@ def devices():
 def init(output, force):
     """Write a commented pamrig.toml for the rig PC."""
     from .config import TEMPLATE
+    _output_path(output)
     if output.exists() and not force:
         raise click.UsageError(f"{output} exists; use --force to replace it")
-    output.write_text(TEMPLATE, encoding="utf-8")
+    _write(output, TEMPLATE)
     click.echo(f"wrote {output}")
 
 

@@ -20,8 +20,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from . import analysis as an
-from .analyze import METRIC_KEYS, FileAnalysis, analyze_run, speed_source
+from .analyze import METRIC_KEYS, PROTOCOL_KEYS, FileAnalysis, analyze_run, speed_source
 from .runfile import RunFile, RunFileError
+from .validate import damaged
 
 STYLE = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -41,15 +42,6 @@ FIGURE_LABELS = {
     "rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
     "steady_state_error_deg": "steady-state error [deg]", "settling_time_s": "settling time (+-1 deg) [s]",
     "valve_switches_per_s": "valve switches per s", "tracking_rms_deg": "tracking error rms [deg]",
-}
-PROTOCOL_KEYS = {
-    "vibration": ("theta", "damping_ratio", "frequency_hz"),
-    "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
-                "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
-    "arm-step": ("rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
-                 "valve_switches_per_s"),
-    "arm-sine": ("tracking_rms_deg", "valve_switches_per_s"),
-    "arm-sequence": ("valve_switches_per_s",),
 }
 #: longest stretch of a signal drawn at full resolution; longer ones are reduced to min/max envelopes
 MAX_POINTS = 20000
@@ -77,21 +69,36 @@ def _reduce(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
     return np.repeat(tt, 2), np.column_stack([yy.min(1), yy.max(1)]).ravel()
 
 
-def _fmt(v) -> str:
+def _fmt(v, reason: str | None = None) -> str:
     if v is None:
-        return "n/a"
+        return f"n/a ({esc(reason)})" if reason else "n/a"
     if isinstance(v, float):
         return f"{v:.4g}"
     return esc(v)
 
 
 # ---------------------------------------------------------------- one run
+def _envelope(src, max_points: int = MAX_POINTS, window: int = 1 << 20):
+    """``(t, speed)`` of a whole recording, read window by window and reduced to min/max pairs."""
+    n = len(src)
+    if n <= max_points:
+        return src.window(0.0, n / src.fs)
+    k = int(math.ceil(n / (max_points // 2)))
+    window = max(k, window // k * k)
+    ts, ys = [], []
+    for a in range(0, n - n % k, window):
+        b = min(n - n % k, a + window)
+        y = np.asarray(src.ds[a:b], dtype=float).reshape(-1, k) * src.scale
+        ts.append(np.repeat(np.arange(a, b, k) / src.fs, 2))
+        ys.append(np.column_stack([y.min(1), y.max(1)]).ravel())
+    return np.concatenate(ts), np.concatenate(ys)
+
+
 def _speed_plot(run: RunFile, fa: FileAnalysis) -> str:
     src = speed_source(run)
-    t, v = src.window(0.0, len(src) / src.fs)
     fig = Figure(figsize=(10, 3.6))
     ax = fig.add_subplot()
-    ax.plot(*_reduce(t, v), lw=0.6, color="#1f77b4", label="tacho")
+    ax.plot(*_envelope(src), lw=0.6, color="#1f77b4", label="tacho")
     colours = {"start": "g", "switch_off": "r", "trigger": "m", "steady": "c", "stop": "k"}
     for e in run.events:
         if e.kind in colours:
@@ -259,7 +266,7 @@ def file_report_html(path: Path) -> str:
                          ("pamrig", esc(run.pamrig_version)),
                          ("signals", esc(", ".join(run.signal_names)))])]
         keys = PROTOCOL_KEYS.get(run.protocol, METRIC_KEYS)
-        parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k])) for k in keys]))
+        parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k], fa.reasons.get(k))) for k in keys]))
         if run.rig == "arm":
             parts.append("<h2>Angle, pressures, valves</h2>" + _arm_plot(run))
         else:
@@ -267,7 +274,7 @@ def file_report_html(path: Path) -> str:
         if run.protocol == "vibration" and "ringdown" in fa.details:
             trig = run.event_times("trigger")
             t0 = trig[0] if trig else 0.0
-            end = run.n_samples() / run.sample_rate("tacho_v")
+            end = min(run.n_samples() / run.sample_rate("tacho_v"), t0 + 60.0)
             parts.append("<h2>Ring-down</h2>" + _ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
             img, peaks = _spectrum_plot(run, t0, end)
             parts.append(img + _peaks_line(peaks))
@@ -318,8 +325,11 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
             with RunFile(path) as run:
                 fa = analyze_run(run)
                 params = dict(run.parameters)
-        except (RunFileError, OSError, KeyError) as exc:
-            skipped.append(f"{path.name}: {exc}")
+        except RunFileError as exc:
+            skipped.append(" ".join(str(exc).split()))
+            continue
+        except Exception as exc:  # one damaged file never stops the campaign's report
+            skipped.append(" ".join(str(damaged(path, f"{type(exc).__name__}: {exc}")).split()))
             continue
         results.setdefault(fa.protocol, []).append((fa, params))
     parts = [f"<h1>Campaign {esc(folder.name or folder.resolve().name)}</h1>",
@@ -330,7 +340,7 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
         keys = PROTOCOL_KEYS.get(protocol, METRIC_KEYS)
         header = "".join(f"<th>{esc(fa.name)}</th>" for fa, _ in rows)
         body = "".join("<tr><th class='l'>" + esc(FIGURE_LABELS[k]) + "</th>"
-                       + "".join(f"<td>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows) + "</tr>" for k in keys)
+                       + "".join(f"<td title='{esc(fa.reasons.get(k, ''))}'>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows) + "</tr>" for k in keys)
         status = "<tr><th class='l'>status</th>" + "".join(f"<td>{esc(fa.status)}</td>" for fa, _ in rows) + "</tr>"
         parts.append(f"<h2>{esc(protocol)} tests</h2><table><tr><th class='l'>figure</th>{header}</tr>{body}{status}</table>")
         csv_path = out.with_name(f"{out.stem}_{protocol}.csv")

@@ -20,9 +20,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-FORMAT = "pamrig-run"
-FORMAT_VERSION = 1
-STATUSES = ("running", "complete", "aborted", "failed")
+from .validate import FORMAT, FORMAT_VERSION, STATUSES, RunFileError, check_structure, damaged, open_h5
+
 KIND_LEN = 32
 DETAIL_LEN = 256
 CHUNK_SAMPLES = 16384
@@ -34,10 +33,6 @@ EVENT_DTYPE = np.dtype([
     ("kind", h5py.string_dtype("utf-8", KIND_LEN)),
     ("detail", h5py.string_dtype("utf-8", DETAIL_LEN)),
 ])
-
-
-class RunFileError(ValueError):
-    """Not a pamrig run file, or one of a format version this pamrig cannot read."""
 
 
 def utc_now() -> str:
@@ -194,35 +189,31 @@ class RunFile:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
+        self._f = open_h5(self.path)   # the superblock checked, the read attempts bounded
         try:
-            self._f = h5py.File(self.path, "r", libver="latest", swmr=True)
-        except FileNotFoundError:
-            raise RunFileError(f"{self.path}: no such file") from None
-        except OSError as exc:
-            raise RunFileError(f"{self.path}: not an HDF5 file ({exc})") from None
-        a = self._f.attrs
-        fmt = _text(a.get("format"))
-        if fmt != FORMAT:
+            c = check_structure(self._f, self.path)
+        except BaseException:
             self._f.close()
-            raise RunFileError(f"{self.path}: not a pamrig run file (format {fmt!r}, expected {FORMAT!r})")
-        version = a.get("format_version")
-        if version is None or int(version) != FORMAT_VERSION:
-            self._f.close()
-            raise RunFileError(f"{self.path}: run-file format_version {version} is not supported; "
-                               f"this pamrig reads format_version {FORMAT_VERSION}")
-        self.format_version = int(version)
-        self.name = _text(a["name"])
-        self.protocol = _text(a["protocol"])
-        self.rig = _text(a["rig"])
-        self.backend = _text(a["backend"])
-        self.status = _text(a["status"])
-        self.started_utc = _text(a.get("started_utc", ""))
-        self.finished_utc = _text(a.get("finished_utc", ""))
-        self.pamrig_version = _text(a.get("pamrig_version", ""))
-        self.parameters = json.loads(_text(a.get("parameters", "{}")))
-        self.config = json.loads(_text(a.get("config", "{}")))
+            raise
+        self.checked = c
+        a = c.attrs
+        self.format_version = a["format_version"]
+        self.name = a["name"]
+        self.protocol = a["protocol"]
+        self.rig = a["rig"]
+        self.backend = a["backend"]
+        self.status = a["status"]
+        self.started_utc = a["started_utc"]
+        self.finished_utc = a["finished_utc"]
+        self.pamrig_version = a["pamrig_version"]
+        self.parameters = c.parameters
+        self.config = c.config
+        #: one handle per dataset: refreshing a second SWMR handle of a dataset makes HDF5
+        #: read every chunk of it as its first chunk (seen with HDF5 2.0.0), so never open two
+        self._handles: dict[str, h5py.Dataset] = {}
 
     def close(self) -> None:
+        self._handles.clear()
         self._f.close()
 
     def __enter__(self) -> "RunFile":
@@ -234,28 +225,53 @@ class RunFile:
     # signals
     @property
     def signal_names(self) -> list[str]:
-        return list(self._f["signals"].keys()) if "signals" in self._f else []
+        return list(self.checked.signals)
 
     def _ds(self, group: str, name: str) -> h5py.Dataset:
+        known = self.checked.signals if group == "signals" else self.checked.sim if group == "sim" else {}
+        if name not in known:
+            raise RunFileError(f"{self.path}: no {group} dataset {name!r}")
+        return self._handle(f"{group}/{name}")
+
+    def _handle(self, key: str) -> h5py.Dataset:
         try:
-            ds = self._f[group][name]
-        except KeyError:
-            raise RunFileError(f"{self.path}: no {group} dataset {name!r}") from None
-        ds.refresh()
+            ds = self._handles.get(key)
+            if ds is None:
+                ds = self._handles[key] = self._f[key]
+            ds.refresh()
+        except Exception as exc:
+            raise damaged(self.path, f"/{key} unreadable: {exc}") from None
         return ds
 
     def dataset(self, name: str, group: str = "signals") -> h5py.Dataset:
         """The HDF5 dataset itself, to read slices of a long recording."""
         return self._ds(group, name)
 
+    def _read(self, group: str, name: str) -> np.ndarray:
+        ds = self._ds(group, name)
+        try:
+            return ds[...]
+        except Exception as exc:
+            raise damaged(self.path, f"/{group}/{name} unreadable: {exc}") from None
+
     def signal(self, name: str) -> np.ndarray:
-        return self._ds("signals", name)[...]
+        """A signal in its stored units (the tacho: see :meth:`volts_per_unit`)."""
+        return self._read("signals", name)
 
     def signal_attrs(self, name: str) -> dict:
         return {k: _plain(v) for k, v in self._ds("signals", name).attrs.items()}
 
     def sample_rate(self, name: str, group: str = "signals") -> float:
-        return float(self._ds(group, name).attrs["sample_rate_hz"])
+        known = self.checked.signals if group == "signals" else self.checked.sim
+        if name not in known:
+            raise RunFileError(f"{self.path}: no {group} dataset {name!r}")
+        return known[name].sample_rate_hz
+
+    def volts_per_unit(self, name: str = "tacho_v") -> float:
+        """Volts of one stored unit of a signal (1 for volts, 1e-3 for a tacho stored in mV)."""
+        if name not in self.checked.signals:
+            raise RunFileError(f"{self.path}: no signals dataset {name!r}")
+        return self.checked.signals[name].scale
 
     def n_samples(self, name: str = "tacho_v") -> int:
         return int(self._ds("signals", name).shape[0])
@@ -263,26 +279,35 @@ class RunFile:
     # simulated runs
     @property
     def has_sim(self) -> bool:
-        return "sim" in self._f
+        return bool(self.checked.sim)
 
     @property
     def sim_names(self) -> list[str]:
-        return list(self._f["sim"].keys()) if self.has_sim else []
+        return list(self.checked.sim)
 
     def sim(self, name: str) -> np.ndarray:
-        return self._ds("sim", name)[...]
+        return self._read("sim", name)
 
     @property
     def model_parameters(self) -> dict:
-        return json.loads(_text(self._f["sim"].attrs.get("model_parameters", "{}"))) if self.has_sim else {}
+        return self.checked.model_parameters
 
     # events
     @property
     def events(self) -> list[Event]:
-        ds = self._f["events"]
-        ds.refresh()
-        rows = ds[...]
-        return [Event(float(r["t_s"]), _text(r["kind"]), _text(r["detail"])) for r in rows]
+        if self.checked.n_events == 0 and "events" not in self._f:
+            return []
+        ds = self._handle("events")
+        try:
+            rows = ds[...]
+        except Exception as exc:
+            raise damaged(self.path, f"/events unreadable: {exc}") from None
+        events = [Event(float(r["t_s"]), _text(r["kind"]), _text(r["detail"])) for r in rows]
+        bad = [e for e in events if not math.isfinite(e.t_s)]
+        if bad:
+            raise damaged(self.path, f"/events: {len(bad)} event(s) at a time that is not a number "
+                                     f"(first: {bad[0].kind} at {bad[0].t_s})")
+        return events
 
     def event_times(self, kind: str) -> list[float]:
         return [e.t_s for e in self.events if e.kind == kind]

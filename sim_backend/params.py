@@ -131,7 +131,16 @@ def parameters_from_dict(doc: dict, cls=MotorParameters, source: str = "paramete
 def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
-        return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
+        try:
+            return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
+        except FileNotFoundError:
+            raise ParameterError(f"{path}: no such parameter file") from None
+        except IsADirectoryError:
+            raise ParameterError(f"{path}: is a folder, not a parameter file") from None
+        except OSError as exc:
+            raise ParameterError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ParameterError(f"{path}: not valid TOML ({exc})") from None
     shipped = resources.files("sim_backend").joinpath("data").joinpath(f"{prefix}_{name_or_path}.toml")
     if not shipped.is_file():
         raise ParameterError(f"no parameter set {name_or_path!r}; shipped: default, report (or give a .toml path)")
