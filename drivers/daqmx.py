@@ -269,6 +269,19 @@ class DaqmxRig:
         stream.verify_array_shape = False   # our arrays have the task's shape by construction
         return task, stream
 
+    def device_info(self) -> dict:
+        """Product type and serial number of the NI device(s) the wiring uses."""
+        nidaqmx = _import()
+        names = sorted({ch.channel.split("/", 1)[0] for ch in self.wiring.channels.values() if "/" in ch.channel})
+        found = []
+        for name in names:
+            try:
+                d = nidaqmx.system.Device(name)
+                found.append({"name": name, "product_type": d.product_type, "serial_number": f"{d.serial_num:X}"})
+            except Exception as exc:  # recorded, never fatal: the run goes on
+                found.append({"name": name, "error": str(exc)})
+        return found[0] if len(found) == 1 else {"devices": found}
+
     def mapped(self, exc: Exception) -> DriverError:
         return exc if isinstance(exc, DriverError) else map_error(exc)
 

@@ -108,3 +108,14 @@ class SupportsTrueStates(Protocol):
     def true_states(self) -> dict[str, np.ndarray]: ...
 
     def model_parameters(self) -> dict: ...
+
+
+@runtime_checkable
+class SupportsDeviceInfo(Protocol):
+    """A backend that can say which device it runs on (recorded in a run's provenance).
+
+    ``device_info()`` returns a JSON-able dict (NI: product type and serial number;
+    serial board: its name, protocol version, limits and port).
+    """
+
+    def device_info(self) -> dict: ...

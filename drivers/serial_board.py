@@ -275,6 +275,13 @@ class SerialInputs:
 class SerialRig:
     backend = "serial"
 
+    def device_info(self) -> dict:
+        """The board's own description (its HELLO_ACK) and the port it is on."""
+        i = self.board.info
+        return {"board": i.name, "protocol_version": i.version, "port": self.board.port_name,
+                "n_adc": i.n_adc, "n_out": i.n_out, "n_in": i.n_in, "max_rate_hz": i.max_rate_hz,
+                "adc_bits": i.adc_bits, "adc_range_v": i.adc_range_v}
+
     def __init__(self, wiring: Wiring, port: str | None, baud: int = 115200):
         if not port:
             raise WiringError("the serial backend needs a port: --port /dev/ttyACM0 (or [serial] port in pamrig.toml)")

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import analysis as an
+from .instants import running_instants, vibration_trigger
 from .runfile import RunFile
 
 METRIC_KEYS = (
@@ -28,10 +29,19 @@ class FileAnalysis:
     status: str
     metrics: dict
     details: dict = field(default_factory=dict)
+    #: instants found in the signal because the file's events lacked them (pamrig.instants)
+    detected: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
         return {"name": self.name, "protocol": self.protocol, "status": self.status,
-                **{k: _clean(v) for k, v in self.metrics.items()}}
+                **{k: _clean(v) for k, v in self.metrics.items()},
+                "detected": {k: _clean_instant(v) for k, v in self.detected.items()}}
+
+
+def _clean_instant(v):
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return _clean(v)
 
 
 def _clean(v):
@@ -129,28 +139,30 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
         return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
     src = speed_source(run, source)
     fs = src.fs
+    detected: dict = {}
     if run.protocol == "vibration":
-        trig = run.event_times("trigger")
-        t0 = trig[0] if trig else 0.0
+        t0, detected = vibration_trigger(run, src)
+        t0 = 0.0 if t0 is None else t0
         t, v = src.window(t0, t0 + RINGDOWN_S)
         r = an.analyse_ringdown(t, v, fs=fs)
         metrics.update(_ring("", r))
         details["ringdown"] = r
     elif run.protocol == "running":
-        starts = run.event_times("start")
-        offs = run.event_times("switch_off")
-        phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
-        t_off = offs[0] if offs else None
-        if starts:
-            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
-                        max(phases.get("steady", math.inf), starts[0] + 1.0))
-            t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
-            acc = an.acceleration(t, v, starts[0], fs, half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
+        ins = running_instants(run, src)
+        detected = ins.detected
+        t_off = ins.switch_off_s
+        if ins.start_s is not None:
+            t_start = ins.start_s
+            steady_from = ins.steady_from_s if ins.steady_from_s is not None else math.inf
+            t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf,
+                        max(steady_from, t_start + 1.0))
+            t, v = src.window(max(0.0, t_start - 0.05), t_end)
+            acc = an.acceleration(t, v, t_start, fs, half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
             metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
             metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
             details["acceleration"] = acc
-        if "steady" in phases and t_off is not None and t_off > phases["steady"]:
-            ss = an.steady_state(src.view(phases["steady"], t_off), fs, t0_s=phases["steady"],
+        if ins.steady_from_s is not None and ins.steady_to_s is not None and ins.steady_to_s > ins.steady_from_s:
+            ss = an.steady_state(src.view(ins.steady_from_s, ins.steady_to_s), fs, t0_s=ins.steady_from_s,
                                  scale=src.scale)
             metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm,
                            non_uniformity=ss.non_uniformity)
@@ -160,7 +172,7 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
             ro = an.runout(t, v, t_off, fs)
             metrics.update(_ring("runout_", ro))
             details["runout"] = ro
-    return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+    return FileAnalysis(run.name, run.protocol, run.status, metrics, details, detected)
 
 
 def analyze_arm(run: RunFile, metrics: dict) -> FileAnalysis:

@@ -237,6 +237,9 @@ def analyze(files, as_json, source, peaks):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+            if fa.detected:
+                from .instants import describe_detected
+                click.echo(f"  found in the signal (not in the file's events): {describe_detected(fa.detected)}")
             if peaks:
                 for label in ("ringdown", "runout"):
                     r = fa.details.get(label)

@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 
 from . import analysis as an
 from .analyze import METRIC_KEYS, FileAnalysis, analyze_run, speed_source
+from .instants import describe_detected, first_instant
 from .runfile import RunFile, RunFileError
 
 STYLE = """
@@ -260,13 +261,16 @@ def file_report_html(path: Path) -> str:
                          ("signals", esc(", ".join(run.signal_names)))])]
         keys = PROTOCOL_KEYS.get(run.protocol, METRIC_KEYS)
         parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k])) for k in keys]))
+        if fa.detected:
+            parts.append("<p>Found in the signal (the file's events lack them): "
+                         f"{esc(describe_detected(fa.detected))}</p>")
         if run.rig == "arm":
             parts.append("<h2>Angle, pressures, valves</h2>" + _arm_plot(run))
         else:
             parts.append("<h2>Speed</h2>" + _speed_plot(run, fa))
         if run.protocol == "vibration" and "ringdown" in fa.details:
-            trig = run.event_times("trigger")
-            t0 = trig[0] if trig else 0.0
+            trig = first_instant(run, fa.detected, "trigger")
+            t0 = trig if trig is not None else 0.0
             end = run.n_samples() / run.sample_rate("tacho_v")
             parts.append("<h2>Ring-down</h2>" + _ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
             img, peaks = _spectrum_plot(run, t0, end)
@@ -277,12 +281,12 @@ def file_report_html(path: Path) -> str:
                 parts.append("<h2>Steady state</h2>" + _steady_plot(run, ss))
                 if run.has_sim:
                     parts.append("<h2>Inside the simulated rig</h2>" + _internal_plot(run, ss.t_from_s, ss.omega0_rpm))
-            offs = run.event_times("switch_off")
+            t_off = first_instant(run, fa.detected, "switch_off")
             ro = fa.details.get("runout")
-            if offs and ro is not None:
-                end = min(run.n_samples() / run.sample_rate("tacho_v"), offs[0] + 60.0)
-                parts.append("<h2>Run-out</h2>" + _ringdown_plot(run, ro, offs[0], end, "run-out after switch-off"))
-                img, peaks = _spectrum_plot(run, offs[0], end)
+            if t_off is not None and ro is not None:
+                end = min(run.n_samples() / run.sample_rate("tacho_v"), t_off + 60.0)
+                parts.append("<h2>Run-out</h2>" + _ringdown_plot(run, ro, t_off, end, "run-out after switch-off"))
+                img, peaks = _spectrum_plot(run, t_off, end)
                 parts.append(img + _peaks_line(peaks))
         parts.append("<h2>Events</h2><table><tr><th>t [s]</th><th class='l'>kind</th><th class='l'>detail</th></tr>"
                      + "".join(f"<tr><td>{e.t_s:.4f}</td><td class='l'>{esc(e.kind)}</td><td class='l'>{esc(e.detail)}</td></tr>"

@@ -89,7 +89,7 @@ class RunWriter:
     def __init__(self, path: Path, *, name: str, protocol: str, rig: str, backend: str,
                  parameters: dict, config: dict, signals: list[SignalSpec],
                  sim_signals: list[SignalSpec] | None = None, model_parameters: dict | None = None,
-                 pamrig_version: str = ""):
+                 pamrig_version: str = "", provenance: dict | None = None):
         self.path = Path(path)
         self._f = h5py.File(self.path, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
         f = self._f
@@ -106,6 +106,10 @@ class RunWriter:
             f.attrs["parameters"] = to_json(parameters)
             f.attrs["config"] = to_json(config)
             f.attrs["pamrig_version"] = pamrig_version
+            if provenance is None:
+                from .provenance import collect
+                provenance = collect()
+            f.attrs["provenance"] = to_json(provenance)
             self._signals = [self._create(f.require_group("signals"), s) for s in signals]
             self._sim = []
             if sim_signals:
@@ -174,6 +178,13 @@ class RunWriter:
         with h5py.File(self.path, "r+", libver="latest") as f:
             f.attrs["status"] = status
             f.attrs["finished_utc"] = utc_now()
+            f.flush()
+            try:
+                from .nexus import write_default_plot
+                write_default_plot(f)
+            except Exception as exc:  # a viewer's quick look; the run is recorded without it
+                import logging
+                logging.getLogger(__name__).warning("%s: no NeXus default plot: %s", self.path, exc)
 
 
 # ---------------------------------------------------------------- reading
@@ -221,6 +232,8 @@ class RunFile:
         self.pamrig_version = _text(a.get("pamrig_version", ""))
         self.parameters = json.loads(_text(a.get("parameters", "{}")))
         self.config = json.loads(_text(a.get("config", "{}")))
+        #: what made the file (dict), or None for a file written before provenance existed
+        self.provenance = json.loads(_text(a["provenance"])) if "provenance" in a else None
 
     def close(self) -> None:
         self._f.close()

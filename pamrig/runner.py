@@ -22,7 +22,7 @@ from drivers.registry import open_backend
 from experiments import (Abort, ArmClosedLoop, ArmSequence, Progress, RunningTest, Session,
                          VibrationTest, load_schedule)
 
-from . import __version__
+from . import __version__, provenance
 from .config import Config, ConfigError, load_config
 from .names import ArmName, ExperimentName, NameError_, RunningName, VibrationName, next_version, parse
 from .runfile import RunWriter, SignalSpec
@@ -221,7 +221,8 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
                            signals=_signal_specs(rig, rig.analog.roles, rate),
                            sim_signals=_sim_specs(rig, rate) if sim else None,
                            model_parameters=rig.model_parameters() if sim else None,
-                           pamrig_version=__version__)
+                           pamrig_version=__version__,
+                           provenance=provenance.of_rig(rig, rig.model_parameters() if sim else None))
         session = Session(rig, _CalibratedSink(writer, rig, rig.analog.roles), progress)
 
         def on_sigint(signum, frame):

@@ -8,12 +8,14 @@ Usable from a notebook on any recording::
 """
 
 from .arm import StepResponse, step_response, tracking_rms_deg
+from .detect import RunningEvents, VibrationEvents, detect_running, detect_vibration
 from .ringdown import (RingDown, Spectrum, analyse_ringdown, damping_ratio, dominant_frequency,
                        log_decrement, lowpass, natural_frequency, noise_rms, spectrum)
 from .running import Acceleration, SteadyState, acceleration, runout, steady_state
 
 __all__ = [
     "StepResponse", "step_response", "tracking_rms_deg",
+    "RunningEvents", "VibrationEvents", "detect_running", "detect_vibration",
     "Acceleration", "RingDown", "Spectrum", "SteadyState", "acceleration", "analyse_ringdown",
     "damping_ratio", "dominant_frequency", "log_decrement", "lowpass", "natural_frequency",
     "noise_rms", "runout", "spectrum", "steady_state",
