@@ -277,6 +277,40 @@ def report(target, output):
     click.echo(f"wrote {out}")
 
 
+@main.group()
+def params():
+    """The simulated rigs' parameter sets: list them, show one as TOML."""
+
+
+@params.command("list")
+def params_list():
+    """The shipped parameter sets (usable as --params NAME)."""
+    from sim_backend.params import load_set, shipped_sets
+
+    for rig, name in shipped_sets():
+        ps = load_set(name, rig)
+        first = ps.header.splitlines()[0] if ps.header else ""
+        click.echo(f"{rig:<6} {name:<10} {first.removeprefix('pamrig: ').rstrip(':')}")
+
+
+@params.command("show")
+@click.argument("name_or_file")
+@click.option("--rig", type=click.Choice(["motor", "arm"]), default=None,
+              help="Whose shipped set NAME is (default: the motor's, else the arm's).")
+def params_show(name_or_file, rig):
+    """The full TOML of a parameter set NAME or FILE, each value with its provenance and bounds.
+
+    Start your own set with: pamrig params show default > mine.toml (then --params mine.toml).
+    """
+    from sim_backend.params import ParameterError, load_set
+
+    try:
+        ps = load_set(name_or_file, rig)
+    except ParameterError as exc:
+        raise click.UsageError(str(exc)) from None
+    click.echo(ps.to_toml(), nl=False)
+
+
 @main.command()
 @click.argument("name", required=False, default="p7a15sp86")
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")

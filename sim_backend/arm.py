@@ -34,60 +34,48 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
-from .params import ParameterError, parameters_from_dict, read_parameter_toml
+from .params import ParameterError, _Parameters, declare, load_set
 
 BAR = 1e5
 VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
 
 
 @dataclass(frozen=True)
-class ArmParameters:
+class ArmParameters(_Parameters):
+    """Every parameter of the arm model (SI unless the name says)."""
+
     name: str
-    nominal_length_m: float
-    thread_length_m: float
-    thread_turns: float
-    max_contraction: float
-    load_n: float
-    discharge_m_per_s_sqrt_pa: float
-    valve_area_m2: float
-    laminar_dp_pa: float
-    dead_time_s: float
-    supply_pressure_bar: float
-    ambient_pa: float
-    tau_arm_s: float
-    dp_smooth_bar: float
-    pressure_noise_bar: float
-    angle_noise_deg: float
+    # muscle
+    nominal_length_m: float = declare("muscle", "m", 0.02, 1.0, "chosen", "muscle nominal length l0")
+    thread_length_m: float = declare("muscle", "m", 0.02, 2.0, "chosen", "braid thread length b")
+    thread_turns: float = declare("muscle", "1", 0.1, 20.0, "chosen", "turns N of a braid thread")
+    max_contraction: float = declare("muscle", "1", 0.01, 0.5, "datasheet", "largest contraction kappa_max")
+    load_n: float = declare("muscle", "N", 1.0, 5000.0, "chosen", "pretension F_L of the antagonistic pair")
+    # valves
+    discharge_m_per_s_sqrt_pa: float = declare("valves", "m/(s Pa^0.5)", 0.01, 10.0, "chosen",
+                                               "C_a = C_d sqrt(2 / rho) of the nozzle equation")
+    valve_area_m2: float = declare("valves", "m^2", 1e-8, 1e-4, "chosen", "orifice area A_v of a valve")
+    laminar_dp_pa: float = declare("valves", "Pa", 1.0, 1e5, "chosen", "linear flow below this pressure difference")
+    dead_time_s: float = declare("valves", "s", 0.0, 1.0, "chosen", "transport delay of the supply lines")
+    # supply
+    supply_pressure_bar: float = declare("supply", "bar", 0.01, 8.0, "chosen", "relative supply pressure (the muscles' rating: 8 bar)")
+    ambient_pa: float = declare("supply", "Pa", 5e4, 1.2e5, "standard", "ambient pressure")
+    # arm
+    tau_arm_s: float = declare("arm", "s", 1e-4, 5.0, "chosen", "lag of the arm behind its static characteristic")
+    dp_smooth_bar: float = declare("arm", "bar", 1e-4, 1.0, "chosen", "ramp of the characteristic's step at dp = 0")
+    # sensors
+    pressure_noise_bar: float = declare("sensors", "bar", 0.0, 1.0, "chosen", "rms noise of the pressure transducers")
+    angle_noise_deg: float = declare("sensors", "deg", 0.0, 10.0, "chosen", "rms noise of the angle sensor")
 
-    def validate(self) -> None:
-        for key in ("nominal_length_m", "thread_length_m", "thread_turns", "load_n", "valve_area_m2",
-                    "discharge_m_per_s_sqrt_pa", "laminar_dp_pa", "ambient_pa", "tau_arm_s", "dp_smooth_bar"):
-            if not getattr(self, key) > 0:
-                raise ParameterError(f"{key} must be > 0, got {getattr(self, key)!r}")
-        if not 0 < self.supply_pressure_bar <= 8:
-            raise ParameterError(f"supply_pressure_bar = {self.supply_pressure_bar}; allowed: above 0 up to 8 bar")
+    def check_relations(self) -> None:
         if self.thread_length_m <= self.nominal_length_m:
-            raise ParameterError("thread_length_m must exceed nominal_length_m (b > l0: the braid is at an angle)")
-        if not 0 < self.max_contraction < 1:
-            raise ParameterError(f"max_contraction must be in (0, 1), got {self.max_contraction!r}")
-        for key in ("dead_time_s", "pressure_noise_bar", "angle_noise_deg"):
-            if getattr(self, key) < 0:
-                raise ParameterError(f"{key} must be >= 0, got {getattr(self, key)!r}")
-
-    def replace(self, **changes) -> "ArmParameters":
-        import dataclasses
-        new = dataclasses.replace(self, **changes)
-        new.validate()
-        return new
-
-    def as_dict(self) -> dict:
-        import dataclasses
-        return dataclasses.asdict(self)
+            raise ParameterError("muscle.thread_length_m must exceed muscle.nominal_length_m "
+                                 "(b > l0: the braid is at an angle)")
 
 
 def load_arm_parameters(name_or_path: str = "default") -> ArmParameters:
-    doc, source = read_parameter_toml(name_or_path, "arm")
-    return parameters_from_dict(doc, ArmParameters, source)
+    """Read an arm parameter set: ``"default"`` or a TOML path."""
+    return load_set(name_or_path, "arm").values
 
 
 # ---------------------------------------------------------------- equations

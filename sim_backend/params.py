@@ -1,15 +1,35 @@
-"""Parameter sets of the simulated rigs, read from TOML files with provenance comments.
+"""Parameter sets of the simulated rigs: declared once, read from and written to TOML.
 
-``load_motor_parameters("default")`` or ``("report")`` reads a set shipped in
-``sim_backend/data``; a path reads a user's own file (same keys; start from a copy
-of a shipped one). ``MotorParameters.replace(...)`` changes single values in code.
+Every parameter is a field of :class:`MotorParameters` (or the arm's
+``ArmParameters``) declared once with :func:`declare`: its TOML table, its unit,
+its physical bounds and the kind of its provenance (:data:`KINDS`). Everything
+else is read from that declaration: the loader's checks (an unknown key, a value
+out of bounds, a wrong unit: one line naming the key), the writer
+(:meth:`ParameterSet.to_toml`, each value with its provenance note and bounds),
+the fitter's bounds (``pamrig calibrate``) and ``pamrig params show``.
+
+A parameter *set* is a TOML file: the shipped ones in ``sim_backend/data``
+(``motor_<name>.toml``, ``arm_<name>.toml``), or a user's own. Each value's
+provenance note is the comment after it (``key = 0.022  # published: r = 22 mm``)
+or, in the fields form, ``key = {value = 0.022, unit = "m", provenance = "..."}``.
+A note that starts with a kind (``published:``, ``fitted:`` ...) gives the value's
+kind in this set; otherwise the declared kind holds.
+
+``load_motor_parameters("default")`` or ``("report")`` reads a shipped set; a path
+reads a user's own file (same keys; start from ``pamrig params show default``).
+``MotorParameters.replace(...)`` changes single values in code.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import json
+import math
+import re
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -18,7 +38,12 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+#: where a value comes from: the lab's report, a maker's datasheet, a standard, the
+#: lab's measured tables, our engineering choice (with the reason), or a fit
+KINDS = ("published", "datasheet", "standard", "measured", "chosen", "fitted")
 THROTTLE_MODELS = ("needle", "factor")
+#: the rigs that have parameter sets, and the prefix of their shipped files
+RIGS = ("motor", "arm")
 
 
 class ParameterError(ValueError):
@@ -26,44 +51,114 @@ class ParameterError(ValueError):
 
 
 @dataclass(frozen=True)
-class MotorParameters:
-    """Every physical parameter of the crank-motor model (SI unless the name says)."""
+class Spec:
+    """The declaration of one parameter (see :func:`declare`)."""
 
-    name: str
-    # geometry
-    crank_radius_m: float
-    nominal_length_m: float
-    crank_phase_error_deg: float
-    # inertia
-    running_kg_m2: float
-    shaft_kg_m2: float
-    # losses
-    viscous_n_m_s_per_rad: float
-    coulomb_n_m: float
-    coulomb_smoothing_rad_per_s: float
-    # gas
-    polytropic_exponent: float
-    gas_constant_j_per_kg_k: float
-    temperature_k: float
-    ambient_pa: float
-    # valve
-    inlet_conductance_m3_per_s_pa: float
-    inlet_critical_ratio: float
-    outlet_conductance_m3_per_s_pa: float
-    outlet_critical_ratio: float
-    switching_delay_s: float
-    laminar_ratio: float
-    # throttle
-    model: str
-    needle_conductance_max_m3_per_s_pa: float
-    needle_opening_scale: float
-    needle_exponent: float
-    # tacho
-    rpm_per_volt: float
-    noise_v: float
-    offset_v: float
+    key: str
+    section: str
+    unit: str
+    low: float | None
+    high: float | None
+    kind: str
+    doc: str
+    choices: tuple[str, ...] = ()
+    default: object = None
 
-    def replace(self, **changes) -> "MotorParameters":
+    @property
+    def dotted(self) -> str:
+        return f"{self.section}.{self.key}"
+
+    @property
+    def numeric(self) -> bool:
+        return not self.choices
+
+    @property
+    def fittable(self) -> bool:
+        """A number with finite bounds: ``pamrig calibrate --free`` may vary it."""
+        return (self.numeric and self.low is not None and self.high is not None
+                and math.isfinite(self.low) and math.isfinite(self.high) and self.high > self.low)
+
+    def bounds_text(self) -> str:
+        if self.choices:
+            return "one of: " + ", ".join(self.choices)
+        return f"{self.unit}; {_num(self.low)} .. {_num(self.high)}"
+
+    def check(self, value, source: str = "parameters"):
+        """The value as stored (a float, or one of the choices); one line if it is wrong."""
+        where = f"{source}: {self.dotted}" if source else self.dotted
+        if self.choices:
+            if value not in self.choices:
+                raise ParameterError(f"{where} is {value!r}; allowed: {', '.join(self.choices)}")
+            return value
+        if isinstance(value, str):
+            raise ParameterError(f"{where} must be a number in {self.unit} (the unit is in the key), got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{where} must be a number in {self.unit}, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v) or not self.low <= v <= self.high:
+            unit = "" if self.unit == "1" else f" {self.unit}"
+            raise ParameterError(f"{where} = {value!r} is out of its bounds; allowed: "
+                                 f"{_num(self.low)} to {_num(self.high)}{unit}")
+        return v
+
+
+def declare(section: str, unit: str, low: float, high: float, kind: str, doc: str,
+            default: float | None = None):
+    """A dataclass field declaring a numeric parameter: TOML table, unit, physical
+    bounds (inclusive), provenance kind, one line of meaning. ``default``: the value a
+    file without this key gets (for keys added after files were written)."""
+    if kind not in KINDS:
+        raise ValueError(f"provenance kind {kind!r}; allowed: {', '.join(KINDS)}")
+    if not low <= high:
+        raise ValueError(f"bounds {low} .. {high}")
+    return field(metadata={"spec": dict(section=section, unit=unit, low=float(low), high=float(high),
+                                        kind=kind, doc=doc, default=default)})
+
+
+def declare_choice(section: str, choices: tuple[str, ...], kind: str, doc: str, default: str | None = None):
+    """A dataclass field declaring a parameter that takes one of ``choices``."""
+    return field(metadata={"spec": dict(section=section, unit="", low=None, high=None, kind=kind,
+                                        doc=doc, choices=tuple(choices), default=default)})
+
+
+@lru_cache(maxsize=None)
+def specs(cls) -> tuple[Spec, ...]:
+    """The declared parameters of a parameter class, in declaration order."""
+    out = []
+    for f in fields(cls):
+        meta = f.metadata.get("spec")
+        if meta is not None:
+            out.append(Spec(key=f.name, **meta))
+    return tuple(out)
+
+
+def spec_map(cls) -> dict[str, Spec]:
+    """Declared parameters by key and by dotted key."""
+    m = {}
+    for s in specs(cls):
+        m[s.key] = s
+        m[s.dotted] = s
+    return m
+
+
+def sections(cls) -> tuple[str, ...]:
+    return tuple(dict.fromkeys(s.section for s in specs(cls)))
+
+
+def validate_declared(p) -> None:
+    """Every declared value within its declaration (for :meth:`replace` and the loader)."""
+    for s in specs(type(p)):
+        s.check(getattr(p, s.key), "")
+
+
+def _num(x: float) -> str:
+    return format(x, ".6g")
+
+
+class _Parameters:
+    """What both rigs' parameter classes share."""
+
+    def replace(self, **changes):
         """A copy with some values changed (validated like a file)."""
         new = dataclasses.replace(self, **changes)
         new.validate()
@@ -73,72 +168,381 @@ class MotorParameters:
         return dataclasses.asdict(self)
 
     def validate(self) -> None:
-        if self.model not in THROTTLE_MODELS:
-            raise ParameterError(f"throttle.model is {self.model!r}; allowed: {', '.join(THROTTLE_MODELS)}")
-        positive = ("crank_radius_m", "nominal_length_m", "running_kg_m2", "shaft_kg_m2",
-                    "coulomb_smoothing_rad_per_s", "polytropic_exponent", "gas_constant_j_per_kg_k",
-                    "temperature_k", "ambient_pa", "inlet_conductance_m3_per_s_pa",
-                    "outlet_conductance_m3_per_s_pa", "needle_conductance_max_m3_per_s_pa",
-                    "needle_opening_scale", "needle_exponent", "rpm_per_volt")
-        for key in positive:
-            if not getattr(self, key) > 0:
-                raise ParameterError(f"{key} must be > 0, got {getattr(self, key)!r}")
-        for key in ("viscous_n_m_s_per_rad", "coulomb_n_m", "switching_delay_s", "noise_v"):
-            if getattr(self, key) < 0:
-                raise ParameterError(f"{key} must be >= 0, got {getattr(self, key)!r}")
-        for key in ("inlet_critical_ratio", "outlet_critical_ratio"):
-            if not 0 <= getattr(self, key) < 1:
-                raise ParameterError(f"{key} must be in [0, 1), got {getattr(self, key)!r}")
+        validate_declared(self)
+        self.check_relations()
+
+    def check_relations(self) -> None:
+        """Constraints between values that no single bound states (overridden)."""
+
+
+@dataclass(frozen=True)
+class MotorParameters(_Parameters):
+    """Every physical parameter of the crank-motor model (SI unless the name says)."""
+
+    name: str
+    # geometry
+    crank_radius_m: float = declare("geometry", "m", 0.005, 0.1, "published", "crank radius r")
+    nominal_length_m: float = declare("geometry", "m", 0.05, 1.0, "datasheet", "muscle nominal length l0")
+    crank_phase_error_deg: float = declare("geometry", "deg", -20.0, 20.0, "chosen",
+                                           "muscle 1 rests this far past alpha = 0 (assembly tolerance)")
+    # inertia
+    running_kg_m2: float = declare("inertia", "kg m^2", 1e-5, 0.1, "published", "shaft with flywheel (running test)")
+    shaft_kg_m2: float = declare("inertia", "kg m^2", 1e-6, 0.01, "published", "shaft alone (vibration test)")
+    # losses
+    viscous_n_m_s_per_rad: float = declare("losses", "N m s/rad", 0.0, 1.0, "chosen", "viscous loss coefficient d")
+    coulomb_n_m: float = declare("losses", "N m", 0.0, 1.0, "chosen", "Coulomb friction torque Tc")
+    coulomb_smoothing_rad_per_s: float = declare("losses", "rad/s", 1e-4, 10.0, "chosen",
+                                                 "tanh regularisation speed of the Coulomb part")
+    # gas
+    polytropic_exponent: float = declare("gas", "1", 1.0, 1.4, "published",
+                                         "polytropic exponent chi (isothermal 1 to adiabatic 1.4)")
+    gas_constant_j_per_kg_k: float = declare("gas", "J/(kg K)", 250.0, 320.0, "published", "specific gas constant of air R_s")
+    temperature_k: float = declare("gas", "K", 250.0, 350.0, "published", "gas temperature T")
+    ambient_pa: float = declare("gas", "Pa", 5e4, 1.2e5, "standard", "ambient pressure")
+    # valve
+    inlet_conductance_m3_per_s_pa: float = declare("valve", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
+                                                   "ISO 6358 sonic conductance C of the 5/2 valve, supply to muscle")
+    inlet_critical_ratio: float = declare("valve", "1", 0.0, 0.9, "chosen", "ISO 6358 critical pressure ratio b, inlet")
+    outlet_conductance_m3_per_s_pa: float = declare("valve", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
+                                                    "ISO 6358 sonic conductance C, muscle to exhaust (valve and silencer)")
+    outlet_critical_ratio: float = declare("valve", "1", 0.0, 0.9, "chosen", "ISO 6358 critical pressure ratio b, outlet")
+    switching_delay_s: float = declare("valve", "s", 0.0, 0.1, "chosen", "delay of the spool after the coil")
+    laminar_ratio: float = declare("valve", "1", 0.5, 0.99999, "standard",
+                                   "pressure ratio above which the flow is linear (laminar branch)")
+    # throttle
+    model: str = declare_choice("throttle", THROTTLE_MODELS, "chosen",
+                                "throttle model: needle-valve conductance in series, or the report's factor")
+    needle_conductance_max_m3_per_s_pa: float = declare("throttle", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
+                                                        "needle valve's conductance fully open")
+    needle_opening_scale: float = declare("throttle", "1", 0.05, 2.0, "chosen",
+                                          "opening (0..1) at which the needle's conductance is 63 % of its maximum")
+    needle_exponent: float = declare("throttle", "1", 0.5, 20.0, "chosen", "steepness of the needle's rise with the opening")
+    # tacho
+    rpm_per_volt: float = declare("tacho", "rpm/V", 100.0, 5000.0, "published", "tachogenerator constant k_n")
+    noise_v: float = declare("tacho", "V", 0.0, 0.5, "chosen", "rms noise of the tacho signal")
+    offset_v: float = declare("tacho", "V", -0.5, 0.5, "chosen", "offset of the tacho signal")
+
+    def check_relations(self) -> None:
         if not max(self.inlet_critical_ratio, self.outlet_critical_ratio) < self.laminar_ratio < 1:
-            raise ParameterError(f"laminar_ratio must lie between the critical ratios and 1, got {self.laminar_ratio!r}")
+            raise ParameterError(f"valve.laminar_ratio must lie between the critical ratios and 1, "
+                                 f"got {self.laminar_ratio!r}")
 
 
-def _flatten(doc: dict) -> dict:
-    flat = {}
+# ---------------------------------------------------------------- reading
+def _rig_class(rig: str):
+    if rig == "motor":
+        return MotorParameters
+    if rig == "arm":
+        from .arm import ArmParameters
+        return ArmParameters
+    raise ParameterError(f"no rig {rig!r}; allowed: {', '.join(RIGS)}")
+
+
+def _comment(line: str) -> str | None:
+    """The comment of a TOML line (after a ``#`` outside a string), or None."""
+    quote = None
+    i = 0
+    while i < len(line):
+        c = line[i]
+        if quote:
+            if c == "\\" and quote == '"':
+                i += 1
+            elif c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c == "#":
+            return line[i + 1:].strip()
+        i += 1
+    return None
+
+
+_BOUNDS_SUFFIX = re.compile(r"\s*\[(?:[^\[\]]*;[^\[\]]*\.\.[^\[\]]*|one of: [^\[\]]*)\]\s*$")
+
+
+def read_notes(text: str) -> tuple[str, dict[str, str]]:
+    """The header (the comment lines before the first key) and the comment after each
+    value, by dotted key. A bounds suffix ``[unit; lo .. hi]`` that
+    :meth:`ParameterSet.to_toml` adds is dropped."""
+    header: list[str] = []
+    notes: dict[str, str] = {}
+    section = ""
+    seen_key = False
+    for raw in text.splitlines():
+        line = raw.strip()
+        if not line:
+            continue
+        if line.startswith("#"):
+            if not seen_key:
+                header.append(line[1:].strip())
+            continue
+        seen_key = True
+        if line.startswith("["):
+            section = line.strip("[] ").split("#")[0].strip().strip("]").strip()
+            continue
+        if "=" in line:
+            key = line.split("=", 1)[0].strip().strip('"')
+            note = _comment(line)
+            if note:
+                notes[f"{section}.{key}" if section else key] = _BOUNDS_SUFFIX.sub("", note)
+    return "\n".join(header), notes
+
+
+def note_kind(note: str | None) -> str | None:
+    """The provenance kind a note starts with (``published: ...``, ``chosen, as ...``)."""
+    if not note:
+        return None
+    m = re.match(r"([A-Za-z]+)", note)
+    word = m.group(1).lower() if m else ""
+    return word if word in KINDS else None
+
+
+def _flatten(doc: dict, cls, source: str) -> tuple[dict, dict]:
+    """``{key: value}`` and the provenance given in fields form, checking the tables."""
+    smap = {s.key: s for s in specs(cls)}
+    allowed_sections = sections(cls)
+    flat: dict = {}
+    given_notes: dict = {}
     for key, value in doc.items():
-        if isinstance(value, dict):
-            for sub, v in value.items():
-                if sub in flat:
-                    raise ParameterError(f"key {sub!r} appears twice")
-                flat[sub] = v
-        else:
+        if not isinstance(value, dict):
+            if key in smap:
+                raise ParameterError(f"{source}: {key} belongs in the table [{smap[key].section}]")
             flat[key] = value
-    return flat
+            continue
+        if key not in allowed_sections:
+            close = difflib.get_close_matches(key, allowed_sections, n=1)
+            hint = f" (did you mean [{close[0]}]?)" if close else ""
+            raise ParameterError(f"{source}: unknown table [{key}]{hint}; allowed: {', '.join(allowed_sections)}")
+        for sub, v in value.items():
+            dotted = f"{key}.{sub}"
+            s = smap.get(sub)
+            if s is None:
+                hint = _suggest(sub, cls) or ("; allowed in [" + key + "]: "
+                                              + ", ".join(x.key for x in specs(cls) if x.section == key))
+                raise ParameterError(f"{source}: unknown key {dotted}{hint}")
+            if s.section != key:
+                raise ParameterError(f"{source}: {dotted} belongs in the table [{s.section}]")
+            if isinstance(v, dict):  # fields form: {value = ..., unit = ..., provenance = ...}
+                extra = sorted(set(v) - {"value", "unit", "provenance"})
+                if extra or "value" not in v:
+                    raise ParameterError(f"{source}: {dotted} as a table takes value, unit, provenance; "
+                                         f"got {', '.join(sorted(v))}")
+                if "unit" in v and s.numeric and _unit_norm(v["unit"]) != _unit_norm(s.unit):
+                    raise ParameterError(f"{source}: {dotted} is given in {v['unit']!r}; its unit is {s.unit}")
+                if "provenance" in v:
+                    given_notes[s.dotted] = str(v["provenance"])
+                v = v["value"]
+            flat[sub] = v
+    return flat, given_notes
+
+
+def _unit_norm(u) -> str:
+    return re.sub(r"[\s*·]", "", str(u)).lower()
+
+
+def _suggest(key: str, cls) -> str:
+    """``; did you mean X (unit U)?`` for a key close to a declared one (often a wrong unit)."""
+    keys = [s.key for s in specs(cls)]
+    close = difflib.get_close_matches(key, keys, n=1, cutoff=0.6)
+    if not close:
+        # same quantity, another unit suffix: the longest shared prefix of words
+        words = key.split("_")
+        best, best_n = None, 0
+        for k in keys:
+            kw = k.split("_")
+            n = 0
+            while n < min(len(words), len(kw)) and words[n] == kw[n]:
+                n += 1
+            if n > best_n:
+                best, best_n = k, n
+        close = [best] if best_n >= 1 else []
+    if not close:
+        return ""
+    s = spec_map(cls)[close[0]]
+    return f"; did you mean {s.dotted} (in {s.unit or 'one of ' + ', '.join(s.choices)})?"
 
 
 def parameters_from_dict(doc: dict, cls=MotorParameters, source: str = "parameters"):
-    flat = _flatten(doc)
-    names = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(flat) - set(names))
-    if unknown:
-        raise ParameterError(f"{source}: unknown key {unknown[0]!r}; allowed: {', '.join(names)}")
-    missing = [n for n in names if n not in flat]
-    if missing:
-        raise ParameterError(f"{source}: missing key {missing[0]!r}")
+    """A parameter object from a parsed TOML document, checked against the declarations."""
+    return _from_dict(doc, cls, source)[0]
+
+
+def _from_dict(doc: dict, cls, source: str):
+    flat, given_notes = _flatten(doc, cls, source)
+    declared = {s.key: s for s in specs(cls)}
+    plain = [f.name for f in fields(cls) if f.name not in declared]   # e.g. name
+    for k in flat:
+        if k not in declared and k not in plain:
+            raise ParameterError(f"{source}: unknown key {k!r}; allowed at the top: {', '.join(plain)}")
     values = {}
-    for n, f in names.items():
-        v = flat[n]
-        if f.type in ("float", float):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ParameterError(f"{source}: {n} must be a number, got {v!r}")
-            v = float(v)
-        values[n] = v
+    defaulted = []
+    for k in plain:
+        if k not in flat:
+            raise ParameterError(f"{source}: missing key {k!r}")
+        if not isinstance(flat[k], str):
+            raise ParameterError(f"{source}: {k} must be a string, got {flat[k]!r}")
+        values[k] = flat[k]
+    for k, s in declared.items():
+        if k not in flat:
+            if s.default is None:
+                raise ParameterError(f"{source}: missing key {s.dotted} ({s.doc}, in {s.unit or 'one of ' + ', '.join(s.choices)})")
+            defaulted.append(s.dotted)
+            values[k] = s.default
+            continue
+        values[k] = s.check(flat[k], source)
     p = cls(**values)
-    p.validate()
-    return p
+    try:
+        p.check_relations()
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}") from None
+    return p, given_notes, defaulted
+
+
+def _shipped(rig: str, name: str):
+    return resources.files("sim_backend").joinpath("data").joinpath(f"{rig}_{name}.toml")
+
+
+def shipped_sets(rig: str | None = None) -> list[tuple[str, str]]:
+    """``(rig, name)`` of every shipped parameter set, sorted."""
+    out = []
+    data = resources.files("sim_backend").joinpath("data")
+    for entry in data.iterdir():
+        m = re.match(r"^([a-z]+)_([A-Za-z0-9_-]+)\.toml$", entry.name)
+        if m and m[1] in RIGS and (rig is None or m[1] == rig):
+            out.append((m[1], m[2]))
+    return sorted(out)
 
 
 def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, str]:
+    """The parsed TOML of a shipped set (``prefix_name.toml``) or a path, and its source."""
+    doc, source, _text = _read_text(name_or_path, prefix)
+    return doc, source
+
+
+def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
-        return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
-    shipped = resources.files("sim_backend").joinpath("data").joinpath(f"{prefix}_{name_or_path}.toml")
-    if not shipped.is_file():
-        raise ParameterError(f"no parameter set {name_or_path!r}; shipped: default, report (or give a .toml path)")
-    return tomllib.loads(shipped.read_text(encoding="utf-8")), f"{prefix}_{name_or_path}.toml"
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ParameterError(f"cannot read the parameter file {path}: {exc.strerror or exc}") from None
+        source = str(path)
+    else:
+        shipped = _shipped(prefix, str(name_or_path))
+        if not shipped.is_file():
+            names = ", ".join(n for _r, n in shipped_sets(prefix))
+            raise ParameterError(f"no parameter set {str(name_or_path)!r}; shipped: {names} (or give a .toml path)")
+        text = shipped.read_text(encoding="utf-8")
+        source = f"{prefix}_{name_or_path}.toml"
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{source}: not valid TOML: {exc}") from None
+    return doc, source, text
 
 
 def load_motor_parameters(name_or_path: str | Path = "default") -> MotorParameters:
-    """Read a crank-motor parameter set: ``"default"``, ``"report"`` or a TOML path."""
-    doc, source = read_parameter_toml(name_or_path, "motor")
-    return parameters_from_dict(doc, MotorParameters, source)
+    """Read a crank-motor parameter set: a shipped name (``"default"``, ``"report"``) or a TOML path."""
+    return load_set(name_or_path, "motor").values
+
+
+# ---------------------------------------------------------------- sets with their provenance
+@dataclass(frozen=True)
+class ParameterSet:
+    """A parameter object with the provenance notes and the header of its file."""
+
+    values: object
+    notes: dict = field(default_factory=dict)
+    header: str = ""
+    source: str = ""
+    rig: str = "motor"
+
+    @property
+    def name(self) -> str:
+        return self.values.name
+
+    def spec(self, key: str) -> Spec:
+        m = spec_map(type(self.values))
+        if key not in m:
+            raise ParameterError(f"unknown key {key!r}{_suggest(key.split('.')[-1], type(self.values))}")
+        return m[key]
+
+    def value(self, key: str):
+        return getattr(self.values, self.spec(key).key)
+
+    def note(self, key: str) -> str:
+        return self.notes.get(self.spec(key).dotted, "")
+
+    def kind(self, key: str) -> str:
+        """The provenance kind of this set's value (its note's, else the declared one)."""
+        return note_kind(self.note(key)) or self.spec(key).kind
+
+    def with_values(self, values: dict, notes: dict | None = None, header: str | None = None,
+                    name: str | None = None) -> "ParameterSet":
+        """A copy with values (by key or dotted key) and their notes replaced."""
+        changes = {self.spec(k).key: v for k, v in values.items()}
+        if name is not None:
+            changes["name"] = name
+        new_values = self.values.replace(**changes)
+        new_notes = dict(self.notes)
+        for k in values:
+            new_notes.pop(self.spec(k).dotted, None)
+        for k, n in (notes or {}).items():
+            new_notes[self.spec(k).dotted] = n
+        return ParameterSet(new_values, new_notes, self.header if header is None else header, self.source, self.rig)
+
+    def to_toml(self) -> str:
+        """The set as TOML that loads back to the same values: the header, then each table,
+        each value with its provenance note and its declared unit and bounds."""
+        cls = type(self.values)
+        lines = [f"# {h}".rstrip() for h in self.header.splitlines()] if self.header else []
+        plain = [f.name for f in fields(cls) if f.name not in {s.key for s in specs(cls)}]
+        for k in plain:
+            lines.append(f"{k} = {_toml_value(getattr(self.values, k))}")
+        for sec in sections(cls):
+            lines += ["", f"[{sec}]"]
+            for s in (s for s in specs(cls) if s.section == sec):
+                assign = f"{s.key} = {_toml_value(getattr(self.values, s.key))}"
+                note = self.notes.get(s.dotted) or f"{s.kind} (declared): {s.doc}"
+                lines.append(f"{assign:<44} # {note}  [{s.bounds_text()}]")
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    return json.dumps(str(v))
+
+
+def rig_of_document(doc: dict) -> str:
+    """Which rig a parsed parameter file is for, from its tables."""
+    tables = {k for k, v in doc.items() if isinstance(v, dict)}
+    scores = {rig: len(tables & set(sections(_rig_class(rig)))) for rig in RIGS}
+    best = max(scores, key=scores.get)
+    return best if scores[best] else "motor"
+
+
+def load_set(name_or_path: str | Path = "default", rig: str | None = "motor") -> ParameterSet:
+    """A parameter set with its provenance. ``rig=None``: from the file's tables (a path),
+    else the motor's shipped set of that name, else the arm's."""
+    if rig is None:
+        path = Path(name_or_path)
+        if path.suffix == ".toml" or path.exists():
+            doc, _source, _text = _read_text(name_or_path, "motor")
+            rig = rig_of_document(doc)
+        else:
+            have = [r for r, n in shipped_sets() if n == str(name_or_path)]
+            rig = have[0] if have else "motor"
+    cls = _rig_class(rig)
+    doc, source, text = _read_text(name_or_path, rig)
+    values, given_notes, defaulted = _from_dict(doc, cls, source)
+    header, notes = read_notes(text)
+    notes = {k: v for k, v in notes.items() if k in spec_map(cls)}
+    notes.update(given_notes)
+    for k in defaulted:
+        notes.setdefault(k, f"{spec_map(cls)[k].kind} (declared default; not in {source})")
+    return ParameterSet(values, notes, header, source, rig)
