@@ -1,7 +1,7 @@
-"""Analysing a long recording: a 10-minute running test at 47 kS/s.
+"""Analyzing a long recording: a 10-minute running test at 47 kS/s.
 
 Writes the recording once (the simulated plant, the tacho with noise and 14-bit
-quantisation, a run file without /sim), then analyses it in a fresh process and
+quantisation, a run file without /sim), then analyzes it in a fresh process and
 prints the wall time and the memory the analysis took (peak resident memory less
 what the process held after its imports), against the size of the signal.
 

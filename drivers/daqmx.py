@@ -22,45 +22,51 @@ import numpy as np
 from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
-from .wiring import SAFE_OUTPUTS, Wiring
+from .rigs import SAFE_OUTPUTS
+from .usb6009 import MAX_AGGREGATE_RATE_HZ, ranges_v
+from .wiring import Wiring
 
 log = logging.getLogger(__name__)
 
 NO_DRIVER = ("the NI-DAQmx driver is not installed on this PC (nidaqmx found no driver); "
              "install NI-DAQmx, or use --backend sim")
-MAX_AGGREGATE_RATE = 48_000.0
-DIFF_RANGES_V = (1.0, 1.25, 2.0, 2.5, 4.0, 5.0, 10.0, 20.0)
-RSE_RANGES_V = (10.0,)
+MAX_AGGREGATE_RATE = MAX_AGGREGATE_RATE_HZ
 #: the host buffer of the continuous task, in seconds of samples
 BUFFER_S = 2.0
 
-# DAQmx error codes (nidaqmx.error_codes.DAQmxErrors)
-SAMPLES_NO_LONGER_AVAILABLE = -200279
-INPUT_FIFO_OVERFLOW = -200361
-SAMPLES_NOT_YET_AVAILABLE = -200284
-DEVICE_REMOVED = -200045
-DEV_CANNOT_BE_ACCESSED = -201003
-PAL_TRANSFER_ABORTED = -50405
+#: what each DAQmx error (by its name in ``nidaqmx.error_codes.DAQmxErrors``) means here:
+#: the Protocols' error class and the line that says what to do
+_MAPPED: dict[str, tuple[type[DriverError], str]] = {
+    "SAMPLES_NO_LONGER_AVAILABLE": (SamplesLostError, "samples lost: the USB-6009's buffer was overwritten "
+                                    "before pamrig read it (DAQmx {code}); the PC is too slow or blocks too small"),
+    "INPUT_FIFO_OVERFLOW": (SamplesLostError, "samples lost: the USB-6009's input FIFO overflowed (DAQmx {code}); "
+                            "lower the sample rate or use a USB port without a hub"),
+    "INPUT_FIFO_OVERFLOW_2": (SamplesLostError, "samples lost: the USB-6009's onboard memory overflowed "
+                              "(DAQmx {code}); lower the sample rate or use a USB port without a hub"),
+    "SAMPLES_NOT_YET_AVAILABLE": (DeviceTimeoutError, "timeout: the USB-6009 did not deliver the samples "
+                                  "in time (DAQmx {code})"),
+    "DEVICE_REMOVED": (DeviceLostError, "the USB-6009 went away (DAQmx {code}): is it still plugged in?"),
+    "DEV_CANNOT_BE_ACCESSED": (DeviceLostError, "the USB-6009 went away (DAQmx {code}): is it still plugged in?"),
+    "PAL_TRANSFER_ABORTED": (DeviceLostError, "the USB-6009 went away (DAQmx {code}): is it still plugged in?"),
+}
 
 
 def map_error(exc: Exception) -> DriverError:
     """The Protocols' error for a nidaqmx error (one line, with what to do)."""
     import nidaqmx.errors
+    from nidaqmx.error_codes import DAQmxErrors
 
     if isinstance(exc, nidaqmx.errors.DaqNotFoundError):
         return DeviceNotFoundError(NO_DRIVER)
     code = getattr(exc, "error_code", None)
     first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    if code == SAMPLES_NO_LONGER_AVAILABLE:
-        return SamplesLostError("samples lost: the USB-6009's buffer was overwritten before pamrig read it "
-                                "(DAQmx -200279); the PC is too slow or blocks too small")
-    if code == INPUT_FIFO_OVERFLOW:
-        return SamplesLostError("samples lost: the USB-6009's onboard memory overflowed (DAQmx -200361); "
-                                "lower the sample rate or use a USB port without a hub")
-    if code == SAMPLES_NOT_YET_AVAILABLE:
-        return DeviceTimeoutError("timeout: the USB-6009 did not deliver the samples in time (DAQmx -200284)")
-    if code in (DEVICE_REMOVED, DEV_CANNOT_BE_ACCESSED, PAL_TRANSFER_ABORTED):
-        return DeviceLostError(f"the USB-6009 went away (DAQmx {code}): is it still plugged in?")
+    try:
+        name = DAQmxErrors(code).name
+    except ValueError:
+        name = ""
+    if name in _MAPPED:
+        cls, line = _MAPPED[name]
+        return cls(line.format(code=code))
     return DriverError(f"NI-DAQmx error {code}: {first}")
 
 
@@ -106,7 +112,7 @@ def check_wiring(wiring: Wiring) -> None:
                           f"the USB-6009 samples {MAX_AGGREGATE_RATE:g} S/s at most, shared by its channels "
                           f"(at most {MAX_AGGREGATE_RATE / len(ai):g} S/s each)")
     for c in ai:
-        allowed = DIFF_RANGES_V if c.terminal == "diff" else RSE_RANGES_V
+        allowed = ranges_v(c.terminal)
         if c.range_v not in allowed:
             raise WiringError(f"{wiring.rig}.{c.role}: range +-{c.range_v:g} V is not one of the USB-6009's "
                               f"{'differential' if c.terminal == 'diff' else 'single-ended'} ranges "

@@ -10,9 +10,13 @@ from __future__ import annotations
 import importlib
 from importlib.metadata import entry_points
 
+from typing import TYPE_CHECKING
+
 from .errors import BackendUnavailableError
-from .protocols import Rig
 from .wiring import Wiring
+
+if TYPE_CHECKING:  # pragma: no cover - the Protocols import numpy; the registry stays light
+    from .protocols import Rig
 
 #: the backends shipped with pamrig, used when the package metadata is not installed
 BUILTIN = {
@@ -30,7 +34,7 @@ def available() -> dict[str, str]:
     return found
 
 
-def open_backend(name: str, wiring: Wiring, **options) -> Rig:
+def open_backend(name: str, wiring: Wiring, **options) -> "Rig":
     """Open the rig through the backend ``name``; raises a one-line error if it cannot."""
     known = available()
     if name not in known:

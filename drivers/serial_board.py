@@ -23,7 +23,8 @@ from . import serial_protocol as sp
 from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
-from .wiring import SAFE_OUTPUTS, Wiring
+from .rigs import BOARD_PINS, SAFE_OUTPUTS
+from .wiring import Wiring
 
 log = logging.getLogger(__name__)
 
@@ -32,11 +33,7 @@ REPLY_S = 0.5
 WATCHDOG_MS = 500
 KEEPALIVE_S = 0.15
 #: board pins of each role when the wiring names USB-6009 channels instead of board pins
-DEFAULT_PINS = {
-    "motor": {"tacho": "adc0", "optocoupler": "adc1", "optocoupler_supply": "out0", "valve": "out1"},
-    "arm": {"angle": "adc0", "p1": "adc1", "p2": "adc2", "SV_i1": "out0", "SV_o1": "out1",
-            "SV_i2": "out2", "SV_o2": "out3"},
-}
+DEFAULT_PINS = BOARD_PINS
 _PIN = re.compile(r"^(adc|out|in)(\d+)$")
 
 

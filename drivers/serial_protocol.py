@@ -12,6 +12,7 @@ it had to drop, so garbage is detected, never mistaken for data.
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 
@@ -39,7 +40,8 @@ ERROR_NAMES = {ERR_BAD_FRAME: "bad frame", ERR_UNKNOWN_TYPE: "unknown frame type
 
 
 def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE."""
+    """CRC-16/CCITT-FALSE, bit by bit as the protocol document states it: the tests' oracle
+    for :func:`crc16_fast`, and the reference for a board's firmware."""
     for byte in data:
         crc ^= byte << 8
         for _ in range(8):
@@ -47,14 +49,9 @@ def crc16(data: bytes, crc: int = 0xFFFF) -> int:
     return crc
 
 
-_CRC_TABLE = [crc16(bytes([i]), 0) for i in range(256)]
-
-
 def crc16_fast(data: bytes) -> int:
-    crc = 0xFFFF
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ byte) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE by the standard library (``binascii.crc_hqx`` from 0xFFFF)."""
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 @dataclass(frozen=True)

@@ -4,32 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from . import rigs
+from .rigs import RIG_ROLES, SAFE_OUTPUTS
+
 KINDS = ("ai", "di", "do")
 TERMINALS = ("diff", "rse", "nrse")
 
-#: The roles each rig knows, with the kinds of channel each may be wired to.
-RIG_ROLES: dict[str, dict[str, tuple[str, ...]]] = {
-    "motor": {
-        "tacho": ("ai",),
-        "optocoupler": ("ai", "di"),
-        "optocoupler_supply": ("do",),
-        "valve": ("do",),
-    },
-    "arm": {
-        "angle": ("ai",),
-        "p1": ("ai",),
-        "p2": ("ai",),
-        "SV_i1": ("do",),
-        "SV_i2": ("do",),
-        "SV_o1": ("do",),
-        "SV_o2": ("do",),
-    },
-}
-
-
-#: the value each output role takes in the safe state (DESIGN.md "Safety"): optocoupler
-#: supply and valve coil off, the arm's inlets closed; roles not listed keep their state
-SAFE_OUTPUTS = {"optocoupler_supply": False, "valve": False, "SV_i1": False, "SV_i2": False}
+#: the roles each rig knows and the safe outputs: the rigs' facts (drivers/rigs/)
+__all__ = ["KINDS", "TERMINALS", "RIG_ROLES", "SAFE_OUTPUTS", "Channel", "Wiring", "default_wiring"]
 
 
 @dataclass(frozen=True)
@@ -66,9 +48,9 @@ class Wiring:
 
     rig: str
     channels: dict[str, Channel]
-    sample_rate_hz: float = 47_000.0
-    block_s: float = 0.1
-    rpm_per_volt: float = 713.0
+    sample_rate_hz: float = rigs.motor.TACHO_RATE_HZ
+    block_s: float = rigs.motor.BLOCK_S
+    rpm_per_volt: float = rigs.motor.RPM_PER_VOLT
     limits: dict[str, float] = field(default_factory=dict)
 
     def of_kind(self, kind: str) -> tuple[Channel, ...]:
@@ -80,20 +62,9 @@ class Wiring:
 
 
 def default_wiring(rig: str = "motor") -> Wiring:
-    """The lab's wiring on the USB-6009 (docs/wiring.md)."""
-    if rig == "motor":
-        return Wiring("motor", {
-            "tacho": Channel("tacho", "ai", "Dev1/ai0", range_v=5.0, terminal="diff"),
-            "optocoupler_supply": Channel("optocoupler_supply", "do", "Dev1/port0/line0"),
-        })
-    if rig == "arm":
-        return Wiring("arm", {
-            "angle": Channel("angle", "ai", "Dev1/ai0", range_v=10.0, terminal="rse", scale=10.0, units="deg"),
-            "p1": Channel("p1", "ai", "Dev1/ai1", range_v=10.0, terminal="rse", scale=1.0, units="bar"),
-            "p2": Channel("p2", "ai", "Dev1/ai2", range_v=10.0, terminal="rse", scale=1.0, units="bar"),
-            "SV_i1": Channel("SV_i1", "do", "Dev1/port0/line0"),
-            "SV_i2": Channel("SV_i2", "do", "Dev1/port0/line1"),
-            "SV_o1": Channel("SV_o1", "do", "Dev1/port0/line2"),
-            "SV_o2": Channel("SV_o2", "do", "Dev1/port0/line3"),
-        }, sample_rate_hz=1000.0, block_s=0.005)
-    raise ValueError(f"unknown rig {rig!r}; allowed: {', '.join(RIG_ROLES)}")
+    """The lab's wiring on the USB-6009 (docs/wiring.md), from the rig's facts."""
+    facts = rigs.RIGS.get(rig)
+    if facts is None:
+        raise ValueError(f"unknown rig {rig!r}; allowed: {', '.join(RIG_ROLES)}")
+    channels = {role: Channel(role, **spec) for role, spec in facts.DEFAULT_CHANNELS.items()}
+    return Wiring(rig, channels, sample_rate_hz=facts.SAMPLE_RATE_HZ, block_s=facts.BLOCK_S)

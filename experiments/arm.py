@@ -14,11 +14,15 @@ from typing import Protocol
 
 import numpy as np
 
+from drivers.rigs import arm
+from drivers.rigs.arm import MAX_ANGLE_DEG, VALVES, characteristic_deg
+
 from .base import Session
 
-VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
+__all__ = ["VALVES", "MAX_ANGLE_DEG", "characteristic_deg", "inverse_characteristic_bar", "load_schedule",
+           "ArmSequence", "ArmClosedLoop", "ThreePositionController", "PUBLISHED_SEQUENCE"]
 
-#: the published run (MODEL.md): t [s], valve, open?
+#: the published run (docs/arm.md): t [s], valve, open?
 PUBLISHED_SEQUENCE: tuple[tuple[float, str, bool], ...] = (
     (0.5, "SV_i1", True), (0.5, "SV_i2", True),
     (2.0, "SV_i1", False), (2.0, "SV_o1", True),
@@ -29,32 +33,19 @@ PUBLISHED_SEQUENCE: tuple[tuple[float, str, bool], ...] = (
 
 
 # ---------------------------------------------------------------- the static characteristic
-def characteristic_deg(dp_bar: float) -> float:
-    """The lab's measured static characteristic, used as an odd function of ``dp = p1 - p2``:
-    ``sign(dp) (28.1225 - 27.1489 e^-|dp| + 4.658 |dp| e^-|dp|)`` (MODEL.md). The simulated
-    rig uses the same relation (``sim_backend.arm.characteristic_deg``)."""
-    x = abs(dp_bar)
-    g = 28.1225 - 27.1489 * math.exp(-x) + 4.658 * x * math.exp(-x)
-    return math.copysign(g, dp_bar)
-
-
-#: the largest angle the characteristic reaches (at dp -> 6.8 bar) [deg]
-MAX_ANGLE_DEG = 28.12
-
-
 def inverse_characteristic_bar(angle_deg: float) -> float:
-    """``dp`` [bar] that holds ``angle_deg`` (Newton on the rising branch, |dp| < 6.8 bar)."""
+    """``dp`` [bar] that holds ``angle_deg`` on the measured characteristic
+    (:func:`drivers.rigs.arm.characteristic_deg`; Newton on the rising branch, |dp| < 6.8 bar)."""
     target = abs(angle_deg)
-    if target < 0.9736:  # below the step at dp = 0: the smallest pressure difference
-        return math.copysign(0.02 * target / 0.9736, angle_deg)
+    step_deg = arm.characteristic_g(0.0)   # the step at dp = 0
+    if target < step_deg:  # below the step: the smallest pressure difference
+        return math.copysign(0.02 * target / step_deg, angle_deg)
     if target >= MAX_ANGLE_DEG:
         raise ValueError(f"{angle_deg} deg is beyond the arm's range (+-{MAX_ANGLE_DEG} deg)")
     x = 0.5
     for _ in range(50):
-        g = 28.1225 - 27.1489 * math.exp(-x) + 4.658 * x * math.exp(-x)
-        slope = math.exp(-x) * (27.1489 + 4.658 - 4.658 * x)
-        step = (g - target) / slope
-        x = min(max(x - step, 1e-6), 6.8)
+        step = (arm.characteristic_g(x) - target) / arm.characteristic_slope(x)
+        x = min(max(x - step, 1e-6), arm.CHAR_MAX_DP_BAR)
         if abs(step) < 1e-10:
             break
     return math.copysign(x, angle_deg)

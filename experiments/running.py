@@ -1,6 +1,6 @@
 """The running test: start, acceleration, steady state, switch-off and run-out.
 
-Sections as the lab runs them (MODEL.md "The two protocols"): rest with the
+Sections as the lab runs them (docs/cli.md "Running experiments"): rest with the
 optocoupler supply off; ``start`` (supply on) and acceleration (section I) until
 the speed is steady or a time limit passes; a steady recording window (section
 II); ``switch_off`` (supply off: the valve falls back, muscle 1 pulls the shaft
@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.rigs.motor import BETA_DEG_PER_SETTING, SPINDLE_TURNS
+
 from .base import Session, steady
 
-#: the throttle spindle: 14 turns from closed (0 %) to fully open (100 %)
-SPINDLE_TURNS = 14.0
-#: the half-disc setting a = 0 to 2.5 spans beta = 0 to 80 deg
-BETA_DEG_PER_SETTING = 32.0
+__all__ = ["RunningTest", "SPINDLE_TURNS", "BETA_DEG_PER_SETTING"]
+
 
 
 @dataclass
@@ -52,7 +52,7 @@ class RunningTest:
         return [
             "Mount both muscles and the flywheel; optocoupler supply off.",
             f"Set the supply pressure to {self.pressure_bar:g} bar (relative).",
-            f"Set the throttle spindle to {self.spindle_pct:g} % = {turns:.1f} turns open (14 turns = 100 %).",
+            f"Set the throttle spindle to {self.spindle_pct:g} % = {turns:.1f} turns open ({SPINDLE_TURNS:g} turns = 100 %).",
             f"Set the half-disc to {self.setting:g} (pre-shift beta = {self.beta_deg:g} deg).",
         ]
 

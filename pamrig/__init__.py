@@ -1,3 +1,3 @@
-"""pamrig: run, record and analyse experiments on pneumatic-muscle rigs."""
+"""pamrig: run, record and analyze experiments on pneumatic-muscle rigs."""
 
 __version__ = "0.1.0"

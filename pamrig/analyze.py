@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drivers.rigs.motor import RPM_PER_VOLT
+
 from . import analysis as an
 from .runfile import RunFile
 
@@ -86,7 +88,7 @@ def speed_source(run: RunFile, source: str = "tacho") -> SpeedSource:
         ds = run.dataset("speed_rad_s", group="sim")
         return SpeedSource(ds, 30.0 / math.pi, float(ds.attrs["sample_rate_hz"]))
     ds = run.dataset("tacho_v")
-    return SpeedSource(ds, float(ds.attrs.get("rpm_per_volt", 713.0)), float(ds.attrs["sample_rate_hz"]))
+    return SpeedSource(ds, float(ds.attrs.get("rpm_per_volt", RPM_PER_VOLT)), float(ds.attrs["sample_rate_hz"]))
 
 
 def speed_rpm(run: RunFile) -> tuple[np.ndarray, np.ndarray, float]:
@@ -133,7 +135,7 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
         trig = run.event_times("trigger")
         t0 = trig[0] if trig else 0.0
         t, v = src.window(t0, t0 + RINGDOWN_S)
-        r = an.analyse_ringdown(t, v, fs=fs)
+        r = an.analyze_ringdown(t, v, fs=fs)
         metrics.update(_ring("", r))
         details["ringdown"] = r
     elif run.protocol == "running":

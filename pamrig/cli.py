@@ -9,7 +9,26 @@ import click
 
 from . import __version__
 
-BACKEND_CHOICES = click.Choice(["sim", "daqmx", "serial"])
+
+
+class BackendName(click.ParamType):
+    """A backend's name: the built-in ones or any registered under ``pamrig.backends``
+    (looked up when the option is used, so ``--help`` stays fast)."""
+
+    name = "backend"
+
+    def convert(self, value, param, ctx):
+        from drivers.registry import available
+        known = available()
+        if value not in known:
+            self.fail(f"{value!r} is not a backend; allowed: {', '.join(sorted(known))}", param, ctx)
+        return value
+
+    def get_metavar(self, param, ctx=None) -> str:
+        return "[sim|daqmx|serial|plug-in]"
+
+
+BACKEND_CHOICES = BackendName()
 
 
 class _Progress:
@@ -40,7 +59,7 @@ class _Progress:
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="pamrig")
 def main() -> None:
-    """Run, record and analyse experiments on the lab's pneumatic-muscle rigs.
+    """Run, record and analyze experiments on the lab's pneumatic-muscle rigs.
 
     Without a configuration every command runs on the simulated rig:
     `pamrig run p7a15sp86` records runs/p7a15sp86v1.h5.
@@ -209,7 +228,7 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
 @click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
 @click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
-              help="Analyse the tacho signal (default) or a simulated run's true speed.")
+              help="Analyze the tacho signal (default) or a simulated run's true speed.")
 @click.option("--peaks", is_flag=True, help="Also list the ring-down peaks (for computing by hand).")
 def analyze(files, as_json, source, peaks):
     """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration."""

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import click
 
+from drivers import registry, usb6009
+from drivers.rigs import MAX_PRESSURE_BAR, motor
 from drivers.wiring import KINDS, RIG_ROLES, TERMINALS, Channel, Wiring, default_wiring
 
 if sys.version_info >= (3, 11):
@@ -19,10 +21,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-BACKENDS = ("sim", "daqmx", "serial")
 FILE_NAME = "pamrig.toml"
 #: the USB-6009's analog-input ranges (differential); single-ended is +-10 V only
-DAQ_RANGES_V = (1.0, 1.25, 2.0, 2.5, 4.0, 5.0, 10.0, 20.0)
+DAQ_RANGES_V = usb6009.DIFF_RANGES_V
 
 
 class ConfigError(ValueError):
@@ -33,7 +34,7 @@ class ConfigError(ValueError):
 class Config:
     backend: str = "sim"
     wiring: dict[str, Wiring] = field(default_factory=lambda: {r: default_wiring(r) for r in RIG_ROLES})
-    max_pressure_bar: float = 8.0
+    max_pressure_bar: float = MAX_PRESSURE_BAR
     out_dir: Path = Path("runs")
     sim_parameters: str = "default"
     sim_seed: int | None = None
@@ -105,17 +106,19 @@ def config_from_dict(doc: dict, source: str = "config") -> Config:
         raise ConfigError(f"{source}: unknown key {unknown[0]!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
     cfg = Config(source=source)
     backend = _get(doc, "backend", str, "", "sim")
-    if backend not in BACKENDS:
-        raise ConfigError(f"{source}: backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
+    known = registry.available()
+    if backend not in known:
+        raise ConfigError(f"{source}: backend = {backend!r}; allowed: {', '.join(sorted(known))}")
     cfg.backend = backend
     cfg.out_dir = Path(_get(doc, "out_dir", str, "", "runs"))
     limits = _get(doc, "limits", dict, "", {})
     for k in limits:
         if k != "max_pressure_bar":
             raise ConfigError(f"{source}: limits.{k} is unknown; allowed: limits.max_pressure_bar")
-    mp = _get(limits, "max_pressure_bar", (int, float), "limits.", 8.0)
-    if not 0 < mp <= 8:
-        raise ConfigError(f"{source}: limits.max_pressure_bar = {mp}; allowed: above 0 up to 8 (the muscles' rating)")
+    mp = _get(limits, "max_pressure_bar", (int, float), "limits.", MAX_PRESSURE_BAR)
+    if not 0 < mp <= MAX_PRESSURE_BAR:
+        raise ConfigError(f"{source}: limits.max_pressure_bar = {mp}; "
+                          f"allowed: above 0 up to {MAX_PRESSURE_BAR:g} (the muscles' rating)")
     cfg.max_pressure_bar = float(mp)
     sim = _get(doc, "sim", dict, "", {})
     for k in sim:
@@ -143,8 +146,9 @@ def _wiring(rig: str, doc: dict, source: str) -> Wiring:
     if unknown:
         raise ConfigError(f"{source}: {rig}.{unknown[0]} is unknown; allowed: {', '.join(sorted(allowed))}")
     rate = float(_get(doc, "sample_rate_hz", (int, float), f"{rig}.", base.sample_rate_hz))
-    if not 1 <= rate <= 48_000:
-        raise ConfigError(f"{source}: {rig}.sample_rate_hz = {rate:g}; allowed: 1 to 48000 (USB-6009)")
+    if not 1 <= rate <= usb6009.MAX_AGGREGATE_RATE_HZ:
+        raise ConfigError(f"{source}: {rig}.sample_rate_hz = {rate:g}; "
+                          f"allowed: 1 to {usb6009.MAX_AGGREGATE_RATE_HZ:g} (USB-6009)")
     block_s = float(_get(doc, "block_s", (int, float), f"{rig}.", base.block_s))
     if not 0.001 <= block_s <= 1.0:
         raise ConfigError(f"{source}: {rig}.block_s = {block_s:g}; allowed: 0.001 to 1 s (about 0.1 s is advised for the motor)")
@@ -176,7 +180,8 @@ def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str
     assert kind in KINDS
     range_v = _get(doc, "range_v", (int, float), where, 10.0 if kind == "ai" else None)
     if kind == "ai" and float(range_v) not in DAQ_RANGES_V:
-        raise ConfigError(f"{source}: {where}range_v = {range_v}; allowed: {', '.join(f'{r:g}' for r in DAQ_RANGES_V)} (USB-6009)")
+        raise ConfigError(f"{source}: {where}range_v = {range_v}; "
+                          f"allowed: {', '.join(f'{r:g}' for r in DAQ_RANGES_V)} (USB-6009)")
     terminal = _get(doc, "terminal", str, where, "diff")
     if terminal not in TERMINALS:
         raise ConfigError(f"{source}: {where}terminal = {terminal!r}; allowed: {', '.join(TERMINALS)}")
@@ -188,20 +193,21 @@ def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str
                    float(_get(doc, "offset", (int, float), where, 0.0)), units)
 
 
-TEMPLATE = '''\
+_TEMPLATE = '''\
 # pamrig.toml: the rig PC's configuration (pamrig init wrote this file).
 # pamrig looks for it via --config, then in the working directory, then in the
 # user's config directory. Without one, pamrig runs the simulated rig.
 
-# Which backend drives the rig: "sim" (simulated), "daqmx" (NI USB-6009), "serial".
+# Which backend drives the rig: "sim" (simulated), "daqmx" (NI USB-6009), "serial"
+# (or a plug-in backend registered under the entry-point group "pamrig.backends").
 backend = "sim"
 
 # Where run files go (runs/<name>.h5).
 out_dir = "runs"
 
 [limits]
-# Requests above this are refused before any output is touched (muscles: 0 to 8 bar).
-max_pressure_bar = 8.0
+# Requests above this are refused before any output is touched (muscles: 0 to {max_bar:g} bar).
+max_pressure_bar = {max_bar:.1f}
 
 [sim]
 # Parameter set of the simulated rig: "default", "report", or a path to a .toml.
@@ -213,14 +219,14 @@ parameters = "default"
 baud = 115200
 
 [motor]
-sample_rate_hz = 47000      # the lab sampled the tacho at 47 kHz (USB-6009: 48 kS/s at most)
-block_s = 0.1               # read about ten blocks a second (NI's advice)
-rpm_per_volt = 713.0        # tachogenerator constant k_n
+sample_rate_hz = {rate:.0f}      # the lab sampled the tacho at {rate_k:g} kHz (USB-6009: {max_k:g} kS/s at most)
+block_s = {block_s:g}               # read about ten blocks a second (NI's advice)
+rpm_per_volt = {kn:.1f}        # tachogenerator constant k_n
 
 [motor.tacho]
 channel = "Dev1/ai0"        # differential pair AI0+/AI0-
 terminal = "diff"
-range_v = 5.0               # +-5 V: 3500 rpm at 713 rpm/V
+range_v = 5.0               # +-5 V: 3500 rpm at {kn:g} rpm/V
 
 [motor.optocoupler_supply]
 channel = "Dev1/port0/line0"   # drives the optocoupler's 5 V supply: on = motor runs
@@ -231,3 +237,6 @@ channel = "Dev1/port0/line0"   # drives the optocoupler's 5 V supply: on = motor
 # kind = "ai"
 # range_v = 10.0
 '''
+TEMPLATE = _TEMPLATE.format(max_bar=MAX_PRESSURE_BAR, rate=motor.TACHO_RATE_HZ, rate_k=motor.TACHO_RATE_HZ / 1000,
+                            max_k=usb6009.MAX_AGGREGATE_RATE_HZ / 1000, block_s=motor.BLOCK_S,
+                            kn=motor.RPM_PER_VOLT)

@@ -14,10 +14,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 
-from experiments.running import BETA_DEG_PER_SETTING, SPINDLE_TURNS
-
-MAX_PRESSURE_BAR = 8.0
-MAX_SETTING = 2.5
+from drivers.rigs import MAX_PRESSURE_BAR
+from drivers.rigs.arm import MAX_ANGLE_DEG
+from drivers.rigs.motor import BETA_DEG_PER_SETTING, MAX_SETTING, SPINDLE_TURNS
 SUFFIXES = ("acc", "ss", "ro", "f", "accf", "ssf", "rof")
 
 _NUM = r"\d+(?:\.\d+)?"
@@ -183,7 +182,7 @@ def parse(text: str) -> ExperimentName:
         deg = float(m["deg"]) * (-1 if m["m"] else 1)
         if abs(deg) > MAX_ARM_DEG:
             raise NameError_(f"{name}: target {deg:g} deg; allowed: -{MAX_ARM_DEG:g} to {MAX_ARM_DEG:g} deg "
-                             f"(the arm reaches +-28.1 deg at most)")
+                             f"(the arm reaches +-{MAX_ANGLE_DEG:.1f} deg at most)")
         return ArmName(kind, deg, version)
     m = _RUNNING.match(name)
     if m:

@@ -19,6 +19,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from drivers.rigs.arm import VALVES
+
 from . import analysis as an
 from .analyze import METRIC_KEYS, FileAnalysis, analyze_run, speed_source
 from .runfile import RunFile, RunFileError
@@ -223,7 +225,7 @@ def _arm_plot(run: RunFile) -> str:
             axs[1].plot(t, run.signal(name), lw=0.8, label=name.replace("_bar", ""))
     axs[1].set_ylabel("pressure [bar rel]")
     axs[1].legend(fontsize=8)
-    state = {v: 0 for v in ("SV_i1", "SV_o1", "SV_i2", "SV_o2")}
+    state = {v: 0 for v in VALVES}
     times = {v: [0.0] for v in state}
     values = {v: [0] for v in state}
     for e in run.events:

@@ -4,7 +4,7 @@ State ``x = (p1, p2, phi)``: absolute muscle pressures [Pa] and the arm angle [r
 Inputs: the four valves SV_i1, SV_o1, SV_i2, SV_o2 (inlet and outlet of each
 muscle), each acting after the dead time ``T_d`` of the lines.
 
-Equations (MODEL.md "Rig B", the published model; one function each):
+Equations (the published model, docs/arm.md; one function each):
 
 - valve as a nozzle, ``Q = C_a A_v sqrt(p_in - p_out)``, below ``laminar_dp_pa`` linear
   in the pressure difference (matched in value) so the equations stay smooth where a
@@ -34,10 +34,15 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
+from drivers.rigs import MAX_PRESSURE_BAR
+from drivers.rigs import arm as facts
+
 from .params import ParameterError, parameters_from_dict, read_parameter_toml
 
 BAR = 1e5
-VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
+VALVES = facts.VALVES
+#: the measured characteristic g(|dp|), from the rig's facts, callable from compiled code
+_characteristic_g = register_jitable(facts.characteristic_g)
 
 
 @dataclass(frozen=True)
@@ -64,8 +69,8 @@ class ArmParameters:
                     "discharge_m_per_s_sqrt_pa", "laminar_dp_pa", "ambient_pa", "tau_arm_s", "dp_smooth_bar"):
             if not getattr(self, key) > 0:
                 raise ParameterError(f"{key} must be > 0, got {getattr(self, key)!r}")
-        if not 0 < self.supply_pressure_bar <= 8:
-            raise ParameterError(f"supply_pressure_bar = {self.supply_pressure_bar}; allowed: above 0 up to 8 bar")
+        if not 0 < self.supply_pressure_bar <= MAX_PRESSURE_BAR:
+            raise ParameterError(f"supply_pressure_bar = {self.supply_pressure_bar}; allowed: above 0 up to {MAX_PRESSURE_BAR:g} bar")
         if self.thread_length_m <= self.nominal_length_m:
             raise ParameterError("thread_length_m must exceed nominal_length_m (b > l0: the braid is at an angle)")
         if not 0 < self.max_contraction < 1:
@@ -128,7 +133,7 @@ def muscle_volume_arm(kappa, l0, b, turns):
 def characteristic_deg(dp_bar, smooth_bar):
     """Static arm angle [deg] for ``dp = p1 - p2`` [bar]: ``sign(dp) g(|dp|)``, ramped near 0."""
     x = abs(dp_bar)
-    g = 28.1225 - 27.1489 * math.exp(-x) + 4.658 * x * math.exp(-x)
+    g = _characteristic_g(x)
     if x < smooth_bar:
         g *= x / smooth_bar
     return g if dp_bar >= 0.0 else -g

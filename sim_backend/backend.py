@@ -1,7 +1,7 @@
 """The simulated rig behind the driver Protocols.
 
 ``open_rig(wiring)`` returns a :class:`SimMotorRig` whose analog stream advances
-the plant by exactly the samples it returns (DESIGN.md "The clock"): ``read_into``
+the plant by exactly the samples it returns (the contract of ``drivers.protocols.AnalogInputStream``): ``read_into``
 of ``n`` samples integrates ``n`` sample periods with the outputs as they were
 last written, so a write between two blocks acts from the first sample of the
 next one. Lockstep (default) runs as fast as the model; ``realtime=True`` returns
@@ -17,14 +17,16 @@ import time
 import numpy as np
 
 from drivers.errors import DeviceTimeoutError, SamplesLostError, WiringError
-from drivers.wiring import SAFE_OUTPUTS, Wiring
+from drivers import usb6009
+from drivers.rigs import SAFE_OUTPUTS
+from drivers.wiring import Wiring
 
 from .arm import VALVES, ArmParameters, ArmPlant, load_arm_parameters
 from .motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
 from .params import MotorParameters, load_motor_parameters
 
 #: resolution of the USB-6009's analog inputs in differential mode
-ADC_BITS = 14
+ADC_BITS = usb6009.ADC_BITS
 #: the optocoupler output when lit [V]
 OPTO_HIGH_V = 5.0
 #: what the simulated operator does when nobody says: let go 0.5 s after the trigger is armed

@@ -23,6 +23,7 @@ import tty
 import numpy as np
 
 from drivers import serial_protocol as sp
+from drivers.rigs import RIGS
 from drivers.wiring import Channel, Wiring
 
 from .backend import SimArmRig, SimMotorRig
@@ -35,8 +36,9 @@ ADC_RANGE_V = 10.0
 MAX_RATE = 50_000
 OUTBOX_LIMIT = 256 * 1024
 
-MOTOR_PINS = {"adc": ("tacho", "optocoupler"), "out": ("optocoupler_supply", "valve")}
-ARM_PINS = {"adc": ("angle", "p1", "p2"), "out": ("SV_i1", "SV_o1", "SV_i2", "SV_o2")}
+#: the board's ADC channels and outputs of each rig, in pin order
+PINS = {name: {"adc": facts.BOARD_ADC, "out": facts.BOARD_OUT} for name, facts in RIGS.items()}
+MOTOR_PINS, ARM_PINS = PINS["motor"], PINS["arm"]
 
 
 class BoardEmulator:
@@ -52,7 +54,7 @@ class BoardEmulator:
         self.seed = seed
         self.fault = fault
         self.fault_after = fault_after
-        self.pins = MOTOR_PINS if rig == "motor" else ARM_PINS
+        self.pins = PINS[rig]
         self.master, self.slave = os.openpty()
         tty.setraw(self.master)
         tty.setraw(self.slave)

@@ -32,12 +32,16 @@ from numba.extending import register_jitable
 
 from . import physics as ph
 from .muscle import fit_force, fit_volume
+from drivers.rigs import MAX_PRESSURE_BAR
+from drivers.rigs.motor import CONFIGURATIONS as MOTOR_CONFIGURATIONS
+from drivers.rigs.motor import TACHO_RATE_HZ
+
 from .params import MotorParameters, load_motor_parameters
 
 BAR = 1e5
 RAD_S_TO_RPM = 30.0 / math.pi
 
-CONFIGURATIONS = ("running", "vibration")
+CONFIGURATIONS = MOTOR_CONFIGURATIONS
 
 # ---------------------------------------------------------------- parameter vector
 (R, E, L0, INERTIA, VISC, COUL, WS, CHI, RGAS, TEMP, PAMB, PSUP,
@@ -74,8 +78,8 @@ class MotorSettings:
     def __post_init__(self):
         if self.configuration not in CONFIGURATIONS:
             raise ValueError(f"configuration {self.configuration!r}; allowed: {', '.join(CONFIGURATIONS)}")
-        if not 0 < self.supply_pressure_bar <= 8:
-            raise ValueError(f"supply pressure {self.supply_pressure_bar} bar; allowed: above 0 up to 8 bar (the muscles' rating)")
+        if not 0 < self.supply_pressure_bar <= MAX_PRESSURE_BAR:
+            raise ValueError(f"supply pressure {self.supply_pressure_bar} bar; allowed: above 0 up to {MAX_PRESSURE_BAR:g} bar (the muscles' rating)")
         if not 0 <= self.spindle_pct <= 100:
             raise ValueError(f"spindle opening {self.spindle_pct} %; allowed: 0 to 100 %")
         if not 0 <= self.beta_deg <= 80:
@@ -377,7 +381,7 @@ class MotorPlant:
     """
 
     def __init__(self, parameters: MotorParameters | str = "default",
-                 settings: MotorSettings | None = None, sample_rate_hz: float = 47_000.0,
+                 settings: MotorSettings | None = None, sample_rate_hz: float = TACHO_RATE_HZ,
                  samples_per_step: int | None = None):
         if isinstance(parameters, str):
             parameters = load_motor_parameters(parameters)
@@ -525,7 +529,7 @@ class MotorRun:
 def simulate(configuration: str = "running", *, parameters: MotorParameters | str = "default",
              supply_pressure_bar: float = 7.0, spindle_pct: float = 100.0, beta_deg: float = 0.0,
              displacement_deg: float = 20.0, on_s: float = 0.1, off_s: float | None = None,
-             release_at_s: float = 0.1, duration_s: float = 2.0, sample_rate_hz: float = 47_000.0,
+             release_at_s: float = 0.1, duration_s: float = 2.0, sample_rate_hz: float = TACHO_RATE_HZ,
              samples_per_step: int | None = None, derived: bool = True) -> MotorRun:
     """Run the plant from rest and return every true state at every sample.
 

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pamrig.analysis import (analyse_ringdown, damping_ratio, log_decrement, natural_frequency,
+from pamrig.analysis import (analyze_ringdown, damping_ratio, log_decrement, natural_frequency,
                              steady_state)
 
 
@@ -30,7 +30,7 @@ def _ringdown(d, f, fs=47000.0, amp=600.0, noise=1.0, offset=1.0, duration=None,
 @given(st.floats(0.02, 0.25), st.floats(3.0, 25.0), st.integers(0, 1000))
 def test_recovers_damping_and_frequency_of_noisy_ringdowns(d, f, seed):
     t, x = _ringdown(d, f, seed=seed)
-    r = analyse_ringdown(t, x)
+    r = analyze_ringdown(t, x)
     assert r.damping_ratio == pytest.approx(d, rel=0.04)
     assert r.frequency_hz == pytest.approx(f, rel=0.01)
     assert r.n_periods >= 2
@@ -44,7 +44,7 @@ def test_coulomb_stick_is_detected_and_its_peaks_not_used():
     t, x = _ringdown(d, f, noise=0.5, offset=0.0, duration=2.0)
     # friction stops the shaft after 0.8 s: flat from there
     x = np.where(t < 0.8, x, 0.0) + np.random.default_rng(1).normal(0, 0.5, t.size) * (t >= 0.8)
-    r = analyse_ringdown(t, x)
+    r = analyze_ringdown(t, x)
     assert r.stick_time_s == pytest.approx(0.8, abs=0.1)
     assert np.all(r.peak_times_s[r.used] < 0.8)
     assert r.damping_ratio == pytest.approx(d, rel=0.05)
@@ -52,7 +52,7 @@ def test_coulomb_stick_is_detected_and_its_peaks_not_used():
 
 def test_no_oscillation_gives_no_figures():
     t = np.arange(47000) / 47000
-    r = analyse_ringdown(t, np.random.default_rng(0).normal(0, 1.0, t.size))
+    r = analyze_ringdown(t, np.random.default_rng(0).normal(0, 1.0, t.size))
     assert r.theta is None and r.damping_ratio is None and r.frequency_hz is None
 
 

@@ -91,6 +91,7 @@ def test_outputs_and_cleanup_on_every_exit(interp):
 @pytest.mark.parametrize("code, error, says", [
     (-200279, SamplesLostError, "overwritten"),
     (-200361, SamplesLostError, "onboard memory overflowed"),
+    (-200010, SamplesLostError, "FIFO overflowed"),
     (-200284, DeviceTimeoutError, "timeout"),
     (-200045, DeviceLostError, "plugged in"),
     (-50405, DeviceLostError, "plugged in"),

@@ -1,4 +1,4 @@
-"""The import layers of DESIGN.md, checked by import-linter over the installed packages."""
+"""The import layers of the README, checked by import-linter over the installed packages."""
 
 import subprocess
 import sys

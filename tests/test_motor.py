@@ -11,7 +11,7 @@ from sim_backend.motor import MotorPlant, MotorSettings, simulate
 from sim_backend.params import ParameterError, load_motor_parameters
 from sim_backend.reference import simulate_reference
 
-LAB_VIBRATION_HZ = {5: 9.6, 6: 12.1, 7: 14.6, 8: 16.6}  # MODEL.md, a20 runs
+LAB_VIBRATION_HZ = {5: 9.6, 6: 12.1, 7: 14.6, 8: 16.6}  # the lab's a20 runs
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +152,7 @@ def test_report_parameter_set_is_the_published_one():
     assert rep.viscous_n_m_s_per_rad == 0.035 and rep.coulomb_n_m == 0.0 and rep.model == "factor"
     run = simulate("running", parameters=rep, supply_pressure_bar=8, spindle_pct=100, beta_deg=0,
                    on_s=0.05, duration_s=3.0, derived=False)
-    assert 300 < run.speed_rpm[-47000:].mean() < 900   # MODEL.md: roughly 600 rpm at 8 bar
+    assert 300 < run.speed_rpm[-47000:].mean() < 900   # the lab's rig: roughly 600 rpm at 8 bar
 
 
 def test_bad_parameters_are_refused():
@@ -201,7 +201,7 @@ def test_cos_sin_near():
 
 
 def test_opening_the_throttle_further_makes_the_motor_slower():
-    """The lab's finding (MODEL.md): fastest near 57 %, a sharp drop below, slower above."""
+    """The lab's finding (docs/model.md): fastest near 57 %, a sharp drop below, slower above."""
     speed = {}
     for sp in (43, 57, 100):
         run = simulate("running", supply_pressure_bar=7, spindle_pct=sp, beta_deg=32, on_s=0.05,

@@ -24,7 +24,7 @@ def test_force_fit_matches_musclesim_table():
     cells = table.force_n > 0
     err = fit(s, p) - table.force_n
     rms = np.sqrt(np.mean(err[cells] ** 2))
-    assert 4.0 < rms < 5.0  # MODEL.md: an SI least-squares fit gives an RMS near 4.6 N
+    assert 4.0 < rms < 5.0  # the model notes: an SI least-squares fit gives an RMS near 4.6 N
     # the rig's working range: 0 to 15 % contraction (44 mm), 5 to 8 bar supply
     work = cells & (s <= 0.045 + 1e-12) & (p >= 5 * BAR)
     assert np.abs(err[work]).max() < 15.0

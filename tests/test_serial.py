@@ -27,6 +27,11 @@ def test_crc_check_value():
     assert sp.crc16(b"123456789") == 0x29B1 == sp.crc16_fast(b"123456789")
 
 
+@given(st.binary(max_size=300))
+def test_crc_of_the_standard_library_is_the_protocol_crc(data):
+    assert sp.crc16_fast(data) == sp.crc16(data)
+
+
 @given(st.lists(st.tuples(st.integers(0, 255), st.binary(max_size=300)), max_size=8),
        st.lists(st.integers(1, 50), min_size=1, max_size=20))
 def test_frames_survive_any_chunking(frames, cuts):

@@ -1,6 +1,6 @@
 """Ring-downs: logarithmic decrement, Lehr damping and natural frequency.
 
-Arrays in, dataclasses out; no file I/O (MODEL.md "Analysis the lab does").
+Arrays in, dataclasses out; no file I/O (docs/cli.md "Analyzing").
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def _crossing_frequency(y: np.ndarray, fs: float, threshold: float) -> float | N
 
 @dataclass(frozen=True)
 class RingDown:
-    """Result of :func:`analyse_ringdown`. Figures are None when they could not be found."""
+    """Result of :func:`analyze_ringdown`. Figures are None when they could not be found."""
 
     theta: float | None                 # least-squares fit of ln(peak) against period number
     theta_two_point: float | None       # the lab's method: first and last peak used
@@ -122,7 +122,7 @@ class RingDown:
     envelope_t0: float | None = None
 
 
-def analyse_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
+def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
                      cutoff_hz: float | None = 200.0, min_snr: float = 8.0,
                      min_peaks: int = 3) -> RingDown:
     """Log decrement, damping and frequency of a ring-down ``x(t)`` (e.g. speed in rpm).

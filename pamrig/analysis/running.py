@@ -1,6 +1,6 @@
 """The running test: steady state, acceleration and run-out figures.
 
-Definitions (docs/analysis.md):
+Definitions (docs/cli.md "Analyzing"):
 
 - ``omega0``: mean speed over the whole revolutions of the steady window;
 - ``delta-omega`` (ripple): the mean, over those revolutions, of the peak-to-peak
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
-from .ringdown import RingDown, analyse_ringdown, lowpass
+from .ringdown import RingDown, analyze_ringdown, lowpass
 
 RPM_TO_RAD_S = math.pi / 30.0
 
@@ -147,10 +147,10 @@ def runout(t: np.ndarray, speed_rpm: np.ndarray, t_off: float, fs: float,
     i0 = int(np.searchsorted(t, t_off))
     y = lowpass(speed_rpm[i0:], fs, cutoff_hz)
     if len(y) < 16:
-        return analyse_ringdown(t[i0:], speed_rpm[i0:], fs=fs, cutoff_hz=cutoff_hz)
+        return analyze_ringdown(t[i0:], speed_rpm[i0:], fs=fs, cutoff_hz=cutoff_hz)
     sign0 = np.sign(y[0]) or 1.0
     rev = np.flatnonzero(np.sign(y) == -sign0)
     if not rev.size:
-        return analyse_ringdown(t[i0:i0], speed_rpm[i0:i0], fs=fs)
+        return analyze_ringdown(t[i0:i0], speed_rpm[i0:i0], fs=fs)
     j = i0 + int(rev[0])
-    return analyse_ringdown(t[j:], speed_rpm[j:], fs=fs, cutoff_hz=cutoff_hz)
+    return analyze_ringdown(t[j:], speed_rpm[j:], fs=fs, cutoff_hz=cutoff_hz)

@@ -1,0 +1,74 @@
+"""The crank motor (rig A): its roles, safe outputs, wiring, manual settings and constants.
+
+Sources: the lab's description of the rig (docs/model.md, docs/wiring.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: roles, with the kinds of channel each may be wired to
+ROLES: dict[str, tuple[str, ...]] = {
+    "tacho": ("ai",),
+    "optocoupler": ("ai", "di"),
+    "optocoupler_supply": ("do",),
+    "valve": ("do",),
+}
+#: safe state: optocoupler supply off (the motor stops) and the valve coil off
+SAFE_OUTPUTS = {"optocoupler_supply": False, "valve": False}
+#: the serial board's pins (docs/serial-protocol.md)
+BOARD_PINS = {"tacho": "adc0", "optocoupler": "adc1", "optocoupler_supply": "out0", "valve": "out1"}
+#: the lab's wiring on the USB-6009 (docs/wiring.md): role -> Channel fields
+DEFAULT_CHANNELS: dict[str, dict] = {
+    "tacho": {"kind": "ai", "channel": "Dev1/ai0", "range_v": 5.0, "terminal": "diff"},
+    "optocoupler_supply": {"kind": "do", "channel": "Dev1/port0/line0"},
+}
+#: the order of the emulated board's ADC channels and outputs
+BOARD_ADC = ("tacho", "optocoupler")
+BOARD_OUT = ("optocoupler_supply", "valve")
+
+#: the lab sampled the tacho at 47 kHz (measured setup; USB-6009: 48 kS/s at most) [Hz]
+TACHO_RATE_HZ = 47_000.0
+SAMPLE_RATE_HZ = TACHO_RATE_HZ
+#: the tachogenerator's constant k_n (datasheet of the lab's tacho) [rpm/V]
+RPM_PER_VOLT = 713.0
+#: read about ten blocks a second (NI's advice for the USB-6009) [s]
+BLOCK_S = 0.1
+#: the throttle spindle: 14 turns from closed (0 %) to fully open (100 %) (measured) [turns]
+SPINDLE_TURNS = 14.0
+#: the half-disc setting a = 0 to 2.5 spans the pre-shift beta = 0 to 80 deg [deg per unit]
+BETA_DEG_PER_SETTING = 32.0
+#: the half-disc scale's largest setting (beta = 80 deg)
+MAX_SETTING = 2.5
+#: the rig's configurations
+CONFIGURATIONS = ("running", "vibration")
+
+
+def spindle_turns(spindle_pct: float) -> float:
+    """Turns of the throttle spindle open at ``spindle_pct`` percent."""
+    return spindle_pct / 100.0 * SPINDLE_TURNS
+
+
+def beta_deg(setting: float) -> float:
+    """The half-disc pre-shift [deg] of a setting ``a``."""
+    return setting * BETA_DEG_PER_SETTING
+
+
+@dataclass(frozen=True)
+class MotorManualSettings:
+    """What the operator sets by hand on the motor before a run (every field is required).
+
+    ``release_after_s``: the simulated operator lets go of the shaft this long after the
+    trigger is armed (vibration test); ``None`` when nobody lets go (running test).
+    """
+
+    configuration: str
+    pressure_bar: float
+    spindle_pct: float
+    beta_deg: float
+    displacement_deg: float
+    release_after_s: float | None
+
+    def __post_init__(self) -> None:
+        if self.configuration not in CONFIGURATIONS:
+            raise ValueError(f"configuration {self.configuration!r}; allowed: {', '.join(CONFIGURATIONS)}")
