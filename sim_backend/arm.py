@@ -4,7 +4,7 @@ State ``x = (p1, p2, phi)``: absolute muscle pressures [Pa] and the arm angle [r
 Inputs: the four valves SV_i1, SV_o1, SV_i2, SV_o2 (inlet and outlet of each
 muscle), each acting after the dead time ``T_d`` of the lines.
 
-Equations (MODEL.md "Rig B", the published model; one function each):
+Equations (the published model, docs/arm.md; one function each):
 
 - valve as a nozzle, ``Q = C_a A_v sqrt(p_in - p_out)``, below ``laminar_dp_pa`` linear
   in the pressure difference (matched in value) so the equations stay smooth where a
@@ -34,10 +34,15 @@ import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 
+from drivers.rigs import MAX_PRESSURE_BAR
+from drivers.rigs import arm as facts
+
 from .params import ParameterError, _Parameters, declare, load_set
 
 BAR = 1e5
-VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
+VALVES = facts.VALVES
+#: the measured characteristic g(|dp|), from the rig's facts, callable from compiled code
+_characteristic_g = register_jitable(facts.characteristic_g)
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,8 @@ class ArmParameters(_Parameters):
     laminar_dp_pa: float = declare("valves", "Pa", 1.0, 1e5, "chosen", "linear flow below this pressure difference")
     dead_time_s: float = declare("valves", "s", 0.0, 1.0, "chosen", "transport delay of the supply lines")
     # supply
-    supply_pressure_bar: float = declare("supply", "bar", 0.01, 8.0, "chosen", "relative supply pressure (the muscles' rating: 8 bar)")
+    supply_pressure_bar: float = declare("supply", "bar", 0.01, MAX_PRESSURE_BAR, "chosen",
+                                         "relative supply pressure (up to the muscles' rating)")
     ambient_pa: float = declare("supply", "Pa", 5e4, 1.2e5, "standard", "ambient pressure")
     # arm
     tau_arm_s: float = declare("arm", "s", 1e-4, 5.0, "chosen", "lag of the arm behind its static characteristic")
@@ -116,7 +122,7 @@ def muscle_volume_arm(kappa, l0, b, turns):
 def characteristic_deg(dp_bar, smooth_bar):
     """Static arm angle [deg] for ``dp = p1 - p2`` [bar]: ``sign(dp) g(|dp|)``, ramped near 0."""
     x = abs(dp_bar)
-    g = 28.1225 - 27.1489 * math.exp(-x) + 4.658 * x * math.exp(-x)
+    g = _characteristic_g(x)
     if x < smooth_bar:
         g *= x / smooth_bar
     return g if dp_bar >= 0.0 else -g
