@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import analysis as an
+from .instants import running_instants, vibration_trigger
 from .runfile import RunFile, RunFileError
 from .validate import damaged
 
@@ -29,13 +30,22 @@ class FileAnalysis:
     status: str
     metrics: dict
     details: dict = field(default_factory=dict)
+    #: instants found in the signal because the file's events lacked them (pamrig.instants)
+    detected: dict = field(default_factory=dict)
     #: why a figure of this protocol is missing, by key (never a bare n/a)
     reasons: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
         return {"name": self.name, "protocol": self.protocol, "status": self.status,
                 **{k: _clean(v) for k, v in self.metrics.items()},
+                "detected": {k: _clean_instant(v) for k, v in self.detected.items()},
                 "reasons": {k: self.reasons[k] for k in self.reasons if self.metrics.get(k) is None}}
+
+
+def _clean_instant(v):
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return _clean(v)
 
 
 def _clean(v):
@@ -166,6 +176,7 @@ class _Figures:
     def __init__(self, protocol: str):
         self.metrics = {k: None for k in METRIC_KEYS}
         self.details: dict = {}
+        self.detected: dict = {}
         self.reasons: dict = {}
         self.keys = PROTOCOL_KEYS.get(protocol, ())
 
@@ -187,7 +198,8 @@ class _Figures:
         self.why(self.keys, fallback)
         if not self.keys and run.protocol not in PROTOCOL_KEYS:
             self.reasons["protocol"] = f"no figures are defined for protocol {run.protocol!r}"
-        return FileAnalysis(run.name, run.protocol, run.status, self.metrics, self.details, self.reasons)
+        return FileAnalysis(run.name, run.protocol, run.status, self.metrics, self.details,
+                            detected=self.detected, reasons=self.reasons)
 
 
 def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
@@ -207,32 +219,35 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
         return fig.result(run, f"only {len(src)} sample(s) recorded")
     events = run.events
     if run.protocol == "vibration":
-        trig = [e.t_s for e in events if e.kind == "trigger"]
-        if not trig:
+        t0, fig.detected = vibration_trigger(run, src)
+        if t0 is None:
             why = [e.detail for e in events if e.kind == "no_trigger"]
-            return fig.result(run, "no release: " + (why[0] if why else "no trigger event in the file"))
+            return fig.result(run, "no release: " + (why[0] if why else
+                                                     "no trigger in the file's events nor in the signal"))
 
         def ring():
-            t, v = src.window(trig[0], trig[0] + RINGDOWN_S)
-            r = an.analyse_ringdown(t, v, fs=fs)
+            t, v = src.window(t0, t0 + RINGDOWN_S)
+            r = an.analyze_ringdown(t, v, fs=fs)
             fig.metrics.update(_ring("", r))
             fig.details["ringdown"] = r
             fig.why(RING_KEYS, _ring_reason(r, "ring-down"))
         fig.attempt(RING_KEYS, ring)
     elif run.protocol == "running":
-        starts = [e.t_s for e in events if e.kind == "start"]
-        offs = [e.t_s for e in events if e.kind == "switch_off"]
-        phases = {e.detail: e.t_s for e in events if e.kind == "phase"}
-        t_off = offs[0] if offs else None
         acc_keys = ("cycles_to_500rpm", "speed_rpm_at_0p16s")
         ss_keys = ("omega0_rpm", "ripple_rpm", "non_uniformity")
         ro_keys = tuple("runout_" + k for k in RING_KEYS)
-        if starts:
+        ins = running_instants(run, src)
+        fig.detected = ins.detected
+        t_off = ins.switch_off_s
+        if ins.start_s is not None:
+            t_start = ins.start_s
+
             def accel():
-                t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
-                            max(phases.get("steady", math.inf), starts[0] + 1.0))
-                t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
-                acc = an.acceleration(t, v, starts[0], fs,
+                steady_from = ins.steady_from_s if ins.steady_from_s is not None else math.inf
+                t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf,
+                            max(steady_from, t_start + 1.0))
+                t, v = src.window(max(0.0, t_start - 0.05), t_end)
+                acc = an.acceleration(t, v, t_start, fs,
                                       half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
                 fig.metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
                 fig.metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
@@ -241,10 +256,11 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
                 fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
             fig.attempt(acc_keys, accel)
         else:
-            fig.why(acc_keys, "no start event in the file (the motor was never started)")
-        if "steady" in phases and t_off is not None and t_off > phases["steady"]:
+            fig.why(acc_keys, "no start: not in the file's events, and the speed never leaves rest")
+        s_from, s_to = ins.steady_from_s, ins.steady_to_s
+        if s_from is not None and s_to is not None and s_to > s_from:
             def steady():
-                ss = an.steady_state(src.view(phases["steady"], t_off), fs, t0_s=phases["steady"])
+                ss = an.steady_state(src.view(s_from, s_to), fs, t0_s=s_from)
                 fig.metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm,
                                    non_uniformity=ss.non_uniformity)
                 fig.details["steady"] = ss
@@ -252,8 +268,8 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
             fig.attempt(ss_keys, steady)
         else:
             timeout = [e.detail for e in events if e.kind in ("steady_timeout", "error")]
-            fig.why(ss_keys, "no steady state: " + timeout[0] if timeout else
-                    "no steady window in the file (no steady phase before a switch_off)")
+            fig.why(ss_keys, ("no steady state: " + timeout[0]) if timeout else
+                    "no steady window: not in the file's events, and the speed is nowhere steady")
         if t_off is not None:
             def runout():
                 t, v = src.window(t_off, t_off + RUNOUT_S)
@@ -263,7 +279,7 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
                 fig.why(ro_keys, _ring_reason(ro, "run-out"))
             fig.attempt(ro_keys, runout)
         else:
-            fig.why(ro_keys, "no switch_off event in the file")
+            fig.why(ro_keys, "no switch_off: not in the file's events, nor found in the signal")
     return fig.result(run, "not found in the recording")
 
 

@@ -19,8 +19,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from drivers.rigs.arm import VALVES
+
 from . import analysis as an
 from .analyze import METRIC_KEYS, PROTOCOL_KEYS, FileAnalysis, analyze_run, speed_source
+from .instants import describe_detected, first_instant
 from .runfile import RunFile, RunFileError
 from .validate import damaged
 
@@ -230,7 +233,7 @@ def _arm_plot(run: RunFile) -> str:
             axs[1].plot(t, run.signal(name), lw=0.8, label=name.replace("_bar", ""))
     axs[1].set_ylabel("pressure [bar rel]")
     axs[1].legend(fontsize=8)
-    state = {v: 0 for v in ("SV_i1", "SV_o1", "SV_i2", "SV_o2")}
+    state = {v: 0 for v in VALVES}
     times = {v: [0.0] for v in state}
     values = {v: [0] for v in state}
     for e in run.events:
@@ -267,13 +270,16 @@ def file_report_html(path: Path) -> str:
                          ("signals", esc(", ".join(run.signal_names)))])]
         keys = PROTOCOL_KEYS.get(run.protocol, METRIC_KEYS)
         parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k], fa.reasons.get(k))) for k in keys]))
+        if fa.detected:
+            parts.append("<p>Found in the signal (the file's events lack them): "
+                         f"{esc(describe_detected(fa.detected))}</p>")
         if run.rig == "arm":
             parts.append("<h2>Angle, pressures, valves</h2>" + _arm_plot(run))
         else:
             parts.append("<h2>Speed</h2>" + _speed_plot(run, fa))
         if run.protocol == "vibration" and "ringdown" in fa.details:
-            trig = run.event_times("trigger")
-            t0 = trig[0] if trig else 0.0
+            trig = first_instant(run, fa.detected, "trigger")
+            t0 = trig if trig is not None else 0.0
             end = min(run.n_samples() / run.sample_rate("tacho_v"), t0 + 60.0)
             parts.append("<h2>Ring-down</h2>" + _ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
             img, peaks = _spectrum_plot(run, t0, end)
@@ -284,12 +290,12 @@ def file_report_html(path: Path) -> str:
                 parts.append("<h2>Steady state</h2>" + _steady_plot(run, ss))
                 if run.has_sim:
                     parts.append("<h2>Inside the simulated rig</h2>" + _internal_plot(run, ss.t_from_s, ss.omega0_rpm))
-            offs = run.event_times("switch_off")
+            t_off = first_instant(run, fa.detected, "switch_off")
             ro = fa.details.get("runout")
-            if offs and ro is not None:
-                end = min(run.n_samples() / run.sample_rate("tacho_v"), offs[0] + 60.0)
-                parts.append("<h2>Run-out</h2>" + _ringdown_plot(run, ro, offs[0], end, "run-out after switch-off"))
-                img, peaks = _spectrum_plot(run, offs[0], end)
+            if t_off is not None and ro is not None:
+                end = min(run.n_samples() / run.sample_rate("tacho_v"), t_off + 60.0)
+                parts.append("<h2>Run-out</h2>" + _ringdown_plot(run, ro, t_off, end, "run-out after switch-off"))
+                img, peaks = _spectrum_plot(run, t_off, end)
                 parts.append(img + _peaks_line(peaks))
         parts.append("<h2>Events</h2><table><tr><th>t [s]</th><th class='l'>kind</th><th class='l'>detail</th></tr>"
                      + "".join(f"<tr><td>{e.t_s:.4f}</td><td class='l'>{esc(e.kind)}</td><td class='l'>{esc(e.detail)}</td></tr>"

@@ -84,7 +84,7 @@ class RunWriter:
     def __init__(self, path: Path, *, name: str, protocol: str, rig: str, backend: str,
                  parameters: dict, config: dict, signals: list[SignalSpec],
                  sim_signals: list[SignalSpec] | None = None, model_parameters: dict | None = None,
-                 pamrig_version: str = ""):
+                 pamrig_version: str = "", provenance: dict | None = None):
         self.path = Path(path)
         self._f = h5py.File(self.path, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
         f = self._f
@@ -101,6 +101,10 @@ class RunWriter:
             f.attrs["parameters"] = to_json(parameters)
             f.attrs["config"] = to_json(config)
             f.attrs["pamrig_version"] = pamrig_version
+            if provenance is None:
+                from .provenance import collect
+                provenance = collect()
+            f.attrs["provenance"] = to_json(provenance)
             self._signals = [self._create(f.require_group("signals"), s) for s in signals]
             self._sim = []
             if sim_signals:
@@ -169,6 +173,13 @@ class RunWriter:
         with h5py.File(self.path, "r+", libver="latest") as f:
             f.attrs["status"] = status
             f.attrs["finished_utc"] = utc_now()
+            f.flush()
+            try:
+                from .nexus import write_default_plot
+                write_default_plot(f)
+            except Exception as exc:  # a viewer's quick look; the run is recorded without it
+                import logging
+                logging.getLogger(__name__).warning("%s: no NeXus default plot: %s", self.path, exc)
 
 
 # ---------------------------------------------------------------- reading
@@ -211,6 +222,8 @@ class RunFile:
         #: one handle per dataset: refreshing a second SWMR handle of a dataset makes HDF5
         #: read every chunk of it as its first chunk (seen with HDF5 2.0.0), so never open two
         self._handles: dict[str, h5py.Dataset] = {}
+        #: what made the file (dict), or None for a file written before provenance existed
+        self.provenance = c.provenance
 
     def close(self) -> None:
         self._handles.clear()

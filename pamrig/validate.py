@@ -266,6 +266,8 @@ class Checked:
     sim: dict
     model_parameters: dict
     n_events: int
+    #: what made the file, or None for a file written before provenance existed
+    provenance: dict | None = None
 
 
 def _text_attr(a, key: str, path, required: bool = True, default: str = "") -> str:
@@ -454,6 +456,9 @@ def check_structure(f, path) -> Checked:
     if attrs["status"] not in STATUSES:
         raise damaged(path, f"status {attrs['status']!r}; allowed: {', '.join(STATUSES)}")
     parameters = _json_attr(attrs["parameters"], "parameters", path)
+    provenance = None
+    if "provenance" in keys:
+        provenance = _json_attr(_text_attr(a, "provenance", path), "provenance", path)
     config = _json_attr(attrs["config"], "config", path)
     signals: dict[str, SignalInfo] = {}
     try:
@@ -494,4 +499,4 @@ def check_structure(f, path) -> Checked:
                 raise damaged(path, f"/sim attribute model_parameters is {_type_name(mp)}, expected JSON text")
             model_parameters = _json_attr(mp, "model_parameters", path)
     n_events = check_events(f, path, file_size)
-    return Checked(attrs, parameters, config, signals, sim, model_parameters, n_events)
+    return Checked(attrs, parameters, config, signals, sim, model_parameters, n_events, provenance)
