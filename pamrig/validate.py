@@ -31,6 +31,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 FORMAT = "pamrig-run"
@@ -126,7 +127,6 @@ def _declared_eof(head: bytes) -> int | None:
 # ---------------------------------------------------------------- 2. a bounded open
 def _hdf5_library():
     """The HDF5 library h5py uses, through ctypes (None where it cannot be found)."""
-    import h5py
     candidates = []
     try:
         with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
@@ -182,7 +182,6 @@ def open_h5(path: Path):
     """``h5py.File`` of ``path`` for SWMR reading, with bounded metadata read attempts.
 
     Checks the superblock first; raises :class:`RunFileError` (one line)."""
-    import h5py
     from h5py import h5f
     precheck(path)
     fapl = _bounded_fapl()
@@ -213,7 +212,6 @@ def probe(path: Path, deadline_s: float = PROBE_DEADLINE_S) -> None:
     if pid == 0:   # the child: open, check, report one line, leave without cleanup
         try:
             os.close(r)
-            import h5py
             msg = b""
             try:
                 with h5py.File(path, "r", libver="latest", swmr=True) as f:
@@ -340,13 +338,7 @@ def _check_size(ds, where: str, path, file_size: int) -> int:
 
 
 def _check_dataset(group, name: str, where: str, path, file_size: int) -> SignalInfo:
-    import h5py
-    try:
-        obj = group[name]
-    except Exception as exc:
-        raise damaged(path, f"{where} cannot be opened: {exc}") from None
-    if not isinstance(obj, h5py.Dataset):
-        raise damaged(path, f"{where} is a {type(obj).__name__}, expected a dataset")
+    obj = _open(group, name, where, path, h5py.Dataset)
     if obj.ndim != 1:
         raise damaged(path, f"{where} has shape {obj.shape}, expected one dimension")
     if obj.dtype.kind not in "fiub":
@@ -365,6 +357,21 @@ def _check_dataset(group, name: str, where: str, path, file_size: int) -> Signal
             raise damaged(path, f"{where} attribute units is {_type_name(u)}, expected text")
         units = u
     return SignalInfo(name, n, rate, units)
+
+
+def _open(parent, key: str, where: str, path, kind):
+    """``parent[key]`` if it is a ``kind`` (h5py.Group or h5py.Dataset), else one line."""
+    try:
+        obj = parent[key]
+    except Exception as exc:
+        raise damaged(path, f"{where} cannot be opened: {exc}") from None
+    if not isinstance(obj, kind):
+        raise damaged(path, f"{where} is a {type(obj).__name__}, expected a {kind.__name__.lower()}")
+    return obj
+
+
+def _group(f, name: str, path):
+    return _open(f, name, f"/{name}", path, h5py.Group)
 
 
 def _keys(group, where: str, path) -> list[str]:
@@ -389,17 +396,13 @@ def _check_tacho(group, info: SignalInfo, path) -> SignalInfo:
 
 
 def check_events(f, path, file_size: int) -> int:
-    import h5py
     try:
         if "events" not in f:
             return 0
     except Exception as exc:
         raise damaged(path, f"root group unreadable: {exc}") from None
-    try:
-        ds = f["events"]
-    except Exception as exc:
-        raise damaged(path, f"/events cannot be opened: {exc}") from None
-    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
+    ds = _open(f, "events", "/events", path, h5py.Dataset)
+    if ds.ndim != 1:
         raise damaged(path, "/events is not a one-dimensional table")
     names = ds.dtype.names or ()
     if not {"t_s", "kind", "detail"} <= set(names):
@@ -417,7 +420,6 @@ def check_events(f, path, file_size: int) -> int:
 
 def check_structure(f, path) -> Checked:
     """Check an open file against the format; returns what the readers use."""
-    import h5py
     path = Path(path)
     try:
         file_size = os.path.getsize(path)
@@ -467,12 +469,7 @@ def check_structure(f, path) -> Checked:
         raise damaged(path, f"root group unreadable: {exc}") from None
     if not has["signals"]:
         raise damaged(path, "no /signals group: nothing was recorded")
-    try:
-        g = f["signals"]
-    except Exception as exc:
-        raise damaged(path, f"/signals cannot be opened: {exc}") from None
-    if not isinstance(g, h5py.Group):
-        raise damaged(path, "/signals is not a group")
+    g = _group(f, "signals", path)
     for name in _keys(g, "/signals", path):
         info = _check_dataset(g, name, f"/signals/{name}", path, file_size)
         if name == "tacho_v":
@@ -483,12 +480,7 @@ def check_structure(f, path) -> Checked:
     sim: dict[str, SignalInfo] = {}
     model_parameters: dict = {}
     if has["sim"]:
-        try:
-            s = f["sim"]
-        except Exception as exc:
-            raise damaged(path, f"/sim cannot be opened: {exc}") from None
-        if not isinstance(s, h5py.Group):
-            raise damaged(path, "/sim is not a group")
+        s = _group(f, "sim", path)
         for name in _keys(s, "/sim", path):
             sim[name] = _check_dataset(s, name, f"/sim/{name}", path, file_size)
         if "model_parameters" in s.attrs:

@@ -135,3 +135,18 @@ def test_second_handle_refresh_does_not_corrupt_reads(tmp_path):
         r.signal_attrs("tacho_v")
         r.n_samples()
         assert (r.signal("tacho_v") == truth).all()
+
+
+@pytest.mark.timeout(60)
+def test_probe_kills_an_open_that_hangs(tmp_path):
+    """Without bounded read attempts, opening a truncated file blocks inside HDF5: the
+    forked probe gives up at its deadline and says so in one line."""
+    from pamrig.validate import RunFileError, probe
+    good = base_file(tmp_path / "good.h5")
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(good.read_bytes()[:1024])
+    probe(good, deadline_s=20)   # a sound file passes
+    t0 = time.monotonic()
+    with pytest.raises(RunFileError, match="no answer"):
+        probe(cut, deadline_s=2)
+    assert time.monotonic() - t0 < 10
