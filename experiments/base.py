@@ -83,6 +83,10 @@ class Session:
         self.stop_requested = False
         self.abort_requested = False
         self.abort_reason = ""
+        #: why the experiment was not done (None: it was); the run is then ``failed``
+        self.failure: str | None = None
+        #: the phase the first stop request came in (None: no stop requested)
+        self.stop_phase: str | None = None
         self.last_speed_rpm: float | None = None
 
     # -- time
@@ -159,7 +163,17 @@ class Session:
     # -- the operator
     def request_stop(self) -> None:
         """First Ctrl-C: end the experiment gracefully (the protocol decides how)."""
+        if not self.stop_requested:
+            self.stop_phase = self.phase
         self.stop_requested = True
+
+    def fail(self, reason: str) -> None:
+        """The experiment was not done (no release, no start, no steady state): say why.
+
+        The protocol still ends the way it always does (switch-off, run-out), so the
+        file holds what happened; the run is recorded as ``failed`` with this reason."""
+        if self.failure is None:
+            self.failure = reason
 
     def request_abort(self, reason: str = "aborted by the operator") -> None:
         """Second Ctrl-C: safe state now; the protocol stops at the next block."""
@@ -178,3 +192,42 @@ def steady(means: list[float], tolerance: float, min_rpm: float = 30.0) -> bool:
         return False
     m = float(np.mean(means))
     return m > min_rpm and (max(means) - min(means)) <= tolerance * m and math.isfinite(m)
+
+
+class SteadyDetector:
+    """The steady state as the lab sees it: the means of the last two windows agree.
+
+    Fed one block mean at a time (blocks of ``block_s``). Each window is at least
+    ``window_s`` long and at least ``revolutions`` turns at the current speed (so the
+    ripple, two switchings per turn, averages out whatever the speed), in whole
+    blocks; steady when the two latest consecutive windows' means agree within
+    ``tolerance`` of their mean (relative, so it holds for any calibration of the
+    motor), above ``min_rpm``. Single blocks are never compared: a 0.1 s block holds
+    a fraction of a turn at low speed, and its mean swings with the ripple.
+    """
+
+    def __init__(self, block_s: float, tolerance: float = 0.01, window_s: float = 0.5,
+                 revolutions: float = 3.0, min_rpm: float = 30.0):
+        self.block_s = block_s
+        self.tolerance = tolerance
+        self.window_s = window_s
+        self.revolutions = revolutions
+        self.min_rpm = min_rpm
+        self.means: list[float] = []
+        self.last: tuple[float, float] | None = None
+
+    def window_blocks(self, speed_rpm: float) -> int:
+        turns_s = self.revolutions * 60.0 / abs(speed_rpm) if abs(speed_rpm) > self.min_rpm else 0.0
+        return max(1, int(math.ceil(max(self.window_s, turns_s) / self.block_s - 1e-9)))
+
+    def add(self, block_mean_rpm: float) -> bool:
+        """Add a block's mean speed; True once the speed is steady."""
+        self.means.append(float(block_mean_rpm))
+        k = self.window_blocks(float(np.mean(self.means[-max(1, int(round(self.window_s / self.block_s))):])))
+        if len(self.means) < 2 * k:
+            return False
+        m1 = float(np.mean(self.means[-2 * k:-k]))
+        m2 = float(np.mean(self.means[-k:]))
+        self.last = (m1, m2)
+        return steady([m1, m2], self.tolerance, self.min_rpm)
+

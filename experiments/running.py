@@ -10,14 +10,13 @@ the switch-off, so the run-out is still recorded.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from drivers.rigs.motor import BETA_DEG_PER_SETTING, SPINDLE_TURNS
 
-from .base import Session, steady
+from .base import Session, SteadyDetector
 
 __all__ = ["RunningTest", "SPINDLE_TURNS", "BETA_DEG_PER_SETTING"]
 
@@ -32,9 +31,13 @@ class RunningTest:
     max_accel_s: float = 5.0
     steady_s: float = 2.0
     runout_s: float = 3.0
-    #: steady when the block means of the last ``steady_window_s`` agree within this fraction
+    #: steady when the means of the last two windows of ``steady_window_s`` (at least three
+    #: turns each) agree within this fraction (:class:`SteadyDetector`)
     steady_tolerance: float = 0.01
     steady_window_s: float = 0.5
+    #: the motor has started when it turns faster than ``moving_rpm`` this long after the start
+    start_check_s: float = 1.5
+    moving_rpm: float = 30.0
 
     protocol = "running"
     rig = "motor"
@@ -67,24 +70,43 @@ class RunningTest:
         if not s.stop_requested:
             s.set_output("optocoupler_supply", True, kind="start", detail="optocoupler supply on")
             s.enter("acceleration")
-            window = max(2, int(round(self.steady_window_s / (s.block_samples / s.rate))))
-            means: deque[float] = deque(maxlen=window)
+            detector = SteadyDetector(s.block_samples / s.rate, self.steady_tolerance, self.steady_window_s,
+                                      min_rpm=self.moving_rpm)
             t_start = s.t_s
+            moving = False
             while not s.stop_requested:
                 block = s.read()
-                speed = s.speed_rpm(block)
-                means.append(float(np.mean(speed)))
-                if len(means) == window and steady(list(means), self.steady_tolerance):
-                    s.event("steady", f"mean {np.mean(means):.1f} rpm")
+                if detector.add(float(np.mean(s.speed_rpm(block)))):
+                    s.event("steady", f"mean {np.mean(detector.last):.1f} rpm")
                     break
-                if s.t_s - t_start >= self.max_accel_s:
+                elapsed = s.t_s - t_start
+                recent = float(np.mean(detector.means[-3:]))
+                moving = moving or recent > self.moving_rpm
+                if not moving and elapsed >= self.start_check_s:
+                    s.fail(self._not_started(recent, elapsed))
+                    break
+                if elapsed >= self.max_accel_s:
                     s.event("steady_timeout", f"not steady after {self.max_accel_s:g} s")
+                    last = detector.last
+                    spread = "" if last is None else (f" (the last two window means, {last[0]:.1f} and "
+                                                      f"{last[1]:.1f} rpm, differ by more than "
+                                                      f"{100 * self.steady_tolerance:g} %)")
+                    s.fail(f"no steady state within {self.max_accel_s:g} s{spread}")
                     break
-            if not s.stop_requested:
+            if not s.stop_requested and s.failure is None:
                 s.enter("steady")
                 s.read_for(self.steady_s, until=lambda: s.stop_requested)
         if s.stop_requested:
             s.event("stop", "stop requested by the operator")
         s.set_output("optocoupler_supply", False, kind="switch_off", detail="optocoupler supply off")
         s.enter("run-out")
-        s.read_for(self.runout_s)
+        # a stop requested during the run-out cuts it short; one requested before is the
+        # reason of the switch-off, and the run-out is still recorded in full
+        s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
+
+    def _not_started(self, speed_rpm: float, elapsed_s: float) -> str:
+        if speed_rpm < -self.moving_rpm:
+            return (f"the motor turned the wrong way ({speed_rpm:.0f} rpm {elapsed_s:.1f} s after the start): "
+                    f"check the half-disc and the valve wiring")
+        why = " (the throttle is closed: sp0)" if self.spindle_pct == 0 else ""
+        return f"the motor did not start: {speed_rpm:.0f} rpm {elapsed_s:.1f} s after the supply went on{why}"

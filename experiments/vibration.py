@@ -67,6 +67,9 @@ class VibrationTest:
                 s.record(b)
             reason = "stop requested" if s.stop_requested else f"no release within {self.wait_s:g} s"
             s.event("no_trigger", reason)
+            if not s.stop_requested:
+                s.fail(f"no release within {self.wait_s:g} s: the speed never passed "
+                       f"{self.trigger_rpm:g} rpm (was the shaft let go?)")
             return
         first = trigger_sample - int(round(self.pre_trigger_s * s.rate))
         for b in pre:

@@ -29,6 +29,8 @@ class BackendName(click.ParamType):
 
 
 BACKEND_CHOICES = BackendName()
+#: a seed of numpy's generators
+SEED = click.IntRange(0, 2**32 - 1)
 
 
 class _Progress:
@@ -41,6 +43,13 @@ class _Progress:
         self.last_len = 0
 
     def __call__(self, p) -> None:
+        try:
+            self._show(p)
+        except (OSError, ValueError):   # stderr closed (a pipe's reader gone): the run goes on
+            self.tty = False
+            self.phase = p.phase
+
+    def _show(self, p) -> None:
         speed = "" if p.speed_rpm is None else f"  {p.speed_rpm:7.1f} rpm"
         if self.tty:
             line = f"{self.name}  {p.phase:<13} t = {p.t_s:6.2f} s{speed}"
@@ -53,7 +62,7 @@ class _Progress:
 
     def done(self) -> None:
         if self.tty and self.last_len:
-            sys.stderr.write("\n")
+            _echo_err("")
 
 
 def _quiet_streams() -> None:
@@ -111,8 +120,17 @@ class _Main(click.Group):
 
 
 def _echo_err(line: str) -> None:
+    """A line on stderr; nothing if stderr is gone (a closed pipe never fails a command)."""
     try:
         click.echo(line, err=True)
+    except (OSError, ValueError):
+        pass
+
+
+def _echo_out(line: str) -> None:
+    """A line on stdout; nothing if stdout is gone."""
+    try:
+        click.echo(line)
     except (OSError, ValueError):
         pass
 
@@ -136,7 +154,7 @@ def main() -> None:
               help="pamrig.toml to use.")
 @click.option("--yes", is_flag=True, help="Skip the operator prompts on real hardware.")
 @click.option("--realtime", is_flag=True, help="Simulated rig: deliver blocks at the DAQ's pace.")
-@click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
+@click.option("--seed", type=SEED, default=None, help="Seed of the simulated sensor noise (0 or more).")
 @click.option("--params", "parameters", default=None,
               help="Simulated rig's parameter set: default, report, or a .toml path.")
 @click.option("--rest-s", type=float, help="Running test: rest before the start [s] (0.2).")
@@ -176,25 +194,26 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
         click.prompt("press Enter when done", default="", show_default=False)
 
     try:
-        outcome = run_experiment(request, echo=lambda m: click.echo("\n" + m, err=True),
+        outcome = run_experiment(request, echo=lambda m: _echo_err("\n" + m),
                                  progress=progress, confirm=confirm)
     except UsageProblem as exc:
         progress.done()
         raise click.UsageError(str(exc)) from None
     except RunFailed as exc:
         progress.done()
-        click.echo(f"Error: {exc}", err=True)
+        _echo_err(f"Error: {one_line(exc)}")
         sys.exit(1)
     progress.done()
-    click.echo(f"{outcome.path}  ({outcome.status})")
+    # the run is recorded: a closed stdout or stderr from here on changes nothing
+    _echo_out(f"{outcome.path}  ({outcome.status})")
     if outcome.message:
-        click.echo(f"{'Error' if outcome.status == 'failed' else 'Note'}: {outcome.message}", err=True)
+        _echo_err(f"{'Error' if outcome.status == 'failed' else 'Note'}: {one_line(outcome.message)}")
     if outcome.status != "failed":
         from .analyze import analyze_path, headline
         try:
-            click.echo(headline(analyze_path(outcome.path)))
+            _echo_out(headline(analyze_path(outcome.path)))
         except Exception as exc:  # the run is recorded; the figures are a bonus
-            click.echo(f"(no figures: {exc})", err=True)
+            _echo_err(f"(no figures: {one_line(exc)})")
     sys.exit(outcome.exit_code)
 
 
@@ -206,7 +225,7 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
               show_default=True, help="Folder for the run files and the campaign report.")
 @click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path), default=None)
 @click.option("--backend", type=BACKEND_CHOICES, default=None)
-@click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise (the same for every run).")
+@click.option("--seed", type=SEED, default=None, help="Seed of the simulated sensor noise (the same for every run).")
 @click.option("--params", "parameters", default=None, help="Simulated rig's parameter set.")
 @click.option("--steady-s", type=float, help="Running tests: steady recording window [s].")
 @click.option("--runout-s", type=float, help="Running tests: run-out [s].")
@@ -444,7 +463,7 @@ def params_show(name_or_file, rig):
 
 @main.command()
 @click.argument("name", required=False, default="p7a15sp86")
-@click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
+@click.option("--seed", type=SEED, default=None, help="Seed of the simulated sensor noise (0 or more).")
 @click.option("--params", "parameters", default=None, help="The simulated motor's parameter set.")
 @click.option("--fault", type=click.Choice(["garbage", "truncate", "stall", "vanish", "gap"]), default=None,
               help="Misbehave once, for testing the link.")
@@ -465,6 +484,12 @@ def emulate(name, seed, parameters, fault):
         exp = build_experiment(parse(name), {})
     except (NameError_, UsageProblem) as exc:
         raise click.UsageError(str(exc)) from None
+    if parameters is not None:   # refused now, not at the first client
+        from sim_backend.params import ParameterError, load_set
+        try:
+            load_set(parameters, exp.rig)
+        except ParameterError as exc:
+            raise click.BadParameter(str(exc), param_hint="--params") from None
     emu = BoardEmulator(exp.rig, settings=exp.manual_settings(), parameters=parameters, seed=seed, fault=fault)
     emu.start()
     click.echo(f"emulated pamrig board ({exp.rig}, set up for {name}) on {emu.port}")

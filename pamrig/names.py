@@ -20,9 +20,9 @@ from drivers.rigs.motor import BETA_DEG_PER_SETTING, MAX_SETTING, SPINDLE_TURNS
 SUFFIXES = ("acc", "ss", "ro", "f", "accf", "ssf", "rof")
 
 _NUM = r"\d+(?:\.\d+)?"
-_RUNNING = re.compile(rf"^p(?P<p>{_NUM})a(?P<a>\d+)sp(?P<sp>\d+)(?:v(?P<v>\d+))?(?P<suffix>[a-z]+)?$")
-_ARM = re.compile(r"^arm-(?P<kind>sequence|step|sine)(?P<m>m)?(?P<deg>\d+(?:\.\d+)?)?(?:v(?P<v>\d+))?$")
-_VIBRATION = re.compile(rf"^p(?P<p>{_NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$")
+_RUNNING = re.compile(rf"^p(?P<p>{_NUM})a(?P<a>\d+)sp(?P<sp>\d+)(?:v(?P<v>\d+))?(?P<suffix>[a-z]+)?$", re.ASCII)
+_ARM = re.compile(r"^arm-(?P<kind>sequence|step|sine)(?P<m>m)?(?P<deg>\d+(?:\.\d+)?)?(?:v(?P<v>\d+))?$", re.ASCII)
+_VIBRATION = re.compile(rf"^p(?P<p>{_NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$", re.ASCII)
 
 GRAMMAR = ("running test p<bar>a<setting>sp<percent>[v<n>] (e.g. p7a15sp86), "
            "vibration test p<bar>a<degrees>[v<n>] (e.g. p8a40), "
@@ -45,13 +45,17 @@ def _check_pressure(text: str, name: str) -> float:
     return p
 
 
+#: the highest version a name may carry
+MAX_VERSION = 99999
+
+
 def _check_version(text: str | None, name: str) -> int | None:
     if text is None:
         return None
-    v = int(text)
-    if v < 1:
-        raise NameError_(f"{name}: version v{text}; allowed: v1 or higher")
-    return v
+    if len(text) > len(str(MAX_VERSION)) or not 1 <= int(text) <= MAX_VERSION:
+        raise NameError_(f"{name}: version v{text[:12]}{'...' if len(text) > 12 else ''}; "
+                         f"allowed: v1 to v{MAX_VERSION}")
+    return int(text)
 
 
 @dataclass(frozen=True)
@@ -166,6 +170,10 @@ def parse(text: str) -> ExperimentName:
     name = text.strip()
     if not name:
         raise NameError_(f"empty experiment name; allowed: {GRAMMAR}")
+    if not name.isascii() or not name.isprintable():
+        shown = name.encode("ascii", "backslashreplace").decode("ascii")
+        raise NameError_(f"{shown[:60]}: names are plain ASCII letters and digits (a fullwidth or other "
+                         f"non-ASCII digit is not a digit here); allowed: {GRAMMAR}")
     if name.startswith("arm"):
         m = _ARM.match(name)
         if not m:
@@ -180,6 +188,9 @@ def parse(text: str) -> ExperimentName:
         if not m["deg"]:
             raise NameError_(f"{name}: arm-{kind} needs a target angle, e.g. arm-{kind}20 or arm-{kind}m20")
         deg = float(m["deg"]) * (-1 if m["m"] else 1)
+        if deg == 0:
+            raise NameError_(f"{name}: arm-{kind} to 0 deg moves nothing; allowed: a target above 0 up to "
+                             f"{MAX_ARM_DEG:g} deg, e.g. arm-{kind}20 or arm-{kind}m20")
         if abs(deg) > MAX_ARM_DEG:
             raise NameError_(f"{name}: target {deg:g} deg; allowed: -{MAX_ARM_DEG:g} to {MAX_ARM_DEG:g} deg "
                              f"(the arm reaches +-{MAX_ANGLE_DEG:.1f} deg at most)")

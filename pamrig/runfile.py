@@ -11,8 +11,11 @@ normally to set ``status`` and ``finished_utc``.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
+import secrets
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -78,6 +81,46 @@ def to_json(obj) -> str:
     return json.dumps(clean(obj), default=_json_default, sort_keys=True)
 
 
+#: the hidden name of a run file being set up: ``.<name>.h5.<pid>-<random>.part``
+PART_SUFFIX = ".part"
+
+
+def _publish(tmp: Path, path: Path) -> None:
+    """Give the file ``tmp`` the name ``path`` at once; FileExistsError if it is taken."""
+    try:
+        os.link(tmp, path)            # atomic, and refuses an existing name
+    except FileExistsError:
+        raise
+    except OSError:                   # a file system without hard links: reserve, then replace
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        os.close(fd)
+        os.replace(tmp, path)
+        return
+    tmp.unlink()
+
+
+def _remove_stale_parts(folder: Path) -> None:
+    """Remove hidden set-up files left by runs killed while they set up their file."""
+    try:
+        parts = list(folder.glob(f".*.h5.*{PART_SUFFIX}"))
+    except OSError:
+        return
+    for p in parts:
+        pid = p.name.rsplit(".", 2)[-2].split("-")[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            p.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
 class RunWriter:
     """Streams one run into ``path``; never overwrites a file (exclusive create)."""
 
@@ -86,7 +129,14 @@ class RunWriter:
                  sim_signals: list[SignalSpec] | None = None, model_parameters: dict | None = None,
                  pamrig_version: str = "", provenance: dict | None = None):
         self.path = Path(path)
-        self._f = h5py.File(self.path, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
+        if os.path.lexists(self.path):
+            raise FileExistsError(errno.EEXIST, "a run file is never overwritten", str(self.path))
+        # the file is made whole under a hidden name, then published under its own name in
+        # one step that fails if the name is taken: a run file never exists without its
+        # header, and two runs never get the same version
+        _remove_stale_parts(self.path.parent)
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}-{secrets.token_hex(4)}{PART_SUFFIX}")
+        self._f = h5py.File(tmp, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
         f = self._f
         try:
             f.attrs["format"] = FORMAT
@@ -114,9 +164,11 @@ class RunWriter:
             self._events = f.create_dataset("events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE,
                                             chunks=(256,))
             f.swmr_mode = True
+            f.flush()
+            _publish(tmp, self.path)
         except BaseException:
             f.close()
-            self.path.unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
             raise
         self.samples_written = 0
         self.sim_samples_written = 0

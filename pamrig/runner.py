@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import math
+import os
 
 import numpy as np
 import signal
@@ -32,7 +33,7 @@ EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 #: phase-duration options of each protocol, with their limits (seconds unless named)
 DURATION_LIMITS = {
-    "rest_s": (0.0, 60.0), "max_accel_s": (0.1, 120.0), "steady_s": (0.0, 600.0),
+    "rest_s": (0.0, 60.0), "max_accel_s": (0.1, 120.0), "steady_s": (0.1, 600.0),
     "runout_s": (0.0, 120.0), "pre_trigger_s": (0.0, 5.0), "ringdown_s": (0.1, 60.0),
     "wait_s": (0.1, 3600.0), "release_after_s": (0.0, 3600.0),
     "duration_s": (0.1, 3600.0), "pre_s": (0.0, 60.0), "hold_s": (0.1, 600.0), "period_s": (0.2, 600.0),
@@ -126,14 +127,10 @@ def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
                            f"(limits.max_pressure_bar = {cfg.max_pressure_bar:g} bar); refused")
     if request.backend is not None:
         cfg.backend = request.backend
+    check_backend_options(cfg.backend, request)
     experiment = build_experiment(name, request.durations, request.schedule)
     out_dir = Path(request.out_dir) if request.out_dir is not None else cfg.out_dir
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
-    if not out_dir.is_dir():
-        raise UsageProblem(f"the output folder {out_dir} is not a folder")
+    check_out_dir(out_dir)   # created only once the rig is open: a refused run touches nothing
     if name.version is None:
         name = name.with_version(next_version(out_dir, name.base))
     path = out_dir / f"{name.format()}.h5"
@@ -141,6 +138,36 @@ def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
         raise UsageProblem(f"{path} exists and a run file is never overwritten; leave out the version "
                            f"to get the next free one (v{next_version(out_dir, name.base)})")
     return cfg, name, experiment, path
+
+
+#: options that only the simulated rig takes, and the one only the serial board takes
+SIM_ONLY = (("seed", "--seed"), ("parameters", "--params"), ("realtime", "--realtime"))
+HARDWARE = ("daqmx", "serial")
+
+
+def check_backend_options(backend: str, request: RunRequest) -> None:
+    """Refuse an option that does not apply to the chosen backend (it would be ignored)."""
+    if request.port is not None and backend != "serial":
+        raise UsageProblem(f"--port {request.port}: applies to --backend serial only (the backend is {backend})")
+    if backend in HARDWARE:
+        given = [flag for key, flag in SIM_ONLY if getattr(request, key)] + \
+                ["--release-after-s"] * ("release_after_s" in request.durations)
+        if given:
+            raise UsageProblem(f"{given[0]}: applies to the simulated rig (--backend sim) only; "
+                               f"the backend is {backend}")
+
+
+def check_out_dir(out_dir: Path) -> None:
+    """The output folder exists, or can be made: its nearest existing parent is a writable folder."""
+    p = out_dir
+    while not p.exists():
+        if p.parent == p:
+            break
+        p = p.parent
+    if not p.is_dir():
+        raise UsageProblem(f"--out {out_dir}: {p} is not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise UsageProblem(f"--out {out_dir}: {p} is not writable")
 
 
 def _signal_specs(rig, session_roles: tuple[str, ...], rate: float) -> list[SignalSpec]:
@@ -182,6 +209,33 @@ def _sim_specs(rig, rate: float) -> list[SignalSpec]:
     return [SignalSpec(k, u, rate, dtype=dtype(k, u)) for k, u in rig.true_state_units.items()]
 
 
+#: how many next versions a run tries when others take theirs at the same time
+VERSION_ATTEMPTS = 100
+
+
+def _create_writer(requested: str, name: ExperimentName, path: Path, parameters: dict, experiment,
+                   cfg: Config, rig, sim: bool) -> tuple[RunWriter, ExperimentName, Path]:
+    """The run file, its version taken atomically: if another run took it first (a file
+    exists), the next one, unless the name gave its version."""
+    explicit = parse(requested).version is not None
+    rate = rig.analog.sample_rate_hz
+    model = rig.model_parameters() if sim else None
+    for _ in range(VERSION_ATTEMPTS):
+        try:
+            return RunWriter(path, name=name.format(), protocol=experiment.protocol, rig=experiment.rig,
+                             backend=cfg.backend, parameters={**parameters, "version": name.version},
+                             config=cfg.as_dict(), signals=_signal_specs(rig, rig.analog.roles, rate),
+                             sim_signals=_sim_specs(rig, rate) if sim else None, model_parameters=model,
+                             pamrig_version=__version__, provenance=provenance.of_rig(rig, model)), name, path
+        except FileExistsError:
+            if explicit:
+                raise RunFailed(f"{path} exists (made meanwhile by another run); a run file is never "
+                                f"overwritten") from None
+            name = name.with_version(max(name.version + 1, next_version(path.parent, name.base)))
+            path = path.parent / f"{name.format()}.h5"
+    raise RunFailed(f"no free version of {name.base} in {path.parent} after {VERSION_ATTEMPTS} attempts")
+
+
 def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         progress: Callable[[Progress], None] | None = None,
         confirm: Callable[[str], None] | None = None) -> RunOutcome:
@@ -216,19 +270,20 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         rate = rig.analog.sample_rate_hz
         sim = isinstance(rig, SupportsTrueStates)
         parameters = {**name.parameters(), **experiment.durations(), "seed": options["seed"]}
-        writer = RunWriter(path, name=name.format(), protocol=experiment.protocol, rig=experiment.rig,
-                           backend=cfg.backend, parameters=parameters, config=cfg.as_dict(),
-                           signals=_signal_specs(rig, rig.analog.roles, rate),
-                           sim_signals=_sim_specs(rig, rate) if sim else None,
-                           model_parameters=rig.model_parameters() if sim else None,
-                           pamrig_version=__version__,
-                           provenance=provenance.of_rig(rig, rig.model_parameters() if sim else None))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunFailed(f"cannot create the output folder {path.parent}: {exc.strerror or exc}") from None
+        writer, name, path = _create_writer(request.name, name, path, parameters, experiment, cfg, rig, sim)
         session = Session(rig, _CalibratedSink(writer, rig, rig.analog.roles), progress)
 
         def on_sigint(signum, frame):
             if session.stop_requested:
                 session.request_abort()
                 echo("second Ctrl-C: rig in its safe state, closing the file")
+            elif session.phase == "run-out":
+                session.request_stop()
+                echo("Ctrl-C: the run-out is cut short; the run is complete (Ctrl-C again to stop at once)")
             else:
                 session.request_stop()
                 echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")
@@ -246,10 +301,9 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
             pass
         experiment.run(session)
         session.event("end", f"{session.samples - session.record_origin} samples acquired")
-        if session.stop_requested:
-            status, code = "aborted", EXIT_INTERRUPTED
-        else:
-            status, code = "complete", EXIT_OK
+        status, code, message = _verdict(session)
+    except RunFailed as exc:
+        status, code, message = "failed", EXIT_FAILED, str(exc)
     except Abort as exc:
         status, code, message = "aborted", EXIT_INTERRUPTED, str(exc)
     except KeyboardInterrupt:
@@ -288,5 +342,21 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
                     message = message or f"closing {path} failed: {exc}"
                     status, code = "failed", EXIT_FAILED
     if writer is None:
+        if code == EXIT_INTERRUPTED:   # Ctrl-C before the file existed: nothing recorded
+            raise KeyboardInterrupt
         raise RunFailed(message or "the run could not start")
     return RunOutcome(path, name.format(), status, code, message)
+
+
+def _verdict(session: Session) -> tuple[str, int, str]:
+    """The status of a run whose protocol ended normally: did it do its experiment?"""
+    if session.failure is not None:
+        return "failed", EXIT_FAILED, session.failure
+    if session.stop_requested and session.stop_phase == "run-out":
+        # everything the experiment needs was recorded: Ctrl-C only cut the run-out short
+        note = f"run-out cut short by Ctrl-C at t = {session.t_s:.2f} s; the run is complete"
+        session.event("stop", note)
+        return "complete", EXIT_OK, note
+    if session.stop_requested:
+        return "aborted", EXIT_INTERRUPTED, ""
+    return "complete", EXIT_OK, ""

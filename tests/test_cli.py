@@ -146,7 +146,7 @@ def test_unwritable_output_folder(in_tmp):
     (in_tmp / "afile").write_text("x")
     res = CliRunner().invoke(main, ["run", "p7a40", "--out", "afile/runs"])
     assert res.exit_code == 2
-    assert "cannot create the output folder" in res.output
+    assert "--out afile/runs: afile is not a folder" in res.output
 
 
 def test_disk_full_mid_run_keeps_the_file_and_leaves_the_rig_safe(in_tmp, monkeypatch):

@@ -26,7 +26,8 @@ def test_vibration_names():
 
 @pytest.mark.parametrize("bad, says", [
     ("p9a15sp86", "above 0 up to 8 bar"), ("p0a15sp86", "above 0 up to 8 bar"),
-    ("p7a3sp86", "a0 to a25"), ("p7a15sp101", "sp0 to sp100"), ("p7a15sp86v0", "v1 or higher"),
+    ("p7a3sp86", "a0 to a25"), ("p7a15sp101", "sp0 to sp100"), ("p7a15sp86v0", "v1 to v99999"), ("p7a15sp86v100000", "v1 to v99999"),
+    ("p７a15sp86", "plain ASCII"), ("arm-sine0", "moves nothing"),
     ("p8a180", "1 to 179"), ("p8a0", "1 to 179"), ("x7a15sp86", "allowed"),
     ("p7a15sp86xx", "unknown suffix"), ("", "empty"),
 ])
