@@ -29,6 +29,8 @@ class BackendName(click.ParamType):
 
 
 BACKEND_CHOICES = BackendName()
+#: a campaign with more runs than this asks before it starts (unless --yes)
+LARGE_CAMPAIGN = 50
 #: a seed of numpy's generators
 SEED = click.IntRange(0, 2**32 - 1)
 
@@ -183,7 +185,9 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
     """
     from .runner import RunFailed, RunRequest, UsageProblem
     from .runner import run as run_experiment
+    from .sweep import die_with_parent
 
+    die_with_parent()   # a run of a sweep ends (safe, file kept) if the sweep is killed
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
                          realtime=realtime, seed=seed, parameters=parameters, schedule=schedule, port=port,
                          durations={k: v for k, v in durations.items() if v is not None})
@@ -230,46 +234,74 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
 @click.option("--steady-s", type=float, help="Running tests: steady recording window [s].")
 @click.option("--runout-s", type=float, help="Running tests: run-out [s].")
 @click.option("--ringdown-s", type=float, help="Vibration tests: ring-down [s].")
-@click.option("--yes", is_flag=True, help="Real hardware: skip the operator prompts.")
+@click.option("--yes", is_flag=True, help="Skip the question before a large campaign, and the operator prompts.")
+@click.option("--redo", default="failed,aborted", show_default=True,
+              help="Which unfinished runs to redo: failed, aborted (also runs killed while running), "
+                   "both (comma-separated) or none. Runs made another way are always redone.")
 @click.option("--report/--no-report", default=True, show_default=True, help="Write the campaign report at the end.")
-def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, report):
+def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, redo,
+          report):
     """Run a grid of experiments, e.g. 'p{5..8}a05sp{43,57,71,86,100}' (quote it).
 
-    Runs whose file exists (any version) are skipped. On the simulated rig the runs go in
-    parallel processes; on real hardware one after another, with the operator prompts.
-    Ends with the campaign report of the folder (report.html and CSV tables).
+    A run is done when one of its files is complete and was made with the same seed,
+    phase durations and parameter set; the others are (re)done as --redo says. On the
+    simulated rig the runs go in parallel processes; on real hardware one after another,
+    with the operator prompts. Ends with the campaign report of the folder.
     """
     import os
     import time
 
     from .config import ConfigError, load_config
-    from .sweep import PatternError, plan, run_sweep, sequential
+    from .resume import REDO_CHOICES, plan_runs
+    from .sweep import PatternError, campaign_wanted, estimate, names_of, run_sweep, sequential
 
+    redo_set = tuple(r.strip() for r in redo.split(",") if r.strip() and r.strip() != "none")
+    bad = [r for r in redo_set if r not in REDO_CHOICES]
+    if bad:
+        raise click.BadParameter(f"{bad[0]!r}; allowed: failed, aborted, failed,aborted or none", param_hint="--redo")
+    durations = {k: v for k, v in (("steady_s", steady_s), ("runout_s", runout_s), ("ringdown_s", ringdown_s))
+                 if v is not None}
     try:
         cfg = load_config(config)
-        todo, skipped = plan(list(patterns), out_dir)
-    except (PatternError, ConfigError) as exc:
-        raise click.UsageError(str(exc)) from None
-    chosen = backend or cfg.backend
-    extra = []
-    for flag, value in (("--seed", seed), ("--params", parameters), ("--steady-s", steady_s),
-                        ("--runout-s", runout_s), ("--ringdown-s", ringdown_s), ("--backend", backend),
-                        ("--config", config)):
+        chosen = backend or cfg.backend
+        names = names_of(list(patterns))
+        wanted_of, durations_of = campaign_wanted(cfg, chosen, seed, parameters, durations)
+        campaign = plan_runs(names, out_dir, wanted_of, redo_set)
+    except (PatternError, ConfigError, ValueError) as exc:
+        raise click.UsageError(one_line(exc)) from None
+    todo = campaign.todo
+    common = []
+    for flag, value in (("--seed", seed), ("--params", parameters), ("--backend", backend), ("--config", config)):
         if value is not None:
-            extra += [flag, str(value)]
+            common += [flag, str(value)]
     if not todo:
-        click.echo(f"nothing to run: all {len(skipped)} runs have files in {out_dir}")
+        _echo_out(f"nothing to run: {len(campaign.done)} runs done, {len(campaign.kept)} kept as they are, "
+                  f"in {out_dir}")
     else:
-        click.echo(f"{len(todo)} runs to do, {len(skipped)} skipped (files exist) -> {out_dir}")
+        counts = {k: len(campaign.redone(k)) for k in ("new", "failed", "aborted", "changed", "damaged")}
+        detail = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+        _echo_out(f"{len(todo)} runs to do ({detail}), {len(campaign.done)} done -> {out_dir}")
+        redone = " and ".join(redo_set) if redo_set else "no"
+        _echo_out(f"redoing {redone} runs (--redo to choose); a run made another way is always redone")
+    for n, why in campaign.kept.items():
+        _echo_err(f"kept: {n}: {why}")
+    if len(todo) > LARGE_CAMPAIGN and not yes:
+        disk, seconds = estimate(todo, durations, chosen, jobs or os.cpu_count() or 1)
+        click.echo(f"{len(todo)} runs: about {disk / 1e9:.1f} GB of run files and {seconds / 60:.0f} min "
+                   f"({'in parallel' if chosen == 'sim' else 'one after another'})")
+        if not click.confirm("go on?", default=False):
+            _echo_err("nothing run (answer yes, or use --yes)")
+            sys.exit(1)
     t0 = time.monotonic()
 
     def progress(done, total, name, code):
         state = {0: "done", 130: "interrupted", 2: "refused"}.get(code, "FAILED")
-        click.echo(f"[{done}/{total}] {name} {state}  ({time.monotonic() - t0:.1f} s)")
+        _echo_out(f"[{done}/{total}] {name} {state}  ({time.monotonic() - t0:.1f} s)")
 
     out_dir.mkdir(parents=True, exist_ok=True)
     if todo and chosen == "sim":
-        failed = run_sweep(todo, out_dir, jobs or os.cpu_count() or 1, extra, progress)
+        failed = run_sweep(todo, out_dir, jobs or os.cpu_count() or 1, lambda n: common + [
+            a for k, v in durations_of(n).items() for a in (f"--{k.replace('_', '-')}", repr(v))], progress)
     elif todo:
         from .runner import RunFailed, RunRequest, UsageProblem
         from .runner import run as run_experiment
@@ -278,7 +310,8 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
             click.echo(f"--- {name}")
             try:
                 outcome = run_experiment(RunRequest(name=name, backend=backend, out_dir=out_dir, config=config,
-                                                    yes=yes, seed=seed, parameters=parameters),
+                                                    yes=yes, seed=seed, parameters=parameters,
+                                                    durations=durations_of(name)),
                                          echo=lambda m: click.echo(m, err=True),
                                          confirm=lambda line: click.prompt(line + "  [Enter]", default="",
                                                                            show_default=False))
@@ -293,13 +326,13 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
     else:
         failed = []
     for name, code, message in failed:
-        click.echo(f"{name}: exit {code} {message}", err=True)
+        _echo_err(f"{name}: exit {code} {one_line(message)}")
     if report:
         import matplotlib
         matplotlib.use("Agg")
         from .report import campaign_report
-        path, csvs, _ = campaign_report(out_dir, out_dir / "report.html")
-        click.echo(f"campaign report: {path}")
+        path, csvs, skipped = campaign_report(out_dir, out_dir / "report.html")
+        _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
     if failed:
         sys.exit(1)
 

@@ -16,7 +16,8 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from .names import NameError_, existing_versions, parse
+from .names import NameError_, parse
+from .resume import REDO_CHOICES, Wanted, plan_runs
 
 _GROUP = re.compile(r"\{([^{}]*)\}")
 _RANGE = re.compile(r"^(-?\d+)\.\.(-?\d+)(?:\.\.(\d+))?$")
@@ -55,8 +56,8 @@ def expand(pattern: str) -> list[str]:
     return names
 
 
-def plan(patterns: list[str], out_dir: Path) -> tuple[list[str], list[str]]:
-    """The names to run and those skipped because a run file exists (any version)."""
+def names_of(patterns: list[str]) -> list[str]:
+    """The names of a campaign, each checked, in order, without repeats."""
     names: list[str] = []
     for p in patterns:
         for n in expand(p):
@@ -68,24 +69,114 @@ def plan(patterns: list[str], out_dir: Path) -> tuple[list[str], list[str]]:
                 raise PatternError(f"{n}: suffixes name parts of a recording; a sweep records whole runs")
             if n not in names:
                 names.append(n)
-    todo, skipped = [], []
+    return names
+
+
+def plan(patterns: list[str], out_dir: Path, wanted_of=None, redo=REDO_CHOICES) -> tuple[list[str], list[str]]:
+    """The names to run and those done (:func:`pamrig.resume.plan_runs`; by default a run
+    is done when a file of it is complete with the default seed and durations)."""
+    names = names_of(patterns)
+    result = plan_runs(names, out_dir, wanted_of or default_wanted, redo)
+    return result.todo, result.done + list(result.kept)
+
+
+def default_wanted(name: str) -> Wanted:
+    from .runner import build_experiment
+    return Wanted(seed=None, durations=build_experiment(parse(name), {}).durations())
+
+
+def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None, durations: dict):
+    """``(wanted_of, durations_of)``: how the campaign asks each run to be made, and the
+    phase durations given that apply to that run's protocol (the others are not passed)."""
+    from .runner import UsageProblem, build_experiment
+    sha = None
+    if backend == "sim":
+        from sim_backend.params import ParameterError, load_set
+
+        from .provenance import parameter_set
+        try:
+            values = load_set(parameters or cfg.sim_parameters, "motor").values
+        except ParameterError as exc:
+            raise PatternError(f"--params: {exc}") from None
+        sha = (parameter_set({"parameters": values.as_dict()}) or {}).get("sha256")
+
+    def durations_of(name: str) -> dict:
+        own = build_experiment(parse(name), {}).durations()
+        return {k: v for k, v in durations.items() if k in own}
+
+    def wanted_of(name: str) -> Wanted:
+        parsed = parse(name)
+        try:
+            exp = build_experiment(parsed, durations_of(name))
+        except UsageProblem as exc:
+            raise PatternError(str(exc)) from None
+        return Wanted(seed=seed if seed is not None else cfg.sim_seed, durations=exp.durations(),
+                      parameter_set_sha256=sha if parsed.rig == "motor" else None)
+    return wanted_of, durations_of
+
+
+#: what a run file holds per second of recording on the simulated rig (the tacho and the
+#: plant's states, measured on a p7a15sp86 run) [bytes]; on hardware, the tacho alone
+BYTES_PER_S_SIM, BYTES_PER_S_HW = 1.1e6, 0.2e6
+#: simulated seconds per second of wall-clock time of one run on one core (measured, rounded down)
+SIM_SPEED = 1.5
+
+
+def estimate(names: list[str], durations: dict, backend: str, jobs: int) -> tuple[float, float]:
+    """About how many bytes and seconds a campaign takes (for the question before a large one)."""
+    from .runner import build_experiment
+    total_s = 0.0
     for n in names:
-        parsed = parse(n)
-        exists = (out_dir / f"{n}.h5").exists() if parsed.version else bool(existing_versions(out_dir, parsed.base))
-        (skipped if exists else todo).append(n)
-    return todo, skipped
+        d = build_experiment(parse(n), {}).durations()
+        d.update({k: v for k, v in durations.items() if k in d})
+        if "steady_s" in d:
+            total_s += d["rest_s"] + 2.0 + d["steady_s"] + d["runout_s"]   # about 2 s to the steady state
+        elif "ringdown_s" in d:
+            total_s += d["pre_trigger_s"] + d["ringdown_s"]
+        else:
+            total_s += sum(v for v in d.values() if isinstance(v, (int, float)))
+    if backend == "sim":
+        return total_s * BYTES_PER_S_SIM, total_s / SIM_SPEED / max(1, jobs)
+    return total_s * BYTES_PER_S_HW, total_s + 60.0 * len(names)   # plus the operator's settings
 
 
-def run_sweep(names: list[str], out_dir: Path, jobs: int, extra_args: list[str],
+#: set in a sweep's runs: end the run (safe state, file kept) when the sweep dies
+DIE_WITH_PARENT = "PAMRIG_DIE_WITH_PARENT"
+
+
+def die_with_parent() -> None:
+    """In a run started by a sweep: a SIGTERM when the sweep process dies (even by kill -9),
+    so a run never goes on alone after its campaign is gone (Linux; elsewhere nothing)."""
+    import ctypes
+    import os
+    import signal
+    expected = os.environ.get(DIE_WITH_PARENT, "")
+    if not expected.isdigit() or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(expected):   # the sweep died before the call
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def run_sweep(names: list[str], out_dir: Path, jobs: int, extra_args,
               progress: Callable[[int, int, str, int], None]) -> list[tuple[str, int, str]]:
-    """Run ``pamrig run NAME --out OUT_DIR EXTRA...`` for each name, ``jobs`` at a time."""
+    """Run ``pamrig run NAME --out OUT_DIR EXTRA...`` for each name, ``jobs`` at a time
+    (``extra_args``: a list, or a function of the name giving one)."""
     failed: list[tuple[str, int, str]] = []
     total = len(names)
     done = 0
 
+    import os
+    env = dict(os.environ, **{DIE_WITH_PARENT: str(os.getpid())})
+
     def one(name: str) -> tuple[str, int, str]:
-        cmd = [sys.executable, "-m", "pamrig.cli", "run", name, "--out", str(out_dir), *extra_args]
-        res = subprocess.run(cmd, capture_output=True, text=True)
+        extra = extra_args(name) if callable(extra_args) else extra_args
+        cmd = [sys.executable, "-m", "pamrig", "run", name, "--out", str(out_dir), *extra]
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env, stdin=subprocess.DEVNULL)
         last = (res.stderr.strip().splitlines() or [""])[-1] if res.returncode else ""
         return name, res.returncode, last
 

@@ -74,6 +74,9 @@ class BoardEmulator:
 
     # -- lifetime
     def start(self) -> "BoardEmulator":
+        # the plant's first set-up compiles it (seconds): done now, so the host's CONFIGURE,
+        # which a real board answers at once, does not time out on the first run
+        self._make_rig(sp.Config(rate_hz=1000, samples_per_frame=10, adc_pins=(0,), watchdog_ms=1000))
         self._thread = threading.Thread(target=self._serve, name="pamrig-board-emulator", daemon=True)
         self._thread.start()
         return self

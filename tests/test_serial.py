@@ -1,6 +1,7 @@
 """The serial board: the codec, scripted exchanges, and the backend against an emulated
 board on a real pty (hardware in the loop), with faults."""
 
+import threading
 import time
 from contextlib import contextmanager
 from unittest import mock
@@ -193,16 +194,24 @@ def test_run_over_the_serial_link(in_tmp):
     ("stall", "sent no samples"),
     ("vanish", "went away"),
 ])
+@pytest.mark.timeout(60)
 def test_link_faults_are_one_line_and_leave_the_rig_safe(in_tmp, fault, says):
     with BoardEmulator("motor", SETTINGS, seed=1, fault=fault, fault_after=30) as emu:
-        t0 = time.monotonic()
-        res = _run(emu)
-        assert time.monotonic() - t0 < 20                 # no hang
+        result = []
+        worker = threading.Thread(target=lambda: result.append(_run(emu)), daemon=True)
+        worker.start()
+        worker.join(timeout=20)                            # the bound holds while the call runs
+        assert not worker.is_alive(), f"pamrig run still running 20 s after a {fault} fault"
+        res = result[0]
         assert res.exit_code == 1, res.output
         errors = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
         assert len(errors) == 1 and says in errors[0], res.output
-        if fault in ("garbage", "gap"):
-            assert emu.outputs_mask == 0                   # the safe state reached the board
+        # every fault ends with the board's outputs off: the host's safe state over the link,
+        # or the board's own (its watchdog, or the firmware stopping) where the link is gone
+        deadline = time.monotonic() + 2.0
+        while emu.outputs_mask != 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert emu.outputs_mask == 0
     with RunFile(in_tmp / "runs" / "p7a15sp86v1.h5") as r:
         assert r.status == "failed"
 
