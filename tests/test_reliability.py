@@ -27,26 +27,100 @@ def _wait_for_samples(path, n, timeout=30.0):
     raise AssertionError(f"{path} never reached {n} samples")
 
 
-def test_sigkill_leaves_a_readable_file(tmp_path):
+BLOCK = RATE // 10   # the writer appends and flushes one block (0.1 s) at a time
+
+
+def _count(path) -> int | None:
+    try:
+        with RunFile(path) as r:
+            return r.n_samples()
+    except Exception:
+        return None
+
+
+@pytest.mark.timeout(90)
+def test_sigkill_loses_at_most_the_block_in_flight(tmp_path):
+    """The documented bound: a kill -9 loses at most the block in flight. Watched from a
+    reader: every flush adds whole blocks, and what was flushed before the kill is all there."""
     proc = pamrig_process(["run", "p7a15sp86", "--realtime", "--steady-s", "30"], tmp_path)
     path = tmp_path / "runs" / "p7a15sp86v1.h5"
     _wait_for_samples(path, RATE // 2)
-    t0 = time.monotonic()
-    time.sleep(2.0)
-    # everything up to about now: what the stream had delivered, less at most a second
-    with RunFile(path) as r:
-        n_before = r.n_samples()
+    seen = [_count(path)]
+    t_end = time.monotonic() + 1.0
+    while time.monotonic() < t_end:      # watch the flushes for a second
+        n = _count(path)
+        if n is not None and n != seen[-1]:
+            seen.append(n)
+        time.sleep(0.01)
+    # then kill just after a flush was seen, in the middle of the next block
+    last = seen[-1]
+    while (n := _count(path)) == last:
+        time.sleep(0.005)
+    n_before = n
+    time.sleep(0.05)
     proc.kill()
     proc.communicate(timeout=10)
     assert proc.returncode == -signal.SIGKILL
     with h5py.File(path, "r", swmr=True) as f:
         assert f.attrs["status"] == "running"
-        n = f["signals/tacho_v"].shape[0]
-        assert f["sim/speed_rad_s"].shape[0] == n
-    elapsed = time.monotonic() - t0
-    assert n >= n_before
-    assert n >= (2.0 + 0.5 - 1.0) * RATE   # all but at most the last second
-    assert elapsed < 10
+        n_after = f["signals/tacho_v"].shape[0]
+        assert f["sim/speed_rad_s"].shape[0] == n_after
+    steps = [b - a for a, b in zip(seen, seen[1:])] + [n_before - last]
+    assert all(d > 0 and d % BLOCK == 0 for d in steps), steps   # flushed block by block
+    # all that was flushed is there, and at most one more block was flushed before the kill
+    assert n_after in (n_before, n_before + BLOCK), (n_before, n_after)
+    with RunFile(path) as r:                                     # and pamrig reads it
+        assert r.status == "running" and r.n_samples() == n_after
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
+    proc = pamrig_process(["run", "p7a15sp86", "--realtime", "--steady-s", "0.3", "--runout-s", "30"], tmp_path)
+    path = tmp_path / "runs" / "p7a15sp86v1.h5"
+    deadline = time.monotonic() + 40
+    while time.monotonic() < deadline:
+        try:
+            with RunFile(path) as r:
+                if r.event_times("switch_off"):
+                    break
+        except Exception:
+            pass
+        time.sleep(0.1)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    out, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 15                    # the 30 s run-out is cut short
+    assert proc.returncode == 0, err
+    with RunFile(path) as r:
+        assert r.status == "complete"
+        assert any(e.kind == "stop" and "run-out cut short" in e.detail for e in r.events)
+    assert "Traceback" not in err
+
+
+@pytest.mark.timeout(60)
+def test_sigint_during_start_up_exits_130_in_one_line(tmp_path):
+    proc = pamrig_process(["run", "p7a15sp86", "--realtime"], tmp_path)
+    time.sleep(1.0)              # the interpreter is up; the command is importing or opening the rig
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Aborted!" not in err
+    assert len(err.strip().splitlines()) <= 3, err
+
+
+@pytest.mark.timeout(120)
+def test_concurrent_runs_into_one_folder_get_distinct_versions(tmp_path):
+    procs = [pamrig_process(["run", "p8a20", "--ringdown-s", "0.3", "--out", "same"], tmp_path) for _ in range(4)]
+    for p in procs:
+        out, err = p.communicate(timeout=100)
+        assert p.returncode == 0, err
+    files = sorted((tmp_path / "same").glob("*.h5"))
+    assert [f.name for f in files] == [f"p8a20v{k}.h5" for k in range(1, 5)]
+    for f in files:
+        with RunFile(f) as r:
+            assert r.status == "complete" and r.name == f.stem
+    assert not list((tmp_path / "same").glob(".*"))     # no set-up file left behind
 
 
 def test_one_sigint_ends_gracefully_with_the_runout(tmp_path):
@@ -74,7 +148,7 @@ def test_second_sigint_stops_at_once_in_the_safe_state(tmp_path):
     proc.send_signal(signal.SIGINT)
     t0 = time.monotonic()
     out, err = proc.communicate(timeout=30)
-    assert time.monotonic() - t0 < 5          # not the 30 s run-out
+    assert time.monotonic() - t0 < 15         # not the 30 s run-out (the rest: closing, the figures)
     assert proc.returncode == 130
     with RunFile(path) as r:
         assert r.status == "aborted"

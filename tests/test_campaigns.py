@@ -1,0 +1,117 @@
+"""Campaigns resume honestly: what counts as done, kill -9 and resume, the question before a large one."""
+
+import os
+import subprocess
+import time
+
+import h5py
+import pytest
+
+from pamrig.resume import Wanted, plan_runs
+from pamrig.runfile import RunFile
+from pamrig.sweep import default_wanted
+
+from .conftest import PAMRIG, pamrig_process, run_pamrig, tree_env
+from .corpus import base_file
+
+DURATIONS = default_wanted("p7a15sp86").durations
+
+
+def _file(folder, version, status="complete", seed=1, **params):
+    p = base_file(folder / f"p7a15sp86v{version}.h5")
+    with h5py.File(p, "r+") as f:
+        import json
+        stored = json.loads(f.attrs["parameters"])
+        stored.update(DURATIONS, seed=seed, version=version, **params)
+        f.attrs["parameters"] = json.dumps(stored)
+        f.attrs["status"] = status
+    return p
+
+
+def _plan(folder, redo=("failed", "aborted"), seed=1, **durations):
+    return plan_runs(["p7a15sp86"], folder, lambda n: Wanted(seed, {**DURATIONS, **durations}), redo)
+
+
+def test_done_only_when_complete_and_made_the_same_way(tmp_path):
+    assert _plan(tmp_path).verdicts["p7a15sp86"].kind == "new"
+    _file(tmp_path, 1, status="failed")
+    p = _plan(tmp_path)
+    assert p.todo == ["p7a15sp86"] and p.verdicts["p7a15sp86"].kind == "failed"
+    assert _plan(tmp_path, redo=("aborted",)).kept        # --redo aborted keeps the failed one
+    _file(tmp_path, 2, status="running")                  # killed on the way
+    assert _plan(tmp_path).verdicts["p7a15sp86"].kind == "aborted"
+    _file(tmp_path, 3, status="complete", seed=2)
+    v = _plan(tmp_path).verdicts["p7a15sp86"]
+    assert not v.done and v.kind == "changed" and "seed 2" in v.why
+    assert _plan(tmp_path, seed=2).done == ["p7a15sp86"]   # the same seed: done
+    assert _plan(tmp_path, seed=2, steady_s=5.0).verdicts["p7a15sp86"].kind == "changed"
+    (tmp_path / "p7a15sp86v4.h5").write_bytes(b"\x89HDF\r\n\x1a\n")   # damaged: never done
+    assert _plan(tmp_path).verdicts["p7a15sp86"].kind == "damaged"
+    assert _plan(tmp_path, seed=2).done == ["p7a15sp86"]   # an earlier complete one still counts
+
+
+def _wait_for(pred, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _statuses(folder):
+    out = {}
+    for p in sorted(folder.glob("*.h5")):
+        try:
+            with RunFile(p) as r:
+                out[p.name] = r.status
+        except Exception as exc:
+            out[p.name] = f"unreadable: {exc}"
+    return out
+
+
+@pytest.mark.timeout(240)
+def test_sweep_killed_with_minus_9_resumes_and_redoes_nothing_complete(tmp_path):
+    out = tmp_path / "c"
+    args = ["sweep", "p{6,7,8}a20", "-j", "1", "--seed", "1", "--out", str(out), "--no-report",
+            "--ringdown-s", "0.5", "--yes"]
+    sweep = pamrig_process(args, tmp_path)
+    # kill the sweep once its first run is complete and the second one is recording
+    assert _wait_for(lambda: list(_statuses(out).values()).count("complete") >= 1
+                     and len(list(out.glob("*.h5"))) >= 2, 120), _statuses(out)
+    sweep.kill()
+    sweep.communicate(timeout=30)
+    # its run ends too (safe state, file kept): nothing goes on alone
+    assert _wait_for(lambda: "running" not in _statuses(out).values(), 30), _statuses(out)
+    before = _statuses(out)
+    complete = {n for n, s in before.items() if s == "complete"}
+    mtimes = {n: os.stat(out / n).st_mtime_ns for n in complete}
+    res = run_pamrig(args, tmp_path, timeout=180)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr
+    after = _statuses(out)
+    done = {n.split("v")[0] for n, s in after.items() if s == "complete"}
+    assert done == {"p6a20", "p7a20", "p8a20"}, after
+    for n in complete:                                  # none redone that was complete
+        assert os.stat(out / n).st_mtime_ns == mtimes[n]
+        base = n.split("v")[0]
+        assert [m for m, s in after.items() if m.startswith(base + "v") and s == "complete"] == [n]
+
+
+@pytest.mark.timeout(60)
+def test_a_large_campaign_asks_first(tmp_path):
+    res = subprocess.run([*PAMRIG, "sweep", "p{1..8}a{10..20}", "--out", "big", "--no-report"], cwd=tmp_path,
+                         env=tree_env(tmp_path), input="n\n", capture_output=True, text=True, timeout=60)
+    assert res.returncode == 1
+    assert "88 runs: about" in res.stdout and "GB" in res.stdout and "go on?" in res.stdout
+    assert not list(tmp_path.glob("big/*.h5"))
+
+
+def test_a_closed_stdout_never_fails_a_run(tmp_path):
+    p = subprocess.Popen([*PAMRIG, "run", "p8a20", "--ringdown-s", "0.3", "--out", "o"], cwd=tmp_path,
+                         env=tree_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()        # like `| head -1`: the reader is gone
+    p.stderr.close()
+    assert p.wait(timeout=120) == 0
+    with RunFile(tmp_path / "o" / "p8a20v1.h5") as r:
+        assert r.status == "complete"
