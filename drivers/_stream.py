@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .describe import DataDescriptor, describe_channels
+
 
 class HardwareStream:
     """Roles, rate and the running sample count of a rig's analog stream (``rig.ai_roles``)."""
@@ -21,3 +23,7 @@ class HardwareStream:
     @property
     def samples_read(self) -> int:
         return self._read
+
+    def describe(self) -> list[DataDescriptor]:
+        """The recorded signals of this stream's roles."""
+        return describe_channels(self._rig.wiring, self.roles, self.sample_rate_hz)

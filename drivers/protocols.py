@@ -12,6 +12,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .describe import DataDescriptor
+from .rigs.arm import ArmManualSettings
+from .rigs.motor import MotorManualSettings
 from .wiring import Wiring
 
 
@@ -92,7 +95,7 @@ class SupportsManualSettings(Protocol):
     On real hardware the runner prompts the operator instead.
     """
 
-    def apply_manual_settings(self, settings: dict) -> None: ...
+    def apply_manual_settings(self, settings: "MotorManualSettings | ArmManualSettings") -> None: ...
 
 
 @runtime_checkable
@@ -106,5 +109,7 @@ class SupportsTrueStates(Protocol):
     true_state_units: dict[str, str]
 
     def true_states(self) -> dict[str, np.ndarray]: ...
+
+    def describe_true_states(self) -> list[DataDescriptor]: ...
 
     def model_parameters(self) -> dict: ...

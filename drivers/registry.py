@@ -1,4 +1,4 @@
-"""Backends by name: ``sim``, ``daqmx``, ``serial`` (and any registered by a plug-in).
+"""Backends by name: ``sim``, ``daqmx``, ``serial`` (and any registered by a plug-in), and board emulators.
 
 Backends register under the entry-point group ``pamrig.backends``; each entry
 point names a callable ``open(wiring, **options) -> Rig``. The registry imports a
@@ -26,22 +26,44 @@ BUILTIN = {
 }
 
 
-def available() -> dict[str, str]:
-    """Name -> ``module:callable`` of every known backend."""
-    found = dict(BUILTIN)
-    for ep in entry_points(group="pamrig.backends"):
+#: the board emulators shipped with pamrig: a simulated rig behind a serial board on a pty
+BUILTIN_EMULATORS = {"sim": "sim_backend.emulator:BoardEmulator"}
+BACKENDS_GROUP, EMULATORS_GROUP = "pamrig.backends", "pamrig.emulators"
+
+
+def _known(group: str, builtin: dict[str, str]) -> dict[str, str]:
+    found = dict(builtin)
+    for ep in entry_points(group=group):
         found[ep.name] = ep.value
     return found
 
 
-def open_backend(name: str, wiring: Wiring, **options) -> "Rig":
-    """Open the rig through the backend ``name``; raises a one-line error if it cannot."""
-    known = available()
+def _load(known: dict[str, str], name: str, what: str):
     if name not in known:
-        raise BackendUnavailableError(f"unknown backend {name!r}; allowed: {', '.join(sorted(known))}")
+        raise BackendUnavailableError(f"unknown {what} {name!r}; allowed: {', '.join(sorted(known))}")
     module_name, _, attr = known[name].partition(":")
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
-        raise BackendUnavailableError(f"backend {name!r} cannot be loaded: {exc}") from exc
-    return getattr(module, attr)(wiring, **options)
+        raise BackendUnavailableError(f"{what} {name!r} cannot be loaded: {exc}") from exc
+    return getattr(module, attr)
+
+
+def available() -> dict[str, str]:
+    """Name -> ``module:callable`` of every known backend (built-in and plug-in)."""
+    return _known(BACKENDS_GROUP, BUILTIN)
+
+
+def open_backend(name: str, wiring: Wiring, **options) -> "Rig":
+    """Open the rig through the backend ``name``; raises a one-line error if it cannot."""
+    return _load(available(), name, "backend")(wiring, **options)
+
+
+def available_emulators() -> dict[str, str]:
+    """Name -> ``module:callable`` of every board emulator (``pamrig.emulators`` entry points)."""
+    return _known(EMULATORS_GROUP, BUILTIN_EMULATORS)
+
+
+def open_emulator(name: str, rig: str, **options):
+    """A board emulator (not started) for ``rig``: ``.start()``, ``.port``, ``.stop()``."""
+    return _load(available_emulators(), name, "emulator")(rig, **options)

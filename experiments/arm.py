@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from drivers.rigs import arm
-from drivers.rigs.arm import MAX_ANGLE_DEG, VALVES, characteristic_deg
+from drivers.rigs.arm import MAX_ANGLE_DEG, VALVES, ArmManualSettings, characteristic_deg
 
 from .base import Session
 
@@ -105,14 +105,8 @@ class ArmSequence:
     protocol = "arm-sequence"
     rig = "arm"
 
-    def manual_settings(self) -> dict:
-        return {"configuration": "arm"}
-
-    def prompts(self) -> list[str]:
-        return ["Open the supply to the arm's valve block; all four valves closed; arm free to move."]
-
-    def durations(self) -> dict:
-        return {"duration_s": self.duration_s, "schedule": [list(r) for r in self.schedule]}
+    def manual_settings(self) -> ArmManualSettings:
+        return ArmManualSettings(pressure_bar=None)
 
     def run(self, s: Session) -> None:
         s.start()
@@ -228,15 +222,8 @@ class ArmClosedLoop:
     def protocol(self) -> str:
         return f"arm-{self.kind}"
 
-    def manual_settings(self) -> dict:
-        return {"configuration": "arm"}
-
-    def prompts(self) -> list[str]:
-        return ["Open the supply to the arm's valve block; all four valves closed; arm free to move."]
-
-    def durations(self) -> dict:
-        return {"target_deg": self.target_deg, "pre_s": self.pre_s, "hold_s": self.hold_s,
-                "period_s": self.period_s, "controller": type(self.controller).__name__}
+    def manual_settings(self) -> ArmManualSettings:
+        return ArmManualSettings(pressure_bar=None)
 
     def target_at(self, t_s: float) -> float:
         if t_s < self.pre_s:

@@ -17,10 +17,29 @@ from typing import Protocol
 import numpy as np
 
 from drivers.protocols import Rig, SupportsTrueStates
+from drivers.rigs.arm import ArmManualSettings
+from drivers.rigs.motor import MotorManualSettings
+
+#: what a protocol asks the operator (or the simulated rig) to set by hand
+ManualSettings = MotorManualSettings | ArmManualSettings
 
 
 class Abort(Exception):
     """Stop now: the rig has been put in its safe state (second Ctrl-C, SIGTERM)."""
+
+
+class Experiment(Protocol):
+    """A protocol: what it needs set by hand, and its run over a :class:`Session`."""
+
+    @property
+    def protocol(self) -> str: ...
+
+    @property
+    def rig(self) -> str: ...
+
+    def manual_settings(self) -> ManualSettings: ...
+
+    def run(self, s: "Session") -> None: ...
 
 
 class RecordSink(Protocol):

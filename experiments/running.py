@@ -15,16 +15,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.rigs.motor import BETA_DEG_PER_SETTING, SPINDLE_TURNS
+from drivers.rigs.motor import BETA_DEG_PER_SETTING, MotorManualSettings
 
 from .base import Session, steady
 
-__all__ = ["RunningTest", "SPINDLE_TURNS", "BETA_DEG_PER_SETTING"]
+__all__ = ["RunningTest", "BETA_DEG_PER_SETTING"]
 
 
 
 @dataclass
 class RunningTest:
+    """The running test's protocol; its parameters are declared by ``pamrig.kinds.running``."""
+
     pressure_bar: float
     setting: float
     spindle_pct: float
@@ -43,22 +45,10 @@ class RunningTest:
     def beta_deg(self) -> float:
         return self.setting * BETA_DEG_PER_SETTING
 
-    def manual_settings(self) -> dict:
-        return {"configuration": "running", "pressure_bar": self.pressure_bar,
-                "spindle_pct": self.spindle_pct, "beta_deg": self.beta_deg}
-
-    def prompts(self) -> list[str]:
-        turns = self.spindle_pct / 100.0 * SPINDLE_TURNS
-        return [
-            "Mount both muscles and the flywheel; optocoupler supply off.",
-            f"Set the supply pressure to {self.pressure_bar:g} bar (relative).",
-            f"Set the throttle spindle to {self.spindle_pct:g} % = {turns:.1f} turns open ({SPINDLE_TURNS:g} turns = 100 %).",
-            f"Set the half-disc to {self.setting:g} (pre-shift beta = {self.beta_deg:g} deg).",
-        ]
-
-    def durations(self) -> dict:
-        return {"rest_s": self.rest_s, "max_accel_s": self.max_accel_s,
-                "steady_s": self.steady_s, "runout_s": self.runout_s}
+    def manual_settings(self) -> MotorManualSettings:
+        return MotorManualSettings(configuration="running", pressure_bar=self.pressure_bar,
+                                   spindle_pct=self.spindle_pct, beta_deg=self.beta_deg,
+                                   displacement_deg=0.0, release_after_s=None)
 
     def run(self, s: Session) -> None:
         s.start()

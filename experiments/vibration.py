@@ -13,11 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.rigs.motor import MotorManualSettings
+
 from .base import Block, Session
 
 
 @dataclass
 class VibrationTest:
+    """The vibration test's protocol; its parameters are declared by ``pamrig.kinds.vibration``."""
+
     pressure_bar: float
     displacement_deg: float
     pre_trigger_s: float = 0.1
@@ -31,20 +35,10 @@ class VibrationTest:
     protocol = "vibration"
     rig = "motor"
 
-    def manual_settings(self) -> dict:
-        return {"configuration": "vibration", "pressure_bar": self.pressure_bar,
-                "displacement_deg": self.displacement_deg, "release_after_s": self.release_after_s}
-
-    def prompts(self) -> list[str]:
-        return [
-            "Remove muscle 2 and the flywheel; optocoupler supply off (muscle 1 on supply).",
-            f"Set the supply pressure to {self.pressure_bar:g} bar (relative).",
-            f"Turn the shaft by {self.displacement_deg:g} deg and hold it; let go once the trigger is armed.",
-        ]
-
-    def durations(self) -> dict:
-        return {"pre_trigger_s": self.pre_trigger_s, "ringdown_s": self.ringdown_s,
-                "wait_s": self.wait_s, "trigger_rpm": self.trigger_rpm}
+    def manual_settings(self) -> MotorManualSettings:
+        return MotorManualSettings(configuration="vibration", pressure_bar=self.pressure_bar, spindle_pct=100.0,
+                                   beta_deg=0.0, displacement_deg=self.displacement_deg,
+                                   release_after_s=self.release_after_s)
 
     def run(self, s: Session) -> None:
         s.start()

@@ -10,15 +10,11 @@ import numpy as np
 from drivers.rigs.motor import RPM_PER_VOLT
 
 from . import analysis as an
+from .kinds import get, metric_keys
 from .runfile import RunFile
 
-METRIC_KEYS = (
-    "theta", "damping_ratio", "frequency_hz",
-    "omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
-    "runout_theta", "runout_damping_ratio", "runout_frequency_hz",
-    "rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
-    "valve_switches_per_s", "tracking_rms_deg",
-)
+#: the keys of ``pamrig analyze --json``: every figure every registered kind declares
+METRIC_KEYS = metric_keys()
 
 
 @dataclass
@@ -98,12 +94,13 @@ def speed_rpm(run: RunFile) -> tuple[np.ndarray, np.ndarray, float]:
     return t, v, src.fs
 
 
-def _ring(prefix: str, r: an.RingDown) -> dict:
+def ring_figures(prefix: str, r: an.RingDown) -> dict:
+    """The figures of a ring-down (``theta``, ``damping_ratio``, ``frequency_hz``), keys prefixed."""
     return {f"{prefix}theta": r.theta, f"{prefix}damping_ratio": r.damping_ratio,
             f"{prefix}frequency_hz": r.frequency_hz}
 
 
-def _optocoupler_edges(run: RunFile, t_from: float, t_to: float) -> np.ndarray | None:
+def optocoupler_edges(run: RunFile, t_from: float, t_to: float) -> np.ndarray | None:
     """Times of the optocoupler's edges (half-turns), when its signal was recorded."""
     if "optocoupler" not in run.signal_names:
         return None
@@ -114,83 +111,19 @@ def _optocoupler_edges(run: RunFile, t_from: float, t_to: float) -> np.ndarray |
     return (a + 1 + np.flatnonzero(lit[1:] != lit[:-1])) / fs
 
 
-#: how much of a recording each analysis reads at most [s]
-RINGDOWN_S, ACCEL_S, RUNOUT_S = 20.0, 10.0, 30.0
-
-
 def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
-    """All figures of a motor run; ``source="sim"`` uses the simulated true speed instead.
+    """All figures of a run, by its kind; ``source="sim"`` uses the simulated true speed.
 
-    Only the windows each figure needs are read, so a long recording costs little memory.
+    Every key of :data:`METRIC_KEYS` is there (None where it does not apply). Only the
+    windows each figure needs are read, so a long recording costs little memory. A file
+    of a kind that is not registered here has no figures.
     """
-    metrics = {k: None for k in METRIC_KEYS}
+    metrics: dict = {k: None for k in METRIC_KEYS}
     details: dict = {}
-    if run.rig == "arm":
-        return analyze_arm(run, metrics)
-    if run.rig != "motor" or "tacho_v" not in run.signal_names:
-        return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
-    src = speed_source(run, source)
-    fs = src.fs
-    if run.protocol == "vibration":
-        trig = run.event_times("trigger")
-        t0 = trig[0] if trig else 0.0
-        t, v = src.window(t0, t0 + RINGDOWN_S)
-        r = an.analyze_ringdown(t, v, fs=fs)
-        metrics.update(_ring("", r))
-        details["ringdown"] = r
-    elif run.protocol == "running":
-        starts = run.event_times("start")
-        offs = run.event_times("switch_off")
-        phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
-        t_off = offs[0] if offs else None
-        if starts:
-            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
-                        max(phases.get("steady", math.inf), starts[0] + 1.0))
-            t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
-            acc = an.acceleration(t, v, starts[0], fs, half_turn_times_s=_optocoupler_edges(run, t[0], t_end))
-            metrics["cycles_to_500rpm"] = acc.cycles_to_500rpm
-            metrics["speed_rpm_at_0p16s"] = acc.speed_rpm_at_0p16s
-            details["acceleration"] = acc
-        if "steady" in phases and t_off is not None and t_off > phases["steady"]:
-            ss = an.steady_state(src.view(phases["steady"], t_off), fs, t0_s=phases["steady"],
-                                 scale=src.scale)
-            metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm,
-                           non_uniformity=ss.non_uniformity)
-            details["steady"] = ss
-        if t_off is not None:
-            t, v = src.window(t_off, t_off + RUNOUT_S)
-            ro = an.runout(t, v, t_off, fs)
-            metrics.update(_ring("runout_", ro))
-            details["runout"] = ro
-    return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
-
-
-def analyze_arm(run: RunFile, metrics: dict) -> FileAnalysis:
-    """Step and tracking figures of an arm run (``angle_deg`` and the valve events)."""
-    details: dict = {}
-    if "angle_deg" not in run.signal_names:
-        return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
-    a = run.signal("angle_deg").astype(float)
-    fs = run.sample_rate("angle_deg")
-    t = np.arange(len(a)) / fs
-    switches = np.array(run.event_times("valve"))
-    targets = [e for e in run.events if e.kind == "target"]
-    params = run.parameters
-    if run.protocol == "arm-step" and targets:
-        r = an.step_response(t, a, targets[0].t_s, float(targets[0].detail), switches)
-        metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
-                       steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
-                       valve_switches_per_s=r.valve_switches_per_s)
-        details["step"] = r
-    elif run.protocol == "arm-sine" and targets:
-        t0, amp, period = targets[0].t_s, float(targets[0].detail), float(params.get("period_s", 4.0))
-        sel = t >= t0 + 0.5 * period   # after the first half period
-        target = amp * np.sin(2 * math.pi * (t - t0) / period)
-        metrics["tracking_rms_deg"] = an.tracking_rms_deg(a[sel], target[sel]) if sel.any() else None
-        dur = t[-1] - t0
-        metrics["valve_switches_per_s"] = float(np.sum(switches >= t0) / dur) if dur > 0 else None
-    elif len(t):
-        metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / fs))
+    kind = get(run.protocol)
+    if kind is not None:
+        found, details = kind.analyze(run, source)
+        metrics.update(found)
     return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
 
 
@@ -200,27 +133,6 @@ def analyze_path(path) -> FileAnalysis:
 
 
 def headline(fa: FileAnalysis) -> str:
-    """One line of the figures that matter most for this protocol."""
-    m = fa.metrics
-
-    def f(key, fmt):
-        v = m.get(key)
-        return "n/a" if v is None else format(v, fmt)
-    if fa.protocol == "vibration":
-        return (f"theta {f('theta', '.3f')}, D {f('damping_ratio', '.4f')}, "
-                f"f {f('frequency_hz', '.2f')} Hz")
-    if fa.protocol == "arm-step":
-        return (f"rise time {f('rise_time_s', '.3f')} s, overshoot {f('overshoot_deg', '.2f')} deg, "
-                f"steady-state error {f('steady_state_error_deg', '.2f')} deg, settled after "
-                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s")
-    if fa.protocol == "arm-sine":
-        return (f"tracking error {f('tracking_rms_deg', '.2f')} deg rms, "
-                f"{f('valve_switches_per_s', '.1f')} valve switches/s")
-    if fa.protocol == "arm-sequence":
-        return f"{f('valve_switches_per_s', '.2f')} valve commands/s"
-    if fa.protocol == "running":
-        return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "
-                f"lambda {f('non_uniformity', '.4f')}, cycles to 500 rpm {f('cycles_to_500rpm', 'd')}, "
-                f"n(0.16 s) {f('speed_rpm_at_0p16s', '.0f')} rpm, run-out theta {f('runout_theta', '.3f')} "
-                f"D {f('runout_damping_ratio', '.4f')} f {f('runout_frequency_hz', '.2f')} Hz")
-    return ""
+    """One line of the figures that matter most for this kind."""
+    kind = get(fa.protocol)
+    return kind.headline(fa.metrics) if kind is not None else ""

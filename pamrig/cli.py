@@ -31,6 +31,29 @@ class BackendName(click.ParamType):
 BACKEND_CHOICES = BackendName()
 
 
+def kind_options(command):
+    """The options every registered experiment kind declares (``pamrig.kinds``), each once,
+    its help naming the kinds that take it: ``--hold-s  arm-step/arm-sine: time on the target [s] (4).``"""
+    from .kinds import option_help, options
+
+    for name, takers in reversed(list(options().items())):
+        p = takers[0][1]
+        kind = {"float": float, "int": int}.get(p.type) or click.Path(dir_okay=False, path_type=Path)
+        command = click.option(p.flag, name, type=kind, default=None, help=option_help(takers))(command)
+    return command
+
+
+def _run_help() -> str:
+    from .kinds import grammar
+    return (f"""Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
+
+    NAME is one of the kinds': {grammar()} (m for minus: arm-stepm20). Without a version
+    the next free one is used; a run file is never overwritten. Each kind takes the
+    options whose help names it. Exit status: 0 done, 1 failed, 2 bad name or option,
+    130 interrupted.
+    """)
+
+
 class _Progress:
     """One status line on a terminal (stderr); phase changes only elsewhere."""
 
@@ -66,7 +89,7 @@ def main() -> None:
     """
 
 
-@main.command()
+@main.command(help=_run_help())
 @click.argument("name")
 @click.option("--backend", type=BACKEND_CHOICES, default=None, help="Override the configured backend.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -78,35 +101,14 @@ def main() -> None:
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
 @click.option("--params", "parameters", default=None,
               help="Simulated rig's parameter set: default, report, or a .toml path.")
-@click.option("--rest-s", type=float, help="Running test: rest before the start [s] (0.2).")
-@click.option("--max-accel-s", type=float, help="Running test: longest acceleration before steady [s] (5).")
-@click.option("--steady-s", type=float, help="Running test: steady recording window [s] (2).")
-@click.option("--runout-s", type=float, help="Running test: run-out after switch-off [s] (3).")
-@click.option("--pre-trigger-s", type=float, help="Vibration test: kept before the trigger [s] (0.1).")
-@click.option("--ringdown-s", type=float, help="Vibration test: recorded after the trigger [s] (1.5).")
-@click.option("--wait-s", type=float, help="Vibration test: longest wait for the release [s] (120).")
-@click.option("--release-after-s", type=float, help="Simulated vibration test: the operator lets go after [s] (0.5).")
-@click.option("--duration-s", type=float, help="arm-sequence: length of the run [s] (10).")
-@click.option("--pre-s", type=float, help="arm-step/arm-sine: settling at 0 deg before the target [s] (2).")
-@click.option("--hold-s", type=float, help="arm-step/arm-sine: time on the target [s] (4).")
-@click.option("--period-s", type=float, help="arm-sine: period of the sine [s] (4).")
-@click.option("--schedule", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="arm-sequence: a valve schedule file (lines 't_s, valve, open|close').")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, port, **durations):
-    """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
-
-    NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
-    vibration test p<bar>a<degrees>[v<n>]; the arm: arm-sequence, arm-step<deg>,
-    arm-sine<deg> (m for minus: arm-stepm20). Without a version the next free one is
-    used; a run file is never overwritten. Exit status: 0 done, 1 failed, 2 bad
-    name or option, 130 interrupted.
-    """
+@kind_options
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, **durations):
     from .runner import RunFailed, RunRequest, UsageProblem
     from .runner import run as run_experiment
 
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
-                         realtime=realtime, seed=seed, parameters=parameters, schedule=schedule, port=port,
+                         realtime=realtime, seed=seed, parameters=parameters, port=port,
                          durations={k: v for k, v in durations.items() if v is not None})
     progress = _Progress(name)
 
@@ -147,12 +149,10 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
 @click.option("--backend", type=BACKEND_CHOICES, default=None)
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise (the same for every run).")
 @click.option("--params", "parameters", default=None, help="Simulated rig's parameter set.")
-@click.option("--steady-s", type=float, help="Running tests: steady recording window [s].")
-@click.option("--runout-s", type=float, help="Running tests: run-out [s].")
-@click.option("--ringdown-s", type=float, help="Vibration tests: ring-down [s].")
 @click.option("--yes", is_flag=True, help="Real hardware: skip the operator prompts.")
 @click.option("--report/--no-report", default=True, show_default=True, help="Write the campaign report at the end.")
-def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, report):
+@kind_options
+def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, report, **durations):
     """Run a grid of experiments, e.g. 'p{5..8}a05sp{43,57,71,86,100}' (quote it).
 
     Runs whose file exists (any version) are skipped. On the simulated rig the runs go in
@@ -160,7 +160,6 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
     Ends with the campaign report of the folder (report.html and CSV tables).
     """
     import os
-    import time
 
     from .config import ConfigError, load_config
     from .sweep import PatternError, plan, run_sweep, sequential
@@ -170,48 +169,21 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
         todo, skipped = plan(list(patterns), out_dir)
     except (PatternError, ConfigError) as exc:
         raise click.UsageError(str(exc)) from None
-    chosen = backend or cfg.backend
-    extra = []
-    for flag, value in (("--seed", seed), ("--params", parameters), ("--steady-s", steady_s),
-                        ("--runout-s", runout_s), ("--ringdown-s", ringdown_s), ("--backend", backend),
-                        ("--config", config)):
-        if value is not None:
-            extra += [flag, str(value)]
+    given = {k: v for k, v in durations.items() if v is not None}
     if not todo:
         click.echo(f"nothing to run: all {len(skipped)} runs have files in {out_dir}")
     else:
         click.echo(f"{len(todo)} runs to do, {len(skipped)} skipped (files exist) -> {out_dir}")
-    t0 = time.monotonic()
-
-    def progress(done, total, name, code):
-        state = {0: "done", 130: "interrupted", 2: "refused"}.get(code, "FAILED")
-        click.echo(f"[{done}/{total}] {name} {state}  ({time.monotonic() - t0:.1f} s)")
-
+    progress = _SweepProgress()
     out_dir.mkdir(parents=True, exist_ok=True)
-    if todo and chosen == "sim":
+    failed: list = []
+    if todo and (backend or cfg.backend) == "sim":
+        extra = _run_args({"--seed": seed, "--params": parameters, "--backend": backend, "--config": config}, given)
         failed = run_sweep(todo, out_dir, jobs or os.cpu_count() or 1, extra, progress)
     elif todo:
-        from .runner import RunFailed, RunRequest, UsageProblem
-        from .runner import run as run_experiment
-
-        def one(name: str) -> int:
-            click.echo(f"--- {name}")
-            try:
-                outcome = run_experiment(RunRequest(name=name, backend=backend, out_dir=out_dir, config=config,
-                                                    yes=yes, seed=seed, parameters=parameters),
-                                         echo=lambda m: click.echo(m, err=True),
-                                         confirm=lambda line: click.prompt(line + "  [Enter]", default="",
-                                                                           show_default=False))
-            except UsageProblem as exc:
-                click.echo(f"Error: {exc}", err=True)
-                return 2
-            except RunFailed as exc:
-                click.echo(f"Error: {exc}", err=True)
-                return 1
-            return outcome.exit_code
+        one = _RunHere(dict(backend=backend, out_dir=out_dir, config=config, yes=yes, seed=seed,
+                            parameters=parameters, durations=given))
         failed = sequential(todo, one, progress)
-    else:
-        failed = []
     for name, code, message in failed:
         click.echo(f"{name}: exit {code} {message}", err=True)
     if report:
@@ -222,6 +194,52 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
         click.echo(f"campaign report: {path}")
     if failed:
         sys.exit(1)
+
+
+def _run_args(options: dict, given: dict) -> list[str]:
+    """``pamrig run`` arguments for the options set (``None``: not set) and the kinds' options."""
+    args: list[str] = []
+    for flag, value in [*options.items(), *(("--" + k.replace("_", "-"), v) for k, v in given.items())]:
+        if value is not None:
+            args += [flag, str(value)]
+    return args
+
+
+class _SweepProgress:
+    """``[3/20] p7a05sp86 done  (12.3 s)`` as each run ends."""
+
+    def __init__(self) -> None:
+        import time
+        self.clock = time.monotonic
+        self.t0 = self.clock()
+
+    def __call__(self, done: int, total: int, name: str, code: int) -> None:
+        state = {0: "done", 130: "interrupted", 2: "refused"}.get(code, "FAILED")
+        click.echo(f"[{done}/{total}] {name} {state}  ({self.clock() - self.t0:.1f} s)")
+
+
+class _RunHere:
+    """One run of a sweep in this process (real hardware: the operator is prompted); its exit code."""
+
+    def __init__(self, request: dict):
+        self.request = request
+
+    def __call__(self, name: str) -> int:
+        from .runner import RunFailed, RunRequest, UsageProblem
+        from .runner import run as run_experiment
+
+        click.echo(f"--- {name}")
+        try:
+            outcome = run_experiment(RunRequest(name=name, **self.request), echo=lambda m: click.echo(m, err=True),
+                                     confirm=lambda line: click.prompt(line + "  [Enter]", default="",
+                                                                       show_default=False))
+        except UsageProblem as exc:
+            click.echo(f"Error: {exc}", err=True)
+            return 2
+        except RunFailed as exc:
+            click.echo(f"Error: {exc}", err=True)
+            return 1
+        return outcome.exit_code
 
 
 @main.command()
@@ -252,20 +270,27 @@ def analyze(files, as_json, source, peaks):
             click.echo(json.dumps(fa.as_json()))
         else:
             click.echo(f"{fa.name}  ({fa.protocol}, {fa.status})")
-            for k in METRIC_KEYS:
+            for k in _figure_order(fa.protocol, METRIC_KEYS):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
             if peaks:
-                for label in ("ringdown", "runout"):
-                    r = fa.details.get(label)
-                    if r is None or not len(r.peak_times_s):
+                for label, r in fa.details.items():
+                    if not len(getattr(r, "peak_times_s", ())):
                         continue
                     click.echo(f"  peaks of the {label} (t [s], speed - offset [rpm], used):")
                     for t, v, u in zip(r.peak_times_s, r.peak_values, r.used):
                         click.echo(f"    {t:9.5f}  {v:9.2f}  {'yes' if u else 'no'}")
     if failed:
         sys.exit(1)
+
+
+def _figure_order(protocol: str, keys: tuple[str, ...]) -> list[str]:
+    """The kind's figures first, in its order, then any other key."""
+    from .kinds import get
+    kind = get(protocol)
+    own = list(kind.figures) if kind is not None else []
+    return own + [k for k in keys if k not in own]
 
 
 @main.command()
@@ -300,9 +325,11 @@ def report(target, output):
 @click.argument("name", required=False, default="p7a15sp86")
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
 @click.option("--params", "parameters", default=None, help="The simulated motor's parameter set.")
-@click.option("--fault", type=click.Choice(["garbage", "truncate", "stall", "vanish", "gap"]), default=None,
-              help="Misbehave once, for testing the link.")
-def emulate(name, seed, parameters, fault):
+@click.option("--fault", default=None,
+              help="Misbehave once, for testing the link: garbage, truncate, stall, vanish or gap.")
+@click.option("--emulator", default="sim", show_default=True,
+              help="The emulator (built-in: sim; plug-ins register under pamrig.emulators).")
+def emulate(name, seed, parameters, fault, emulator):
     """Emulate a pamrig serial board on a pseudo-terminal, driving the simulated rig.
 
     NAME sets up the emulated rig as the operator would for that experiment (pressure,
@@ -311,17 +338,19 @@ def emulate(name, seed, parameters, fault):
     """
     import time
 
-    from .names import NameError_, parse
-    from .runner import UsageProblem, build_experiment
-    from sim_backend.emulator import BoardEmulator
+    from drivers.errors import DriverError
+    from drivers.registry import open_emulator
+
+    from .runner import UsageProblem, build_experiment, prepare_name
 
     try:
-        exp = build_experiment(parse(name), {})
-    except (NameError_, UsageProblem) as exc:
+        kind, _, exp = build_experiment(prepare_name(name), {})
+        emu = open_emulator(emulator, kind.rig, settings=exp.manual_settings(), parameters=parameters,
+                            seed=seed, fault=fault)
+    except (UsageProblem, DriverError, ValueError) as exc:
         raise click.UsageError(str(exc)) from None
-    emu = BoardEmulator(exp.rig, settings=exp.manual_settings(), parameters=parameters, seed=seed, fault=fault)
     emu.start()
-    click.echo(f"emulated pamrig board ({exp.rig}, set up for {name}) on {emu.port}")
+    click.echo(f"emulated pamrig board ({kind.rig}, set up for {name}) on {emu.port}")
     click.echo(f"run: pamrig run {name} --backend serial --port {emu.port} --yes    (Ctrl-C here to stop)")
     try:
         while True:

@@ -22,7 +22,8 @@ from matplotlib.figure import Figure
 from drivers.rigs.arm import VALVES
 
 from . import analysis as an
-from .analyze import METRIC_KEYS, FileAnalysis, analyze_run, speed_source
+from .analyze import FileAnalysis, analyze_run, speed_source
+from .kinds import figure_labels, get
 from .runfile import RunFile, RunFileError
 
 STYLE = """
@@ -34,25 +35,6 @@ th{background:#eee}td.l,th.l{text-align:left}img{max-width:100%}
 code{background:#f4f4f4;padding:0 .2em}
 """
 
-FIGURE_LABELS = {
-    "theta": "theta (log decrement)", "damping_ratio": "D (Lehr)", "frequency_hz": "f [Hz]",
-    "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
-    "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
-    "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
-    "runout_frequency_hz": "run-out f [Hz]",
-    "rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
-    "steady_state_error_deg": "steady-state error [deg]", "settling_time_s": "settling time (+-1 deg) [s]",
-    "valve_switches_per_s": "valve switches per s", "tracking_rms_deg": "tracking error rms [deg]",
-}
-PROTOCOL_KEYS = {
-    "vibration": ("theta", "damping_ratio", "frequency_hz"),
-    "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
-                "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
-    "arm-step": ("rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
-                 "valve_switches_per_s"),
-    "arm-sine": ("tracking_rms_deg", "valve_switches_per_s"),
-    "arm-sequence": ("valve_switches_per_s",),
-}
 #: longest stretch of a signal drawn at full resolution; longer ones are reduced to min/max envelopes
 MAX_POINTS = 20000
 
@@ -88,7 +70,7 @@ def _fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- one run
-def _speed_plot(run: RunFile, fa: FileAnalysis) -> str:
+def speed_plot(run: RunFile) -> str:
     src = speed_source(run)
     t, v = src.window(0.0, len(src) / src.fs)
     fig = Figure(figsize=(10, 3.6))
@@ -107,7 +89,7 @@ def _speed_plot(run: RunFile, fa: FileAnalysis) -> str:
     return _png(fig)
 
 
-def _ringdown_plot(run: RunFile, r: an.RingDown, t_from: float, t_to: float, title: str) -> str:
+def ringdown_plot(run: RunFile, r: an.RingDown, t_from: float, t_to: float, title: str) -> str:
     src = speed_source(run)
     t, v = src.window(t_from, t_to)
     fig = Figure(figsize=(10, 3.4))
@@ -130,7 +112,7 @@ def _ringdown_plot(run: RunFile, r: an.RingDown, t_from: float, t_to: float, tit
     return _png(fig)
 
 
-def _spectrum_plot(run: RunFile, t_from: float, t_to: float) -> tuple[str, np.ndarray]:
+def spectrum_plot(run: RunFile, t_from: float, t_to: float) -> tuple[str, np.ndarray]:
     src = speed_source(run)
     _, v = src.window(t_from, t_to)
     sp = an.spectrum(v, src.fs)
@@ -146,7 +128,7 @@ def _spectrum_plot(run: RunFile, t_from: float, t_to: float) -> tuple[str, np.nd
     return _png(fig), sp.peak_freqs_hz
 
 
-def _steady_plot(run: RunFile, ss: an.SteadyState) -> str:
+def steady_plot(run: RunFile, ss: an.SteadyState) -> str:
     src = speed_source(run)
     t0 = ss.t_from_s
     span = 0.5 if ss.omega0_rpm is None else min(ss.t_to_s - t0, max(0.3, 4 * 60.0 / ss.omega0_rpm))
@@ -168,7 +150,7 @@ def _steady_plot(run: RunFile, ss: an.SteadyState) -> str:
     return _png(fig)
 
 
-def _internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
+def internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
     fs = run.sample_rate("speed_rad_s", "sim")
     span = 60.0 / omega0_rpm if omega0_rpm else 0.2   # two cycles (half-turns) = one revolution
     a, b = int(t_from * fs), int((t_from + max(span, 0.02)) * fs)
@@ -198,26 +180,22 @@ def _internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str
     return _png(fig)
 
 
-def _peaks_line(peaks: np.ndarray) -> str:
+def peaks_line(peaks: np.ndarray) -> str:
     listed = ", ".join(f"{f:.1f} Hz" for f in peaks) or "none found"
     return f"<p>Spectrum: harmonic peaks at {listed}.</p>"
 
 
-def _arm_plot(run: RunFile) -> str:
+def arm_plot(run: RunFile, target=None) -> str:
+    """Angle (with ``target(run, t)`` when it gives one), pressures and valve commands of an arm run."""
     fs = run.sample_rate("angle_deg")
     angle = run.signal("angle_deg")
     t = np.arange(len(angle)) / fs
     fig = Figure(figsize=(10, 7.5))
     axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2, 1.6]})
     axs[0].plot(t, angle, lw=0.8, label="angle")
-    targets = [e for e in run.events if e.kind == "target"]
-    if targets and run.protocol in ("arm-step", "arm-sine"):
-        t0, amp = targets[0].t_s, float(targets[0].detail)
-        if run.protocol == "arm-step":
-            target = np.where(t >= t0, amp, 0.0)
-        else:
-            target = np.where(t >= t0, amp * np.sin(2 * np.pi * (t - t0) / float(run.parameters.get("period_s", 4.0))), 0.0)
-        axs[0].plot(t, target, "k--", lw=1, label="target")
+    wanted = target(run, t) if target is not None else None
+    if wanted is not None:
+        axs[0].plot(t, wanted, "k--", lw=1, label="target")
     axs[0].set_ylabel("angle [deg]")
     axs[0].legend(fontsize=8)
     for name in ("p1_bar", "p2_bar"):
@@ -250,6 +228,16 @@ def _table(rows: list[tuple[str, str]]) -> str:
     return "<table>" + "".join(f'<tr><th class="l">{esc(k)}</th><td class="l">{v}</td></tr>' for k, v in rows) + "</table>"
 
 
+def _figures_table(protocol: str, fa: FileAnalysis) -> str:
+    kind = get(protocol)
+    if kind is None:
+        return f"<p>No figures: this pamrig has no experiment kind {esc(protocol)}.</p>"
+    if not kind.figures:
+        return f"<p>The {esc(protocol)} kind computes no figures.</p>"
+    labels = figure_labels()
+    return _table([(labels[k], _fmt(fa.metrics[k])) for k in kind.figures])
+
+
 def file_report_html(path: Path) -> str:
     """The HTML page of one run file."""
     with RunFile(path) as run:
@@ -260,32 +248,10 @@ def file_report_html(path: Path) -> str:
                          ("started (UTC)", esc(run.started_utc)), ("finished (UTC)", esc(run.finished_utc)),
                          ("pamrig", esc(run.pamrig_version)),
                          ("signals", esc(", ".join(run.signal_names)))])]
-        keys = PROTOCOL_KEYS.get(run.protocol, METRIC_KEYS)
-        parts.append("<h2>Figures</h2>" + _table([(FIGURE_LABELS[k], _fmt(fa.metrics[k])) for k in keys]))
-        if run.rig == "arm":
-            parts.append("<h2>Angle, pressures, valves</h2>" + _arm_plot(run))
-        else:
-            parts.append("<h2>Speed</h2>" + _speed_plot(run, fa))
-        if run.protocol == "vibration" and "ringdown" in fa.details:
-            trig = run.event_times("trigger")
-            t0 = trig[0] if trig else 0.0
-            end = run.n_samples() / run.sample_rate("tacho_v")
-            parts.append("<h2>Ring-down</h2>" + _ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
-            img, peaks = _spectrum_plot(run, t0, end)
-            parts.append(img + _peaks_line(peaks))
-        if run.protocol == "running":
-            ss = fa.details.get("steady")
-            if ss is not None and ss.omega0_rpm is not None:
-                parts.append("<h2>Steady state</h2>" + _steady_plot(run, ss))
-                if run.has_sim:
-                    parts.append("<h2>Inside the simulated rig</h2>" + _internal_plot(run, ss.t_from_s, ss.omega0_rpm))
-            offs = run.event_times("switch_off")
-            ro = fa.details.get("runout")
-            if offs and ro is not None:
-                end = min(run.n_samples() / run.sample_rate("tacho_v"), offs[0] + 60.0)
-                parts.append("<h2>Run-out</h2>" + _ringdown_plot(run, ro, offs[0], end, "run-out after switch-off"))
-                img, peaks = _spectrum_plot(run, offs[0], end)
-                parts.append(img + _peaks_line(peaks))
+        kind = get(run.protocol)
+        parts.append("<h2>Figures</h2>" + _figures_table(run.protocol, fa))
+        if kind is not None:
+            parts.extend(kind.report_sections(run, fa))
         parts.append("<h2>Events</h2><table><tr><th>t [s]</th><th class='l'>kind</th><th class='l'>detail</th></tr>"
                      + "".join(f"<tr><td>{e.t_s:.4f}</td><td class='l'>{esc(e.kind)}</td><td class='l'>{esc(e.detail)}</td></tr>"
                                for e in run.events) + "</table>")
@@ -329,9 +295,11 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
     csvs = []
     for protocol, rows in sorted(results.items()):
         rows.sort(key=lambda r: _sort_key(*r))
-        keys = PROTOCOL_KEYS.get(protocol, METRIC_KEYS)
+        kind = get(protocol)
+        keys = tuple(kind.figures) if kind is not None else ()
+        labels = figure_labels()
         header = "".join(f"<th>{esc(fa.name)}</th>" for fa, _ in rows)
-        body = "".join("<tr><th class='l'>" + esc(FIGURE_LABELS[k]) + "</th>"
+        body = "".join("<tr><th class='l'>" + esc(labels[k]) + "</th>"
                        + "".join(f"<td>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows) + "</tr>" for k in keys)
         status = "<tr><th class='l'>status</th>" + "".join(f"<td>{esc(fa.status)}</td>" for fa, _ in rows) + "</tr>"
         parts.append(f"<h2>{esc(protocol)} tests</h2><table><tr><th class='l'>figure</th>{header}</tr>{body}{status}</table>")
@@ -344,17 +312,16 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
             w.writerow(["status", *[fa.status for fa, _ in rows]])
         csvs.append(csv_path)
         parts.append(f"<p>Table as CSV: <code>{esc(csv_path.name)}</code></p>")
-        if protocol == "running":
-            parts.append(_campaign_running_plot(rows))
-        elif protocol == "vibration":
-            parts.append(_campaign_vibration_plot(rows))
+        plot = kind.campaign_plot(rows) if kind is not None else None
+        if plot:
+            parts.append(plot)
     if skipped:
         parts.append("<h2>Files not read</h2><ul>" + "".join(f"<li>{esc(s)}</li>" for s in skipped) + "</ul>")
     out.write_text(_page(esc(f"campaign {folder}"), parts), encoding="utf-8")
     return out, csvs, skipped
 
 
-def _campaign_plot(rows, group_key: str, x_key: str, keys: tuple[str, str], xlabel: str,
+def campaign_plot(rows, group_key: str, x_key: str, keys: tuple[str, str], xlabel: str,
                    ylabels: tuple[str, str], label) -> str:
     """Two panels of figures against ``x_key``, one line per value of ``group_key``."""
     fig = Figure(figsize=(10, 3.6))
@@ -374,12 +341,3 @@ def _campaign_plot(rows, group_key: str, x_key: str, keys: tuple[str, str], xlab
         ax.legend(fontsize=8)
     return _png(fig)
 
-
-def _campaign_running_plot(rows) -> str:
-    return _campaign_plot(rows, "pressure_bar", "spindle_pct", ("omega0_rpm", "non_uniformity"),
-                          "throttle opening [%]", ("omega0 [rpm]", "lambda"), lambda p: f"{p:g} bar")
-
-
-def _campaign_vibration_plot(rows) -> str:
-    return _campaign_plot(rows, "displacement_deg", "pressure_bar", ("frequency_hz", "damping_ratio"),
-                          "pressure [bar]", ("f [Hz]", "D"), lambda d: f"a{d}")

@@ -61,6 +61,13 @@ class SignalSpec:
     sample_rate_hz: float
     dtype: str = "<f4"
     attrs: tuple[tuple[str, object], ...] = ()
+    #: the shape of one sample (``()``: one value per sample)
+    shape: tuple[int, ...] = ()
+
+    @classmethod
+    def described(cls, d) -> "SignalSpec":
+        """The dataset a stream's :class:`drivers.describe.DataDescriptor` describes."""
+        return cls(d.name, d.units, d.sample_rate_hz, dtype=d.dtype, attrs=tuple(d.attrs), shape=tuple(d.shape))
 
 
 def _json_default(o):
@@ -125,8 +132,8 @@ class RunWriter:
 
     @staticmethod
     def _create(group: h5py.Group, s: SignalSpec) -> h5py.Dataset:
-        ds = group.create_dataset(s.name, shape=(0,), maxshape=(None,), dtype=s.dtype,
-                                  chunks=(CHUNK_SAMPLES,))
+        ds = group.create_dataset(s.name, shape=(0, *s.shape), maxshape=(None, *s.shape), dtype=s.dtype,
+                                  chunks=(CHUNK_SAMPLES, *s.shape))
         ds.attrs["units"] = s.units
         ds.attrs["sample_rate_hz"] = float(s.sample_rate_hz)
         for k, v in s.attrs:
@@ -136,7 +143,7 @@ class RunWriter:
     @staticmethod
     def _append(ds: h5py.Dataset, start: int, values: np.ndarray) -> None:
         n = values.shape[0]
-        ds.resize((start + n,))
+        ds.resize((start + n, *ds.shape[1:]))
         ds[start:start + n] = values
 
     def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None:

@@ -8,35 +8,30 @@ Every exit path leaves the rig in its safe state and the file with a true
 from __future__ import annotations
 
 import errno
-import math
-
-import numpy as np
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+import numpy as np
+
+from drivers.describe import DataDescriptor, describe_stream
 from drivers.errors import DriverError, WiringError
-from drivers.protocols import SupportsManualSettings, SupportsTrueStates
+from drivers.protocols import Rig, SupportsManualSettings, SupportsTrueStates
 from drivers.registry import open_backend
-from experiments import (Abort, ArmClosedLoop, ArmSequence, Progress, RunningTest, Session,
-                         VibrationTest, load_schedule)
+from experiments import Abort, Experiment, Progress, Session
 
 from . import __version__
 from .config import Config, ConfigError, load_config
-from .names import ArmName, ExperimentName, NameError_, RunningName, VibrationName, next_version, parse
+from .kinds import Kind, NameError_, ParameterError, kind_of, parse
+from .kinds.base import ExperimentName
+from .names import next_version
 from .runfile import RunWriter, SignalSpec
 
 #: exit statuses (a bad name or option exits 2, through click)
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
-
-#: phase-duration options of each protocol, with their limits (seconds unless named)
-DURATION_LIMITS = {
-    "rest_s": (0.0, 60.0), "max_accel_s": (0.1, 120.0), "steady_s": (0.0, 600.0),
-    "runout_s": (0.0, 120.0), "pre_trigger_s": (0.0, 5.0), "ringdown_s": (0.1, 60.0),
-    "wait_s": (0.1, 3600.0), "release_after_s": (0.0, 3600.0),
-    "duration_s": (0.1, 3600.0), "pre_s": (0.0, 60.0), "hold_s": (0.1, 600.0), "period_s": (0.2, 600.0),
-}
 
 
 class UsageProblem(ValueError):
@@ -57,8 +52,8 @@ class RunRequest:
     realtime: bool = False
     seed: int | None = None
     parameters: str | None = None
+    #: values of the kind's declared options, by parameter name (``{"steady_s": 5.0}``)
     durations: dict = field(default_factory=dict)
-    schedule: str | Path | None = None
     port: str | None = None
 
 
@@ -71,62 +66,43 @@ class RunOutcome:
     message: str = ""
 
 
-def build_experiment(name: ExperimentName, durations: dict, schedule: str | Path | None = None):
-    """The protocol object of a parsed name, with phase durations applied."""
-    for key, value in durations.items():
-        lo, hi = DURATION_LIMITS.get(key, (None, None))
-        if lo is None:
-            raise UsageProblem(f"unknown phase duration {key!r}; allowed: {', '.join(DURATION_LIMITS)}")
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
-            raise UsageProblem(f"--{key.replace('_', '-')} {value}: allowed {lo:g} to {hi:g}")
-    if isinstance(name, RunningName):
-        allowed = {"rest_s", "max_accel_s", "steady_s", "runout_s"}
-        exp = RunningTest(name.pressure_bar, name.setting, name.spindle_pct)
-    elif isinstance(name, VibrationName):
-        allowed = {"pre_trigger_s", "ringdown_s", "wait_s", "release_after_s"}
-        exp = VibrationTest(name.pressure_bar, name.displacement_deg)
-    elif isinstance(name, ArmName) and name.kind == "sequence":
-        allowed = {"duration_s"}
-        exp = ArmSequence()
-        if schedule is not None:
-            try:
-                exp.schedule = tuple(load_schedule(schedule))
-            except (OSError, ValueError) as exc:
-                raise UsageProblem(f"--schedule: {exc}") from None
-    elif isinstance(name, ArmName):
-        allowed = {"pre_s", "hold_s"} | ({"period_s"} if name.kind == "sine" else set())
-        exp = ArmClosedLoop(name.kind, name.target_deg)
-    else:  # pragma: no cover - parse() returns one of the above
-        raise UsageProblem(f"no protocol for {name!r}")
-    if schedule is not None and not isinstance(exp, ArmSequence):
-        raise UsageProblem("--schedule applies to arm-sequence only")
-    for key, value in durations.items():
-        if key not in allowed:
-            raise UsageProblem(f"--{key.replace('_', '-')} does not apply to a {exp.protocol} test; "
-                               f"it takes: {', '.join('--' + k.replace('_', '-') for k in sorted(allowed))}")
-        setattr(exp, key, float(value))
-    return exp
+@dataclass
+class Plan:
+    """What :func:`prepare` checked: the configuration, the name, its kind, every parameter,
+    the protocol object and the file to write."""
+
+    cfg: Config
+    name: ExperimentName
+    kind: Kind
+    values: dict
+    experiment: Experiment
+    path: Path
 
 
-def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
-    """Check everything that can be checked before the rig is touched."""
+def build_experiment(name: ExperimentName, given: dict) -> tuple[Kind, dict, Experiment]:
+    """The kind of a parsed name, every parameter of the run (checked against the kind's
+    declarations) and the protocol object."""
+    kind = kind_of(name)
     try:
-        name = parse(request.name)
+        values = kind.values(name, given)
+        return kind, values, kind.protocol(name, values)
+    except ParameterError as exc:
+        raise UsageProblem(str(exc)) from None
+
+
+def prepare_name(text: str) -> ExperimentName:
+    """The parsed name of a whole run (no suffix), or :class:`UsageProblem`."""
+    try:
+        name = parse(text)
     except NameError_ as exc:
         raise UsageProblem(str(exc)) from None
     if name.suffix:
-        raise UsageProblem(f"{request.name}: the suffix {name.suffix!r} names a part of a recording; "
+        raise UsageProblem(f"{text}: the suffix {name.suffix!r} names a part of a recording; "
                            f"pamrig run records whole runs: use {name.base}")
-    try:
-        cfg = load_config(request.config)
-    except ConfigError as exc:
-        raise UsageProblem(str(exc)) from None
-    if name.pressure_bar > cfg.max_pressure_bar:
-        raise UsageProblem(f"{request.name}: {name.pressure_bar:g} bar is above the configured limit "
-                           f"(limits.max_pressure_bar = {cfg.max_pressure_bar:g} bar); refused")
-    if request.backend is not None:
-        cfg.backend = request.backend
-    experiment = build_experiment(name, request.durations, request.schedule)
+    return name
+
+
+def _out_dir(request: RunRequest, cfg: Config) -> Path:
     out_dir = Path(request.out_dir) if request.out_dir is not None else cfg.out_dir
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -134,52 +110,208 @@ def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
         raise UsageProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
     if not out_dir.is_dir():
         raise UsageProblem(f"the output folder {out_dir} is not a folder")
+    return out_dir
+
+
+def prepare(request: RunRequest) -> Plan:
+    """Check everything that can be checked before the rig is touched."""
+    name = prepare_name(request.name)
+    try:
+        cfg = load_config(request.config)
+    except ConfigError as exc:
+        raise UsageProblem(str(exc)) from None
+    if name.pressure_bar is not None and name.pressure_bar > cfg.max_pressure_bar:
+        raise UsageProblem(f"{request.name}: {name.pressure_bar:g} bar is above the configured limit "
+                           f"(limits.max_pressure_bar = {cfg.max_pressure_bar:g} bar); refused")
+    if request.backend is not None:
+        cfg.backend = request.backend
+    kind, values, experiment = build_experiment(name, request.durations)
+    if kind.rig not in cfg.wiring:
+        raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {kind.rig!r} that is not "
+                           f"configured; rigs: {', '.join(cfg.wiring)}")
+    out_dir = _out_dir(request, cfg)
     if name.version is None:
         name = name.with_version(next_version(out_dir, name.base))
     path = out_dir / f"{name.format()}.h5"
     if path.exists():
         raise UsageProblem(f"{path} exists and a run file is never overwritten; leave out the version "
                            f"to get the next free one (v{next_version(out_dir, name.base)})")
-    return cfg, name, experiment, path
+    return Plan(cfg, name, kind, values, experiment, path)
 
 
-def _signal_specs(rig, session_roles: tuple[str, ...], rate: float) -> list[SignalSpec]:
-    specs = []
-    for role in session_roles:
-        if role == "tacho":
-            specs.append(SignalSpec("tacho_v", "V", rate, attrs=(("rpm_per_volt", rig.wiring.rpm_per_volt),)))
-        elif role == "optocoupler":
-            specs.append(SignalSpec("optocoupler", "V", rate))
-        else:
-            ch = rig.wiring.channels[role]
-            specs.append(SignalSpec(f"{role}_{ch.units.lower()}", ch.units, rate,
-                                    attrs=(("volts_scale", ch.scale), ("volts_offset", ch.offset))))
-    return specs
+class _DescribedSink:
+    """Records each row as its stream describes it: the reading, or ``scale * reading + offset``."""
 
-
-class _CalibratedSink:
-    """Records each role in its channel's units: volts, or ``scale * volts + offset``."""
-
-    def __init__(self, writer: RunWriter, rig, roles: tuple[str, ...]):
+    def __init__(self, writer: RunWriter, described: list[DataDescriptor]):
         self.writer = writer
-        self.channels = [rig.wiring.channels[r] for r in roles]
-        self.identity = not any(c.calibrated for c in self.channels)
+        self.described = described
+        self.identity = all(d.identity for d in described)
 
-    def append_block(self, data, sim_states=None) -> None:
+    def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None:
         if not self.identity:
-            data = np.stack([c.physical(row) if c.calibrated else row for c, row in zip(self.channels, data)])
+            data = np.stack([row if d.identity else row * d.scale + d.offset
+                             for d, row in zip(self.described, data)])
         self.writer.append_block(data, sim_states)
 
-    def append_event(self, t_s, kind, detail="") -> None:
+    def append_event(self, t_s: float, kind: str, detail: str = "") -> None:
         self.writer.append_event(t_s, kind, detail)
 
 
-def _sim_specs(rig, rate: float) -> list[SignalSpec]:
-    def dtype(name: str, units: str) -> str:
-        if name == "crank_angle_rad":
-            return "<f8"
-        return "i1" if units == "1" else "<f4"   # valve states
-    return [SignalSpec(k, u, rate, dtype=dtype(k, u)) for k, u in rig.true_state_units.items()]
+@dataclass
+class _Result:
+    """The run's final status; the first reason given is the one kept."""
+
+    status: str = "failed"
+    code: int = EXIT_FAILED
+    message: str = ""
+
+    def set(self, status: str, code: int, message: str = "") -> None:
+        self.status, self.code, self.message = status, code, message
+
+    def fail(self, message: str) -> None:
+        self.message = self.message or message
+        self.status, self.code = "failed", EXIT_FAILED
+
+
+def _failure(exc: BaseException, path: Path) -> tuple[str, int, str]:
+    """The status, exit code and reason of an exception that ended a run."""
+    if isinstance(exc, Abort):
+        return "aborted", EXIT_INTERRUPTED, str(exc)
+    if isinstance(exc, KeyboardInterrupt):
+        return "aborted", EXIT_INTERRUPTED, "interrupted"
+    if isinstance(exc, DriverError):
+        return "failed", EXIT_FAILED, str(exc)
+    if isinstance(exc, OSError):
+        reason = "the disk is full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
+        return "failed", EXIT_FAILED, f"writing {path} failed: {reason}"
+    return "failed", EXIT_FAILED, f"{type(exc).__name__}: {exc}"
+
+
+@dataclass
+class _Record:
+    """The run file and the session, once they exist, and how to close the file."""
+
+    path: Path
+    writer: RunWriter | None = None
+    session: Session | None = None
+
+    def finish(self, result: _Result) -> None:
+        """Note why the run ended and close the file with its final status (last of all)."""
+        if self.writer is None:
+            return
+        try:
+            if result.message and result.status != "complete":
+                self.writer.append_event(self.session.t_s if self.session else 0.0,
+                                         "abort" if result.status == "aborted" else "error", result.message)
+        except Exception:
+            pass
+        try:
+            self.writer.close(result.status)
+        except Exception as exc:  # e.g. disk full: the SWMR file stays readable
+            result.fail(f"closing {self.path} failed: {exc}")
+
+
+@contextmanager
+def _signal_handlers(record: _Record, echo: Callable[[str], None]) -> Iterator[None]:
+    """Ctrl-C once: end gracefully; twice: safe state now. SIGTERM, or SIGHUP when the
+    terminal goes away: safe state now, keep the file. The old handlers come back on exit."""
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        session = record.session
+        if session is None:
+            raise KeyboardInterrupt
+        if session.stop_requested:
+            session.request_abort()
+            echo("second Ctrl-C: rig in its safe state, closing the file")
+        else:
+            session.request_stop()
+            echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")
+
+    def on_terminate(signum: int, frame: Any) -> None:
+        if record.session is None:
+            raise KeyboardInterrupt
+        record.session.request_abort(f"terminated ({signal.Signals(signum).name})")
+
+    previous: dict = {}
+    try:
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, on_sigint)
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is not None:
+                previous[sig] = signal.signal(sig, on_terminate)
+    except ValueError:  # not the main thread: no signal handling
+        pass
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _open_rig(plan: Plan, options: dict) -> Rig:
+    try:
+        return open_backend(plan.cfg.backend, plan.cfg.wiring[plan.kind.rig], **options)
+    except WiringError as exc:  # the configuration or the options do not fit the rig
+        raise UsageProblem(str(exc)) from None
+    except DriverError as exc:
+        raise RunFailed(str(exc)) from None
+    except ValueError as exc:  # e.g. a bad simulation parameter file
+        raise UsageProblem(str(exc)) from None
+
+
+def _safe_state(rig: Rig, result: _Result) -> None:
+    try:
+        rig.outputs.safe_state()
+    except Exception as exc:  # the device may be gone: say so, keep the file
+        result.fail(f"could not put the rig in its safe state: {exc}")
+
+
+def _close_rig(rig: Rig, result: _Result) -> None:
+    try:
+        rig.close()
+    except Exception as exc:
+        result.fail(f"closing the rig failed: {exc}")
+
+
+def _set_up(rig: Rig, plan: Plan, yes: bool, confirm: Callable[[str], None] | None) -> None:
+    """The manual settings: the simulated rig makes them itself, the operator is prompted."""
+    if isinstance(rig, SupportsManualSettings):
+        rig.apply_manual_settings(plan.experiment.manual_settings())
+    elif not yes and confirm is not None:
+        for line in plan.kind.prompts(plan.values):
+            confirm(line)
+
+
+def _open_writer(plan: Plan, rig: Rig, seed: int | None) -> tuple[RunWriter, list[DataDescriptor]]:
+    described = describe_stream(rig.analog, rig.wiring)
+    true = rig if isinstance(rig, SupportsTrueStates) else None
+    writer = RunWriter(plan.path, name=plan.name.format(), protocol=plan.kind.name, rig=plan.kind.rig,
+                       backend=plan.cfg.backend, config=plan.cfg.as_dict(),
+                       parameters={**plan.kind.recorded(plan.values, plan.experiment), "seed": seed},
+                       signals=[SignalSpec.described(d) for d in described],
+                       sim_signals=[SignalSpec.described(d) for d in true.describe_true_states()] if true else None,
+                       model_parameters=true.model_parameters() if true else None,
+                       pamrig_version=__version__)
+    return writer, described
+
+
+def _run_options(request: RunRequest, cfg: Config) -> dict:
+    return {"seed": request.seed if request.seed is not None else cfg.sim_seed,
+            "realtime": request.realtime,
+            "parameters": request.parameters or cfg.sim_parameters,
+            "port": request.port or cfg.serial_port, "baud": cfg.serial_baud}
+
+
+def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed: int | None,
+                progress: Callable[[Progress], None] | None, confirm: Callable[[str], None] | None) -> _Result:
+    """Set up, open the file, run the protocol: the status it ended with."""
+    _set_up(rig, plan, request.yes, confirm)
+    record.writer, described = _open_writer(plan, rig, seed)
+    session = record.session = Session(rig, _DescribedSink(record.writer, described), progress)
+    plan.experiment.run(session)
+    session.event("end", f"{session.samples - session.record_origin} samples acquired")
+    if session.stop_requested:
+        return _Result("aborted", EXIT_INTERRUPTED)
+    return _Result("complete", EXIT_OK)
 
 
 def run(request: RunRequest, *, echo: Callable[[str], None] = print,
@@ -187,105 +319,26 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         confirm: Callable[[str], None] | None = None) -> RunOutcome:
     """Run the experiment named in ``request``. Raises :class:`UsageProblem` (exit 2) or
     :class:`RunFailed` (exit 1, nothing recorded) before a file exists; afterwards it
-    always returns an outcome with the file's final status."""
-    cfg, name, experiment, path = prepare(request)
-    wiring = cfg.wiring[experiment.rig]
-    options = {"seed": request.seed if request.seed is not None else cfg.sim_seed,
-               "realtime": request.realtime,
-               "parameters": request.parameters or cfg.sim_parameters,
-               "port": request.port or cfg.serial_port, "baud": cfg.serial_baud}
-    try:
-        rig = open_backend(cfg.backend, wiring, **options)
-    except WiringError as exc:  # the configuration or the options do not fit the rig
-        raise UsageProblem(str(exc)) from None
-    except DriverError as exc:
-        raise RunFailed(str(exc)) from None
-    except ValueError as exc:  # e.g. a bad simulation parameter file
-        raise UsageProblem(str(exc)) from None
-    writer = None
-    status, code, message = "failed", EXIT_FAILED, ""
-    previous = {}
-    session = None
-    try:
-        settings = experiment.manual_settings()
-        if isinstance(rig, SupportsManualSettings):
-            rig.apply_manual_settings(settings)
-        elif not request.yes and confirm is not None:
-            for line in experiment.prompts():
-                confirm(line)
-        rate = rig.analog.sample_rate_hz
-        sim = isinstance(rig, SupportsTrueStates)
-        parameters = {**name.parameters(), **experiment.durations(), "seed": options["seed"]}
-        writer = RunWriter(path, name=name.format(), protocol=experiment.protocol, rig=experiment.rig,
-                           backend=cfg.backend, parameters=parameters, config=cfg.as_dict(),
-                           signals=_signal_specs(rig, rig.analog.roles, rate),
-                           sim_signals=_sim_specs(rig, rate) if sim else None,
-                           model_parameters=rig.model_parameters() if sim else None,
-                           pamrig_version=__version__)
-        session = Session(rig, _CalibratedSink(writer, rig, rig.analog.roles), progress)
+    always returns an outcome with the file's final status.
 
-        def on_sigint(signum, frame):
-            if session.stop_requested:
-                session.request_abort()
-                echo("second Ctrl-C: rig in its safe state, closing the file")
-            else:
-                session.request_stop()
-                echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")
-
-        def on_terminate(signum, frame):
-            # SIGTERM, or SIGHUP when the terminal goes away: safe state now, keep the file
-            session.request_abort(f"terminated ({signal.Signals(signum).name})")
-
+    One :class:`contextlib.ExitStack` guarantees the shutdown on every path, in this
+    order: the rig's safe state, the old signal handlers back, the rig closed, the file
+    closed with its true status."""
+    plan = prepare(request)
+    options = _run_options(request, plan.cfg)
+    rig = _open_rig(plan, options)
+    result = _Result()
+    record = _Record(plan.path)
+    with ExitStack() as stack:
+        stack.callback(record.finish, result)
+        stack.callback(_close_rig, rig, result)
+        stack.enter_context(_signal_handlers(record, echo))
+        stack.callback(_safe_state, rig, result)
         try:
-            previous[signal.SIGINT] = signal.signal(signal.SIGINT, on_sigint)
-            for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-                if sig is not None:
-                    previous[sig] = signal.signal(sig, on_terminate)
-        except ValueError:  # not the main thread: no signal handling
-            pass
-        experiment.run(session)
-        session.event("end", f"{session.samples - session.record_origin} samples acquired")
-        if session.stop_requested:
-            status, code = "aborted", EXIT_INTERRUPTED
-        else:
-            status, code = "complete", EXIT_OK
-    except Abort as exc:
-        status, code, message = "aborted", EXIT_INTERRUPTED, str(exc)
-    except KeyboardInterrupt:
-        status, code, message = "aborted", EXIT_INTERRUPTED, "interrupted"
-    except DriverError as exc:
-        status, code, message = "failed", EXIT_FAILED, str(exc)
-    except OSError as exc:
-        reason = "the disk is full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
-        status, code, message = "failed", EXIT_FAILED, f"writing {path} failed: {reason}"
-    except Exception as exc:  # the run failed: keep the file, say why
-        status, code, message = "failed", EXIT_FAILED, f"{type(exc).__name__}: {exc}"
-    finally:
-        try:
-            rig.outputs.safe_state()
-        except Exception as exc:  # the device may be gone: say so, keep the file
-            message = message or f"could not put the rig in its safe state: {exc}"
-            status, code = "failed", EXIT_FAILED
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-            try:
-                rig.close()
-            except Exception as exc:
-                message = message or f"closing the rig failed: {exc}"
-                status, code = "failed", EXIT_FAILED
-            if writer is not None:
-                try:
-                    if message and status != "complete":
-                        writer.append_event(session.t_s if session else 0.0,
-                                            "abort" if status == "aborted" else "error", message)
-                except Exception:
-                    pass
-                try:
-                    writer.close(status)
-                except Exception as exc:  # e.g. disk full: the SWMR file stays readable
-                    message = message or f"closing {path} failed: {exc}"
-                    status, code = "failed", EXIT_FAILED
-    if writer is None:
-        raise RunFailed(message or "the run could not start")
-    return RunOutcome(path, name.format(), status, code, message)
+            ended = _experiment(plan, rig, record, request, options["seed"], progress, confirm)
+            result.set(ended.status, ended.code, ended.message)
+        except (Exception, KeyboardInterrupt) as exc:
+            result.set(*_failure(exc, plan.path))
+    if record.writer is None:
+        raise RunFailed(result.message or "the run could not start")
+    return RunOutcome(plan.path, plan.name.format(), result.status, result.code, result.message)

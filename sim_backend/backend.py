@@ -18,7 +18,10 @@ import numpy as np
 
 from drivers.errors import DeviceTimeoutError, SamplesLostError, WiringError
 from drivers import usb6009
+from drivers.describe import DataDescriptor, describe_channels
 from drivers.rigs import SAFE_OUTPUTS
+from drivers.rigs.arm import ArmManualSettings
+from drivers.rigs.motor import MotorManualSettings
 from drivers.wiring import Wiring
 
 from .arm import VALVES, ArmParameters, ArmPlant, load_arm_parameters
@@ -29,8 +32,6 @@ from .params import MotorParameters, load_motor_parameters
 ADC_BITS = usb6009.ADC_BITS
 #: the optocoupler output when lit [V]
 OPTO_HIGH_V = 5.0
-#: what the simulated operator does when nobody says: let go 0.5 s after the trigger is armed
-DEFAULT_RELEASE_AFTER_S = 0.5
 #: onboard + host buffer of a continuous task, in seconds of samples (NI's default for this rate range is larger)
 DEVICE_BUFFER_S = 1.0
 
@@ -100,6 +101,10 @@ class _SimStream:
     @property
     def samples_read(self) -> int:
         return self._read
+
+    def describe(self) -> list[DataDescriptor]:
+        """The recorded signals of this stream's roles (as a real DAQ's would be)."""
+        return describe_channels(self._rig.wiring, self.roles, self._rate)
 
     def start(self) -> None:
         self._rig._ensure_plant()
@@ -233,6 +238,17 @@ class _SimRig:
             self.plant = self._new_plant()
         return self.plant
 
+    #: how each true state is stored: the crank angle in double precision (it grows
+    #: without bound), switch states as 0/1 bytes, the rest in single precision
+    true_state_dtypes: dict[str, str] = {}
+    true_state_units: dict[str, str] = {}
+
+    def describe_true_states(self) -> list[DataDescriptor]:
+        """The plant's true states, recorded beside the signals (``/sim``)."""
+        rate = self.wiring.sample_rate_hz
+        return [DataDescriptor(k, u, rate, "plant", dtype=self.true_state_dtypes.get(k, "i1" if u == "1" else "<f4"))
+                for k, u in self.true_state_units.items()]
+
     def close(self) -> None:
         self.outputs.safe_state()
         self.analog.stop()
@@ -249,6 +265,7 @@ class SimMotorRig(_SimRig):
 
     rig = "motor"
     true_state_units = SIM_UNITS
+    true_state_dtypes = {"crank_angle_rad": "<f8"}
 
     def __init__(self, wiring: Wiring, parameters: MotorParameters | str = "default",
                  seed: int | None = None, realtime: bool = False):
@@ -262,18 +279,19 @@ class SimMotorRig(_SimRig):
         self.inputs = SimInputs(self)
 
     # -- manual settings: the simulated operator does them
-    def apply_manual_settings(self, settings: dict) -> None:
-        """Set up the plant as the operator would: ``configuration``, ``pressure_bar``,
-        ``spindle_pct``, ``beta_deg``, ``displacement_deg``, ``release_after_s``."""
+    def apply_manual_settings(self, settings: MotorManualSettings) -> None:
+        """Set up the plant as the operator would (every field of the settings is used)."""
+        if not isinstance(settings, MotorManualSettings):
+            raise TypeError(f"the simulated motor takes MotorManualSettings, got {type(settings).__name__}")
         if self.plant is not None and self.plant.samples > 0:
             raise WiringError("manual settings must be applied before the acquisition starts")
-        release_after = settings.get("release_after_s", DEFAULT_RELEASE_AFTER_S)
+        release_after = settings.release_after_s
         self.settings = MotorSettings(
-            configuration=settings.get("configuration", "running"),
-            supply_pressure_bar=float(settings.get("pressure_bar", 7.0)),
-            spindle_pct=float(settings.get("spindle_pct", 100.0)),
-            beta_deg=float(settings.get("beta_deg", 0.0)),
-            displacement_deg=float(settings.get("displacement_deg", 0.0)),
+            configuration=settings.configuration,
+            supply_pressure_bar=float(settings.pressure_bar),
+            spindle_pct=float(settings.spindle_pct),
+            beta_deg=float(settings.beta_deg),
+            displacement_deg=float(settings.displacement_deg),
             release_at_s=float(release_after) if release_after is not None else math.inf,
         )
         self.plant = self._new_plant()
@@ -345,10 +363,12 @@ class SimArmRig(_SimRig):
         self.outputs = SimArmOutputs(self)
         self.inputs = SimInputs(self)
 
-    def apply_manual_settings(self, settings: dict) -> None:
-        """The arm has no manual settings but the supply pressure (``pressure_bar``)."""
-        if "pressure_bar" in settings and settings["pressure_bar"] is not None:
-            self.parameters = self.parameters.replace(supply_pressure_bar=float(settings["pressure_bar"]))
+    def apply_manual_settings(self, settings: ArmManualSettings) -> None:
+        """The arm has no manual settings but the supply pressure (``None``: the parameter set's)."""
+        if not isinstance(settings, ArmManualSettings):
+            raise TypeError(f"the simulated arm takes ArmManualSettings, got {type(settings).__name__}")
+        if settings.pressure_bar is not None:
+            self.parameters = self.parameters.replace(supply_pressure_bar=float(settings.pressure_bar))
         self.plant = self._new_plant()
 
     def _new_plant(self) -> ArmPlant:

@@ -24,6 +24,8 @@ import numpy as np
 
 from drivers import serial_protocol as sp
 from drivers.rigs import RIGS
+from drivers.rigs.arm import ArmManualSettings
+from drivers.rigs.motor import MotorManualSettings
 from drivers.wiring import Channel, Wiring
 
 from .backend import SimArmRig, SimMotorRig
@@ -44,12 +46,14 @@ MOTOR_PINS, ARM_PINS = PINS["motor"], PINS["arm"]
 class BoardEmulator:
     """Run with ``with BoardEmulator(...) as emu: ... emu.port ...`` or ``start()``/``stop()``."""
 
-    def __init__(self, rig: str = "motor", settings: dict | None = None, parameters=None, seed: int | None = None,
+    def __init__(self, rig: str = "motor", settings: MotorManualSettings | ArmManualSettings | None = None,
+                 parameters=None, seed: int | None = None,
                  fault: str | None = None, fault_after: int = 20):
         if fault is not None and fault not in FAULTS:
             raise ValueError(f"fault {fault!r}; allowed: {', '.join(FAULTS)}")
         self.rig_name = rig
-        self.settings = settings or {}
+        #: the operator's settings (None: the simulated plant's own defaults)
+        self.settings = settings
         self.parameters = parameters
         self.seed = seed
         self.fault = fault
@@ -127,12 +131,13 @@ class BoardEmulator:
         for k, r in enumerate(self.pins["out"]):
             channels[r] = Channel(r, "do", f"out{k}")
         wiring = Wiring(self.rig_name, channels, sample_rate_hz=float(cfg.rate_hz))
+        rig: SimMotorRig | SimArmRig
         if self.rig_name == "motor":
             rig = SimMotorRig(wiring, parameters=self.parameters or "default", seed=self.seed)
-            rig.apply_manual_settings(self.settings)
         else:
             rig = SimArmRig(wiring, seed=self.seed)
-            rig.apply_manual_settings(self.settings)
+        if self.settings is not None:
+            rig.apply_manual_settings(self.settings)  # type: ignore[arg-type]  # checked by the rig
         return rig
 
     def _apply_outputs(self, rig) -> None:

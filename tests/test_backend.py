@@ -8,9 +8,16 @@ import pytest
 from drivers import (AnalogInputStream, DigitalOutputs, Rig, SupportsManualSettings,
                      SupportsTrueStates, WiringError, default_wiring, open_backend)
 from drivers.errors import BackendUnavailableError, DeviceNotFoundError
+from drivers.rigs.motor import MotorManualSettings
 from drivers.wiring import Channel, Wiring
 from sim_backend.backend import quantise
 from sim_backend.params import load_motor_parameters
+
+
+def running(pressure_bar, beta_deg=0.0):
+    """The running test's manual settings, throttle fully open."""
+    return MotorManualSettings(configuration="running", pressure_bar=pressure_bar, spindle_pct=100.0,
+                               beta_deg=beta_deg, displacement_deg=0.0, release_after_s=None)
 
 
 def _rig(**kw):
@@ -27,7 +34,7 @@ def test_is_a_rig_with_the_protocols():
 
 def test_block_reads_and_sample_count():
     with _rig() as rig:
-        rig.apply_manual_settings({"configuration": "running", "pressure_bar": 7})
+        rig.apply_manual_settings(running(7))
         rig.analog.start()
         buf = np.empty((1, 4700))
         counts = []
@@ -43,7 +50,7 @@ def test_block_reads_and_sample_count():
 def test_an_output_acts_from_the_next_sample():
     params = load_motor_parameters("default").replace(switching_delay_s=0.0)
     with open_backend("sim", default_wiring("motor"), parameters=params, seed=1) as rig:
-        rig.apply_manual_settings({"configuration": "running", "pressure_bar": 7})
+        rig.apply_manual_settings(running(7))
         rig.analog.start()
         buf = np.empty((1, 1000))
         rig.analog.read_into(buf)
@@ -58,7 +65,7 @@ def test_an_output_acts_from_the_next_sample():
 
 def test_safe_state_and_close():
     rig = _rig()
-    rig.apply_manual_settings({"configuration": "running", "pressure_bar": 7})
+    rig.apply_manual_settings(running(7))
     rig.analog.start()
     rig.outputs.write("optocoupler_supply", True)
     rig.close()
@@ -78,7 +85,7 @@ def test_paced_mode_is_never_faster_than_real_time():
 
 def test_tacho_signal_units_and_quantisation():
     with _rig() as rig:
-        rig.apply_manual_settings({"configuration": "running", "pressure_bar": 7, "beta_deg": 16})
+        rig.apply_manual_settings(running(7, beta_deg=16))
         rig.analog.start()
         rig.outputs.write("optocoupler_supply", True)
         buf = np.empty((1, 47000))
@@ -113,3 +120,14 @@ def test_registry_knows_the_backends_and_refuses_others():
         open_backend("daqmx", default_wiring("motor"))
     with pytest.raises(WiringError, match="needs a port"):
         open_backend("serial", default_wiring("motor"))
+
+
+def test_manual_settings_are_typed_and_complete():
+    with _rig() as rig:
+        with pytest.raises(TypeError):
+            rig.apply_manual_settings({"configuration": "running", "pressure_bar": 7})
+    with pytest.raises(TypeError):
+        MotorManualSettings(configuration="running", pressure_bar=7)   # missing fields
+    with pytest.raises(TypeError):
+        MotorManualSettings(configuration="running", pressure_bar=7, spindle_pct=100, beta_deg=0,
+                            displacement_deg=0, release_after_s=None, presure_bar=7)   # unknown field

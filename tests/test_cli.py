@@ -196,8 +196,8 @@ def test_cycles_to_500rpm_from_the_recorded_optocoupler(in_tmp):
     path = in_tmp / "runs" / "p5a05sp57v1.h5"
     with RunFile(path) as r:
         assert "optocoupler" in r.signal_names and r.sample_rate("optocoupler") == 24000
-        from pamrig.analyze import _optocoupler_edges
-        edges = _optocoupler_edges(r, 0.0, 2.0)
+        from pamrig.analyze import optocoupler_edges
+        edges = optocoupler_edges(r, 0.0, 2.0)
         assert len(edges) > 10
     with_opto = json.loads(invoke("analyze", str(path), "--json").output)
     assert with_opto["cycles_to_500rpm"] == 1          # at 5 bar more than one cycle, as on the rig

@@ -27,3 +27,10 @@ def test_readme_shows_the_two_commands():
     first_screen = "\n".join(readme.splitlines()[:25])
     assert "pip install . && pamrig run p7a15sp86" in first_screen
     assert 'pip install ".[test]" && python -m pytest' in first_screen
+
+
+def test_cli_docs_hold_the_kinds_tables_as_generated():
+    from pamrig.kinds.docs import builtin_tables, current
+
+    assert current((DOCS / "cli.md").read_text()) == builtin_tables(), \
+        "docs/cli.md is out of date: run python -m pamrig.kinds.docs --write"

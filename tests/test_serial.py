@@ -14,13 +14,15 @@ from hypothesis import strategies as st
 
 from drivers import serial_protocol as sp
 from drivers.errors import DeviceTimeoutError, DriverError
+from drivers.rigs.motor import MotorManualSettings
 from drivers.serial_board import SerialRig
 from drivers.wiring import default_wiring
 from pamrig.cli import main
 from pamrig.runfile import RunFile
 from sim_backend.emulator import BoardEmulator
 
-SETTINGS = {"configuration": "running", "pressure_bar": 7, "spindle_pct": 86, "beta_deg": 48}
+SETTINGS = MotorManualSettings(configuration="running", pressure_bar=7, spindle_pct=86, beta_deg=48,
+                               displacement_deg=0.0, release_after_s=None)
 
 
 def test_crc_check_value():

@@ -23,6 +23,15 @@ DEFAULT_CHANNELS: dict[str, dict] = {
     "tacho": {"kind": "ai", "channel": "Dev1/ai0", "range_v": 5.0, "terminal": "diff"},
     "optocoupler_supply": {"kind": "do", "channel": "Dev1/port0/line0"},
 }
+#: the datasets of the roles recorded under a name of their own (others: ``<role>_<units>``)
+SIGNAL_NAMES = {"tacho": "tacho_v", "optocoupler": "optocoupler"}
+
+
+def signal_attrs(role: str, wiring) -> tuple[tuple[str, float], ...]:
+    """Attributes stored with a named signal: the tacho's constant, to turn volts into rpm."""
+    return (("rpm_per_volt", wiring.rpm_per_volt),) if role == "tacho" else ()
+
+
 #: the order of the emulated board's ADC channels and outputs
 BOARD_ADC = ("tacho", "optocoupler")
 BOARD_OUT = ("optocoupler_supply", "valve")

@@ -1,0 +1,122 @@
+"""What the arm's kinds share: the name ``arm-<kind>[m<deg>|<deg>][v<n>]``, the valve-switch
+figure, the operator's set-up and the report's plot of angle, pressures and valves.
+
+The kinds themselves: :mod:`.arm_sequence`, :mod:`.arm_step`, :mod:`.arm_sine`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from drivers.rigs.arm import MAX_ANGLE_DEG
+
+from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
+
+if TYPE_CHECKING:  # pragma: no cover
+    from pamrig.analyze import FileAnalysis
+    from pamrig.runfile import RunFile
+
+_NAME = re.compile(r"^arm-(?P<kind>[a-z]+?)(?P<m>m)?(?P<deg>\d+(?:\.\d+)?)?(?:v(?P<v>\d+))?$")
+#: the largest target a name may ask for, a degree inside the arm's reach [deg]
+MAX_ARM_DEG = 27.0
+
+TARGET = Parameter("target_deg", "deg", None, "target angle (m for minus in the name)", -MAX_ARM_DEG, MAX_ARM_DEG,
+                   option=False)
+SETUP = ("Open the supply to the arm's valve block; all four valves closed; arm free to move.",)
+SWITCHES = {"valve_switches_per_s": "valve switches per s"}
+
+
+@dataclass(frozen=True)
+class ArmName(VersionedName):
+    """``arm-sequence``, ``arm-step<deg>``, ``arm-sine<deg>`` (``m`` = minus) ``[v<n>]``."""
+
+    kind: str
+    target_deg: float | None = None
+    version: int | None = None
+
+    rig = "arm"
+    suffix = ""
+    #: the arm's supply is the configured one, below the muscles' rating
+    pressure_bar = None
+
+    @property
+    def protocol(self) -> str:
+        return f"arm-{self.kind}"
+
+    @property
+    def base(self) -> str:
+        if self.target_deg is None:
+            return f"arm-{self.kind}"
+        sign = "m" if self.target_deg < 0 else ""
+        return f"arm-{self.kind}{sign}{fmt_number(abs(self.target_deg))}"
+
+
+    def parameters(self) -> dict:
+        return {"kind": self.kind, "target_deg": self.target_deg, "version": self.version}
+
+
+class ArmKind(Kind):
+    """An arm kind: ``arm-<short>`` with a target angle when ``takes_angle``."""
+
+    rig = "arm"
+    family = "arm experiment"
+    short: str = ""
+    takes_angle = True
+    setup_prompts = SETUP
+
+    def claims(self, text: str) -> bool:
+        return text.startswith(f"arm-{self.short}")
+
+    def resembles(self, text: str) -> bool:
+        return text.startswith("arm")
+
+    def parse(self, text: str) -> ArmName:
+        m = _NAME.match(text)
+        if m is None or m["kind"] != self.short:
+            raise NameError_(f"not an {self.family} name: {text!r}; allowed: {self.grammar} "
+                             f"(m for minus, up to {MAX_ARM_DEG:g} deg), optional v<n>")
+        version = check_version(m["v"], text)
+        if not self.takes_angle:
+            if m["deg"] or m["m"]:
+                raise NameError_(f"{text}: {self.name} takes no angle")
+            return ArmName(self.short, None, version)
+        if not m["deg"]:
+            raise NameError_(f"{text}: {self.name} needs a target angle, e.g. {self.name}20 or {self.name}m20")
+        deg = float(m["deg"]) * (-1 if m["m"] else 1)
+        if abs(deg) > MAX_ARM_DEG:
+            raise NameError_(f"{text}: target {deg:g} deg; allowed: {TARGET.allowed()} deg "
+                             f"(the arm reaches +-{MAX_ANGLE_DEG:.1f} deg at most)")
+        return ArmName(self.short, deg, version)
+
+    # -- analysis
+    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
+        if "angle_deg" not in run.signal_names:
+            return {}, {}
+        import numpy as np
+
+        a = run.signal("angle_deg").astype(float)
+        fs = run.sample_rate("angle_deg")
+        t = np.arange(len(a)) / fs
+        switches = np.array(run.event_times("valve"))
+        targets = [e for e in run.events if e.kind == "target"]
+        return self.arm_figures(run, t, a, switches, targets)
+
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
+        """The figures from the angle ``angle(t)``, the valve-event times and the target events."""
+        return {}, {}
+
+    def target(self, run: "RunFile", t: Any) -> Any:
+        """The target angle at the times ``t``, or None when the run has no target."""
+        return None
+
+    def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
+        from pamrig import report as rp
+        return ["<h2>Angle, pressures, valves</h2>" + rp.arm_plot(run, self.target)]
+
+
+def first_target(run: "RunFile") -> tuple[float, float] | None:
+    """``(t_s, degrees)`` of the run's first target event."""
+    targets = [e for e in run.events if e.kind == "target"]
+    return (targets[0].t_s, float(targets[0].detail)) if targets else None

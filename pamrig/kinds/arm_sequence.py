@@ -1,0 +1,54 @@
+"""``arm-sequence``: the open-loop valve schedule (the published run by default, or ``--schedule``).
+
+The protocol is :class:`experiments.arm.ArmSequence`.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from .arm import SWITCHES, ArmKind
+from .base import Parameter, ParameterError, figure
+
+if TYPE_CHECKING:  # pragma: no cover
+    from experiments.arm import ArmSequence
+    from pamrig.runfile import RunFile
+
+
+class ArmSequenceKind(ArmKind):
+    name = "arm-sequence"
+    short = "sequence"
+    takes_angle = False
+    title = "arm-sequence"
+    grammar = "arm-sequence"
+    example = "arm-sequence"
+    parameters = (
+        Parameter("duration_s", "s", 10.0, "length of the run", 0.1, 3600.0),
+        Parameter("schedule", "", None, "a valve schedule file (lines 't_s, valve, open|close')", type="path"),
+    )
+    figures = SWITCHES
+
+    def protocol(self, name, values: dict) -> "ArmSequence":
+        from experiments.arm import ArmSequence, load_schedule
+
+        exp = ArmSequence(duration_s=values["duration_s"])
+        if values.get("schedule") is not None:
+            try:
+                exp.schedule = tuple(load_schedule(values["schedule"]))
+            except (OSError, ValueError) as exc:
+                raise ParameterError(f"--schedule: {exc}") from None
+        return exp
+
+    def recorded(self, values: dict, experiment: Any) -> dict:
+        return {**super().recorded(values, experiment), "schedule": [list(r) for r in experiment.schedule]}
+
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
+        if not len(t):
+            return {}, {}
+        return {"valve_switches_per_s": float(len(switches) / (len(t) / run.sample_rate("angle_deg")))}, {}
+
+    def headline(self, m: dict) -> str:
+        return f"{figure(m, 'valve_switches_per_s', '.2f')} valve commands/s"
+
+
+KIND = ArmSequenceKind()

@@ -1,0 +1,61 @@
+"""``arm-sine<deg>``: closed-loop tracking of ``deg sin(2 pi t / period_s)``, e.g. ``arm-sine15``.
+
+The protocol is :class:`experiments.arm.ArmClosedLoop` with the three-position controller.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+from .arm import SWITCHES, TARGET
+from .arm_step import HOLD, PRE, ArmStepKind
+from .base import Parameter, figure
+
+if TYPE_CHECKING:  # pragma: no cover
+    from pamrig.runfile import RunFile
+
+PERIOD = Parameter("period_s", "s", 4.0, "period of the sine", 0.2, 600.0)
+
+
+class ArmSineKind(ArmStepKind):
+    name = "arm-sine"
+    short = "sine"
+    title = "arm-sine"
+    grammar = "arm-sine<deg>"
+    example = "arm-sine15"
+    parameters = (TARGET, PRE, HOLD, PERIOD)
+    figures = {"tracking_rms_deg": "tracking error rms [deg]", **SWITCHES}
+
+    def _period(self, run: "RunFile") -> float:
+        return float(run.parameters.get("period_s", PERIOD.default))
+
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
+        import numpy as np
+
+        from pamrig import analysis as an
+
+        if not targets:
+            return {}, {}
+        t0, amp, period = targets[0].t_s, float(targets[0].detail), self._period(run)
+        sel = t >= t0 + 0.5 * period   # after the first half period
+        target = amp * np.sin(2 * math.pi * (t - t0) / period)
+        dur = t[-1] - t0
+        return ({"tracking_rms_deg": an.tracking_rms_deg(angle[sel], target[sel]) if sel.any() else None,
+                 "valve_switches_per_s": float(np.sum(switches >= t0) / dur) if dur > 0 else None}, {})
+
+    def target(self, run: "RunFile", t: Any) -> Any:
+        import numpy as np
+
+        targets = [e for e in run.events if e.kind == "target"]
+        if not targets:
+            return None
+        t0, amp = targets[0].t_s, float(targets[0].detail)
+        return np.where(t >= t0, amp * np.sin(2 * np.pi * (t - t0) / self._period(run)), 0.0)
+
+    def headline(self, m: dict) -> str:
+        return (f"tracking error {figure(m, 'tracking_rms_deg', '.2f')} deg rms, "
+                f"{figure(m, 'valve_switches_per_s', '.1f')} valve switches/s")
+
+
+KIND = ArmSineKind()

@@ -1,0 +1,62 @@
+"""``arm-step<deg>``: closed-loop position control to a step, e.g. ``arm-step20``, ``arm-stepm20``.
+
+The protocol is :class:`experiments.arm.ArmClosedLoop` with the three-position controller.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from .arm import SWITCHES, TARGET, ArmKind, first_target
+from .base import Parameter, figure
+
+if TYPE_CHECKING:  # pragma: no cover
+    from experiments.arm import ArmClosedLoop
+    from pamrig.runfile import RunFile
+
+PRE = Parameter("pre_s", "s", 2.0, "settling at 0 deg before the target", 0.0, 60.0)
+HOLD = Parameter("hold_s", "s", 4.0, "time on the target", 0.1, 600.0)
+
+
+class ArmStepKind(ArmKind):
+    name = "arm-step"
+    short = "step"
+    title = "arm-step"
+    grammar = "arm-step<deg>"
+    example = "arm-stepm20"
+    parameters = (TARGET, PRE, HOLD)
+    figures = {"rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
+               "steady_state_error_deg": "steady-state error [deg]",
+               "settling_time_s": "settling time (+-1 deg) [s]", **SWITCHES}
+
+    def protocol(self, name, values: dict) -> "ArmClosedLoop":
+        from experiments.arm import ArmClosedLoop
+        return ArmClosedLoop(self.short, values["target_deg"], pre_s=values["pre_s"], hold_s=values["hold_s"],
+                             **{k: values[k] for k in ("period_s",) if k in values})
+
+    def recorded(self, values: dict, experiment: Any) -> dict:
+        return {**super().recorded(values, experiment), "controller": type(experiment.controller).__name__}
+
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
+        from pamrig import analysis as an
+
+        if not targets:
+            return {}, {}
+        r = an.step_response(t, angle, targets[0].t_s, float(targets[0].detail), switches)
+        return ({"rise_time_s": r.rise_time_s, "overshoot_deg": r.overshoot_deg,
+                 "steady_state_error_deg": r.steady_state_error_deg, "settling_time_s": r.settling_time_s,
+                 "valve_switches_per_s": r.valve_switches_per_s}, {"step": r})
+
+    def target(self, run: "RunFile", t: Any) -> Any:
+        import numpy as np
+
+        first = first_target(run)
+        return None if first is None else np.where(t >= first[0], first[1], 0.0)
+
+    def headline(self, m: dict) -> str:
+        return (f"rise time {figure(m, 'rise_time_s', '.3f')} s, overshoot {figure(m, 'overshoot_deg', '.2f')} deg, "
+                f"steady-state error {figure(m, 'steady_state_error_deg', '.2f')} deg, settled after "
+                f"{figure(m, 'settling_time_s', '.2f')} s, {figure(m, 'valve_switches_per_s', '.1f')} valve switches/s")
+
+
+KIND = ArmStepKind()

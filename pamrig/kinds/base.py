@@ -1,0 +1,272 @@
+"""What an experiment kind declares: its parameters, its name grammar, its figures.
+
+A kind (:class:`Kind`) is one unit: the name grammar (``claims``/``parse``; the parsed
+name formats itself back), the declared :class:`Parameter` s (unit, type, default,
+bounds, help, and the operator's prompt), the protocol it runs (an object of
+``experiments/``), its analysis glue and headline, and its report sections. The CLI
+options, the checks and their messages, the prompts, the run file's ``parameters``
+and the tables of docs/cli.md are generated from these declarations
+(:mod:`pamrig.kinds.registry`); no code outside a kind branches on a protocol's name.
+
+This module imports nothing heavy: the CLI builds its options from it at start-up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+
+if TYPE_CHECKING:  # pragma: no cover
+    from experiments.base import Experiment
+    from pamrig.analyze import FileAnalysis
+    from pamrig.runfile import RunFile
+
+
+class NameError_(ValueError):
+    """Not a valid experiment name; the message says what is wrong and what is allowed."""
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its declaration; the message says what is allowed."""
+
+
+#: the types a parameter may have: a number, a whole number, or a file
+PARAMETER_TYPES = ("float", "int", "path")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One declared parameter of a kind, in the manner of PyMeasure's ``FloatParameter``.
+
+    ``option``: the operator sets it with ``--<name>`` (``rest_s`` -> ``--rest-s``);
+    otherwise it comes from the experiment's name or is fixed by the protocol, and is
+    only checked, recorded and documented. ``prompt``: a line for the operator on real
+    hardware, formatted with every parameter of the run (``{pressure_bar:g}``).
+    """
+
+    name: str
+    unit: str
+    default: float | int | None
+    help: str
+    minimum: float | None = None
+    maximum: float | None = None
+    type: str = "float"
+    option: bool = True
+    #: the minimum itself is not allowed (``above 0``)
+    exclusive_minimum: bool = False
+    prompt: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ValueError(f"parameter name {self.name!r} is not an identifier")
+        if self.type not in PARAMETER_TYPES:
+            raise ValueError(f"parameter {self.name}: type {self.type!r}; allowed: {', '.join(PARAMETER_TYPES)}")
+
+    @property
+    def flag(self) -> str:
+        """The CLI option: ``--rest-s``."""
+        return "--" + self.name.replace("_", "-")
+
+    def allowed(self) -> str:
+        """The allowed values in words: ``0 to 60`` or ``above 0 up to 8``."""
+        if self.type == "path":
+            return "a file"
+        lo, hi = self.minimum, self.maximum
+        if lo is not None and hi is not None:
+            return f"above {lo:g} up to {hi:g}" if self.exclusive_minimum else f"{lo:g} to {hi:g}"
+        if lo is not None:
+            return f"above {lo:g}" if self.exclusive_minimum else f"{lo:g} or more"
+        if hi is not None:
+            return f"up to {hi:g}"
+        return "any number"
+
+    def check(self, value: Any) -> Any:
+        """The value as its type, or :class:`ParameterError` naming the option and the bounds."""
+        if self.type == "path":
+            return Path(value)
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        if ok and self.type == "int":
+            ok = float(value).is_integer()
+        if ok and self.minimum is not None:
+            ok = value > self.minimum if self.exclusive_minimum else value >= self.minimum
+        if ok and self.maximum is not None:
+            ok = value <= self.maximum
+        if not ok:
+            raise ParameterError(f"{self.flag} {value}: allowed {self.allowed()}"
+                                 + (" (a whole number)" if self.type == "int" else ""))
+        return int(value) if self.type == "int" else float(value)
+
+    def describe(self) -> str:
+        """``rest before the start [s] (0.2)``: the help line of the option."""
+        unit = f" [{self.unit}]" if self.unit and self.unit != "1" else ""
+        default = "" if self.default is None else f" ({self.default:g})"
+        return f"{self.help}{unit}{default}"
+
+
+class ExperimentName(Protocol):
+    """A parsed experiment name: it formats itself and names its kind."""
+
+    version: int | None
+    suffix: str
+
+    @property
+    def protocol(self) -> str: ...
+
+    @property
+    def base(self) -> str: ...
+
+    @property
+    def pressure_bar(self) -> float | None: ...
+
+    def format(self) -> str: ...
+
+    def with_version(self, version: int) -> Any: ...
+
+    def parameters(self) -> dict: ...
+
+
+def fmt_number(x: float) -> str:
+    return f"{x:g}"
+
+
+def check_version(text: str | None, name: str) -> int | None:
+    if text is None:
+        return None
+    v = int(text)
+    if v < 1:
+        raise NameError_(f"{name}: version v{text}; allowed: v1 or higher")
+    return v
+
+
+def version_suffix(version: int | None) -> str:
+    return f"v{version}" if version is not None else ""
+
+
+class VersionedName:
+    """What every parsed name does alike (a mixin of the kinds' frozen name dataclasses):
+    format itself as ``base``, the version and the suffix, and give a copy at another version."""
+
+    version: int | None
+    suffix: str = ""
+
+    if TYPE_CHECKING:  # pragma: no cover - every name defines its own
+        @property
+        def base(self) -> str: ...
+
+    def format(self) -> str:
+        return f"{self.base}{version_suffix(self.version)}{self.suffix}"
+
+    def with_version(self, version: int) -> Any:
+        return dataclasses.replace(self, version=version)  # type: ignore[type-var]
+
+
+class Kind(ABC):
+    """The declaration of one experiment kind. Subclass it, fill in the class attributes
+    and the methods, and register an instance (:func:`pamrig.kinds.registry.register`,
+    or the entry-point group ``pamrig.kinds`` for a kind in another package)."""
+
+    #: the protocol's name, recorded as the run file's ``protocol`` (e.g. ``"running"``)
+    name: ClassVar[str]
+    #: which rig it runs on (``drivers.rigs``: ``"motor"``, ``"arm"``)
+    rig: ClassVar[str]
+    #: how the CLI help and the docs call it (``"Running test"``)
+    title: ClassVar[str]
+    #: its name grammar in words, e.g. ``p<bar>a<setting>sp<percent>[v<n>]``
+    grammar: ClassVar[str]
+    example: ClassVar[str]
+    #: a family of kinds whose names look alike (for messages: "not an arm experiment name")
+    family: ClassVar[str] = ""
+    #: every parameter: from the name, fixed, or set by an option
+    parameters: ClassVar[tuple[Parameter, ...]] = ()
+    #: the figures it computes, in the order they are shown: key -> label
+    figures: ClassVar[dict[str, str]] = {}
+    #: lines for the operator before any parameter-specific prompt
+    setup_prompts: ClassVar[tuple[str, ...]] = ()
+
+    # -- names
+    @abstractmethod
+    def claims(self, text: str) -> bool:
+        """True when ``text`` has this kind's form (its errors are then this kind's)."""
+
+    def resembles(self, text: str) -> bool:
+        """True when ``text`` looks like a misspelt name of this kind (for the message)."""
+        return False
+
+    @abstractmethod
+    def parse(self, text: str) -> ExperimentName:
+        """The parsed name; :class:`NameError_` with one line when it is not valid."""
+
+    # -- parameters
+    @property
+    def options(self) -> tuple[Parameter, ...]:
+        return tuple(p for p in self.parameters if p.option)
+
+    def parameter(self, name: str) -> Parameter:
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def values(self, name: ExperimentName, given: dict) -> dict:
+        """Every parameter of a run: the name's, then each option as given or its default.
+        An option this kind does not take is a :class:`ParameterError` listing those it does."""
+        opts = {p.name: p for p in self.options}
+        for key in given:
+            if key not in opts:
+                takes = ", ".join(p.flag for p in sorted(opts.values(), key=lambda p: p.name)) or "no options"
+                article = "an" if self.name[:1] in "aeiou" else "a"
+                raise ParameterError(f"--{key.replace('_', '-')} does not apply to {article} {self.name} test; "
+                                     f"it takes: {takes}")
+        values = dict(name.parameters())
+        for p in self.parameters:
+            if p.option:
+                values[p.name] = p.check(given[p.name]) if given.get(p.name) is not None else p.default
+            elif p.name not in values:
+                values[p.name] = p.default
+        return values
+
+    def prompts(self, values: dict) -> list[str]:
+        """What the operator sets by hand on real hardware, from the declarations."""
+        return [*self.setup_prompts, *(p.prompt.format(**values) for p in self.parameters if p.prompt)]
+
+    def recorded(self, values: dict, experiment: "Experiment") -> dict:
+        """The run file's ``parameters``: every declared value (files as their content)."""
+        return {k: v for k, v in values.items() if not isinstance(v, Path)}
+
+    # -- the protocol
+    @abstractmethod
+    def protocol(self, name: ExperimentName, values: dict) -> "Experiment":
+        """The protocol object (``experiments/``) that runs this experiment."""
+
+    # -- analysis and report
+    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
+        """``(metrics, details)`` of a run file of this kind; metrics keyed as ``figures``."""
+        return {}, {}
+
+    def headline(self, metrics: dict) -> str:
+        """One line of the figures that matter most."""
+        return ", ".join(f"{label} {_fmt(metrics.get(key))}" for key, label in self.figures.items())
+
+    def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
+        """HTML sections of a run's page after the figures (plots)."""
+        return []
+
+    def campaign_plot(self, rows: list) -> str | None:
+        """An HTML plot of a campaign's runs of this kind, or None."""
+        return None
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "n/a"
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def figure(metrics: dict, key: str, fmt: str) -> str:
+    """A figure formatted for a headline, ``n/a`` when it could not be computed."""
+    v = metrics.get(key)
+    return "n/a" if v is None else format(v, fmt)

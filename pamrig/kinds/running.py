@@ -1,0 +1,209 @@
+"""The running test ``p<bar>a<setting>sp<percent>[v<n>][suffix]``, e.g. ``p7a15sp86v1``.
+
+The ``a`` digits carry an implied decimal point after the first digit (``a05`` = 0.5,
+``a15`` = 1.5) and the half-disc pre-shift is ``beta = a * 32`` degrees. The protocol
+is :class:`experiments.running.RunningTest`: start, acceleration, steady state,
+switch-off and run-out; the figures are the acceleration's, the steady state's and the
+run-out's.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from drivers.rigs import MAX_PRESSURE_BAR
+from drivers.rigs import motor as facts
+
+from .base import Kind, NameError_, Parameter, VersionedName, check_version, figure, fmt_number
+
+if TYPE_CHECKING:  # pragma: no cover
+    from experiments.running import RunningTest
+    from pamrig.analyze import FileAnalysis
+    from pamrig.runfile import RunFile
+
+#: suffixes name parts of a recording (acceleration, steady state, run-out; f = filtered)
+SUFFIXES = ("acc", "ss", "ro", "f", "accf", "ssf", "rof")
+NUM = r"\d+(?:\.\d+)?"
+_NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)sp(?P<sp>\d+)(?:v(?P<v>\d+))?(?P<suffix>[a-z]+)?$")
+
+#: the supply pressure of a motor run, named by ``p<bar>``
+PRESSURE = Parameter("pressure_bar", "bar", None, "supply pressure (relative)", 0.0, MAX_PRESSURE_BAR,
+                     option=False, exclusive_minimum=True,
+                     prompt="Set the supply pressure to {pressure_bar:g} bar (relative).")
+
+
+def check_pressure(text: str, name: str) -> float:
+    """The pressure of a name, within the muscles' rating."""
+    p = float(text)
+    if not 0 < p <= MAX_PRESSURE_BAR:
+        raise NameError_(f"{name}: pressure {text} bar is outside the muscles' rating; "
+                         f"allowed: {PRESSURE.allowed()} bar")
+    return p
+
+
+@dataclass(frozen=True)
+class RunningName(VersionedName):
+    """``p<bar>a<setting>sp<percent>[v<n>][suffix]``."""
+
+    pressure_bar: float
+    setting: float
+    spindle_pct: int
+    version: int | None = None
+    suffix: str = ""
+
+    protocol = "running"
+    rig = "motor"
+
+    @property
+    def beta_deg(self) -> float:
+        return facts.beta_deg(self.setting)
+
+    @property
+    def spindle_turns(self) -> float:
+        return facts.spindle_turns(self.spindle_pct)
+
+    @property
+    def base(self) -> str:
+        digits = fmt_number(self.setting).replace(".", "")
+        return f"p{fmt_number(self.pressure_bar)}a{digits}sp{self.spindle_pct}"
+
+
+    def parameters(self) -> dict:
+        return {"pressure_bar": self.pressure_bar, "setting": self.setting,
+                "beta_deg": self.beta_deg, "spindle_pct": self.spindle_pct,
+                "spindle_turns": self.spindle_turns, "version": self.version}
+
+
+#: how much of a recording each analysis reads at most [s]
+ACCEL_S, RUNOUT_S = 10.0, 30.0
+
+
+class RunningKind(Kind):
+    name = "running"
+    rig = "motor"
+    title = "Running test"
+    family = "running-test"
+    grammar = "p<bar>a<setting>sp<percent>[v<n>]"
+    example = "p7a15sp86"
+    setup_prompts = ("Mount both muscles and the flywheel; optocoupler supply off.",)
+    parameters = (
+        PRESSURE,
+        Parameter("spindle_pct", "%", None, "throttle spindle opening", 0, 100, type="int", option=False,
+                  prompt="Set the throttle spindle to {spindle_pct:g} % = {spindle_turns:.1f} turns open "
+                         f"({facts.SPINDLE_TURNS:g} turns = 100 %)."),
+        Parameter("setting", "1", None, "half-disc setting a (beta = a x "
+                  f"{facts.BETA_DEG_PER_SETTING:g} deg)", 0.0, facts.MAX_SETTING, option=False,
+                  prompt="Set the half-disc to {setting:g} (pre-shift beta = {beta_deg:g} deg)."),
+        Parameter("rest_s", "s", 0.2, "rest before the start", 0.0, 60.0),
+        Parameter("max_accel_s", "s", 5.0, "longest acceleration before steady", 0.1, 120.0),
+        Parameter("steady_s", "s", 2.0, "steady recording window", 0.0, 600.0),
+        Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
+    )
+    figures = {
+        "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
+        "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
+        "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
+        "runout_frequency_hz": "run-out f [Hz]",
+    }
+
+    # -- names
+    def claims(self, text: str) -> bool:
+        return _NAME.match(text) is not None
+
+    def resembles(self, text: str) -> bool:
+        return "sp" in text
+
+    def parse(self, text: str) -> RunningName:
+        m = _NAME.match(text)
+        if m is None:
+            raise NameError_(f"not a running-test name: {text!r}; allowed: {self.grammar} (e.g. {self.example})")
+        p = check_pressure(m["p"], text)
+        digits = m["a"]
+        setting = float(digits[0] + ("." + digits[1:] if len(digits) > 1 else ""))
+        if setting > facts.MAX_SETTING:
+            raise NameError_(f"{text}: half-disc setting a{digits} = {setting:g}; allowed: a0 to a25 "
+                             f"(0 to {facts.MAX_SETTING:g}, beta 0 to {facts.beta_deg(facts.MAX_SETTING):g} deg)")
+        sp = int(m["sp"])
+        if sp > 100:
+            raise NameError_(f"{text}: spindle opening sp{m['sp']} %; allowed: sp0 to sp100")
+        suffix = m["suffix"] or ""
+        if suffix and suffix not in SUFFIXES:
+            raise NameError_(f"{text}: unknown suffix {suffix!r}; allowed: {', '.join(SUFFIXES)}")
+        return RunningName(p, setting, sp, check_version(m["v"], text), suffix)
+
+    # -- the protocol
+    def protocol(self, name, values: dict) -> "RunningTest":
+        from experiments.running import RunningTest
+        return RunningTest(values["pressure_bar"], values["setting"], values["spindle_pct"],
+                           rest_s=values["rest_s"], max_accel_s=values["max_accel_s"],
+                           steady_s=values["steady_s"], runout_s=values["runout_s"])
+
+    # -- analysis
+    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
+        from pamrig import analysis as an
+        from pamrig.analyze import optocoupler_edges, ring_figures, speed_source
+
+        metrics: dict = {}
+        details: dict = {}
+        if "tacho_v" not in run.signal_names:
+            return metrics, details
+        src = speed_source(run, source)
+        starts, offs = run.event_times("start"), run.event_times("switch_off")
+        phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
+        t_off = offs[0] if offs else None
+        if starts:
+            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
+                        max(phases.get("steady", math.inf), starts[0] + 1.0))
+            t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
+            acc = an.acceleration(t, v, starts[0], src.fs,
+                                  half_turn_times_s=optocoupler_edges(run, t[0], t_end))
+            metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s)
+            details["acceleration"] = acc
+        if "steady" in phases and t_off is not None and t_off > phases["steady"]:
+            ss = an.steady_state(src.view(phases["steady"], t_off), src.fs, t0_s=phases["steady"],
+                                 scale=src.scale)
+            metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm, non_uniformity=ss.non_uniformity)
+            details["steady"] = ss
+        if t_off is not None:
+            t, v = src.window(t_off, t_off + RUNOUT_S)
+            ro = an.runout(t, v, t_off, src.fs)
+            metrics.update(ring_figures("runout_", ro))
+            details["runout"] = ro
+        return metrics, details
+
+    def headline(self, m: dict) -> str:
+        return (f"omega0 {figure(m, 'omega0_rpm', '.1f')} rpm, ripple {figure(m, 'ripple_rpm', '.1f')} rpm, "
+                f"lambda {figure(m, 'non_uniformity', '.4f')}, cycles to 500 rpm {figure(m, 'cycles_to_500rpm', 'd')}, "
+                f"n(0.16 s) {figure(m, 'speed_rpm_at_0p16s', '.0f')} rpm, run-out theta "
+                f"{figure(m, 'runout_theta', '.3f')} D {figure(m, 'runout_damping_ratio', '.4f')} "
+                f"f {figure(m, 'runout_frequency_hz', '.2f')} Hz")
+
+    # -- report
+    def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
+        from pamrig import report as rp
+
+        parts = ["<h2>Speed</h2>" + rp.speed_plot(run)]
+        ss = fa.details.get("steady")
+        if ss is not None and ss.omega0_rpm is not None:
+            parts.append("<h2>Steady state</h2>" + rp.steady_plot(run, ss))
+            if run.has_sim:
+                parts.append("<h2>Inside the simulated rig</h2>" + rp.internal_plot(run, ss.t_from_s, ss.omega0_rpm))
+        offs = run.event_times("switch_off")
+        ro = fa.details.get("runout")
+        if offs and ro is not None:
+            end = min(run.n_samples() / run.sample_rate("tacho_v"), offs[0] + 60.0)
+            parts.append("<h2>Run-out</h2>" + rp.ringdown_plot(run, ro, offs[0], end, "run-out after switch-off"))
+            img, peaks = rp.spectrum_plot(run, offs[0], end)
+            parts.append(img + rp.peaks_line(peaks))
+        return parts
+
+    def campaign_plot(self, rows: list) -> str | None:
+        from pamrig import report as rp
+        return rp.campaign_plot(rows, "pressure_bar", "spindle_pct", ("omega0_rpm", "non_uniformity"),
+                                "throttle opening [%]", ("omega0 [rpm]", "lambda"), lambda p: f"{p:g} bar")
+
+
+KIND = RunningKind()

@@ -1,0 +1,130 @@
+"""The vibration test ``p<bar>a<degrees>[v<n>]``, e.g. ``p8a40v1``: one muscle as an air spring.
+
+Here ``a`` is the initial displacement in degrees. The protocol is
+:class:`experiments.vibration.VibrationTest` (a triggered ring-down); the figures are
+the ring-down's logarithmic decrement, Lehr damping and natural frequency.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from .base import Kind, NameError_, Parameter, VersionedName, check_version, figure, fmt_number
+from .running import NUM, PRESSURE, check_pressure
+
+if TYPE_CHECKING:  # pragma: no cover
+    from experiments.vibration import VibrationTest
+    from pamrig.analyze import FileAnalysis
+    from pamrig.runfile import RunFile
+
+_NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$")
+#: how much of a recording the ring-down analysis reads at most [s]
+RINGDOWN_S = 20.0
+
+
+@dataclass(frozen=True)
+class VibrationName(VersionedName):
+    """``p<bar>a<degrees>[v<n>]``."""
+
+    pressure_bar: float
+    displacement_deg: int
+    version: int | None = None
+
+    protocol = "vibration"
+    rig = "motor"
+    suffix = ""
+
+    @property
+    def base(self) -> str:
+        return f"p{fmt_number(self.pressure_bar)}a{self.displacement_deg}"
+
+
+    def parameters(self) -> dict:
+        return {"pressure_bar": self.pressure_bar, "displacement_deg": self.displacement_deg,
+                "version": self.version}
+
+
+class VibrationKind(Kind):
+    name = "vibration"
+    rig = "motor"
+    title = "Vibration test"
+    grammar = "p<bar>a<degrees>[v<n>]"
+    example = "p8a40"
+    setup_prompts = ("Remove muscle 2 and the flywheel; optocoupler supply off (muscle 1 on supply).",)
+    parameters = (
+        PRESSURE,
+        Parameter("displacement_deg", "deg", None, "initial displacement of the shaft", 1, 179, type="int",
+                  option=False, prompt="Turn the shaft by {displacement_deg:g} deg and hold it; "
+                                       "let go once the trigger is armed."),
+        Parameter("pre_trigger_s", "s", 0.1, "kept before the trigger", 0.0, 5.0),
+        Parameter("ringdown_s", "s", 1.5, "recorded after the trigger", 0.1, 60.0),
+        Parameter("wait_s", "s", 120.0, "longest wait for the release", 0.1, 3600.0),
+        Parameter("release_after_s", "s", 0.5, "simulated rig: the operator lets go after", 0.0, 3600.0),
+        Parameter("trigger_rpm", "rpm", 20.0, "trigger level of the speed's magnitude", 0.0, 1000.0, option=False),
+    )
+    figures = {"theta": "theta (log decrement)", "damping_ratio": "D (Lehr)", "frequency_hz": "f [Hz]"}
+
+    # -- names
+    def claims(self, text: str) -> bool:
+        return _NAME.match(text) is not None
+
+    def parse(self, text: str) -> VibrationName:
+        m = _NAME.match(text)
+        if m is None:
+            raise NameError_(f"not a vibration-test name: {text!r}; allowed: {self.grammar} (e.g. {self.example})")
+        p = check_pressure(m["p"], text)
+        d = int(m["a"])
+        if not 0 < d < 180:
+            raise NameError_(f"{text}: displacement a{m['a']} deg; allowed: 1 to 179 deg "
+                             f"(at 180 deg the crank is at its other dead point)")
+        return VibrationName(p, d, check_version(m["v"], text))
+
+    # -- the protocol
+    def protocol(self, name, values: dict) -> "VibrationTest":
+        from experiments.vibration import VibrationTest
+        return VibrationTest(values["pressure_bar"], values["displacement_deg"],
+                             pre_trigger_s=values["pre_trigger_s"], ringdown_s=values["ringdown_s"],
+                             wait_s=values["wait_s"], trigger_rpm=values["trigger_rpm"],
+                             release_after_s=values["release_after_s"])
+
+    # -- analysis
+    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
+        from pamrig import analysis as an
+        from pamrig.analyze import ring_figures, speed_source
+
+        if "tacho_v" not in run.signal_names:
+            return {}, {}
+        src = speed_source(run, source)
+        trig = run.event_times("trigger")
+        t0 = trig[0] if trig else 0.0
+        t, v = src.window(t0, t0 + RINGDOWN_S)
+        r = an.analyze_ringdown(t, v, fs=src.fs)
+        return ring_figures("", r), {"ringdown": r}
+
+    def headline(self, m: dict) -> str:
+        return (f"theta {figure(m, 'theta', '.3f')}, D {figure(m, 'damping_ratio', '.4f')}, "
+                f"f {figure(m, 'frequency_hz', '.2f')} Hz")
+
+    # -- report
+    def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
+        from pamrig import report as rp
+
+        parts = ["<h2>Speed</h2>" + rp.speed_plot(run)]
+        if "ringdown" in fa.details:
+            trig = run.event_times("trigger")
+            t0 = trig[0] if trig else 0.0
+            end = run.n_samples() / run.sample_rate("tacho_v")
+            parts.append("<h2>Ring-down</h2>" + rp.ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
+            img, peaks = rp.spectrum_plot(run, t0, end)
+            parts.append(img + rp.peaks_line(peaks))
+        return parts
+
+    def campaign_plot(self, rows: list) -> str | None:
+        from pamrig import report as rp
+        return rp.campaign_plot(rows, "displacement_deg", "pressure_bar", ("frequency_hz", "damping_ratio"),
+                                "pressure [bar]", ("f [Hz]", "D"), lambda d: f"a{d}")
+
+
+KIND = VibrationKind()
