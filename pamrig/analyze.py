@@ -26,10 +26,19 @@ class FileAnalysis:
     status: str
     metrics: dict
     details: dict = field(default_factory=dict)
+    #: instants found in the signal because the file's events lacked them (pamrig.instants)
+    detected: dict = field(default_factory=dict)
 
     def as_json(self) -> dict:
         return {"name": self.name, "protocol": self.protocol, "status": self.status,
-                **{k: _clean(v) for k, v in self.metrics.items()}}
+                **{k: _clean(v) for k, v in self.metrics.items()},
+                "detected": {k: _clean_instant(v) for k, v in self.detected.items()}}
+
+
+def _clean_instant(v):
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return _clean(v)
 
 
 def _clean(v):
@@ -124,7 +133,8 @@ def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
     if kind is not None:
         found, details = kind.analyze(run, source)
         metrics.update(found)
-    return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
+    detected = details.pop("detected", {})
+    return FileAnalysis(run.name, run.protocol, run.status, metrics, details, detected)
 
 
 def analyze_path(path) -> FileAnalysis:

@@ -274,6 +274,9 @@ def analyze(files, as_json, source, peaks):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+            if fa.detected:
+                from .instants import describe_detected
+                click.echo(f"  found in the signal (not in the file's events): {describe_detected(fa.detected)}")
             if peaks:
                 for label, r in fa.details.items():
                     if not len(getattr(r, "peak_times_s", ())):
@@ -319,6 +322,40 @@ def report(target, output):
         raise click.ClickException(str(exc)) from None
     out.write_text(page, encoding="utf-8")
     click.echo(f"wrote {out}")
+
+
+@main.group()
+def params():
+    """The simulated rigs' parameter sets: list them, show one as TOML."""
+
+
+@params.command("list")
+def params_list():
+    """The shipped parameter sets (usable as --params NAME)."""
+    from sim_backend.params import load_set, shipped_sets
+
+    for rig, name in shipped_sets():
+        ps = load_set(name, rig)
+        first = ps.header.splitlines()[0] if ps.header else ""
+        click.echo(f"{rig:<6} {name:<10} {first.removeprefix('pamrig: ').rstrip(':')}")
+
+
+@params.command("show")
+@click.argument("name_or_file")
+@click.option("--rig", type=click.Choice(["motor", "arm"]), default=None,
+              help="Whose shipped set NAME is (default: the motor's, else the arm's).")
+def params_show(name_or_file, rig):
+    """The full TOML of a parameter set NAME or FILE, each value with its provenance and bounds.
+
+    Start your own set with: pamrig params show default > mine.toml (then --params mine.toml).
+    """
+    from sim_backend.params import ParameterError, load_set
+
+    try:
+        ps = load_set(name_or_file, rig)
+    except ParameterError as exc:
+        raise click.UsageError(str(exc)) from None
+    click.echo(ps.to_toml(), nl=False)
 
 
 @main.command()

@@ -23,6 +23,7 @@ from drivers.rigs.arm import VALVES
 
 from . import analysis as an
 from .analyze import FileAnalysis, analyze_run, speed_source
+from .instants import describe_detected
 from .kinds import figure_labels, get
 from .runfile import RunFile, RunFileError
 
@@ -250,6 +251,9 @@ def file_report_html(path: Path) -> str:
                          ("signals", esc(", ".join(run.signal_names)))])]
         kind = get(run.protocol)
         parts.append("<h2>Figures</h2>" + _figures_table(run.protocol, fa))
+        if fa.detected:
+            parts.append("<p>Found in the signal (the file's events lack them): "
+                         f"{esc(describe_detected(fa.detected))}</p>")
         if kind is not None:
             parts.extend(kind.report_sections(run, fa))
         parts.append("<h2>Events</h2><table><tr><th>t [s]</th><th class='l'>kind</th><th class='l'>detail</th></tr>"

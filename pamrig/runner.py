@@ -23,7 +23,7 @@ from drivers.protocols import Rig, SupportsManualSettings, SupportsTrueStates
 from drivers.registry import open_backend
 from experiments import Abort, Experiment, Progress, Session
 
-from . import __version__
+from . import __version__, provenance
 from .config import Config, ConfigError, load_config
 from .kinds import Kind, NameError_, ParameterError, kind_of, parse
 from .kinds.base import ExperimentName
@@ -284,13 +284,14 @@ def _set_up(rig: Rig, plan: Plan, yes: bool, confirm: Callable[[str], None] | No
 def _open_writer(plan: Plan, rig: Rig, seed: int | None) -> tuple[RunWriter, list[DataDescriptor]]:
     described = describe_stream(rig.analog, rig.wiring)
     true = rig if isinstance(rig, SupportsTrueStates) else None
+    model = true.model_parameters() if true else None
     writer = RunWriter(plan.path, name=plan.name.format(), protocol=plan.kind.name, rig=plan.kind.rig,
                        backend=plan.cfg.backend, config=plan.cfg.as_dict(),
                        parameters={**plan.kind.recorded(plan.values, plan.experiment), "seed": seed},
                        signals=[SignalSpec.described(d) for d in described],
                        sim_signals=[SignalSpec.described(d) for d in true.describe_true_states()] if true else None,
-                       model_parameters=true.model_parameters() if true else None,
-                       pamrig_version=__version__)
+                       model_parameters=model, pamrig_version=__version__,
+                       provenance=provenance.of_rig(rig, model))
     return writer, described
 
 

@@ -244,7 +244,9 @@ class Kind(ABC):
 
     # -- analysis and report
     def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
-        """``(metrics, details)`` of a run file of this kind; metrics keyed as ``figures``."""
+        """``(metrics, details)`` of a run file of this kind; metrics keyed as ``figures``.
+        ``details["detected"]``, when given: the instants found in the signal because the
+        file's events lacked them (``pamrig.instants``; ``analyze --json`` lists them)."""
         return {}, {}
 
     def headline(self, metrics: dict) -> str:

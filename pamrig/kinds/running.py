@@ -145,25 +145,25 @@ class RunningKind(Kind):
     def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
         from pamrig import analysis as an
         from pamrig.analyze import optocoupler_edges, ring_figures, speed_source
+        from pamrig.instants import running_instants
 
-        metrics: dict = {}
-        details: dict = {}
         if "tacho_v" not in run.signal_names:
-            return metrics, details
+            return {}, {}
         src = speed_source(run, source)
-        starts, offs = run.event_times("start"), run.event_times("switch_off")
-        phases = {e.detail: e.t_s for e in run.events if e.kind == "phase"}
-        t_off = offs[0] if offs else None
-        if starts:
-            t_end = min(starts[0] + ACCEL_S, t_off if t_off is not None else math.inf,
-                        max(phases.get("steady", math.inf), starts[0] + 1.0))
-            t, v = src.window(max(0.0, starts[0] - 0.05), t_end)
-            acc = an.acceleration(t, v, starts[0], src.fs,
-                                  half_turn_times_s=optocoupler_edges(run, t[0], t_end))
+        ins = running_instants(run, src)   # the file's events, or found in the signal
+        metrics: dict = {}
+        details: dict = {"detected": ins.detected}
+        t_off = ins.switch_off_s
+        if ins.start_s is not None:
+            t_start = ins.start_s
+            steady_from = ins.steady_from_s if ins.steady_from_s is not None else math.inf
+            t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf, max(steady_from, t_start + 1.0))
+            t, v = src.window(max(0.0, t_start - 0.05), t_end)
+            acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end))
             metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s)
             details["acceleration"] = acc
-        if "steady" in phases and t_off is not None and t_off > phases["steady"]:
-            ss = an.steady_state(src.view(phases["steady"], t_off), src.fs, t0_s=phases["steady"],
+        if ins.steady_from_s is not None and ins.steady_to_s is not None and ins.steady_to_s > ins.steady_from_s:
+            ss = an.steady_state(src.view(ins.steady_from_s, ins.steady_to_s), src.fs, t0_s=ins.steady_from_s,
                                  scale=src.scale)
             metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm, non_uniformity=ss.non_uniformity)
             details["steady"] = ss
@@ -184,6 +184,7 @@ class RunningKind(Kind):
     # -- report
     def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
         from pamrig import report as rp
+        from pamrig.instants import first_instant
 
         parts = ["<h2>Speed</h2>" + rp.speed_plot(run)]
         ss = fa.details.get("steady")
@@ -191,12 +192,12 @@ class RunningKind(Kind):
             parts.append("<h2>Steady state</h2>" + rp.steady_plot(run, ss))
             if run.has_sim:
                 parts.append("<h2>Inside the simulated rig</h2>" + rp.internal_plot(run, ss.t_from_s, ss.omega0_rpm))
-        offs = run.event_times("switch_off")
+        t_off = first_instant(run, fa.detected, "switch_off")
         ro = fa.details.get("runout")
-        if offs and ro is not None:
-            end = min(run.n_samples() / run.sample_rate("tacho_v"), offs[0] + 60.0)
-            parts.append("<h2>Run-out</h2>" + rp.ringdown_plot(run, ro, offs[0], end, "run-out after switch-off"))
-            img, peaks = rp.spectrum_plot(run, offs[0], end)
+        if t_off is not None and ro is not None:
+            end = min(run.n_samples() / run.sample_rate("tacho_v"), t_off + 60.0)
+            parts.append("<h2>Run-out</h2>" + rp.ringdown_plot(run, ro, t_off, end, "run-out after switch-off"))
+            img, peaks = rp.spectrum_plot(run, t_off, end)
             parts.append(img + rp.peaks_line(peaks))
         return parts
 

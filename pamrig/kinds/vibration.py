@@ -93,15 +93,16 @@ class VibrationKind(Kind):
     def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
         from pamrig import analysis as an
         from pamrig.analyze import ring_figures, speed_source
+        from pamrig.instants import vibration_trigger
 
         if "tacho_v" not in run.signal_names:
             return {}, {}
         src = speed_source(run, source)
-        trig = run.event_times("trigger")
-        t0 = trig[0] if trig else 0.0
+        t0, detected = vibration_trigger(run, src)   # the file's event, or found in the signal
+        t0 = 0.0 if t0 is None else t0
         t, v = src.window(t0, t0 + RINGDOWN_S)
         r = an.analyze_ringdown(t, v, fs=src.fs)
-        return ring_figures("", r), {"ringdown": r}
+        return ring_figures("", r), {"ringdown": r, "detected": detected}
 
     def headline(self, m: dict) -> str:
         return (f"theta {figure(m, 'theta', '.3f')}, D {figure(m, 'damping_ratio', '.4f')}, "
@@ -110,11 +111,12 @@ class VibrationKind(Kind):
     # -- report
     def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
         from pamrig import report as rp
+        from pamrig.instants import first_instant
 
         parts = ["<h2>Speed</h2>" + rp.speed_plot(run)]
         if "ringdown" in fa.details:
-            trig = run.event_times("trigger")
-            t0 = trig[0] if trig else 0.0
+            trig = first_instant(run, fa.detected, "trigger")
+            t0 = trig if trig is not None else 0.0
             end = run.n_samples() / run.sample_rate("tacho_v")
             parts.append("<h2>Ring-down</h2>" + rp.ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
             img, peaks = rp.spectrum_plot(run, t0, end)
