@@ -133,18 +133,23 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
 @click.option("--ringdown-s", type=float, help="Vibration tests: ring-down [s].")
 @click.option("--yes", is_flag=True, help="Real hardware: skip the operator prompts.")
 @click.option("--report/--no-report", default=True, show_default=True, help="Write the campaign report at the end.")
-def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, report):
+@click.option("--scheduler", default=None, metavar="local|tcp://HOST:PORT|FILE.json",
+              help="Run on Dask workers: a local cluster of -j workers, a scheduler's address or "
+                   "its scheduler file (needs pamrig[cluster]; docs/cluster.md).")
+def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, report,
+          scheduler):
     """Run a grid of experiments, e.g. 'p{5..8}a05sp{43,57,71,86,100}' (quote it).
 
-    Runs whose file exists (any version) are skipped. On the simulated rig the runs go in
-    parallel processes; on real hardware one after another, with the operator prompts.
+    Runs whose file exists (any version) are skipped. On the simulated rig the runs go to
+    long-lived worker processes (-j of this PC, or Dask workers with --scheduler); on real
+    hardware one after another, with the operator prompts.
     Ends with the campaign report of the folder (report.html and CSV tables).
     """
     import os
     import time
 
     from .config import ConfigError, load_config
-    from .sweep import PatternError, plan, run_sweep, sequential
+    from .sweep import PatternError, plan, sequential
 
     try:
         cfg = load_config(config)
@@ -152,12 +157,8 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
     except (PatternError, ConfigError) as exc:
         raise click.UsageError(str(exc)) from None
     chosen = backend or cfg.backend
-    extra = []
-    for flag, value in (("--seed", seed), ("--params", parameters), ("--steady-s", steady_s),
-                        ("--runout-s", runout_s), ("--ringdown-s", ringdown_s), ("--backend", backend),
-                        ("--config", config)):
-        if value is not None:
-            extra += [flag, str(value)]
+    if scheduler is not None and chosen != "sim":
+        raise click.UsageError(f"--scheduler runs simulated runs only; the backend is {chosen}")
     if not todo:
         click.echo(f"nothing to run: all {len(skipped)} runs have files in {out_dir}")
     else:
@@ -170,7 +171,11 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
 
     out_dir.mkdir(parents=True, exist_ok=True)
     if todo and chosen == "sim":
-        failed = run_sweep(todo, out_dir, jobs or os.cpu_count() or 1, extra, progress)
+        failed = _sweep_on_workers(todo, out_dir, scheduler, jobs or os.cpu_count() or 1, config,
+                                   dict(seed=seed, parameters=parameters,
+                                        durations={k: v for k, v in (("steady_s", steady_s), ("runout_s", runout_s),
+                                                                     ("ringdown_s", ringdown_s)) if v is not None}),
+                                   progress)
     elif todo:
         from .runner import RunFailed, RunRequest, UsageProblem
         from .runner import run as run_experiment
@@ -203,6 +208,35 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
         click.echo(f"campaign report: {path}")
     if failed:
         sys.exit(1)
+
+
+class _SetupError(click.ClickException):
+    """One line, exit 2: the workers or their folder cannot be used."""
+    exit_code = 2
+
+
+def _sweep_on_workers(names, out_dir, scheduler, jobs, config, options, progress):
+    """Simulated runs on long-lived workers (pamrig.cluster); the failures."""
+    from .cluster import open_executor, run_campaign
+    from .config import find_config
+    from .executors import ExecutorError
+    from .runner import RunRequest
+
+    found = find_config(config)
+    template = RunRequest(name="", backend="sim", out_dir=out_dir.resolve(),
+                          config=found.resolve() if found else None, **options)
+
+    def say(message: str) -> None:
+        click.echo(message, err=True)
+
+    try:
+        with open_executor(scheduler, jobs, out_dir.resolve(), say) as executor:
+            if scheduler is not None:
+                click.echo(f"on {executor.description}")
+            results = run_campaign(names, template, executor, progress, say)
+    except ExecutorError as exc:
+        raise _SetupError(str(exc)) from None
+    return [(r.name, r.code, r.message) for r in results if r.code != 0]
 
 
 @main.command()

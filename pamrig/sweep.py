@@ -1,19 +1,15 @@
 """Campaigns: a grid of named experiments, run in parallel on the simulated rig.
 
-``expand("p{5..8}a05sp{43,57}")`` gives the names; :func:`run_sweep` runs the ones
-without a run file yet, each in its own ``pamrig run`` process (so a crash or a
-Ctrl-C in one run leaves the others and their files alone), then writes the
-campaign report.
+``expand("p{5..8}a05sp{43,57}")`` gives the names and :func:`plan` the ones without a
+run file yet; :mod:`pamrig.cluster` runs them on long-lived workers (a local process
+pool or Dask), :func:`sequential` one after another on real hardware.
 """
 
 from __future__ import annotations
 
 import itertools
 import re
-import subprocess
-import sys
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from .names import NameError_, existing_versions, parse
@@ -74,35 +70,6 @@ def plan(patterns: list[str], out_dir: Path) -> tuple[list[str], list[str]]:
         exists = (out_dir / f"{n}.h5").exists() if parsed.version else bool(existing_versions(out_dir, parsed.base))
         (skipped if exists else todo).append(n)
     return todo, skipped
-
-
-def run_sweep(names: list[str], out_dir: Path, jobs: int, extra_args: list[str],
-              progress: Callable[[int, int, str, int], None]) -> list[tuple[str, int, str]]:
-    """Run ``pamrig run NAME --out OUT_DIR EXTRA...`` for each name, ``jobs`` at a time."""
-    failed: list[tuple[str, int, str]] = []
-    total = len(names)
-    done = 0
-
-    def one(name: str) -> tuple[str, int, str]:
-        cmd = [sys.executable, "-m", "pamrig.cli", "run", name, "--out", str(out_dir), *extra_args]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        last = (res.stderr.strip().splitlines() or [""])[-1] if res.returncode else ""
-        return name, res.returncode, last
-
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(one, n) for n in names]
-        try:
-            for fut in as_completed(futures):
-                name, code, message = fut.result()
-                done += 1
-                if code != 0:
-                    failed.append((name, code, message))
-                progress(done, total, name, code)
-        except KeyboardInterrupt:
-            for f in futures:
-                f.cancel()
-            raise
-    return failed
 
 
 def sequential(names: list[str], run_one: Callable[[str], int],

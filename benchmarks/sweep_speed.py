@@ -1,0 +1,117 @@
+"""A campaign of simulated runs three ways: one process per run, a warm local pool, Dask.
+
+The 20-run campaign ``p{5..8}a05sp{43,57,71,86,100}`` (the lab's durations unless
+``--quick``), each way in a fresh folder with the same seed and ``--jobs`` at once:
+
+- one process per run: ``python -m pamrig run NAME --out DIR`` per run, ``jobs`` at a
+  time (pamrig's sweep before the warm workers; the baseline of this run);
+- the warm local pool (``pamrig sweep -j``): long-lived processes of this machine;
+- a local Dask cluster of ``jobs`` workers (``pamrig sweep --scheduler local``), if
+  ``distributed`` is installed.
+
+Wall times include starting the workers. The overhead per task is the core time a
+task costs beyond its run: ``(jobs x wall - work) / runs``, with ``work`` the sum of the
+runs' own times measured inside the warm pool's workers.
+
+    python benchmarks/sweep_speed.py [--jobs 2] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pamrig.cluster import run_campaign, worker_start  # noqa: E402
+from pamrig.runner import RunRequest  # noqa: E402
+from pamrig.sweep import expand  # noqa: E402
+
+PATTERN = "p{5..8}a05sp{43,57,71,86,100}"
+SEED = 11
+
+
+def one_process_per_run(names, out: Path, jobs: int, durations: dict) -> None:
+    flags = [f for k, v in durations.items() for f in (f"--{k.replace('_', '-')}", str(v))]
+
+    def one(name):
+        cmd = [sys.executable, "-m", "pamrig", "run", name, "--out", str(out), "--seed", str(SEED), *flags]
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        if res.returncode:
+            raise SystemExit(f"{name}: exit {res.returncode}: {res.stderr.strip()[-300:]}")
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        list(pool.map(one, names))
+
+
+def on_executor(executor, names, out: Path, durations: dict):
+    template = RunRequest(name="", backend="sim", out_dir=out, seed=SEED, durations=durations)
+    results = run_campaign(names, template, executor, lambda *a: None, lambda m: print("  " + m))
+    bad = [r for r in results if r.code != 0]
+    if bad:
+        raise SystemExit(f"{bad[0].name}: exit {bad[0].code}: {bad[0].message}")
+    return results
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="0.5 s steady and run-out instead of 2 s and 3 s")
+    args = ap.parse_args()
+    durations = {"steady_s": 0.5, "runout_s": 0.5} if args.quick else {}
+    names = expand(PATTERN)
+    root = Path(tempfile.mkdtemp(prefix="pamrig-sweep-bench-"))
+    rows = []
+    try:
+        out = root / "processes"
+        t0 = time.perf_counter()
+        one_process_per_run(names, out, args.jobs, durations)
+        rows.append(("one process per run (-j %d)" % args.jobs, time.perf_counter() - t0))
+
+        from functools import partial
+
+        from pamrig.executors import LocalPool
+        out = root / "pool"
+        out.mkdir()
+        t0 = time.perf_counter()
+        with LocalPool(args.jobs, say=print, initializer=partial(worker_start, str(out))) as pool:
+            results = on_executor(pool, names, out, durations)
+        rows.append(("warm local pool (-j %d)" % args.jobs, time.perf_counter() - t0))
+        work = sum(r.seconds for r in results)
+        per_run = statistics.median(r.seconds for r in results)
+
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            print("(distributed not installed: pip install '.[cluster]' for the Dask row)")
+        else:
+            from pamrig.executors import DaskExecutor
+            out = root / "dask"
+            out.mkdir()
+            t0 = time.perf_counter()
+            with DaskExecutor("local", args.jobs, say=print) as dask:
+                on_executor(dask, names, out, durations)
+            rows.append(("Dask local cluster (%d workers)" % args.jobs, time.perf_counter() - t0))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+    what = "0.5 s steady and run-out" if args.quick else "the lab's phase durations"
+    print(f"{len(names)} runs of {PATTERN} ({what}), {args.jobs} at a time")
+    print(f"one run inside a warm worker: median {per_run:.2f} s; work (sum of the runs) {work:.1f} s")
+    base = rows[0][1]
+    print(f"{'way':<34} {'wall [s]':>9} {'speed-up':>9} {'overhead per task [core-s]':>27}")
+    for label, wall in rows:
+        overhead = (args.jobs * wall - work) / len(names)
+        print(f"{label:<34} {wall:9.1f} {base / wall:8.2f}x {overhead:27.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,381 @@
+"""Where many simulations run: a warm local process pool, or a Dask cluster.
+
+``make_executor(scheduler, jobs)`` gives an :class:`Executor` for picklable callables:
+``submit(fn, *args, label=...)`` returns a future, ``as_completed(futures)`` yields them
+as they finish, ``run_on_workers(fn, *args)`` calls ``fn`` once on each worker (for
+checks such as the shared-folder probe). Workers are long-lived processes, so imports
+and compiled kernels are paid once per worker, not once per task.
+
+- ``scheduler=None``: :class:`LocalPool`, ``jobs`` processes of this machine
+  (``concurrent.futures.ProcessPoolExecutor``). A pool whose worker dies is broken as a
+  whole; it is rebuilt and the tasks it lost are submitted again.
+- ``"local"``: a ``distributed.LocalCluster`` of ``jobs`` single-threaded worker processes.
+- ``"tcp://HOST:PORT"`` (any ``proto://`` address) or ``FILE.json`` (a scheduler file as
+  ``dask scheduler --scheduler-file`` writes it): a running Dask scheduler. A task whose
+  worker dies is run again on another worker by Dask itself (at most
+  ``distributed.scheduler.allowed-failures`` times, 3 by default).
+
+Dask is imported only for a scheduler (the optional extra ``pamrig[cluster]``).
+A task that raises makes its future raise; tasks that must always report (a
+simulation run) catch their own errors and return them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import os
+import queue
+import shutil
+import signal
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from concurrent import futures as cf
+from pathlib import Path
+from typing import Any, Protocol
+
+#: how long to wait for a scheduler before saying it cannot be reached [s] (chosen)
+CONNECT_TIMEOUT_S = 4.0
+#: times a task may lose its worker before it fails (Dask's allowed-failures default)
+ALLOWED_FAILURES = 3
+CLUSTER_EXTRA = "pip install 'pamrig[cluster]'"
+
+
+class ExecutorError(RuntimeError):
+    """The executor cannot be set up (bad scheduler, unreachable, extra missing): one line."""
+
+
+class WorkerLost(RuntimeError):
+    """A task whose worker died more often than allowed."""
+
+
+class Executor(Protocol):
+    #: e.g. "2 local processes", "Dask scheduler tcp://10.0.0.5:8786 (4 workers)"
+    description: str
+
+    def submit(self, fn: Callable, /, *args: Any, label: str | None = None) -> Any: ...
+
+    def as_completed(self, futures: Iterable) -> Iterator: ...
+
+    def run_on_workers(self, fn: Callable, /, *args: Any) -> dict[str, Any]: ...
+
+    def cancel(self, futures: Iterable) -> None: ...
+
+    def release(self, future) -> None:
+        """The result is taken: forget the task (Dask would otherwise run it again to
+        recover a result lost with its worker)."""
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> "Executor": ...
+
+    def __exit__(self, *exc) -> None: ...
+
+
+def make_executor(scheduler: str | None, jobs: int, *, say: Callable[[str], None] | None = None,
+                  initializer: Callable[[], None] | None = None) -> Executor:
+    """The executor for ``scheduler`` (None: this machine's processes). ``say`` gets the
+    executor's notes (a worker died, a task is retried); ``initializer`` runs once in each
+    local worker process as it starts. Raises :class:`ExecutorError` with one line."""
+    say = say or (lambda message: None)
+    if scheduler is None:
+        return LocalPool(jobs, say=say, initializer=initializer)
+    return DaskExecutor(scheduler, jobs, say=say)
+
+
+def check_scheduler(scheduler: str) -> str:
+    """The kind of a ``--scheduler`` value ("local", "address" or "file"), or ExecutorError."""
+    if scheduler == "local":
+        return "local"
+    if "://" in scheduler:
+        return "address"
+    if scheduler.endswith(".json"):
+        return "file"
+    raise ExecutorError(f"--scheduler {scheduler}: allowed: local, a scheduler address "
+                        f"tcp://HOST:PORT, or a scheduler file FILE.json")
+
+
+# --- this machine: a process pool that survives a dead worker -----------------------
+
+def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
+    # Ctrl-C reaches every process of the terminal: an idle worker ignores it; a worker
+    # in a simulation run handles it the runner's way (end gracefully, keep the file).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if initializer is not None:
+        initializer()
+
+
+def _tracked(start_file: str, fn: Callable, args: tuple) -> Any:
+    # the mark that this task reached a worker: a task lost with a worker counts a failure
+    # only if it had started (the others were waiting in the queue)
+    Path(start_file).write_text(str(os.getpid()))
+    return fn(*args)
+
+
+class _Task:
+    __slots__ = ("fn", "args", "label", "outer", "start_file", "failures", "pool", "inner")
+
+    def __init__(self, fn, args, label, start_file):
+        self.fn, self.args, self.label, self.start_file = fn, args, label, start_file
+        self.outer: cf.Future = cf.Future()
+        self.failures = 0
+        self.pool = self.inner = None  # the pool it was last submitted to, and its future there
+
+
+class LocalPool:
+    """``jobs`` long-lived processes of this machine. ``ProcessPoolExecutor`` breaks as a
+    whole when a worker dies (and terminates the others): the pool is rebuilt and every
+    task it lost is submitted again; one that was running counts a failure, and fails
+    with :class:`WorkerLost` after more than :data:`ALLOWED_FAILURES`."""
+
+    def __init__(self, jobs: int, *, say: Callable[[str], None], initializer: Callable[[], None] | None = None):
+        import multiprocessing
+
+        self.jobs = max(1, int(jobs))
+        self.description = f"{self.jobs} local process{'es' if self.jobs > 1 else ''}"
+        self._say = say
+        self._initializer = initializer
+        # spawn: no fork of a threaded process, and the same on every platform
+        self._context = multiprocessing.get_context("spawn")
+        self._marks = tempfile.mkdtemp(prefix="pamrig-pool-")
+        self._ids = itertools.count()
+        self._lock = threading.Lock()
+        self._lost: queue.Queue[_Task | None] = queue.Queue()
+        self._closed = False
+        self._tasks: dict[cf.Future, _Task] = {}
+        self._pool = self._new_pool()
+        self._supervisor = threading.Thread(target=self._supervise, name="pamrig-pool-supervisor", daemon=True)
+        self._supervisor.start()
+
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(max_workers=self.jobs, mp_context=self._context,
+                                      initializer=_pool_worker_init, initargs=(self._initializer,))
+
+    def submit(self, fn: Callable, /, *args: Any, label: str | None = None) -> cf.Future:
+        task = _Task(fn, args, label or getattr(fn, "__name__", "task"),
+                     os.path.join(self._marks, f"task-{next(self._ids)}"))
+        with self._lock:
+            self._tasks[task.outer] = task
+            self._start(task)
+        return task.outer
+
+    def _start(self, task: _Task) -> None:
+        # called with the lock held
+        task.pool = self._pool
+        try:
+            inner = self._pool.submit(_tracked, task.start_file, task.fn, task.args)
+        except cf.BrokenExecutor:  # the pool broke a moment ago: the supervisor rebuilds it
+            self._lost.put(task)
+            return
+        task.inner = inner
+        inner.add_done_callback(lambda f, task=task: self._finished(task, f))
+
+    def _finished(self, task: _Task, inner: cf.Future) -> None:
+        if task.outer.done():  # cancelled by the client
+            return
+        if inner.cancelled():
+            task.outer.cancel()
+            return
+        exc = inner.exception()
+        if isinstance(exc, cf.process.BrokenProcessPool):
+            self._lost.put(task)
+        elif exc is not None:
+            task.outer.set_exception(exc)
+        else:
+            task.outer.set_result(inner.result())
+
+    def _supervise(self) -> None:
+        while True:
+            task = self._lost.get()
+            if task is None:
+                return
+            time.sleep(0.2)  # the broken pool fails every task it held at once: take them together
+            lost = [task]
+            while True:
+                try:
+                    more = self._lost.get_nowait()
+                except queue.Empty:
+                    break
+                if more is None:
+                    return
+                lost.append(more)
+            with self._lock:
+                if self._closed:
+                    for t in lost:
+                        t.outer.cancel()
+                    return
+                # a pool breaks once, but its lost tasks may come in more than one batch
+                old = self._pool if any(t.pool is self._pool for t in lost) else None
+                if old is not None:
+                    self._pool = self._new_pool()
+                running = [t for t in lost if os.path.exists(t.start_file)]
+                for t in running:
+                    t.failures += 1
+                    os.remove(t.start_file)
+                if old is not None:
+                    names = ", ".join(t.label for t in running) or "nothing"
+                    self._say(f"a worker process died (the pool was running {names}); the pool is "
+                              f"rebuilt and its {len(lost)} unfinished task{'s' if len(lost) != 1 else ''} "
+                              f"submitted again")
+                for t in lost:
+                    if t.outer.done():
+                        continue
+                    if t.failures > ALLOWED_FAILURES:
+                        t.outer.set_exception(WorkerLost(f"its worker process died {t.failures} times "
+                                                         f"while running it"))
+                    else:
+                        self._start(t)
+            if old is not None:
+                old.shutdown(wait=False, cancel_futures=True)
+
+    def as_completed(self, futures: Iterable) -> Iterator:
+        return cf.as_completed(list(futures))
+
+    def run_on_workers(self, fn: Callable, /, *args: Any) -> dict[str, Any]:
+        # the workers are processes of this machine: one of them answers for all
+        result = self.submit(fn, *args, label="probe").result()
+        return {f"local pool ({self.description})": result}
+
+    def cancel(self, futures: Iterable) -> None:
+        with self._lock:
+            for f in futures:
+                task = self._tasks.get(f)
+                if task is not None and task.inner is not None:
+                    task.inner.cancel()  # a task already running goes on to its end
+                f.cancel()
+
+    def release(self, future) -> None:
+        with self._lock:
+            self._tasks.pop(future, None)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            pool = self._pool
+        self._lost.put(None)
+        pool.shutdown(wait=True, cancel_futures=True)
+        self._supervisor.join(timeout=5)
+        shutil.rmtree(self._marks, ignore_errors=True)
+
+    def __enter__(self) -> "LocalPool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --- Dask distributed ----------------------------------------------------------------
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ExecutorError(f"--scheduler needs Dask distributed: {CLUSTER_EXTRA}") from None
+    return distributed
+
+
+def scheduler_address(path: Path) -> str:
+    """The address in a scheduler file, or ExecutorError naming what is wrong."""
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ExecutorError(f"--scheduler {path}: no such scheduler file "
+                            f"(dask scheduler --scheduler-file {path} writes it)") from None
+    except (OSError, ValueError) as exc:
+        raise ExecutorError(f"--scheduler {path}: not a scheduler file: {exc}") from None
+    address = info.get("address") if isinstance(info, dict) else None
+    if not isinstance(address, str) or "://" not in address:
+        raise ExecutorError(f"--scheduler {path}: not a scheduler file (no \"address\")")
+    return address
+
+
+class DaskExecutor:
+    """Tasks on a Dask cluster: a local one (``"local"``) or a running scheduler."""
+
+    def __init__(self, scheduler: str, jobs: int, *, say: Callable[[str], None]):
+        kind = check_scheduler(scheduler)
+        distributed = _import_distributed()
+        self._distributed = distributed
+        self._say = say
+        self._labels: dict[str, str] = {}
+        self._cluster = None
+        try:
+            if kind == "local":
+                self._cluster = distributed.LocalCluster(n_workers=max(1, jobs), threads_per_worker=1,
+                                                         processes=True, dashboard_address=None,
+                                                         silence_logs=logging.ERROR)
+                address = self._cluster.scheduler_address
+            else:
+                address = scheduler if kind == "address" else scheduler_address(Path(scheduler))
+            self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except ExecutorError:
+            self._close_cluster()
+            raise
+        except (OSError, TimeoutError, ValueError) as exc:
+            self._close_cluster()
+            what = scheduler if kind != "file" else f"{scheduler} ({address})"
+            raise ExecutorError(f"--scheduler {what}: cannot reach the scheduler: {exc}") from None
+        self.address = address
+        self.description = ("a local Dask cluster" if kind == "local" else f"Dask scheduler {address}")
+        self.client.subscribe_topic("all", self._on_event)
+
+    def _close_cluster(self) -> None:
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+    def _on_event(self, event) -> None:
+        # runs on the client's event loop: say it, nothing more
+        _, msg = event
+        if not isinstance(msg, dict) or msg.get("action") != "remove-worker" or msg.get("expected"):
+            return
+        keys = msg.get("processing-tasks") or ()
+        names = ", ".join(sorted(self._labels.get(k, str(k)) for k in keys))
+        if names:
+            self._say(f"worker {msg.get('worker')} is gone with {names} (running or next in its queue); "
+                      f"Dask runs {'it' if len(keys) == 1 else 'them'} on another worker")
+        else:
+            self._say(f"worker {msg.get('worker')} is gone")
+
+    def workers(self) -> list[str]:
+        return sorted(self.client.scheduler_info(n_workers=-1).get("workers", {}))
+
+    def wait_for_workers(self, n: int = 1, timeout: float | None = None) -> None:
+        self.client.wait_for_workers(n, timeout=timeout)
+
+    def submit(self, fn: Callable, /, *args: Any, label: str | None = None):
+        label = label or getattr(fn, "__name__", "task")
+        key = f"{label}-{uuid.uuid4().hex[:12]}"
+        self._labels[key] = label
+        # pure=False: the same arguments twice are two runs
+        return self.client.submit(fn, *args, key=key, pure=False)
+
+    def as_completed(self, futures: Iterable) -> Iterator:
+        return iter(self._distributed.as_completed(list(futures), loop=self.client.loop))
+
+    def run_on_workers(self, fn: Callable, /, *args: Any) -> dict[str, Any]:
+        return self.client.run(fn, *args)
+
+    def cancel(self, futures: Iterable) -> None:
+        self.client.cancel(list(futures))
+
+    def release(self, future) -> None:
+        self._labels.pop(future.key, None)
+        future.release()
+
+    def close(self) -> None:
+        try:
+            self.client.unsubscribe_topic("all")
+            self.client.close()
+        finally:
+            self._close_cluster()
+
+    def __enter__(self) -> "DaskExecutor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
