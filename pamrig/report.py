@@ -26,6 +26,7 @@ from .analyze import FileAnalysis, analyze_run, speed_source
 from .instants import describe_detected
 from .kinds import figure_labels, get
 from .runfile import RunFile, RunFileError
+from .validate import damaged
 
 STYLE = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -62,21 +63,36 @@ def _reduce(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS):
     return np.repeat(tt, 2), np.column_stack([yy.min(1), yy.max(1)]).ravel()
 
 
-def _fmt(v) -> str:
+def _fmt(v, reason: str | None = None) -> str:
     if v is None:
-        return "n/a"
+        return f"n/a ({esc(reason)})" if reason else "n/a"
     if isinstance(v, float):
         return f"{v:.4g}"
     return esc(v)
 
 
 # ---------------------------------------------------------------- one run
+def _envelope(src, max_points: int = MAX_POINTS, window: int = 1 << 20):
+    """``(t, speed)`` of a whole recording, read window by window and reduced to min/max pairs."""
+    n = len(src)
+    if n <= max_points:
+        return src.window(0.0, n / src.fs)
+    k = int(math.ceil(n / (max_points // 2)))
+    window = max(k, window // k * k)
+    ts, ys = [], []
+    for a in range(0, n - n % k, window):
+        b = min(n - n % k, a + window)
+        y = np.asarray(src.ds[a:b], dtype=float).reshape(-1, k) * src.scale
+        ts.append(np.repeat(np.arange(a, b, k) / src.fs, 2))
+        ys.append(np.column_stack([y.min(1), y.max(1)]).ravel())
+    return np.concatenate(ts), np.concatenate(ys)
+
+
 def speed_plot(run: RunFile) -> str:
     src = speed_source(run)
-    t, v = src.window(0.0, len(src) / src.fs)
     fig = Figure(figsize=(10, 3.6))
     ax = fig.add_subplot()
-    ax.plot(*_reduce(t, v), lw=0.6, color="#1f77b4", label="tacho")
+    ax.plot(*_envelope(src), lw=0.6, color="#1f77b4", label="tacho")
     colours = {"start": "g", "switch_off": "r", "trigger": "m", "steady": "c", "stop": "k"}
     for e in run.events:
         if e.kind in colours:
@@ -236,7 +252,7 @@ def _figures_table(protocol: str, fa: FileAnalysis) -> str:
     if not kind.figures:
         return f"<p>The {esc(protocol)} kind computes no figures.</p>"
     labels = figure_labels()
-    return _table([(labels[k], _fmt(fa.metrics[k])) for k in kind.figures])
+    return _table([(labels[k], _fmt(fa.metrics[k], fa.reasons.get(k))) for k in kind.figures])
 
 
 def file_report_html(path: Path) -> str:
@@ -290,8 +306,11 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
             with RunFile(path) as run:
                 fa = analyze_run(run)
                 params = dict(run.parameters)
-        except (RunFileError, OSError, KeyError) as exc:
-            skipped.append(f"{path.name}: {exc}")
+        except RunFileError as exc:
+            skipped.append(" ".join(str(exc).split()))
+            continue
+        except Exception as exc:  # one damaged file never stops the campaign's report
+            skipped.append(" ".join(str(damaged(path, f"{type(exc).__name__}: {exc}")).split()))
             continue
         results.setdefault(fa.protocol, []).append((fa, params))
     parts = [f"<h1>Campaign {esc(folder.name or folder.resolve().name)}</h1>",
@@ -304,7 +323,8 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
         labels = figure_labels()
         header = "".join(f"<th>{esc(fa.name)}</th>" for fa, _ in rows)
         body = "".join("<tr><th class='l'>" + esc(labels[k]) + "</th>"
-                       + "".join(f"<td>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows) + "</tr>" for k in keys)
+                       + "".join(f"<td title='{esc(fa.reasons.get(k, ''))}'>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows)
+                       + "</tr>" for k in keys)
         status = "<tr><th class='l'>status</th>" + "".join(f"<td>{esc(fa.status)}</td>" for fa, _ in rows) + "</tr>"
         parts.append(f"<h2>{esc(protocol)} tests</h2><table><tr><th class='l'>figure</th>{header}</tr>{body}{status}</table>")
         csv_path = out.with_name(f"{out.stem}_{protocol}.csv")

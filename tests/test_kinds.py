@@ -94,12 +94,12 @@ class ToyKind(Kind):
     def protocol(self, name, values):
         return ToyRun(values["spin_s"], values["coast_s"])
 
-    def analyze(self, run, source):
+    def analyze(self, run, source, fig):
         tacho = run.signal("tacho_v") * run.signal_attrs("tacho_v")["rpm_per_volt"]
-        return {"toy_peak_rpm": float(tacho.max())}, {}
+        fig.metrics["toy_peak_rpm"] = float(tacho.max())
 
-    def headline(self, m):
-        return f"toy peak {m['toy_peak_rpm']:.0f} rpm"
+    def headline(self, f):
+        return f"toy peak {f('toy_peak_rpm', '.0f')} rpm"
 
 
 KIND = ToyKind()

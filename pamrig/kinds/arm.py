@@ -15,7 +15,7 @@ from drivers.rigs.arm import MAX_ANGLE_DEG
 from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 
 if TYPE_CHECKING:  # pragma: no cover
-    from pamrig.analyze import FileAnalysis
+    from pamrig.analyze import FileAnalysis, Figures
     from pamrig.runfile import RunFile
 
 _NAME = re.compile(r"^arm-(?P<kind>[a-z]+?)(?P<m>m)?(?P<deg>\d+(?:\.\d+)?)?(?:v(?P<v>\d+))?$")
@@ -91,21 +91,25 @@ class ArmKind(Kind):
         return ArmName(self.short, deg, version)
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
+    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+        from pamrig.analyze import MIN_SAMPLES
+
         if "angle_deg" not in run.signal_names:
-            return {}, {}
+            fig.why(fig.keys, "no angle_deg signal in the file")
+            return
+        if run.n_samples("angle_deg") < MIN_SAMPLES:
+            fig.why(fig.keys, f"only {run.n_samples('angle_deg')} sample(s) recorded")
+            return
         import numpy as np
 
         a = run.signal("angle_deg").astype(float)
-        fs = run.sample_rate("angle_deg")
-        t = np.arange(len(a)) / fs
+        t = np.arange(len(a)) / run.sample_rate("angle_deg")
         switches = np.array(run.event_times("valve"))
         targets = [e for e in run.events if e.kind == "target"]
-        return self.arm_figures(run, t, a, switches, targets)
+        fig.attempt(fig.keys, lambda: self.arm_figures(run, t, a, switches, targets, fig))
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         """The figures from the angle ``angle(t)``, the valve-event times and the target events."""
-        return {}, {}
 
     def target(self, run: "RunFile", t: Any) -> Any:
         """The target angle at the times ``t``, or None when the run has no target."""

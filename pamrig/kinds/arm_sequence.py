@@ -8,11 +8,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from .arm import SWITCHES, ArmKind
-from .base import Parameter, ParameterError, figure
+from .base import Parameter, ParameterError
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.arm import ArmSequence
+    from pamrig.analyze import Figures
     from pamrig.runfile import RunFile
+
+    from .base import Formatter
 
 
 class ArmSequenceKind(ArmKind):
@@ -42,13 +45,12 @@ class ArmSequenceKind(ArmKind):
     def recorded(self, values: dict, experiment: Any) -> dict:
         return {**super().recorded(values, experiment), "schedule": [list(r) for r in experiment.schedule]}
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
-        if not len(t):
-            return {}, {}
-        return {"valve_switches_per_s": float(len(switches) / (len(t) / run.sample_rate("angle_deg")))}, {}
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
+        if len(t):
+            fig.metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / run.sample_rate("angle_deg")))
 
-    def headline(self, m: dict) -> str:
-        return f"{figure(m, 'valve_switches_per_s', '.2f')} valve commands/s"
+    def headline(self, f: "Formatter") -> str:
+        return f"{f('valve_switches_per_s', '.2f')} valve commands/s"
 
 
 KIND = ArmSequenceKind()

@@ -8,11 +8,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from .arm import SWITCHES, TARGET, ArmKind, first_target
-from .base import Parameter, figure
+from .base import Parameter
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.arm import ArmClosedLoop
+    from pamrig.analyze import Figures
     from pamrig.runfile import RunFile
+
+    from .base import Formatter
 
 PRE = Parameter("pre_s", "s", 2.0, "settling at 0 deg before the target", 0.0, 60.0)
 HOLD = Parameter("hold_s", "s", 4.0, "time on the target", 0.1, 600.0)
@@ -37,15 +40,17 @@ class ArmStepKind(ArmKind):
     def recorded(self, values: dict, experiment: Any) -> dict:
         return {**super().recorded(values, experiment), "controller": type(experiment.controller).__name__}
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list) -> tuple[dict, dict]:
+    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         from pamrig import analysis as an
 
         if not targets:
-            return {}, {}
+            fig.why(fig.keys, "no target event in the file")
+            return
         r = an.step_response(t, angle, targets[0].t_s, float(targets[0].detail), switches)
-        return ({"rise_time_s": r.rise_time_s, "overshoot_deg": r.overshoot_deg,
-                 "steady_state_error_deg": r.steady_state_error_deg, "settling_time_s": r.settling_time_s,
-                 "valve_switches_per_s": r.valve_switches_per_s}, {"step": r})
+        fig.metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
+                           steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
+                           valve_switches_per_s=r.valve_switches_per_s)
+        fig.details["step"] = r
 
     def target(self, run: "RunFile", t: Any) -> Any:
         import numpy as np
@@ -53,10 +58,10 @@ class ArmStepKind(ArmKind):
         first = first_target(run)
         return None if first is None else np.where(t >= first[0], first[1], 0.0)
 
-    def headline(self, m: dict) -> str:
-        return (f"rise time {figure(m, 'rise_time_s', '.3f')} s, overshoot {figure(m, 'overshoot_deg', '.2f')} deg, "
-                f"steady-state error {figure(m, 'steady_state_error_deg', '.2f')} deg, settled after "
-                f"{figure(m, 'settling_time_s', '.2f')} s, {figure(m, 'valve_switches_per_s', '.1f')} valve switches/s")
+    def headline(self, f: "Formatter") -> str:
+        return (f"rise time {f('rise_time_s', '.3f')} s, overshoot {f('overshoot_deg', '.2f')} deg, "
+                f"steady-state error {f('steady_state_error_deg', '.2f')} deg, settled after "
+                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s")
 
 
 KIND = ArmStepKind()

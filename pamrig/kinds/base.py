@@ -18,12 +18,16 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.base import Experiment
-    from pamrig.analyze import FileAnalysis
+    from pamrig.analyze import FileAnalysis, Figures
     from pamrig.runfile import RunFile
+
+#: how a headline formats a figure: ``f("omega0_rpm", ".1f")`` -> ``"853.9"`` or ``"n/a"``
+Formatter = Callable[[str, str], str]
 
 
 class NameError_(ValueError):
@@ -243,15 +247,17 @@ class Kind(ABC):
         """The protocol object (``experiments/``) that runs this experiment."""
 
     # -- analysis and report
-    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
-        """``(metrics, details)`` of a run file of this kind; metrics keyed as ``figures``.
-        ``details["detected"]``, when given: the instants found in the signal because the
-        file's events lacked them (``pamrig.instants``; ``analyze --json`` lists them)."""
-        return {}, {}
+    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+        """Compute this kind's figures of a run file into ``fig`` (``fig.metrics`` by the
+        keys of ``figures``, ``fig.details``, ``fig.detected``); ``fig.why(keys, reason)``
+        for each figure that cannot be found, ``fig.attempt(keys, fn)`` around a step that
+        may fail. ``source="sim"``: the simulated true speed instead of the tacho."""
+        fig.why(fig.keys, f"the {self.name} kind computes no figures")
 
-    def headline(self, metrics: dict) -> str:
-        """One line of the figures that matter most."""
-        return ", ".join(f"{label} {_fmt(metrics.get(key))}" for key, label in self.figures.items())
+    def headline(self, f: "Formatter") -> str:
+        """One line of the figures that matter most; ``f(key, format)`` formats a figure
+        (``n/a`` when missing, and the reason is added after the line)."""
+        return ", ".join(f"{label} {f(key, 'g')}" for key, label in self.figures.items())
 
     def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
         """HTML sections of a run's page after the figures (plots)."""
@@ -260,15 +266,3 @@ class Kind(ABC):
     def campaign_plot(self, rows: list) -> str | None:
         """An HTML plot of a campaign's runs of this kind, or None."""
         return None
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "n/a"
-    return f"{v:.4g}" if isinstance(v, float) else str(v)
-
-
-def figure(metrics: dict, key: str, fmt: str) -> str:
-    """A figure formatted for a headline, ``n/a`` when it could not be computed."""
-    v = metrics.get(key)
-    return "n/a" if v is None else format(v, fmt)

@@ -17,11 +17,13 @@ from typing import TYPE_CHECKING
 from drivers.rigs import MAX_PRESSURE_BAR
 from drivers.rigs import motor as facts
 
-from .base import Kind, NameError_, Parameter, VersionedName, check_version, figure, fmt_number
+from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.running import RunningTest
-    from pamrig.analyze import FileAnalysis
+    from pamrig.analyze import FileAnalysis, Figures
+
+    from .base import Formatter
     from pamrig.runfile import RunFile
 
 #: suffixes name parts of a recording (acceleration, steady state, run-out; f = filtered)
@@ -142,44 +144,24 @@ class RunningKind(Kind):
                            steady_s=values["steady_s"], runout_s=values["runout_s"])
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
-        from pamrig import analysis as an
-        from pamrig.analyze import optocoupler_edges, ring_figures, speed_source
+    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+        from pamrig.analyze import tacho_source
         from pamrig.instants import running_instants
 
-        if "tacho_v" not in run.signal_names:
-            return {}, {}
-        src = speed_source(run, source)
+        src = tacho_source(run, source, fig)
+        if src is None:
+            return
         ins = running_instants(run, src)   # the file's events, or found in the signal
-        metrics: dict = {}
-        details: dict = {"detected": ins.detected}
-        t_off = ins.switch_off_s
-        if ins.start_s is not None:
-            t_start = ins.start_s
-            steady_from = ins.steady_from_s if ins.steady_from_s is not None else math.inf
-            t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf, max(steady_from, t_start + 1.0))
-            t, v = src.window(max(0.0, t_start - 0.05), t_end)
-            acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end))
-            metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s)
-            details["acceleration"] = acc
-        if ins.steady_from_s is not None and ins.steady_to_s is not None and ins.steady_to_s > ins.steady_from_s:
-            ss = an.steady_state(src.view(ins.steady_from_s, ins.steady_to_s), src.fs, t0_s=ins.steady_from_s,
-                                 scale=src.scale)
-            metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm, non_uniformity=ss.non_uniformity)
-            details["steady"] = ss
-        if t_off is not None:
-            t, v = src.window(t_off, t_off + RUNOUT_S)
-            ro = an.runout(t, v, t_off, src.fs)
-            metrics.update(ring_figures("runout_", ro))
-            details["runout"] = ro
-        return metrics, details
+        fig.detected = ins.detected
+        _acceleration(run, src, ins, fig)
+        _steady(run, src, ins, fig)
+        _runout(src, ins.switch_off_s, fig)
 
-    def headline(self, m: dict) -> str:
-        return (f"omega0 {figure(m, 'omega0_rpm', '.1f')} rpm, ripple {figure(m, 'ripple_rpm', '.1f')} rpm, "
-                f"lambda {figure(m, 'non_uniformity', '.4f')}, cycles to 500 rpm {figure(m, 'cycles_to_500rpm', 'd')}, "
-                f"n(0.16 s) {figure(m, 'speed_rpm_at_0p16s', '.0f')} rpm, run-out theta "
-                f"{figure(m, 'runout_theta', '.3f')} D {figure(m, 'runout_damping_ratio', '.4f')} "
-                f"f {figure(m, 'runout_frequency_hz', '.2f')} Hz")
+    def headline(self, f: "Formatter") -> str:
+        return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "
+                f"lambda {f('non_uniformity', '.4f')}, cycles to 500 rpm {f('cycles_to_500rpm', 'd')}, "
+                f"n(0.16 s) {f('speed_rpm_at_0p16s', '.0f')} rpm, run-out theta {f('runout_theta', '.3f')} "
+                f"D {f('runout_damping_ratio', '.4f')} f {f('runout_frequency_hz', '.2f')} Hz")
 
     # -- report
     def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
@@ -208,3 +190,68 @@ class RunningKind(Kind):
 
 
 KIND = RunningKind()
+
+
+# ---------------------------------------------------------------- the analysis, section by section
+ACC_KEYS = ("cycles_to_500rpm", "speed_rpm_at_0p16s")
+SS_KEYS = ("omega0_rpm", "ripple_rpm", "non_uniformity")
+RO_KEYS = ("runout_theta", "runout_damping_ratio", "runout_frequency_hz")
+
+
+def _acceleration(run, src, ins, fig) -> None:
+    """Section I: cycles to 500 rpm and the speed 0.16 s after the start."""
+    from pamrig import analysis as an
+    from pamrig.analyze import optocoupler_edges
+
+    if ins.start_s is None:
+        fig.why(ACC_KEYS, "no start: not in the file's events, and the speed never leaves rest")
+        return
+    t_start, t_off = ins.start_s, ins.switch_off_s
+
+    def accel():
+        steady_from = ins.steady_from_s if ins.steady_from_s is not None else math.inf
+        t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf, max(steady_from, t_start + 1.0))
+        t, v = src.window(max(0.0, t_start - 0.05), t_end)
+        acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end))
+        fig.metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s)
+        fig.details["acceleration"] = acc
+        fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm")
+        fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
+    fig.attempt(ACC_KEYS, accel)
+
+
+def _steady(run, src, ins, fig) -> None:
+    """Section II: omega0, the ripple and lambda over the steady window."""
+    from pamrig import analysis as an
+
+    s_from, s_to = ins.steady_from_s, ins.steady_to_s
+    if s_from is None or s_to is None or s_to <= s_from:
+        timeout = [e.detail for e in run.events if e.kind in ("steady_timeout", "error")]
+        fig.why(SS_KEYS, ("no steady state: " + timeout[0]) if timeout else
+                "no steady window: not in the file's events, and the speed is nowhere steady")
+        return
+
+    def steady():
+        ss = an.steady_state(src.view(s_from, s_to), src.fs, t0_s=s_from)
+        fig.metrics.update(omega0_rpm=ss.omega0_rpm, ripple_rpm=ss.ripple_rpm, non_uniformity=ss.non_uniformity)
+        fig.details["steady"] = ss
+        fig.why(SS_KEYS, f"no whole revolution in the steady window ({ss.revolutions} found)")
+    fig.attempt(SS_KEYS, steady)
+
+
+def _runout(src, t_off, fig) -> None:
+    """Section III: the run-out's damping and frequency after the switch-off."""
+    from pamrig import analysis as an
+    from pamrig.analyze import ring_figures, ring_reason
+
+    if t_off is None:
+        fig.why(RO_KEYS, "no switch_off: not in the file's events, nor found in the signal")
+        return
+
+    def runout():
+        t, v = src.window(t_off, t_off + RUNOUT_S)
+        ro = an.runout(t, v, t_off, src.fs)
+        fig.metrics.update(ring_figures("runout_", ro))
+        fig.details["runout"] = ro
+        fig.why(RO_KEYS, ring_reason(ro, "run-out"))
+    fig.attempt(RO_KEYS, runout)

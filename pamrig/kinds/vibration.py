@@ -11,13 +11,15 @@ import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from .base import Kind, NameError_, Parameter, VersionedName, check_version, figure, fmt_number
+from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 from .running import NUM, PRESSURE, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.vibration import VibrationTest
-    from pamrig.analyze import FileAnalysis
+    from pamrig.analyze import FileAnalysis, Figures
     from pamrig.runfile import RunFile
+
+    from .base import Formatter
 
 _NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$")
 #: how much of a recording the ring-down analysis reads at most [s]
@@ -90,23 +92,30 @@ class VibrationKind(Kind):
                              release_after_s=values["release_after_s"])
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str) -> tuple[dict, dict]:
+    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
         from pamrig import analysis as an
-        from pamrig.analyze import ring_figures, speed_source
+        from pamrig.analyze import RING_KEYS, ring_figures, ring_reason, tacho_source
         from pamrig.instants import vibration_trigger
 
-        if "tacho_v" not in run.signal_names:
-            return {}, {}
-        src = speed_source(run, source)
-        t0, detected = vibration_trigger(run, src)   # the file's event, or found in the signal
-        t0 = 0.0 if t0 is None else t0
-        t, v = src.window(t0, t0 + RINGDOWN_S)
-        r = an.analyze_ringdown(t, v, fs=src.fs)
-        return ring_figures("", r), {"ringdown": r, "detected": detected}
+        src = tacho_source(run, source, fig)
+        if src is None:
+            return
+        t0, fig.detected = vibration_trigger(run, src)   # the file's event, or found in the signal
+        if t0 is None:
+            why = [e.detail for e in run.events if e.kind == "no_trigger"]
+            fig.why(fig.keys, "no release: " + (why[0] if why else "no trigger in the file's events nor in the signal"))
+            return
 
-    def headline(self, m: dict) -> str:
-        return (f"theta {figure(m, 'theta', '.3f')}, D {figure(m, 'damping_ratio', '.4f')}, "
-                f"f {figure(m, 'frequency_hz', '.2f')} Hz")
+        def ring():
+            t, v = src.window(t0, t0 + RINGDOWN_S)
+            r = an.analyze_ringdown(t, v, fs=src.fs)
+            fig.metrics.update(ring_figures("", r))
+            fig.details["ringdown"] = r
+            fig.why(RING_KEYS, ring_reason(r, "ring-down"))
+        fig.attempt(RING_KEYS, ring)
+
+    def headline(self, f: "Formatter") -> str:
+        return f"theta {f('theta', '.3f')}, D {f('damping_ratio', '.4f')}, f {f('frequency_hz', '.2f')} Hz"
 
     # -- report
     def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
@@ -117,7 +126,7 @@ class VibrationKind(Kind):
         if "ringdown" in fa.details:
             trig = first_instant(run, fa.detected, "trigger")
             t0 = trig if trig is not None else 0.0
-            end = run.n_samples() / run.sample_rate("tacho_v")
+            end = min(run.n_samples() / run.sample_rate("tacho_v"), t0 + 60.0)
             parts.append("<h2>Ring-down</h2>" + rp.ringdown_plot(run, fa.details["ringdown"], t0, end, "ring-down"))
             img, peaks = rp.spectrum_plot(run, t0, end)
             parts.append(img + rp.peaks_line(peaks))
