@@ -42,7 +42,7 @@ CONFIGURATIONS = ("running", "vibration")
 # ---------------------------------------------------------------- parameter vector
 (R, E, L0, INERTIA, VISC, COUL, WS, CHI, RGAS, TEMP, PAMB, PSUP,
  C_IN_FWD, C_IN_REV, B_IN, FACTOR, C_OUT, B_OUT, LAM, TD, BETA, M2,
- C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, N_PARAMS) = range(36)
+ C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, N_PARAMS) = range(38)
 
 # ---------------------------------------------------------------- discrete state
 (D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
@@ -90,7 +90,9 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[R] = p.crank_radius_m
     v[E] = math.radians(p.crank_phase_error_deg)
     v[L0] = p.nominal_length_m
-    v[INERTIA] = p.running_kg_m2 if s.configuration == "running" else p.shaft_kg_m2
+    running = s.configuration == "running"
+    v[INERTIA] = ph.shaft_inertia(p.running_kg_m2 if running else p.shaft_kg_m2, p.attached_kg_m2,
+                                  p.linkage_per_muscle_kg_m2, 2.0 if running else 1.0)
     v[VISC] = p.viscous_n_m_s_per_rad
     v[COUL] = p.coulomb_n_m
     v[WS] = p.coulomb_smoothing_rad_per_s
@@ -103,9 +105,13 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     if s.configuration == "vibration":
         opening = 1.0  # the vibration test has no throttle setting: spindle fully open
     v[C_IN_REV] = p.inlet_conductance_m3_per_s_pa  # back-flow passes the throttle's check valve freely
-    if p.model == "needle":
-        c_thr = ph.needle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
-                                      p.needle_opening_scale, p.needle_exponent)
+    if p.model in ("needle", "spindle"):
+        if p.model == "needle":
+            c_thr = ph.needle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
+                                          p.needle_opening_scale, p.needle_exponent)
+        else:
+            c_thr = ph.spindle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
+                                           p.spindle_dead_opening, p.spindle_exponent)
         v[C_IN_FWD] = ph.series_conductance(p.inlet_conductance_m3_per_s_pa, c_thr)
         v[FACTOR] = 1.0
     else:  # the report's factor of reduction
@@ -122,6 +128,8 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[V1:V4 + 1] = fit_volume().as_tuple()
     v[COS_E] = math.cos(v[E])
     v[SIN_E] = math.sin(v[E])
+    v[KF] = p.braid_friction_n_per_pa
+    v[VS] = p.braid_friction_smoothing_m_per_s
     return v
 
 
@@ -154,19 +162,28 @@ def muscle_flows(p1, p2, spool, P):
 
 
 @register_jitable
-def muscle_forces(alpha, p1, p2, P):
+def muscle_forces(alpha, omega, p1, p2, P):
     """Strokes' slopes and pulls of both muscles: ``(ds1, F1, ds2, F2, s1, s2)``."""
-    return muscle_forces_cs(math.cos(alpha), math.sin(alpha), p1, p2, P)
+    return muscle_forces_cs(math.cos(alpha), math.sin(alpha), omega, p1, p2, P)
 
 
 @register_jitable
-def muscle_forces_cs(ca, sa, p1, p2, P):
+def muscle_pull(s, ds, omega, p_rel, P):
+    """Pull of one muscle [N]: MuscleSim's static force less the braid friction at the
+    stroke rate ``s' = ds/dalpha * omega``, clipped at 0 (a muscle cannot push)."""
+    f = ph.muscle_force(s, p_rel, P[C12], P[C11], P[C22], P[C21], P[C32], P[C31], P[C4])
+    f -= ph.braid_friction(ds * omega, p_rel, P[KF], P[VS])
+    return f if f > 0.0 else 0.0
+
+
+@register_jitable
+def muscle_forces_cs(ca, sa, omega, p1, p2, P):
     """:func:`muscle_forces` from ``cos(alpha)`` and ``sin(alpha)``."""
     s1, ds1, s2, ds2 = ph.crank_strokes_cs(ca, sa, P[R], P[COS_E], P[SIN_E])
-    f1 = ph.muscle_force(s1, p1 - P[PAMB], P[C12], P[C11], P[C22], P[C21], P[C32], P[C31], P[C4])
+    f1 = muscle_pull(s1, ds1, omega, p1 - P[PAMB], P)
     f2 = 0.0
     if P[M2] > 0.5:
-        f2 = ph.muscle_force(s2, p2 - P[PAMB], P[C12], P[C11], P[C22], P[C21], P[C32], P[C31], P[C4])
+        f2 = muscle_pull(s2, ds2, omega, p2 - P[PAMB], P)
     return ds1, f1, ds2, f2, s1, s2
 
 
@@ -179,10 +196,11 @@ def motor_derivatives(alpha, omega, p1, p2, spool, held, P):
     ``V' = dV/dl * dl/dt``, ``l = l0 - s``, ``dl/dt = -ds/dalpha * omega``.
     While the operator holds the shaft (``held``) it does not move.
     """
-    ds1, f1, ds2, f2, s1, s2 = muscle_forces(alpha, p1, p2, P)
-    m1, m2 = muscle_flows(p1, p2, spool, P)
     if held > 0.5:
         omega = 0.0
+    ds1, f1, ds2, f2, s1, s2 = muscle_forces(alpha, omega, p1, p2, P)
+    m1, m2 = muscle_flows(p1, p2, spool, P)
+    if held > 0.5:
         dalpha = 0.0
         domega = 0.0
     else:
@@ -351,7 +369,8 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
                         ca = math.cos(out[j, 0])
                         sa = math.sin(out[j, 0])
                     m1, m2 = muscle_flows(out[j, 2], out[j, 3], spool, P)
-                    _a, f1, _b, f2, _c, _d = muscle_forces_cs(ca, sa, out[j, 2], out[j, 3], P)
+                    _a, f1, _b, f2, _c, _d = muscle_forces_cs(ca, sa, 0.0 if held > 0.5 else out[j, 1],
+                                                               out[j, 2], out[j, 3], P)
                     der[j, 0] = m1
                     der[j, 1] = m2
                     der[j, 2] = f1
@@ -465,7 +484,8 @@ def stable_step_s(P: np.ndarray) -> float:
     ``lambda = chi R T / V_min * dm'/dp`` with ``dm'/dp = C rho0 sqrt(T0/T)
     sqrt(1 - x_l^2) / (1 - r_l)`` at the joint (independent of the pressure), the
     smallest muscle volume (full length) and the largest conductance. The Coulomb
-    regularisation adds ``Tc / (w_s I)``.
+    regularisation adds ``Tc / (w_s I)``, the braid friction's
+    ``k_f P_sup r^2 / (v_s I)`` (its largest slope against the speed, two muscles).
     """
     c = max(P[C_IN_FWD] * P[FACTOR], P[C_IN_REV], P[C_OUT])
     b = max(P[B_IN], P[B_OUT])
@@ -474,6 +494,8 @@ def stable_step_s(P: np.ndarray) -> float:
     v_min = ph.muscle_volume(P[L0], P[V1], P[V2], P[V3], P[V4])
     lam_gas = P[CHI] * P[RGAS] * P[TEMP] / v_min * dm_dp
     lam_friction = P[COUL] / (P[WS] * P[INERTIA]) + P[VISC] / P[INERTIA]
+    if P[KF] > 0.0:
+        lam_friction += 2.0 * P[KF] * (P[PSUP] - P[PAMB]) * P[R] ** 2 / (P[VS] * P[INERTIA])
     return RK4_STABLE_LAMBDA_H / max(lam_gas, lam_friction)
 
 

@@ -18,7 +18,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-THROTTLE_MODELS = ("needle", "factor")
+THROTTLE_MODELS = ("spindle", "needle", "factor")
 
 
 class ParameterError(ValueError):
@@ -37,10 +37,15 @@ class MotorParameters:
     # inertia
     running_kg_m2: float
     shaft_kg_m2: float
+    attached_kg_m2: float
+    linkage_per_muscle_kg_m2: float
     # losses
     viscous_n_m_s_per_rad: float
     coulomb_n_m: float
     coulomb_smoothing_rad_per_s: float
+    # muscle
+    braid_friction_n_per_pa: float
+    braid_friction_smoothing_m_per_s: float
     # gas
     polytropic_exponent: float
     gas_constant_j_per_kg_k: float
@@ -58,6 +63,8 @@ class MotorParameters:
     needle_conductance_max_m3_per_s_pa: float
     needle_opening_scale: float
     needle_exponent: float
+    spindle_dead_opening: float
+    spindle_exponent: float
     # tacho
     rpm_per_volt: float
     noise_v: float
@@ -79,14 +86,16 @@ class MotorParameters:
                     "coulomb_smoothing_rad_per_s", "polytropic_exponent", "gas_constant_j_per_kg_k",
                     "temperature_k", "ambient_pa", "inlet_conductance_m3_per_s_pa",
                     "outlet_conductance_m3_per_s_pa", "needle_conductance_max_m3_per_s_pa",
-                    "needle_opening_scale", "needle_exponent", "rpm_per_volt")
+                    "needle_opening_scale", "needle_exponent", "rpm_per_volt",
+                    "braid_friction_smoothing_m_per_s", "spindle_exponent")
         for key in positive:
             if not getattr(self, key) > 0:
                 raise ParameterError(f"{key} must be > 0, got {getattr(self, key)!r}")
-        for key in ("viscous_n_m_s_per_rad", "coulomb_n_m", "switching_delay_s", "noise_v"):
+        for key in ("viscous_n_m_s_per_rad", "coulomb_n_m", "switching_delay_s", "noise_v",
+                    "attached_kg_m2", "linkage_per_muscle_kg_m2", "braid_friction_n_per_pa"):
             if getattr(self, key) < 0:
                 raise ParameterError(f"{key} must be >= 0, got {getattr(self, key)!r}")
-        for key in ("inlet_critical_ratio", "outlet_critical_ratio"):
+        for key in ("inlet_critical_ratio", "outlet_critical_ratio", "spindle_dead_opening"):
             if not 0 <= getattr(self, key) < 1:
                 raise ParameterError(f"{key} must be in [0, 1), got {getattr(self, key)!r}")
         if not max(self.inlet_critical_ratio, self.outlet_critical_ratio) < self.laminar_ratio < 1:

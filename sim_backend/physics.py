@@ -150,6 +150,55 @@ def needle_conductance(opening, c_max, opening_scale, exponent):
 
 
 @register_jitable
+def spindle_conductance(opening, c_max, dead_opening, exponent):
+    """Sonic conductance of the one-way flow-control valve at a spindle opening (0..1).
+
+    ``C = C_max ((o - o_d) / (1 - o_d))^n`` for ``o > o_d``, 0 below: the needle
+    clears its seat only after the first turns (``o_d``, the dead opening), then the
+    free annulus grows as a power ``n`` of the lift up to ``C_max`` at 100 %. Unlike
+    :func:`needle_conductance` it keeps rising over the whole range, as the rig's
+    early acceleration does (MODEL.md: "the position of the spindle is not
+    proportional to the factor of reduction, it is a nonlinear relationship").
+    """
+    if opening <= dead_opening:
+        return 0.0
+    x = (opening - dead_opening) / (1.0 - dead_opening)
+    if x > 1.0:
+        x = 1.0
+    return c_max * x ** exponent
+
+
+@register_jitable
+def braid_friction(stroke_rate, p_rel, coefficient, smoothing):
+    """Friction force [N] of a muscle's braid against its stroke rate ``s'`` [m/s].
+
+    ``F_f = k_f max(P, 0) tanh(s' / v_s)``: the braid's threads and the rubber rub
+    with a normal force that grows with the relative pressure ``P`` [Pa], so the
+    friction is Coulomb-like (rate-independent) and proportional to ``P`` (the
+    hysteresis of McKibben muscles, a few percent of the pull). ``k_f`` [N/Pa] is
+    an effective friction area, ``v_s`` [m/s] the regularisation speed. The
+    muscle's pull is ``F(s, P) - F_f``: lower while it contracts, higher while it
+    is stretched, so the muscle dissipates ``F_f s'`` >= 0.
+    """
+    if coefficient <= 0.0 or p_rel <= 0.0:
+        return 0.0
+    return coefficient * p_rel * math.tanh(stroke_rate / smoothing)
+
+
+@register_jitable
+def shaft_inertia(base, attached, per_muscle, muscles):
+    """Moment of inertia on the shaft [kg m^2]: ``I = I_base + I_att + n I_m``.
+
+    ``I_base`` is the published shaft (with or without flywheel), ``I_att`` what
+    turns with it in both configurations (the tachogenerator's rotor and its
+    coupling), ``I_m`` each mounted muscle's moving end and linkage referred to
+    the crank (``m r^2`` of the moving mass), ``n`` the muscles mounted (1 in the
+    vibration test, 2 when running).
+    """
+    return base + attached + muscles * per_muscle
+
+
+@register_jitable
 def pressure_rate(p, volume, volume_rate, mass_flow, chi, gas_constant, temperature):
     """``p' = chi / V (R_s T m' - p V')``: polytropic pressure change of a muscle [Pa/s]."""
     return chi / volume * (gas_constant * temperature * mass_flow - p * volume_rate)

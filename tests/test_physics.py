@@ -159,3 +159,44 @@ def test_loss_torque():
     assert ph.loss_torque(10.0, 0.0, 0.004, 0.05) == pytest.approx(0.004)
     assert ph.loss_torque(-10.0, 0.0, 0.004, 0.05) == pytest.approx(-0.004)
     assert ph.loss_torque(0.0, 0.035, 0.004, 0.05) == 0.0
+
+
+def test_spindle_valve_rises_over_the_whole_range():
+    c_max, dead, n = 4e-8, 0.3, 1.5
+    openings = np.linspace(0.0, 1.0, 101)
+    c = np.array([ph.spindle_conductance(o, c_max, dead, n) for o in openings])
+    assert np.all(c[openings <= dead] == 0.0)           # the needle still on its seat
+    assert ph.spindle_conductance(1.0, c_max, dead, n) == pytest.approx(c_max)
+    # the power law by hand, halfway through the lift
+    assert ph.spindle_conductance(0.65, c_max, dead, n) == pytest.approx(c_max * 0.5**1.5)
+    lifted = c[openings > dead]
+    assert np.all(np.diff(lifted) > 0)                   # rises at every step up to 100 %
+    # far from proportional, and no saturation between 57 and 100 % (unlike the needle model)
+    c57, c100 = (ph.spindle_conductance(o, c_max, dead, n) for o in (0.57, 1.0))
+    assert c100 / c57 > 2.0
+    assert ph.spindle_conductance(1.2, c_max, dead, n) == pytest.approx(c_max)  # clipped at fully open
+
+
+def test_braid_friction_is_pressure_proportional_and_dissipative():
+    k, vs = 2e-5, 0.005
+    # far above the regularisation speed it is Coulomb-like: k P, whatever the rate
+    assert ph.braid_friction(1.0, 5 * BAR, k, vs) == pytest.approx(k * 5 * BAR, rel=1e-9)
+    assert ph.braid_friction(0.2, 5 * BAR, k, vs) == pytest.approx(k * 5 * BAR, rel=1e-9)
+    assert ph.braid_friction(1.0, 8 * BAR, k, vs) == pytest.approx(1.6 * ph.braid_friction(1.0, 5 * BAR, k, vs))
+    # odd in the stroke rate, tanh-regularised through zero
+    assert ph.braid_friction(-0.3, 6 * BAR, k, vs) == -ph.braid_friction(0.3, 6 * BAR, k, vs)
+    assert ph.braid_friction(0.0, 6 * BAR, k, vs) == 0.0
+    assert ph.braid_friction(vs, 6 * BAR, k, vs) == pytest.approx(k * 6 * BAR * math.tanh(1.0))
+    # it only takes energy out: F_f s' >= 0 for every rate
+    for rate in (-1.0, -1e-3, 1e-4, 0.5):
+        assert ph.braid_friction(rate, 7 * BAR, k, vs) * rate >= 0.0
+    # no friction without pressure or without a coefficient
+    assert ph.braid_friction(1.0, 0.0, k, vs) == 0.0
+    assert ph.braid_friction(1.0, -0.2 * BAR, k, vs) == 0.0
+    assert ph.braid_friction(1.0, 6 * BAR, 0.0, vs) == 0.0
+
+
+def test_shaft_inertia_adds_what_turns_with_the_shaft():
+    assert ph.shaft_inertia(2.347e-4, 1e-4, 2e-5, 1.0) == pytest.approx(3.547e-4)
+    assert ph.shaft_inertia(55.25e-4, 1e-4, 2e-5, 2.0) == pytest.approx(56.65e-4)
+    assert ph.shaft_inertia(55.25e-4, 0.0, 0.0, 2.0) == 55.25e-4
