@@ -1,19 +1,15 @@
 """Campaigns: a grid of named experiments, run in parallel on the simulated rig.
 
-``expand("p{5..8}a05sp{43,57}")`` gives the names; :func:`run_sweep` runs the ones
-without a run file yet, each in its own ``pamrig run`` process (so a crash or a
-Ctrl-C in one run leaves the others and their files alone), then writes the
-campaign report.
+``expand("p{5..8}a05sp{43,57}")`` gives the names and :func:`plan` the ones not done
+yet (:mod:`pamrig.resume`); :mod:`pamrig.cluster` runs them on long-lived workers (a local process
+pool or Dask), :func:`sequential` one after another on real hardware.
 """
 
 from __future__ import annotations
 
 import itertools
 import re
-import subprocess
-import sys
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from .names import NameError_, parse
@@ -73,22 +69,31 @@ def names_of(patterns: list[str]) -> list[str]:
 
 
 def plan(patterns: list[str], out_dir: Path, wanted_of=None, redo=REDO_CHOICES) -> tuple[list[str], list[str]]:
-    """The names to run and those done (:func:`pamrig.resume.plan_runs`; by default a run
-    is done when a file of it is complete with the default seed and durations)."""
-    names = names_of(patterns)
-    result = plan_runs(names, out_dir, wanted_of or default_wanted, redo)
+    """The names to run and those not to (:func:`pamrig.resume.plan_runs`; by default a run
+    is done when a file of it is complete, made with the default seed and options)."""
+    result = plan_runs(names_of(patterns), out_dir, wanted_of or default_wanted, redo)
     return result.todo, result.done + list(result.kept)
 
 
-def default_wanted(name: str) -> Wanted:
+def _options_of(name: str, given: dict) -> tuple[dict, dict]:
+    """``(the given options this run's kind takes, every option value of the run)``."""
     from .runner import build_experiment
-    return Wanted(seed=None, durations=build_experiment(parse(name), {}).durations())
+    kind, _, _ = build_experiment(parse(name), {})
+    own = {p.name for p in kind.options if p.option}
+    applicable = {k: v for k, v in given.items() if k in own}
+    _, values, _ = build_experiment(parse(name), applicable)
+    return applicable, {k: values[k] for k in own if not isinstance(values.get(k), Path)}
 
 
-def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None, durations: dict):
-    """``(wanted_of, durations_of)``: how the campaign asks each run to be made, and the
-    phase durations given that apply to that run's protocol (the others are not passed)."""
-    from .runner import UsageProblem, build_experiment
+def default_wanted(name: str) -> Wanted:
+    return Wanted(seed=None, durations=_options_of(name, {})[1])
+
+
+def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None, given: dict):
+    """How the campaign asks each run to be made (``name -> Wanted``): the seed, every
+    option value (those given that apply to the run's kind, else the defaults) and, on
+    the simulated motor, the SHA-256 of the parameter set."""
+    from .runner import UsageProblem
     sha = None
     if backend == "sim":
         from sim_backend.params import ParameterError, load_set
@@ -100,100 +105,36 @@ def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None,
             raise PatternError(f"--params: {exc}") from None
         sha = (parameter_set({"parameters": values.as_dict()}) or {}).get("sha256")
 
-    def durations_of(name: str) -> dict:
-        own = build_experiment(parse(name), {}).durations()
-        return {k: v for k, v in durations.items() if k in own}
-
     def wanted_of(name: str) -> Wanted:
-        parsed = parse(name)
         try:
-            exp = build_experiment(parsed, durations_of(name))
+            _, options = _options_of(name, given)
         except UsageProblem as exc:
             raise PatternError(str(exc)) from None
-        return Wanted(seed=seed if seed is not None else cfg.sim_seed, durations=exp.durations(),
-                      parameter_set_sha256=sha if parsed.rig == "motor" else None)
-    return wanted_of, durations_of
+        return Wanted(seed=seed if seed is not None else cfg.sim_seed, durations=options,
+                      parameter_set_sha256=sha if parse(name).rig == "motor" else None)
+    return wanted_of
 
 
 #: what a run file holds per second of recording on the simulated rig (the tacho and the
-#: plant's states, measured on a p7a15sp86 run) [bytes]; on hardware, the tacho alone
+#: plant's states; a p7a15sp86 run: 6.8 MB for 6.2 s) [bytes]; on hardware, the tacho alone
 BYTES_PER_S_SIM, BYTES_PER_S_HW = 1.1e6, 0.2e6
 #: simulated seconds per second of wall-clock time of one run on one core (measured, rounded down)
 SIM_SPEED = 1.5
+#: about how long a running test takes to reach its steady state [s]
+ACCELERATION_S = 2.0
 
 
-def estimate(names: list[str], durations: dict, backend: str, jobs: int) -> tuple[float, float]:
+def estimate(names: list[str], given: dict, backend: str, jobs: int) -> tuple[float, float]:
     """About how many bytes and seconds a campaign takes (for the question before a large one)."""
-    from .runner import build_experiment
     total_s = 0.0
     for n in names:
-        d = build_experiment(parse(n), {}).durations()
-        d.update({k: v for k, v in durations.items() if k in d})
-        if "steady_s" in d:
-            total_s += d["rest_s"] + 2.0 + d["steady_s"] + d["runout_s"]   # about 2 s to the steady state
-        elif "ringdown_s" in d:
-            total_s += d["pre_trigger_s"] + d["ringdown_s"]
-        else:
-            total_s += sum(v for v in d.values() if isinstance(v, (int, float)))
+        _, d = _options_of(n, given)
+        total_s += sum(v for k, v in d.items() if k.endswith("_s") and k not in ("max_accel_s", "wait_s")
+                       and isinstance(v, (int, float)))
+        total_s += ACCELERATION_S if "steady_s" in d else 0.0
     if backend == "sim":
         return total_s * BYTES_PER_S_SIM, total_s / SIM_SPEED / max(1, jobs)
     return total_s * BYTES_PER_S_HW, total_s + 60.0 * len(names)   # plus the operator's settings
-
-
-#: set in a sweep's runs: end the run (safe state, file kept) when the sweep dies
-DIE_WITH_PARENT = "PAMRIG_DIE_WITH_PARENT"
-
-
-def die_with_parent() -> None:
-    """In a run started by a sweep: a SIGTERM when the sweep process dies (even by kill -9),
-    so a run never goes on alone after its campaign is gone (Linux; elsewhere nothing)."""
-    import ctypes
-    import os
-    import signal
-    expected = os.environ.get(DIE_WITH_PARENT, "")
-    if not expected.isdigit() or not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if os.getppid() != int(expected):   # the sweep died before the call
-        os.kill(os.getpid(), signal.SIGTERM)
-
-
-def run_sweep(names: list[str], out_dir: Path, jobs: int, extra_args,
-              progress: Callable[[int, int, str, int], None]) -> list[tuple[str, int, str]]:
-    """Run ``pamrig run NAME --out OUT_DIR EXTRA...`` for each name, ``jobs`` at a time
-    (``extra_args``: a list, or a function of the name giving one)."""
-    failed: list[tuple[str, int, str]] = []
-    total = len(names)
-    done = 0
-
-    import os
-    env = dict(os.environ, **{DIE_WITH_PARENT: str(os.getpid())})
-
-    def one(name: str) -> tuple[str, int, str]:
-        extra = extra_args(name) if callable(extra_args) else extra_args
-        cmd = [sys.executable, "-m", "pamrig", "run", name, "--out", str(out_dir), *extra]
-        res = subprocess.run(cmd, capture_output=True, text=True, env=env, stdin=subprocess.DEVNULL)
-        last = (res.stderr.strip().splitlines() or [""])[-1] if res.returncode else ""
-        return name, res.returncode, last
-
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = [pool.submit(one, n) for n in names]
-        try:
-            for fut in as_completed(futures):
-                name, code, message = fut.result()
-                done += 1
-                if code != 0:
-                    failed.append((name, code, message))
-                progress(done, total, name, code)
-        except KeyboardInterrupt:
-            for f in futures:
-                f.cancel()
-            raise
-    return failed
 
 
 def sequential(names: list[str], run_one: Callable[[str], int],

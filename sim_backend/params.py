@@ -41,7 +41,7 @@ else:  # pragma: no cover - Python 3.10
 #: where a value comes from: the lab's report, a maker's datasheet, a standard, the
 #: lab's measured tables, our engineering choice (with the reason), or a fit
 KINDS = ("published", "datasheet", "standard", "measured", "chosen", "fitted")
-THROTTLE_MODELS = ("needle", "factor")
+THROTTLE_MODELS = ("spindle", "needle", "factor")
 #: the rigs that have parameter sets, and the prefix of their shipped files
 RIGS = ("motor", "arm")
 
@@ -188,11 +188,22 @@ class MotorParameters(_Parameters):
     # inertia
     running_kg_m2: float = declare("inertia", "kg m^2", 1e-5, 0.1, "published", "shaft with flywheel (running test)")
     shaft_kg_m2: float = declare("inertia", "kg m^2", 1e-6, 0.01, "published", "shaft alone (vibration test)")
+    attached_kg_m2: float = declare("inertia", "kg m^2", 0.0, 1e-3, "chosen",
+                                    "turns with the shaft in both configurations: tacho rotor and coupling",
+                                    default=0.0)
+    linkage_per_muscle_kg_m2: float = declare("inertia", "kg m^2", 0.0, 1e-4, "chosen",
+                                              "each mounted muscle's moving end and linkage, m r^2", default=0.0)
     # losses
     viscous_n_m_s_per_rad: float = declare("losses", "N m s/rad", 0.0, 1.0, "chosen", "viscous loss coefficient d")
     coulomb_n_m: float = declare("losses", "N m", 0.0, 1.0, "chosen", "Coulomb friction torque Tc")
     coulomb_smoothing_rad_per_s: float = declare("losses", "rad/s", 1e-4, 10.0, "chosen",
                                                  "tanh regularisation speed of the Coulomb part")
+    # muscle
+    braid_friction_n_per_pa: float = declare("muscle", "N/Pa", 0.0, 1e-4, "chosen",
+                                             "braid friction per relative pressure (muscle hysteresis)", default=0.0)
+    braid_friction_smoothing_m_per_s: float = declare("muscle", "m/s", 1e-4, 0.1, "chosen",
+                                                      "tanh regularisation speed of the braid friction",
+                                                      default=0.005)
     # gas
     polytropic_exponent: float = declare("gas", "1", 1.0, 1.4, "published",
                                          "polytropic exponent chi (isothermal 1 to adiabatic 1.4)")
@@ -211,12 +222,17 @@ class MotorParameters(_Parameters):
                                    "pressure ratio above which the flow is linear (laminar branch)")
     # throttle
     model: str = declare_choice("throttle", THROTTLE_MODELS, "chosen",
-                                "throttle model: needle-valve conductance in series, or the report's factor")
+                                "throttle model: spindle or needle conductance in series, or the report's factor")
     needle_conductance_max_m3_per_s_pa: float = declare("throttle", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
                                                         "needle valve's conductance fully open")
     needle_opening_scale: float = declare("throttle", "1", 0.05, 2.0, "chosen",
                                           "opening (0..1) at which the needle's conductance is 63 % of its maximum")
     needle_exponent: float = declare("throttle", "1", 0.5, 20.0, "chosen", "steepness of the needle's rise with the opening")
+    spindle_dead_opening: float = declare("throttle", "1", 0.0, 0.9, "chosen",
+                                          "spindle model: opening (0..1) at which the needle leaves its seat",
+                                          default=0.0)
+    spindle_exponent: float = declare("throttle", "1", 0.5, 5.0, "chosen",
+                                      "spindle model: power of the conductance's rise with the lift", default=1.0)
     # tacho
     rpm_per_volt: float = declare("tacho", "rpm/V", 100.0, 5000.0, "published", "tachogenerator constant k_n")
     noise_v: float = declare("tacho", "V", 0.0, 0.5, "chosen", "rms noise of the tacho signal")
