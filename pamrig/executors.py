@@ -29,6 +29,7 @@ import os
 import queue
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -101,7 +102,25 @@ def check_scheduler(scheduler: str) -> str:
 
 # --- this machine: a process pool that survives a dead worker -----------------------
 
+def _die_with_parent() -> None:
+    """A worker ends when the sweep that started it dies, even by kill -9 (Linux): it never
+    goes on taking runs alone. Its run file stays readable, ``running``: the campaign
+    redoes it when resumed (pamrig.resume)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:   # the sweep died before the call
+        os._exit(1)
+
+
 def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
+    _die_with_parent()
     # Ctrl-C reaches every process of the terminal: an idle worker ignores it; a worker
     # in a simulation run handles it the runner's way (end gracefully, keep the file).
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -81,8 +81,11 @@ def test_sweep_killed_with_minus_9_resumes_and_redoes_nothing_complete(tmp_path)
                      and len(list(out.glob("*.h5"))) >= 2, 120), _statuses(out)
     sweep.kill()
     sweep.communicate(timeout=30)
-    # its run ends too (safe state, file kept): nothing goes on alone
-    assert _wait_for(lambda: "running" not in _statuses(out).values(), 30), _statuses(out)
+    # its workers end with it: nothing goes on writing (a file left ``running`` is redone)
+    time.sleep(1.0)
+    sizes = {p.name: p.stat().st_size for p in out.glob("*.h5")}
+    time.sleep(1.5)
+    assert sizes == {p.name: p.stat().st_size for p in out.glob("*.h5")}
     before = _statuses(out)
     complete = {n for n, s in before.items() if s == "complete"}
     mtimes = {n: os.stat(out / n).st_mtime_ns for n in complete}

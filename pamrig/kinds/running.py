@@ -101,7 +101,7 @@ class RunningKind(Kind):
                   prompt="Set the half-disc to {setting:g} (pre-shift beta = {beta_deg:g} deg)."),
         Parameter("rest_s", "s", 0.2, "rest before the start", 0.0, 60.0),
         Parameter("max_accel_s", "s", 5.0, "longest acceleration before steady", 0.1, 120.0),
-        Parameter("steady_s", "s", 2.0, "steady recording window", 0.0, 600.0),
+        Parameter("steady_s", "s", 2.0, "steady recording window", 0.1, 600.0),
         Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
     )
     figures = {
