@@ -226,21 +226,14 @@ def kills(work: Path, n: int, rng: random.Random) -> str:
 
 
 def sweep_killed(work: Path, rng: random.Random) -> str:
-    from pamrig.runfile import RunFile
+    from tests.test_cluster import statuses as run_statuses
     out = work / "campaign"
     args = [*PAMRIG, "sweep", "p{5..8}a20", "p{6,8}a40", "-j", "2", "--seed", "1", "--out", str(out), "--no-report",
             "--ringdown-s", "0.5", "--yes"]
     proc = subprocess.Popen(args, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def statuses():
-        found = {}
-        for p in sorted(out.glob("*.h5")):
-            try:
-                with RunFile(p) as r:
-                    found[p.name] = r.status
-            except Exception:
-                found[p.name] = "unreadable"
-        return found
+        return run_statuses(out)
     t_end = time.monotonic() + 300
     target = rng.randint(1, 4)
     while time.monotonic() < t_end and list(statuses().values()).count("complete") < target:

@@ -13,6 +13,7 @@ from pamrig.sweep import default_wanted
 
 from .conftest import PAMRIG, pamrig_process, run_pamrig, tree_env
 from .corpus import base_file
+from .test_cluster import statuses
 
 DURATIONS = default_wanted("p7a15sp86").durations
 
@@ -59,17 +60,6 @@ def _wait_for(pred, timeout):
     return False
 
 
-def _statuses(folder):
-    out = {}
-    for p in sorted(folder.glob("*.h5")):
-        try:
-            with RunFile(p) as r:
-                out[p.name] = r.status
-        except Exception as exc:
-            out[p.name] = f"unreadable: {exc}"
-    return out
-
-
 @pytest.mark.timeout(240)
 def test_sweep_killed_with_minus_9_resumes_and_redoes_nothing_complete(tmp_path):
     out = tmp_path / "c"
@@ -77,8 +67,8 @@ def test_sweep_killed_with_minus_9_resumes_and_redoes_nothing_complete(tmp_path)
             "--ringdown-s", "0.5", "--yes"]
     sweep = pamrig_process(args, tmp_path)
     # kill the sweep once its first run is complete and the second one is recording
-    assert _wait_for(lambda: list(_statuses(out).values()).count("complete") >= 1
-                     and len(list(out.glob("*.h5"))) >= 2, 120), _statuses(out)
+    assert _wait_for(lambda: list(statuses(out).values()).count("complete") >= 1
+                     and len(list(out.glob("*.h5"))) >= 2, 120), statuses(out)
     sweep.kill()
     sweep.communicate(timeout=30)
     # its workers end with it: nothing goes on writing (a file left ``running`` is redone)
@@ -86,13 +76,13 @@ def test_sweep_killed_with_minus_9_resumes_and_redoes_nothing_complete(tmp_path)
     sizes = {p.name: p.stat().st_size for p in out.glob("*.h5")}
     time.sleep(1.5)
     assert sizes == {p.name: p.stat().st_size for p in out.glob("*.h5")}
-    before = _statuses(out)
+    before = statuses(out)
     complete = {n for n, s in before.items() if s == "complete"}
     mtimes = {n: os.stat(out / n).st_mtime_ns for n in complete}
     res = run_pamrig(args, tmp_path, timeout=180)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "Traceback" not in res.stderr
-    after = _statuses(out)
+    after = statuses(out)
     done = {n.split("v")[0] for n, s in after.items() if s == "complete"}
     assert done == {"p6a20", "p7a20", "p8a20"}, after
     for n in complete:                                  # none redone that was complete

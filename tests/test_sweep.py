@@ -18,10 +18,10 @@ def test_brace_expansion():
         expand("p{1..8}a{1..179}sp{0..100}")
 
 
-def test_plan_skips_existing_runs(tmp_path):
-    (tmp_path / "p7a20v1.h5").touch()
+def test_plan_redoes_a_run_whose_file_holds_nothing(tmp_path):
+    (tmp_path / "p7a20v1.h5").touch()       # an empty file is never a done run (tests/test_campaigns.py)
     todo, skipped = plan(["p{7,8}a20", "p7a20"], tmp_path)
-    assert todo == ["p8a20"] and skipped == ["p7a20"]
+    assert todo == ["p7a20", "p8a20"] and skipped == []
     with pytest.raises(PatternError, match="8 bar"):
         plan(["p{8..9}a20"], tmp_path)
 
@@ -32,7 +32,7 @@ def test_sweep_runs_in_parallel_and_reports(in_tmp):
     assert "[2/2]" in res.output and "campaign report" in res.output
     assert sorted(p.name for p in (in_tmp / "c").glob("*.h5")) == ["p6a20v1.h5", "p8a20v1.h5"]
     assert (in_tmp / "c" / "report_vibration.csv").exists()
-    again = CliRunner().invoke(main, ["sweep", "p{6,8}a20", "--out", "c", "--no-report"])
+    again = CliRunner().invoke(main, ["sweep", "p{6,8}a20", "--seed", "1", "--out", "c", "--no-report"])
     assert again.exit_code == 0 and "nothing to run" in again.output
 
 
