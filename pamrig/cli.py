@@ -330,6 +330,131 @@ def params_show(name_or_file, rig):
     click.echo(ps.to_toml(), nl=False)
 
 
+def _motor_set(parameters: str | None):
+    """The motor parameter set of --params (default: the one pamrig run uses), or a UsageError."""
+    from sim_backend.params import ParameterError, load_set
+
+    from .config import Config
+    try:
+        return load_set(parameters or Config().sim_parameters, "motor")
+    except ParameterError as exc:
+        raise click.UsageError(f"--params: {exc}") from None
+
+
+def _writable(path: Path | None, option: str) -> None:
+    if path is not None and not path.parent.is_dir():
+        raise click.UsageError(f"{option} {path}: the folder {path.parent} does not exist")
+
+
+@main.command()
+@click.argument("targets", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--params", "parameters", default=None,
+              help="Parameter set to start from: a name or a .toml path (default: the one pamrig run uses).")
+@click.option("--free", default=None,
+              help="Comma-separated keys to fit, e.g. losses.viscous_n_m_s_per_rad (default: the declared list).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("calibrated.toml"),
+              show_default=True, help="Parameter file to write.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write an HTML page of the calibration.")
+@click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
+              help="Simulations at once, in separate processes (default: the number of cores).")
+def calibrate(targets, parameters, free, out, as_json, report_path, jobs):
+    """Fit the simulated motor's parameters to measured figures (system identification).
+
+    TARGETS are run files (their figures as pamrig analyze computes them) and/or tables
+    in CSV name,key,value[,weight] (e.g. p7a20,frequency_hz,14.6). Writes a parameter
+    file usable wherever --params is. Exit status: 0 converged, 1 not converged (the
+    file is written and says so), 2 bad input (nothing written).
+    """
+    import json
+    import os
+    import shlex
+    from datetime import datetime, timezone
+
+    from . import calibrate as cal
+
+    base = _motor_set(parameters)
+    _writable(out, "--out")
+    _writable(report_path, "--report")
+    try:
+        target_list = cal.read_targets(list(targets))
+        keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(type(base.values))
+        free_specs = cal.free_specs(keys, type(base.values))
+    except cal.CalibrationInput as exc:
+        raise click.UsageError(str(exc)) from None
+    jobs = jobs or os.cpu_count() or 1
+    n_exp = len({t.setup for t in target_list})
+    click.echo(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
+               f"parameters, from the {base.name} set, {jobs} at a time", err=True)
+    executor = cal.make_executor(jobs)
+    try:
+        result = cal.calibrate(target_list, base.values, free_specs, executor,
+                               progress=lambda line: click.echo(line, err=True))
+    finally:
+        executor.shutdown()
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = "pamrig calibrate " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["calibrate"] else
+                                              [str(t) for t in targets])
+    new_set = cal.calibrated_set(result, base, out, command, when)
+    out.write_text(new_set.to_toml(), encoding="utf-8")
+    for line in result.errors:
+        click.echo(f"note: a simulation failed: {line}", err=True)
+    if report_path is not None:
+        import matplotlib
+        matplotlib.use("Agg")
+        report_path.write_text(cal.report_html(result, out, command), encoding="utf-8")
+    if as_json:
+        click.echo(json.dumps(result.as_json()))
+    else:
+        for line in cal.table_lines(result):
+            click.echo(line)
+        state = "converged" if result.converged else f"NOT CONVERGED: {result.message}"
+        click.echo(f"\n{state}; cost {result.cost_before:.4g} -> {result.cost_after:.4g}; "
+                   f"{result.simulations} simulations in {result.wall_s:.1f} s")
+        click.echo(f"wrote {out}" + (f"\nwrote {report_path}" if report_path else ""))
+    sys.exit(0 if result.converged else 1)
+
+
+@main.command()
+@click.argument("measured", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--params", "parameters", default=None,
+              help="The twin's parameter set: a name or a .toml path (default: the one pamrig run uses).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write an HTML page with the figures and the speed overlaid.")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as one JSON object.")
+def compare(measured, parameters, output, as_json):
+    """A measured motor run beside its simulated twin: same experiment, settings and timing.
+
+    Every figure measured, simulated and their relative error; with -o, overlay plots of
+    the speed over the whole run and per phase.
+    """
+    import json
+
+    from .compare import compare_html, compare_run, text_lines
+    from .runfile import RunFile, RunFileError
+    from .twin import SetupError
+
+    ps = _motor_set(parameters)
+    _writable(output, "--output")
+    try:
+        with RunFile(measured) as run:
+            c = compare_run(run, ps)
+            if output is not None:
+                import matplotlib
+                matplotlib.use("Agg")
+                output.write_text(compare_html(measured, run, c), encoding="utf-8")
+    except (RunFileError, SetupError) as exc:
+        raise click.UsageError(str(exc)) from None
+    if as_json:
+        click.echo(json.dumps(c.as_json()))
+    else:
+        for line in text_lines(c):
+            click.echo(line)
+        if output is not None:
+            click.echo(f"wrote {output}")
+
+
 @main.command()
 @click.argument("name", required=False, default="p7a15sp86")
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")

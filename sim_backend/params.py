@@ -63,6 +63,7 @@ class Spec:
     doc: str
     choices: tuple[str, ...] = ()
     default: object = None
+    fit: bool = False
 
     @property
     def dotted(self) -> str:
@@ -103,16 +104,17 @@ class Spec:
 
 
 def declare(section: str, unit: str, low: float, high: float, kind: str, doc: str,
-            default: float | None = None):
+            default: float | None = None, fit: bool = False):
     """A dataclass field declaring a numeric parameter: TOML table, unit, physical
     bounds (inclusive), provenance kind, one line of meaning. ``default``: the value a
-    file without this key gets (for keys added after files were written)."""
+    file without this key gets (for keys added after files were written). ``fit``: in
+    the default list of ``pamrig calibrate --free``."""
     if kind not in KINDS:
         raise ValueError(f"provenance kind {kind!r}; allowed: {', '.join(KINDS)}")
     if not low <= high:
         raise ValueError(f"bounds {low} .. {high}")
     return field(metadata={"spec": dict(section=section, unit=unit, low=float(low), high=float(high),
-                                        kind=kind, doc=doc, default=default)})
+                                        kind=kind, doc=doc, default=default, fit=fit)})
 
 
 def declare_choice(section: str, choices: tuple[str, ...], kind: str, doc: str, default: str | None = None):
@@ -189,8 +191,8 @@ class MotorParameters(_Parameters):
     running_kg_m2: float = declare("inertia", "kg m^2", 1e-5, 0.1, "published", "shaft with flywheel (running test)")
     shaft_kg_m2: float = declare("inertia", "kg m^2", 1e-6, 0.01, "published", "shaft alone (vibration test)")
     # losses
-    viscous_n_m_s_per_rad: float = declare("losses", "N m s/rad", 0.0, 1.0, "chosen", "viscous loss coefficient d")
-    coulomb_n_m: float = declare("losses", "N m", 0.0, 1.0, "chosen", "Coulomb friction torque Tc")
+    viscous_n_m_s_per_rad: float = declare("losses", "N m s/rad", 0.0, 1.0, "chosen", "viscous loss coefficient d", fit=True)
+    coulomb_n_m: float = declare("losses", "N m", 0.0, 1.0, "chosen", "Coulomb friction torque Tc", fit=True)
     coulomb_smoothing_rad_per_s: float = declare("losses", "rad/s", 1e-4, 10.0, "chosen",
                                                  "tanh regularisation speed of the Coulomb part")
     # gas
@@ -201,10 +203,10 @@ class MotorParameters(_Parameters):
     ambient_pa: float = declare("gas", "Pa", 5e4, 1.2e5, "standard", "ambient pressure")
     # valve
     inlet_conductance_m3_per_s_pa: float = declare("valve", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
-                                                   "ISO 6358 sonic conductance C of the 5/2 valve, supply to muscle")
+                                                   "ISO 6358 sonic conductance C of the 5/2 valve, supply to muscle", fit=True)
     inlet_critical_ratio: float = declare("valve", "1", 0.0, 0.9, "chosen", "ISO 6358 critical pressure ratio b, inlet")
     outlet_conductance_m3_per_s_pa: float = declare("valve", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
-                                                    "ISO 6358 sonic conductance C, muscle to exhaust (valve and silencer)")
+                                                    "ISO 6358 sonic conductance C, muscle to exhaust (valve and silencer)", fit=True)
     outlet_critical_ratio: float = declare("valve", "1", 0.0, 0.9, "chosen", "ISO 6358 critical pressure ratio b, outlet")
     switching_delay_s: float = declare("valve", "s", 0.0, 0.1, "chosen", "delay of the spool after the coil")
     laminar_ratio: float = declare("valve", "1", 0.5, 0.99999, "standard",
@@ -215,8 +217,8 @@ class MotorParameters(_Parameters):
     needle_conductance_max_m3_per_s_pa: float = declare("throttle", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
                                                         "needle valve's conductance fully open")
     needle_opening_scale: float = declare("throttle", "1", 0.05, 2.0, "chosen",
-                                          "opening (0..1) at which the needle's conductance is 63 % of its maximum")
-    needle_exponent: float = declare("throttle", "1", 0.5, 20.0, "chosen", "steepness of the needle's rise with the opening")
+                                          "opening (0..1) at which the needle's conductance is 63 % of its maximum", fit=True)
+    needle_exponent: float = declare("throttle", "1", 0.5, 20.0, "chosen", "steepness of the needle's rise with the opening", fit=True)
     # tacho
     rpm_per_volt: float = declare("tacho", "rpm/V", 100.0, 5000.0, "published", "tachogenerator constant k_n")
     noise_v: float = declare("tacho", "V", 0.0, 0.5, "chosen", "rms noise of the tacho signal")
@@ -421,7 +423,7 @@ def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, st
 
 def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or path.is_file():
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
@@ -531,7 +533,7 @@ def load_set(name_or_path: str | Path = "default", rig: str | None = "motor") ->
     else the motor's shipped set of that name, else the arm's."""
     if rig is None:
         path = Path(name_or_path)
-        if path.suffix == ".toml" or path.exists():
+        if path.suffix == ".toml" or path.is_file():
             doc, _source, _text = _read_text(name_or_path, "motor")
             rig = rig_of_document(doc)
         else:

@@ -1,0 +1,136 @@
+"""``pamrig compare``: a measured motor run beside its simulated twin.
+
+The twin runs the same experiment with the same settings (the file's parameters,
+else its name) and the same timing (the file's events), so it lines up with the
+recording at the start (running test) or the trigger (vibration test). Both are
+analysed by :func:`pamrig.analyze.analyze_run`: the measured column is exactly
+what ``pamrig analyze`` prints for the file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .analyze import FileAnalysis, analyze_run, speed_source
+from .runfile import RunFile
+from .twin import FIGURE_KEYS, Setup, TwinRun, setup_from_run, twin_analysis
+
+
+@dataclass
+class Comparison:
+    name: str
+    protocol: str
+    setup: Setup
+    parameter_set: str
+    measured: FileAnalysis
+    simulated: FileAnalysis
+    twin: TwinRun
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return FIGURE_KEYS[self.protocol]
+
+    def rows(self) -> list[dict]:
+        out = []
+        for k in self.keys:
+            m, s = _num(self.measured.metrics.get(k)), _num(self.simulated.metrics.get(k))
+            if m is None or s is None or (m == 0 and s != 0):
+                rel = None
+            else:
+                rel = 0.0 if m == s else (s - m) / abs(m)
+            out.append({"key": k, "measured": m, "simulated": s, "rel_error": rel})
+        return out
+
+    def as_json(self) -> dict:
+        return {"name": self.name, "figures": self.rows()}
+
+
+def _num(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def compare_run(run: RunFile, parameter_set) -> Comparison:
+    """The comparison of an open motor run file with its twin (``parameter_set``: a ParameterSet)."""
+    setup = setup_from_run(run)
+    measured = analyze_run(run)
+    twin, simulated = twin_analysis(setup, parameter_set.values)
+    return Comparison(run.name, run.protocol, setup, parameter_set.name, measured, simulated, twin)
+
+
+def text_lines(c: Comparison) -> list[str]:
+    def f(v):
+        return "n/a" if v is None else f"{v:.5g}"
+    lines = [f"{c.name}  ({c.protocol}; twin: parameter set {c.parameter_set})",
+             f"  {'figure':<22} {'measured':>11} {'simulated':>11} {'rel. error':>11}"]
+    for r in c.rows():
+        rel = "n/a" if r["rel_error"] is None else f"{r['rel_error']:+.1%}"
+        lines.append(f"  {r['key']:<22} {f(r['measured']):>11} {f(r['simulated']):>11} {rel:>11}")
+    return lines
+
+
+# ---------------------------------------------------------------- the page
+def _overlay(run: RunFile, twin: TwinRun, t_from: float, t_to: float, title: str, events: list) -> str:
+    from matplotlib.figure import Figure
+
+    from .report import _png, _reduce
+    src = speed_source(run)
+    t, v = src.window(t_from, t_to)
+    a, b = (int(max(0, round(x * twin.sample_rate_hz))) for x in (t_from, t_to))
+    ts = np.arange(a, min(b, len(twin.tacho_v))) / twin.sample_rate_hz
+    vs = twin.speed_rpm[a:b]
+    fig = Figure(figsize=(10, 3.4))
+    ax = fig.add_subplot()
+    ax.plot(*_reduce(t, v), lw=0.6, color="#1f77b4", label="measured")
+    ax.plot(*_reduce(ts, vs), lw=0.8, color="#d62728", alpha=0.8, label="simulated twin")
+    for t_e, kind in events:
+        if t_from <= t_e <= t_to:
+            ax.axvline(t_e, color="k", lw=0.8, ls="--")
+            ax.annotate(kind, (t_e, 1.0), xycoords=("data", "axes fraction"), fontsize=7, va="top")
+    ax.set_title(title)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("speed [rpm]")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    return _png(fig)
+
+
+def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
+    """The page: the figures side by side, the speed overlaid over the whole run and per phase."""
+    from .report import FIGURE_LABELS, _page, esc
+
+    def f(v):
+        return "n/a" if v is None else f"{v:.4g}"
+    rows = "".join(
+        f"<tr><td class='l'>{esc(FIGURE_LABELS.get(r['key'], r['key']))}</td><td>{f(r['measured'])}</td>"
+        f"<td>{f(r['simulated'])}</td><td>{'n/a' if r['rel_error'] is None else format(r['rel_error'], '+.1%')}</td></tr>"
+        for r in c.rows())
+    s = c.setup
+    end = len(c.twin.tacho_v) / c.twin.sample_rate_hz
+    events = [(e.t_s, e.kind if e.kind != "phase" else e.detail) for e in c.twin.events
+              if e.kind in ("start", "switch_off", "trigger") or (e.kind == "phase" and e.detail == "steady")]
+    parts = [f"<h1>{esc(c.name)}: measured and simulated</h1>",
+             f"<p>File <code>{esc(path.name)}</code>; twin: parameter set <code>{esc(c.parameter_set)}</code>, "
+             f"{esc(s.protocol)} test at {s.pressure_bar:g} bar"
+             + (f", throttle {s.spindle_pct:g} %, pre-shift {s.beta_deg:g} deg" if s.protocol == "running"
+                else f", displacement {s.displacement_deg:g} deg")
+             + (", lined up at the start" if s.protocol == "running" else ", lined up at the trigger") + ".</p>",
+             "<h2>Figures</h2><table><tr><th class='l'>figure</th><th>measured</th><th>simulated</th>"
+             "<th>relative error</th></tr>" + rows + "</table>",
+             "<h2>Speed over the whole run</h2>" + _overlay(run, c.twin, 0.0, end, "whole run", events)]
+    if s.protocol == "running":
+        t_steady = next((t for t, k in events if k == "steady"), s.t_start + 1.0)
+        phases = [("acceleration", s.t_start - 0.05, min(t_steady, s.t_start + 1.0)),
+                  ("steady state", t_steady, min(s.t_off, t_steady + 0.5)),
+                  ("run-out", s.t_off, min(end, s.t_off + 3.0))]
+    else:
+        phases = [("ring-down", max(0.0, s.t_trigger - 0.05), min(end, s.t_trigger + 1.0))]
+    for title, a, b in phases:
+        if b > a:
+            parts.append(f"<h2>{esc(title)}</h2>" + _overlay(run, c.twin, a, b, title, events))
+    return _page(f"{esc(c.name)} compared", parts)

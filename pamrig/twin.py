@@ -1,0 +1,309 @@
+"""The simulated twin of a motor experiment, and its figures as ``pamrig analyze`` computes them.
+
+A :class:`Setup` says what the experiment is: the settings (pressure, throttle,
+half-disc, displacement) and its timing. It comes from a name (``p7a20``,
+``p8a05sp57``: the protocol's own phase durations, the steady state detected as
+the protocol detects it) or from a run file (its settings and its events' times,
+so the twin lines up with the recording: at the start for a running test, at the
+trigger for a vibration test).
+
+:func:`simulate_twin` runs the crank-motor plant without its flows and forces
+(only the angle and the speed are kept) and makes the tacho signal the simulated
+rig would record (its offset, noise with a fixed seed and the ADC's 14 bits); it
+returns an in-memory run that :func:`pamrig.analyze.analyze_run` reads like a
+file, so the twin's figures are computed by the very code ``pamrig analyze`` uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from drivers.rigs import motor as facts
+
+from .analyze import FileAnalysis, analyze_run
+from .runfile import Event
+
+#: the figures ``pamrig analyze`` gives for each motor protocol
+FIGURE_KEYS = {
+    "vibration": ("theta", "damping_ratio", "frequency_hz"),
+    "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
+                "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
+}
+#: the tacho input's range on the lab's wiring [V] (its ADC steps are part of the signal)
+TACHO_RANGE_V = 5.0
+#: seed of the twin's tacho noise: the same noise for every parameter set, so a fit sees smooth figures
+TWIN_SEED = 0
+
+
+class SetupError(ValueError):
+    """The experiment cannot be set up from this name or file; one line says why."""
+
+
+@dataclass(frozen=True)
+class Setup:
+    """One motor experiment as the twin runs it (times in seconds from the recording's start)."""
+
+    name: str
+    protocol: str
+    pressure_bar: float
+    spindle_pct: float = 100.0
+    beta_deg: float = 0.0
+    displacement_deg: float = 0.0
+    # running test: start, steady phase (None: detected as the protocol does), switch-off, end
+    t_start: float = 0.2
+    t_steady: float | None = None
+    t_off: float | None = None
+    t_end: float | None = None
+    max_accel_s: float = 5.0
+    steady_s: float = 2.0
+    runout_s: float = 3.0
+    steady_tolerance: float = 0.01
+    steady_window_s: float = 0.5
+    # vibration test: the trigger's time in the recording and what follows it
+    t_trigger: float | None = None
+    pre_trigger_s: float = 0.1
+    ringdown_s: float = 1.5
+    release_after_s: float = 0.5
+    trigger_rpm: float = 20.0
+    sample_rate_hz: float = facts.SAMPLE_RATE_HZ
+    block_s: float = facts.BLOCK_S
+
+    @property
+    def figure_keys(self) -> tuple[str, ...]:
+        return FIGURE_KEYS[self.protocol]
+
+
+def _protocol_defaults(name) -> dict:
+    """The phase durations ``pamrig run`` uses for this experiment (one source: the protocol)."""
+    from .runner import build_experiment
+    exp = build_experiment(name, {})
+    keys = ("rest_s", "max_accel_s", "steady_s", "runout_s", "steady_tolerance", "steady_window_s",
+            "pre_trigger_s", "ringdown_s", "release_after_s", "trigger_rpm")
+    out = {k: float(getattr(exp, k)) for k in keys if hasattr(exp, k)}
+    if "rest_s" in out:
+        out["t_start"] = out.pop("rest_s")
+    return out
+
+
+def _parsed(text: str):
+    from .names import NameError_, RunningName, VibrationName, parse
+    try:
+        name = parse(text)
+    except NameError_ as exc:
+        raise SetupError(str(exc)) from None
+    if not isinstance(name, (RunningName, VibrationName)):
+        raise SetupError(f"{text}: not a motor experiment (running test p<bar>a<setting>sp<percent>, "
+                         f"vibration test p<bar>a<degrees>)")
+    return name
+
+
+def setup_from_name(text: str) -> Setup:
+    """The experiment a lab name stands for, timed as ``pamrig run`` times it."""
+    name = _parsed(text)
+    base = dict(name=name.base, protocol=name.protocol, pressure_bar=float(name.pressure_bar),
+                **_protocol_defaults(name))
+    if name.protocol == "running":
+        return Setup(spindle_pct=float(name.spindle_pct), beta_deg=float(name.beta_deg), **base)
+    return Setup(displacement_deg=float(name.displacement_deg), **base)
+
+
+def setup_from_run(run) -> Setup:
+    """The experiment of a motor run file: its settings (the file's parameters, else its
+    name) and its events' times. One line (:class:`SetupError`) if it cannot be set up."""
+    if run.rig != "motor":
+        raise SetupError(f"{run.name}: a {run.rig} run; the twin is the crank motor's")
+    if "tacho_v" not in run.signal_names:
+        raise SetupError(f"{run.name}: no tacho_v signal to compare with")
+    try:
+        events = run.events
+    except (KeyError, OSError):
+        events = []
+    p = run.parameters or {}
+    try:
+        name = _parsed(run.name)
+        s = setup_from_name(name.base)
+    except SetupError:
+        if not {"pressure_bar"} <= set(p):
+            raise
+        s = Setup(name=run.name, protocol=run.protocol, pressure_bar=float(p["pressure_bar"]))
+    if run.protocol not in FIGURE_KEYS:
+        raise SetupError(f"{run.name}: protocol {run.protocol!r}; the twin runs: {', '.join(FIGURE_KEYS)}")
+    changes = {k: float(p[k]) for k in ("pressure_bar", "spindle_pct", "beta_deg", "displacement_deg",
+                                        "max_accel_s", "steady_s", "runout_s", "pre_trigger_s",
+                                        "ringdown_s", "release_after_s", "trigger_rpm")
+               if isinstance(p.get(k), (int, float)) and not isinstance(p.get(k), bool)}
+    ds = run.dataset("tacho_v")
+    fs = float(ds.attrs["sample_rate_hz"])
+    length = ds.shape[0] / fs
+    times = {}
+    for e in events:
+        key = "steady" if (e.kind == "phase" and e.detail == "steady") else e.kind
+        times.setdefault(key, e.t_s)
+    if run.protocol == "running":
+        if "start" not in times or "switch_off" not in times:
+            missing = " and ".join(k for k in ("start", "switch_off") if k not in times)
+            raise SetupError(f"{run.name}: the file has no {missing} event, so the twin cannot be lined up "
+                             f"with it (events from the signal itself are not detected yet)")
+        changes.update(t_start=times["start"], t_steady=times.get("steady"), t_off=times["switch_off"],
+                       t_end=length)
+    else:
+        if "trigger" not in times:
+            raise SetupError(f"{run.name}: the file has no trigger event, so the twin cannot be lined up "
+                             f"with it (events from the signal itself are not detected yet)")
+        changes.update(t_trigger=times["trigger"], ringdown_s=max(0.0, length - times["trigger"]))
+    return replace(s, sample_rate_hz=fs, **changes)
+
+
+# ---------------------------------------------------------------- an in-memory run
+class _Dataset:
+    """What analyze reads of an HDF5 dataset: shape, attrs, slices."""
+
+    def __init__(self, data: np.ndarray, **attrs):
+        self.data = data
+        self.attrs = attrs
+        self.shape = data.shape
+
+    def __getitem__(self, item):
+        return self.data[item]
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+@dataclass
+class TwinRun:
+    """A simulated recording in memory, readable by :func:`pamrig.analyze.analyze_run`."""
+
+    name: str
+    protocol: str
+    sample_rate_hz: float
+    tacho_v: np.ndarray
+    speed_rad_s: np.ndarray
+    events: list
+    parameters: dict
+    rpm_per_volt: float = facts.RPM_PER_VOLT
+    rig: str = "motor"
+    status: str = "complete"
+    signal_names: tuple = ("tacho_v",)
+
+    def dataset(self, name: str, group: str = "signals") -> _Dataset:
+        if group == "sim" and name == "speed_rad_s":
+            return _Dataset(self.speed_rad_s, sample_rate_hz=self.sample_rate_hz)
+        if group == "signals" and name == "tacho_v":
+            return _Dataset(self.tacho_v, sample_rate_hz=self.sample_rate_hz, rpm_per_volt=self.rpm_per_volt)
+        raise KeyError(f"no {group} dataset {name!r} in the twin")
+
+    def event_times(self, kind: str) -> list[float]:
+        return [e.t_s for e in self.events if e.kind == kind]
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return np.arange(len(self.tacho_v)) / self.sample_rate_hz
+
+    @property
+    def speed_rpm(self) -> np.ndarray:
+        """The tacho's speed, as analyze reads it."""
+        return self.tacho_v * self.rpm_per_volt
+
+
+def _tacho(omega: np.ndarray, params, rng) -> np.ndarray:
+    from sim_backend.backend import quantise
+    from sim_backend.motor import RAD_S_TO_RPM
+    v = omega * (RAD_S_TO_RPM / params.rpm_per_volt) + params.offset_v
+    if params.noise_v > 0:
+        v = v + rng.normal(0.0, params.noise_v, len(v))
+    return quantise(v, TACHO_RANGE_V)
+
+
+def simulate_twin(setup: Setup, params, seed: int | None = TWIN_SEED) -> TwinRun:
+    """The twin's recording of ``setup`` with the motor parameters ``params``."""
+    from experiments.base import steady
+    from sim_backend.motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
+
+    fs = setup.sample_rate_hz
+    rng = np.random.default_rng(seed)
+    n_of = lambda t: int(round(t * fs))  # noqa: E731
+    if setup.protocol == "vibration":
+        t_trig = setup.t_trigger if setup.t_trigger is not None else setup.pre_trigger_s
+        release = max(setup.release_after_s, t_trig + setup.block_s)
+        settings = MotorSettings(configuration="vibration", supply_pressure_bar=setup.pressure_bar,
+                                 displacement_deg=setup.displacement_deg, release_at_s=release)
+        plant = MotorPlant(params, settings, fs)
+        n = n_of(release + 1.0 + setup.ringdown_s)
+        omega = plant.advance(n)[:, 1].copy()
+        tacho = _tacho(omega, params, rng)
+        above = np.flatnonzero(np.abs(tacho * params.rpm_per_volt) > setup.trigger_rpm)
+        if not above.size:
+            return TwinRun(setup.name, "vibration", fs, tacho[:0], omega[:0],
+                           [Event(0.0, "no_trigger", "the shaft never moved")], {})
+        k = int(above[0])
+        origin = max(0, k - n_of(t_trig))
+        end = min(n, k + n_of(setup.ringdown_s))
+        events = [Event(0.0, "armed", ""), Event((k - origin) / fs, "trigger", f"|speed| > {setup.trigger_rpm:g} rpm")]
+        return TwinRun(setup.name, "vibration", fs, tacho[origin:end], omega[origin:end], events,
+                       {"pressure_bar": setup.pressure_bar, "displacement_deg": setup.displacement_deg},
+                       rpm_per_volt=params.rpm_per_volt)
+    settings = MotorSettings(configuration="running", supply_pressure_bar=setup.pressure_bar,
+                             spindle_pct=setup.spindle_pct, beta_deg=setup.beta_deg)
+    plant = MotorPlant(params, settings, fs)
+    chunks: list[np.ndarray] = []
+    done = 0
+
+    def advance_to(t: float) -> None:
+        nonlocal done
+        k = n_of(t) - done
+        if k > 0:
+            chunks.append(plant.advance(k)[:, 1].copy())
+            done += k
+
+    advance_to(setup.t_start)
+    plant.set_optocoupler_supply(True)
+    events = [Event(0.0, "phase", "rest"), Event(setup.t_start, "start", "optocoupler supply on")]
+    t_steady = setup.t_steady
+    if t_steady is None:  # detect the steady state as the protocol does, on block means
+        block = max(1, n_of(setup.block_s))
+        window = max(2, int(round(setup.steady_window_s / setup.block_s)))
+        means: list[float] = []
+        t_limit = setup.t_start + setup.max_accel_s
+        while True:
+            chunks.append(plant.advance(block)[:, 1].copy())
+            done += block
+            means = (means + [float(np.mean(chunks[-1])) * RAD_S_TO_RPM])[-window:]
+            if len(means) == window and steady(means, setup.steady_tolerance):
+                break
+            if done / fs >= t_limit - 1e-9:
+                break
+        t_steady = done / fs
+    else:
+        advance_to(t_steady)
+    events.append(Event(t_steady, "phase", "steady"))
+    t_off = setup.t_off if setup.t_off is not None else t_steady + setup.steady_s
+    advance_to(t_off)
+    plant.set_optocoupler_supply(False)
+    events.append(Event(t_off, "switch_off", "optocoupler supply off"))
+    advance_to(setup.t_end if setup.t_end is not None else t_off + setup.runout_s)
+    omega = np.concatenate(chunks) if chunks else np.empty(0)
+    return TwinRun(setup.name, "running", fs, _tacho(omega, params, rng), omega, events,
+                   {"pressure_bar": setup.pressure_bar, "spindle_pct": setup.spindle_pct,
+                    "beta_deg": setup.beta_deg}, rpm_per_volt=params.rpm_per_volt)
+
+
+def twin_analysis(setup: Setup, params, seed: int | None = TWIN_SEED) -> tuple[TwinRun, FileAnalysis]:
+    run = simulate_twin(setup, params, seed)
+    return run, analyze_run(run)
+
+
+def twin_figures(setup: Setup, params, seed: int | None = TWIN_SEED) -> dict:
+    """The figures of the twin's run of ``setup`` (the protocol's keys; None where not found)."""
+    _run, fa = twin_analysis(setup, params, seed)
+    return {k: _finite(fa.metrics.get(k)) for k in setup.figure_keys}
+
+
+def _finite(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None

@@ -1,0 +1,176 @@
+"""pamrig calibrate and pamrig compare: the twin, recovery of known parameters, refusals."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pamrig import calibrate as cal
+from pamrig.analyze import analyze_path
+from pamrig.cli import main
+from pamrig.runfile import EVENT_DTYPE, FORMAT, FORMAT_VERSION
+from pamrig.twin import setup_from_name, twin_figures
+from sim_backend.params import load_motor_parameters, load_set, specs
+
+from .conftest import run_pamrig
+
+DEFAULT = load_set("default")
+TRUE_VISCOUS = 2.0 * DEFAULT.values.viscous_n_m_s_per_rad
+TRUE_INLET = 0.6 * DEFAULT.values.inlet_conductance_m3_per_s_pa
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Simulated recordings (with tacho noise): the default set, and a perturbed set's
+    "measured" runs (viscous loss x2, inlet conductance x0.6)."""
+    root = tmp_path_factory.mktemp("runs")
+    perturbed = DEFAULT.with_values({"losses.viscous_n_m_s_per_rad": TRUE_VISCOUS,
+                                     "valve.inlet_conductance_m3_per_s_pa": TRUE_INLET}, name="perturbed")
+    (root / "perturbed.toml").write_text(perturbed.to_toml())
+    for args in (["p8a05sp100", "--out", "default"], ["p7a20", "--out", "default"],
+                 ["p8a05sp100", "--out", "perturbed", "--params", "perturbed.toml"]):
+        res = run_pamrig(["run", *args, "--seed", "3"], root)
+        assert res.returncode == 0, res.stderr
+    return root
+
+
+def test_recovers_known_parameters_from_measured_runs(runs):
+    out = runs / "fitted.toml"
+    res = run_pamrig(["calibrate", "perturbed/p8a05sp100v1.h5", "--free",
+                      "losses.viscous_n_m_s_per_rad,valve.inlet_conductance_m3_per_s_pa",
+                      "--out", "fitted.toml", "--json", "-j", "2"], runs, timeout=240)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert set(doc) == {"parameters", "cost_before", "cost_after", "converged", "targets"}
+    assert doc["converged"] is True and doc["cost_after"] < 0.01 * doc["cost_before"]
+    p = doc["parameters"]
+    assert p["losses.viscous_n_m_s_per_rad"] == pytest.approx(TRUE_VISCOUS, rel=0.05)
+    assert p["valve.inlet_conductance_m3_per_s_pa"] == pytest.approx(TRUE_INLET, rel=0.05)
+    for t in doc["targets"]:
+        assert set(t) == {"name", "key", "measured", "before", "after"}
+        assert t["after"] == pytest.approx(t["measured"], rel=0.02)
+    # the written file: usable as --params, each fitted value says so, the rest keeps its source
+    fitted = load_set(out)
+    assert fitted.values.viscous_n_m_s_per_rad == pytest.approx(p["losses.viscous_n_m_s_per_rad"], rel=1e-12)
+    for key in p:
+        note = fitted.note(key)
+        assert fitted.kind(key) == "fitted" and "p8a05sp100v1" in note and "converged" in note
+        assert "final cost" in note and "UTC" in note
+    assert fitted.note("geometry.crank_radius_m") == DEFAULT.note("geometry.crank_radius_m")
+    assert "(converged)" in fitted.header.splitlines()[0]
+    assert load_motor_parameters(out).inlet_conductance_m3_per_s_pa == pytest.approx(TRUE_INLET, rel=0.05)
+
+
+def test_twin_figures_equal_analyze_and_compare_is_near_zero(runs):
+    for path in ("default/p8a05sp100v1.h5", "default/p7a20v1.h5"):
+        res = CliRunner().invoke(main, ["compare", str(runs / path), "--json"])
+        assert res.exit_code == 0, res.output
+        doc = json.loads(res.output)
+        analysed = analyze_path(runs / path).metrics
+        assert doc["name"] == path.split("/")[1][:-3]
+        assert len(doc["figures"]) >= 3
+        for fig in doc["figures"]:
+            assert set(fig) == {"key", "measured", "simulated", "rel_error"}
+            assert fig["measured"] == analysed[fig["key"]]
+            assert fig["rel_error"] is not None and abs(fig["rel_error"]) < 0.01, fig
+    # with another parameter set the twin differs: the comparison can fail
+    res = CliRunner().invoke(main, ["compare", str(runs / "perturbed/p8a05sp100v1.h5"), "--json"])
+    errors = {f["key"]: f["rel_error"] for f in json.loads(res.output)["figures"]}
+    assert abs(errors["runout_damping_ratio"]) > 0.2
+
+
+def test_compare_writes_the_page_and_reads_a_file_pamrig_did_not_record(runs, tmp_path):
+    src = runs / "default/p7a20v1.h5"
+    foreign = tmp_path / "p7a20v9.h5"
+    with h5py.File(src, "r") as a, h5py.File(foreign, "w") as b:
+        for k in ("format", "format_version"):
+            assert a.attrs[k] is not None
+        b.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, "name": "p7a20v9",
+                        "protocol": "vibration", "rig": "motor", "backend": "other", "status": "complete"})
+        ds = b.create_dataset("signals/tacho_v", data=a["signals/tacho_v"][...])
+        ds.attrs["sample_rate_hz"] = 47000.0
+        ds.attrs["rpm_per_volt"] = 713.0
+        trig = [r for r in a["events"][...] if r["kind"] == b"trigger"]
+        b.create_dataset("events", data=np.array(trig, dtype=EVENT_DTYPE))
+    page = tmp_path / "cmp.html"
+    res = CliRunner().invoke(main, ["compare", str(foreign), "-o", str(page)])
+    assert res.exit_code == 0, res.output
+    assert "frequency_hz" in res.output and page.read_text().count("<img") >= 2
+    with h5py.File(foreign, "a") as b:
+        del b["events"]
+        b.create_dataset("events", shape=(0,), dtype=EVENT_DTYPE)
+    res = CliRunner().invoke(main, ["compare", str(foreign)])
+    assert res.exit_code == 2
+    errors = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
+    assert len(errors) == 1 and "no trigger event" in errors[0]
+
+
+def _table(tmp_path, text: str):
+    p = tmp_path / "targets.csv"
+    p.write_text(text)
+    return p
+
+
+BAD = [
+    (["t.csv"], "p7a20,frequency_hz\n", "2 fields"),
+    (["t.csv"], "p9a20,frequency_hz,14.6\n", "pressure 9"),
+    (["t.csv"], "hello,frequency_hz,14.6\n", "not an experiment name"),
+    (["t.csv"], "p7a20,omega0_rpm,500\n", "'omega0_rpm' is not a figure of a vibration test"),
+    (["t.csv"], "p7a20,frequency_hz,fast\n", "'fast' is not a number"),
+    (["t.csv"], "p7a20,frequency_hz,14.6,-1\n", "weight -1"),
+    (["t.csv"], "# nothing\n", "no target lines"),
+    (["t.csv", "--free", "losses.braid"], "p7a20,frequency_hz,14.6\n", "unknown key 'losses.braid'"),
+    (["t.csv", "--free", "throttle.model"], "p7a20,frequency_hz,14.6\n", "no numeric bounds"),
+    (["t.csv", "--params", "nonsense"], "p7a20,frequency_hz,14.6\n", "no parameter set 'nonsense'"),
+    (["t.csv", "--out", "missing/x.toml"], "p7a20,frequency_hz,14.6\n", "does not exist"),
+    (["t.txt"], "p7a20,frequency_hz,14.6\n", "a target is a run file"),
+]
+
+
+@pytest.mark.parametrize("args,table,says", BAD, ids=[b[2] for b in BAD])
+def test_bad_targets_and_keys_exit_2_in_one_line_and_write_nothing(in_tmp, args, table, says):
+    (in_tmp / args[0]).write_text(table)
+    res = CliRunner().invoke(main, ["calibrate", *args])
+    assert res.exit_code == 2, res.output
+    errors = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
+    assert len(errors) == 1 and says in errors[0], res.output
+    assert sorted(p.name for p in in_tmp.iterdir() if p.name != "xdg") == [args[0]]
+
+
+def test_a_parameter_without_influence_is_reported_not_fitted(in_tmp):
+    # the vibration test runs with the throttle fully open, where the needle's exponent does nothing;
+    # one damping figure cannot tell the viscous loss from the Coulomb friction
+    (in_tmp / "t.csv").write_text("p7a20,damping_ratio,0.09\np7a20,frequency_hz,19.0\n")
+    res = CliRunner().invoke(main, ["calibrate", "t.csv", "-j", "1", "--free",
+                                    "throttle.needle_exponent,losses.viscous_n_m_s_per_rad,losses.coulomb_n_m"])
+    assert res.exit_code in (0, 1), res.output
+    assert "throttle.needle_exponent: no influence" in res.output
+    assert "losses.viscous_n_m_s_per_rad and losses.coulomb_n_m trade off" in res.output
+    written = load_set(in_tmp / "calibrated.toml")
+    assert written.values.needle_exponent == DEFAULT.values.needle_exponent
+    assert written.kind("throttle.needle_exponent") == DEFAULT.kind("throttle.needle_exponent")
+
+
+def test_recovery_from_a_table_and_a_fit_that_stops_early_says_so(tmp_path):
+    setup = setup_from_name("p6a40")
+    truth = DEFAULT.values.replace(viscous_n_m_s_per_rad=0.007)
+    figs = twin_figures(setup, truth)
+    table = _table(tmp_path, "name,key,value,weight\n" + "".join(
+        f"p6a40v1,{k},{figs[k]!r},2\n" for k in ("damping_ratio", "frequency_hz")))
+    targets = cal.read_targets([table])
+    assert [t.weight for t in targets] == [2.0, 2.0]
+    free = cal.free_specs(["losses.viscous_n_m_s_per_rad"], type(DEFAULT.values))
+    good = cal.calibrate(targets, DEFAULT.values, free, cal.InProcess())
+    assert good.converged and good.values["losses.viscous_n_m_s_per_rad"] == pytest.approx(0.007, rel=0.01)
+    short = cal.calibrate(targets, DEFAULT.values, free, cal.InProcess(), max_evaluations=1)
+    assert not short.converged
+    ps = cal.calibrated_set(short, DEFAULT, tmp_path / "short.toml", "pamrig calibrate t.csv", "today")
+    assert "(NOT CONVERGED)" in ps.header.splitlines()[0] and "NOT CONVERGED" in ps.note("losses.viscous_n_m_s_per_rad")
+
+
+def test_the_default_free_list_is_declared_and_fittable():
+    keys = cal.default_free(type(DEFAULT.values))
+    assert "losses.viscous_n_m_s_per_rad" in keys and len(keys) >= 4
+    assert all(s.fittable for s in specs(type(DEFAULT.values)) if s.dotted in keys)
