@@ -68,6 +68,8 @@ def text_lines(c: Comparison) -> list[str]:
         return "n/a" if v is None else f"{v:.5g}"
     lines = [f"{c.name}  ({c.protocol}; twin: parameter set {c.parameter_set})",
              f"  {'figure':<22} {'measured':>11} {'simulated':>11} {'rel. error':>11}"]
+    if c.setup.detected:
+        lines.insert(1, f"  found in the signal (the file's events lack them): {c.setup.detected}")
     for r in c.rows():
         rel = "n/a" if r["rel_error"] is None else f"{r['rel_error']:+.1%}"
         lines.append(f"  {r['key']:<22} {f(r['measured']):>11} {f(r['simulated']):>11} {rel:>11}")

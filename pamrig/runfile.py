@@ -292,6 +292,8 @@ class RunFile:
     # events
     @property
     def events(self) -> list[Event]:
+        if "events" not in self._f:  # a file written by another program may have none
+            return []
         ds = self._f["events"]
         ds.refresh()
         rows = ds[...]

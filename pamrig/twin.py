@@ -44,7 +44,10 @@ class SetupError(ValueError):
 
 @dataclass(frozen=True)
 class Setup:
-    """One motor experiment as the twin runs it (times in seconds from the recording's start)."""
+    """One motor experiment as the twin runs it (times in seconds from the recording's start).
+
+    The phase durations are the protocol's (:func:`protocol_durations`); those of the
+    other protocol are None."""
 
     name: str
     protocol: str
@@ -53,36 +56,43 @@ class Setup:
     beta_deg: float = 0.0
     displacement_deg: float = 0.0
     # running test: start, steady phase (None: detected as the protocol does), switch-off, end
-    t_start: float = 0.2
+    t_start: float | None = None
     t_steady: float | None = None
     t_off: float | None = None
     t_end: float | None = None
-    max_accel_s: float = 5.0
-    steady_s: float = 2.0
-    runout_s: float = 3.0
-    steady_tolerance: float = 0.01
-    steady_window_s: float = 0.5
+    max_accel_s: float | None = None
+    steady_s: float | None = None
+    runout_s: float | None = None
+    steady_tolerance: float | None = None
+    steady_window_s: float | None = None
     # vibration test: the trigger's time in the recording and what follows it
     t_trigger: float | None = None
-    pre_trigger_s: float = 0.1
-    ringdown_s: float = 1.5
-    release_after_s: float = 0.5
-    trigger_rpm: float = 20.0
+    pre_trigger_s: float | None = None
+    ringdown_s: float | None = None
+    release_after_s: float | None = None
+    trigger_rpm: float | None = None
     sample_rate_hz: float = facts.SAMPLE_RATE_HZ
     block_s: float = facts.BLOCK_S
+    #: instants of a run file found in its signal because its events lacked them (words), and
+    #: their kinds: the twin's run leaves those events out, so analyze finds them the same way
+    detected: str = ""
+    found: tuple[str, ...] = ()
 
     @property
     def figure_keys(self) -> tuple[str, ...]:
         return FIGURE_KEYS[self.protocol]
 
 
-def _protocol_defaults(name) -> dict:
-    """The phase durations ``pamrig run`` uses for this experiment (one source: the protocol)."""
+#: the protocol's attributes the twin follows (the running test's rest is the twin's t_start)
+_DURATIONS = ("rest_s", "max_accel_s", "steady_s", "runout_s", "steady_tolerance", "steady_window_s",
+              "pre_trigger_s", "ringdown_s", "release_after_s", "trigger_rpm")
+
+
+def protocol_durations(name) -> dict:
+    """The phase durations ``pamrig run`` uses for this parsed name (one source: the protocol)."""
     from .runner import build_experiment
     exp = build_experiment(name, {})
-    keys = ("rest_s", "max_accel_s", "steady_s", "runout_s", "steady_tolerance", "steady_window_s",
-            "pre_trigger_s", "ringdown_s", "release_after_s", "trigger_rpm")
-    out = {k: float(getattr(exp, k)) for k in keys if hasattr(exp, k)}
+    out = {k: float(getattr(exp, k)) for k in _DURATIONS if hasattr(exp, k)}
     if "rest_s" in out:
         out["t_start"] = out.pop("rest_s")
     return out
@@ -100,61 +110,94 @@ def _parsed(text: str):
     return name
 
 
-def setup_from_name(text: str) -> Setup:
-    """The experiment a lab name stands for, timed as ``pamrig run`` times it."""
-    name = _parsed(text)
+def _setup(name) -> Setup:
     base = dict(name=name.base, protocol=name.protocol, pressure_bar=float(name.pressure_bar),
-                **_protocol_defaults(name))
+                **protocol_durations(name))
     if name.protocol == "running":
         return Setup(spindle_pct=float(name.spindle_pct), beta_deg=float(name.beta_deg), **base)
     return Setup(displacement_deg=float(name.displacement_deg), **base)
 
 
+def setup_from_name(text: str) -> Setup:
+    """The experiment a lab name stands for, timed as ``pamrig run`` times it."""
+    return _setup(_parsed(text))
+
+
+def _name_from_parameters(run):
+    """The experiment of a file whose name is not the lab's, from its parameters."""
+    from .names import RunningName, VibrationName
+    p = run.parameters or {}
+    try:
+        if run.protocol == "running":
+            setting = float(p["setting"]) if "setting" in p else float(p["beta_deg"]) / facts.BETA_DEG_PER_SETTING
+            return RunningName(float(p["pressure_bar"]), setting, int(p["spindle_pct"]))
+        if run.protocol == "vibration":
+            return VibrationName(float(p["pressure_bar"]), int(p["displacement_deg"]))
+    except (KeyError, TypeError, ValueError):
+        pass
+    raise SetupError(f"{run.name}: neither its name nor its parameters say the experiment "
+                     f"(pressure_bar and spindle_pct, beta_deg or displacement_deg)")
+
+
+class _Events:
+    """A run with its events readable even when the file has none."""
+
+    def __init__(self, run):
+        self._run = run
+        try:
+            self.events = list(run.events)
+        except (KeyError, OSError):
+            self.events = []
+
+    def event_times(self, kind: str) -> list[float]:
+        return [e.t_s for e in self.events if e.kind == kind]
+
+
 def setup_from_run(run) -> Setup:
     """The experiment of a motor run file: its settings (the file's parameters, else its
-    name) and its events' times. One line (:class:`SetupError`) if it cannot be set up."""
+    name) and its timing (its events; where they are missing, the instants
+    :mod:`pamrig.instants` finds in the signal). One line (:class:`SetupError`) if it
+    cannot be set up."""
+    from .analyze import speed_source
+    from .instants import describe_detected, running_instants, vibration_trigger
+
     if run.rig != "motor":
         raise SetupError(f"{run.name}: a {run.rig} run; the twin is the crank motor's")
+    if run.protocol not in FIGURE_KEYS:
+        raise SetupError(f"{run.name}: protocol {run.protocol!r}; the twin runs: {', '.join(FIGURE_KEYS)}")
     if "tacho_v" not in run.signal_names:
         raise SetupError(f"{run.name}: no tacho_v signal to compare with")
     try:
-        events = run.events
-    except (KeyError, OSError):
-        events = []
-    p = run.parameters or {}
-    try:
-        name = _parsed(run.name)
-        s = setup_from_name(name.base)
+        s = setup_from_name(run.name)
     except SetupError:
-        if not {"pressure_bar"} <= set(p):
-            raise
-        s = Setup(name=run.name, protocol=run.protocol, pressure_bar=float(p["pressure_bar"]))
-    if run.protocol not in FIGURE_KEYS:
-        raise SetupError(f"{run.name}: protocol {run.protocol!r}; the twin runs: {', '.join(FIGURE_KEYS)}")
+        s = _setup(_name_from_parameters(run))
+    if s.protocol != run.protocol:
+        raise SetupError(f"{run.name}: the name says a {s.protocol} test, the file a {run.protocol} test")
+    p = run.parameters or {}
     changes = {k: float(p[k]) for k in ("pressure_bar", "spindle_pct", "beta_deg", "displacement_deg",
                                         "max_accel_s", "steady_s", "runout_s", "pre_trigger_s",
                                         "ringdown_s", "release_after_s", "trigger_rpm")
                if isinstance(p.get(k), (int, float)) and not isinstance(p.get(k), bool)}
-    ds = run.dataset("tacho_v")
-    fs = float(ds.attrs["sample_rate_hz"])
-    length = ds.shape[0] / fs
-    times = {}
-    for e in events:
-        key = "steady" if (e.kind == "phase" and e.detail == "steady") else e.kind
-        times.setdefault(key, e.t_s)
+    src = speed_source(run)
+    length = len(src) / src.fs
+    events = _Events(run)
     if run.protocol == "running":
-        if "start" not in times or "switch_off" not in times:
-            missing = " and ".join(k for k in ("start", "switch_off") if k not in times)
-            raise SetupError(f"{run.name}: the file has no {missing} event, so the twin cannot be lined up "
-                             f"with it (events from the signal itself are not detected yet)")
-        changes.update(t_start=times["start"], t_steady=times.get("steady"), t_off=times["switch_off"],
-                       t_end=length)
+        ins = running_instants(events, src)
+        if ins.start_s is None or ins.switch_off_s is None:
+            missing = " and ".join(k for k, v in (("start", ins.start_s), ("switch-off", ins.switch_off_s))
+                                   if v is None)
+            raise SetupError(f"{run.name}: no {missing} in the file's events nor in its signal, so the twin "
+                             f"cannot be lined up with it")
+        changes.update(t_start=ins.start_s, t_steady=ins.steady_from_s, t_off=ins.switch_off_s, t_end=length)
+        detected = ins.detected
     else:
-        if "trigger" not in times:
-            raise SetupError(f"{run.name}: the file has no trigger event, so the twin cannot be lined up "
-                             f"with it (events from the signal itself are not detected yet)")
-        changes.update(t_trigger=times["trigger"], ringdown_s=max(0.0, length - times["trigger"]))
-    return replace(s, sample_rate_hz=fs, **changes)
+        t_trig, detected = vibration_trigger(events, src)
+        if t_trig is None:
+            raise SetupError(f"{run.name}: no trigger in the file's events nor in its signal (the shaft never "
+                             f"moved?), so the twin cannot be lined up with it")
+        changes.update(t_trigger=t_trig, ringdown_s=max(0.0, length - t_trig))
+    return replace(s, sample_rate_hz=src.fs, detected=describe_detected(detected) if detected else "",
+                   found=tuple(detected), **changes)
 
 
 # ---------------------------------------------------------------- an in-memory run
@@ -243,7 +286,7 @@ def simulate_twin(setup: Setup, params, seed: int | None = TWIN_SEED) -> TwinRun
         origin = max(0, k - n_of(t_trig))
         end = min(n, k + n_of(setup.ringdown_s))
         events = [Event(0.0, "armed", ""), Event((k - origin) / fs, "trigger", f"|speed| > {setup.trigger_rpm:g} rpm")]
-        return TwinRun(setup.name, "vibration", fs, tacho[origin:end], omega[origin:end], events,
+        return TwinRun(setup.name, "vibration", fs, tacho[origin:end], omega[origin:end], _kept(events, setup),
                        {"pressure_bar": setup.pressure_bar, "displacement_deg": setup.displacement_deg},
                        rpm_per_volt=params.rpm_per_volt)
     settings = MotorSettings(configuration="running", supply_pressure_bar=setup.pressure_bar,
@@ -286,14 +329,39 @@ def simulate_twin(setup: Setup, params, seed: int | None = TWIN_SEED) -> TwinRun
     events.append(Event(t_off, "switch_off", "optocoupler supply off"))
     advance_to(setup.t_end if setup.t_end is not None else t_off + setup.runout_s)
     omega = np.concatenate(chunks) if chunks else np.empty(0)
-    return TwinRun(setup.name, "running", fs, _tacho(omega, params, rng), omega, events,
+    return TwinRun(setup.name, "running", fs, _tacho(omega, params, rng), omega, _kept(events, setup),
                    {"pressure_bar": setup.pressure_bar, "spindle_pct": setup.spindle_pct,
                     "beta_deg": setup.beta_deg}, rpm_per_volt=params.rpm_per_volt)
 
 
+def _kept(events: list, setup: Setup) -> list:
+    """The twin's events but those the measured file lacked (found in its signal instead)."""
+    def kind(e):
+        return "steady" if (e.kind == "phase" and e.detail == "steady") else e.kind
+    return [e for e in events if kind(e) not in setup.found or kind(e) == "switch_off"]
+
+
+#: which time of the setup each instant found in the signal lines up. The switch-off is not
+#: re-found: the twin switches off at the instant found in the measured signal and keeps that
+#: event (the run-out figures start from the shaft's first reversal, whatever the exact instant)
+_ALIGN = {"start": "t_start", "trigger": "t_trigger"}
+
+
 def twin_analysis(setup: Setup, params, seed: int | None = TWIN_SEED) -> tuple[TwinRun, FileAnalysis]:
+    """The twin's run of ``setup`` and its figures. Where the measured file's instants were
+    found in its signal, the twin's are found in its own signal the same way, and the twin is
+    shifted so that both land on the same times (a second run)."""
     run = simulate_twin(setup, params, seed)
-    return run, analyze_run(run)
+    fa = analyze_run(run)
+    shifts = {}
+    for kind, attr in _ALIGN.items():
+        found, target = fa.detected.get(kind), getattr(setup, attr)
+        if kind in setup.found and isinstance(found, float) and target is not None:
+            shifts[attr] = target - (found - target)
+    if shifts and all(v > 0 for v in shifts.values()):
+        run = simulate_twin(replace(setup, **shifts), params, seed)
+        fa = analyze_run(run)
+    return run, fa
 
 
 def twin_figures(setup: Setup, params, seed: int | None = TWIN_SEED) -> dict:

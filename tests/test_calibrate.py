@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from pamrig import calibrate as cal
 from pamrig.analyze import analyze_path
 from pamrig.cli import main
-from pamrig.runfile import EVENT_DTYPE, FORMAT, FORMAT_VERSION
+from pamrig.runfile import FORMAT, FORMAT_VERSION
 from pamrig.twin import setup_from_name, twin_figures
 from sim_backend.params import load_motor_parameters, load_set, specs
 
@@ -81,30 +81,44 @@ def test_twin_figures_equal_analyze_and_compare_is_near_zero(runs):
     assert abs(errors["runout_damping_ratio"]) > 0.2
 
 
-def test_compare_writes_the_page_and_reads_a_file_pamrig_did_not_record(runs, tmp_path):
-    src = runs / "default/p7a20v1.h5"
-    foreign = tmp_path / "p7a20v9.h5"
-    with h5py.File(src, "r") as a, h5py.File(foreign, "w") as b:
-        for k in ("format", "format_version"):
-            assert a.attrs[k] is not None
-        b.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, "name": "p7a20v9",
-                        "protocol": "vibration", "rig": "motor", "backend": "other", "status": "complete"})
-        ds = b.create_dataset("signals/tacho_v", data=a["signals/tacho_v"][...])
+def _foreign_copy(src, dest, name, protocol, events=True, tacho=None):
+    """A run file as another program might write it: the format's attributes, the tacho
+    with its rate, the events or none, no parameters, no /sim group."""
+    with h5py.File(src, "r") as a, h5py.File(dest, "w") as b:
+        b.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, "name": name,
+                        "protocol": protocol, "rig": "motor", "backend": "other", "status": "complete"})
+        ds = b.create_dataset("signals/tacho_v", data=a["signals/tacho_v"][...] if tacho is None else tacho)
         ds.attrs["sample_rate_hz"] = 47000.0
         ds.attrs["rpm_per_volt"] = 713.0
-        trig = [r for r in a["events"][...] if r["kind"] == b"trigger"]
-        b.create_dataset("events", data=np.array(trig, dtype=EVENT_DTYPE))
+        if events:
+            b.create_dataset("events", data=a["events"][...])
+
+
+def test_compare_reads_a_file_pamrig_did_not_record_and_writes_the_page(runs, tmp_path):
+    foreign = tmp_path / "p7a20v9.h5"
+    _foreign_copy(runs / "default/p7a20v1.h5", foreign, "p7a20v9", "vibration")
     page = tmp_path / "cmp.html"
-    res = CliRunner().invoke(main, ["compare", str(foreign), "-o", str(page)])
+    res = CliRunner().invoke(main, ["compare", str(foreign), "-o", str(page), "--json"])
     assert res.exit_code == 0, res.output
-    assert "frequency_hz" in res.output and page.read_text().count("<img") >= 2
-    with h5py.File(foreign, "a") as b:
-        del b["events"]
-        b.create_dataset("events", shape=(0,), dtype=EVENT_DTYPE)
-    res = CliRunner().invoke(main, ["compare", str(foreign)])
-    assert res.exit_code == 2
+    errors = {f["key"]: f["rel_error"] for f in json.loads(res.output.splitlines()[0])["figures"]}
+    assert max(abs(e) for e in errors.values()) < 0.01
+    assert page.read_text().count("<img") >= 2
+    # without events: the trigger, start and switch-off are found in the signal, and said so
+    for src, name, protocol in (("p7a20v1", "p7a20v8", "vibration"), ("p8a05sp100v1", "p8a05sp100v8", "running")):
+        bare = tmp_path / f"{name}.h5"
+        _foreign_copy(runs / f"default/{src}.h5", bare, name, protocol, events=False)
+        res = CliRunner().invoke(main, ["compare", str(bare)])
+        assert res.exit_code == 0, res.output
+        assert "found in the signal" in res.output
+        assert "omega0_rpm" in res.output if protocol == "running" else "frequency_hz" in res.output
+    # a signal with nothing in it cannot be lined up: one line, exit 2
+    flat = tmp_path / "p7a20v7.h5"
+    _foreign_copy(runs / "default/p7a20v1.h5", flat, "p7a20v7", "vibration", events=False,
+                  tacho=np.zeros(47000, dtype="<f4"))
+    res = CliRunner().invoke(main, ["compare", str(flat)])
+    assert res.exit_code == 2, res.output
     errors = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
-    assert len(errors) == 1 and "no trigger event" in errors[0]
+    assert len(errors) == 1 and "no trigger" in errors[0]
 
 
 def _table(tmp_path, text: str):
