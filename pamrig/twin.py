@@ -23,15 +23,11 @@ import numpy as np
 
 from drivers.rigs import motor as facts
 
-from .analyze import FileAnalysis, analyze_run
+from .analyze import PROTOCOL_KEYS, FileAnalysis, analyze_run
 from .runfile import Event
 
 #: the figures ``pamrig analyze`` gives for each motor protocol
-FIGURE_KEYS = {
-    "vibration": ("theta", "damping_ratio", "frequency_hz"),
-    "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
-                "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
-}
+FIGURE_KEYS = {k: PROTOCOL_KEYS[k] for k in ("vibration", "running")}
 #: the tacho input's range on the lab's wiring [V] (its ADC steps are part of the signal)
 TACHO_RANGE_V = 5.0
 #: seed of the twin's tacho noise: the same noise for every parameter set, so a fit sees smooth figures
@@ -241,6 +237,26 @@ class TwinRun:
 
     def event_times(self, kind: str) -> list[float]:
         return [e.t_s for e in self.events if e.kind == kind]
+
+    # what analyze reads of a RunFile besides the datasets
+    @property
+    def path(self) -> str:
+        return f"<twin of {self.name}>"
+
+    def signal_attrs(self, name: str) -> dict:
+        return dict(self.dataset(name).attrs, units="V")
+
+    def volts_per_unit(self, name: str) -> float:
+        return 1.0
+
+    def sample_rate(self, name: str, group: str = "signals") -> float:
+        return self.sample_rate_hz
+
+    def n_samples(self, name: str = "tacho_v") -> int:
+        return len(self.tacho_v)
+
+    def signal(self, name: str) -> np.ndarray:
+        return self.dataset(name).data
 
     @property
     def t_s(self) -> np.ndarray:

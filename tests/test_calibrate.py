@@ -90,6 +90,7 @@ def _foreign_copy(src, dest, name, protocol, events=True, tacho=None):
         ds = b.create_dataset("signals/tacho_v", data=a["signals/tacho_v"][...] if tacho is None else tacho)
         ds.attrs["sample_rate_hz"] = 47000.0
         ds.attrs["rpm_per_volt"] = 713.0
+        ds.attrs["units"] = "V"
         if events:
             b.create_dataset("events", data=a["events"][...])
 
