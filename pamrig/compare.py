@@ -104,12 +104,14 @@ def _overlay(run: RunFile, twin: TwinRun, t_from: float, t_to: float, title: str
 
 def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
     """The page: the figures side by side, the speed overlaid over the whole run and per phase."""
-    from .report import FIGURE_LABELS, _page, esc
+    from .kinds import figure_labels
+    from .report import _page, esc
+    labels = figure_labels()
 
     def f(v):
         return "n/a" if v is None else f"{v:.4g}"
     rows = "".join(
-        f"<tr><td class='l'>{esc(FIGURE_LABELS.get(r['key'], r['key']))}</td><td>{f(r['measured'])}</td>"
+        f"<tr><td class='l'>{esc(labels.get(r['key'], r['key']))}</td><td>{f(r['measured'])}</td>"
         f"<td>{f(r['simulated'])}</td><td>{'n/a' if r['rel_error'] is None else format(r['rel_error'], '+.1%')}</td></tr>"
         for r in c.rows())
     s = c.setup

@@ -23,11 +23,12 @@ import numpy as np
 
 from drivers.rigs import motor as facts
 
-from .analyze import PROTOCOL_KEYS, FileAnalysis, analyze_run
+from .analyze import FileAnalysis, analyze_run
+from .kinds import get as get_kind
 from .runfile import Event
 
-#: the figures ``pamrig analyze`` gives for each motor protocol
-FIGURE_KEYS = {k: PROTOCOL_KEYS[k] for k in ("vibration", "running")}
+#: the figures ``pamrig analyze`` gives for each motor protocol (the kinds' declarations)
+FIGURE_KEYS = {k: tuple(get_kind(k).figures) for k in ("vibration", "running")}
 #: the tacho input's range on the lab's wiring [V] (its ADC steps are part of the signal)
 TACHO_RANGE_V = 5.0
 #: seed of the twin's tacho noise: the same noise for every parameter set, so a fit sees smooth figures
@@ -87,7 +88,7 @@ _DURATIONS = ("rest_s", "max_accel_s", "steady_s", "runout_s", "steady_tolerance
 def protocol_durations(name) -> dict:
     """The phase durations ``pamrig run`` uses for this parsed name (one source: the protocol)."""
     from .runner import build_experiment
-    exp = build_experiment(name, {})
+    _kind, _values, exp = build_experiment(name, {})
     out = {k: float(getattr(exp, k)) for k in _DURATIONS if hasattr(exp, k)}
     if "rest_s" in out:
         out["t_start"] = out.pop("rest_s")
