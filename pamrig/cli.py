@@ -650,20 +650,29 @@ def compare(measured, parameters, output, as_json):
     import json
 
     from .compare import compare_html, compare_run, text_lines
-    from .runfile import RunFile, RunFileError
+    from .runfile import RunFile
     from .twin import SetupError
 
     ps = _motor_set(parameters)
     _writable(output, "--output")
-    try:
-        with RunFile(measured) as run:
-            c = compare_run(run, ps)
+
+    def one(path):
+        with RunFile(path) as run:
+            try:
+                c = compare_run(run, ps)
+            except SetupError as exc:   # the file says too little to set the twin up
+                raise click.UsageError(str(exc)) from None
             if output is not None:
                 import matplotlib
                 matplotlib.use("Agg")
-                output.write_text(compare_html(measured, run, c), encoding="utf-8")
-    except (RunFileError, SetupError) as exc:
-        raise click.UsageError(str(exc)) from None
+                page = compare_html(path, run, c)
+        if output is not None:
+            _write(output, page)
+        return c
+    c = read_safely(measured, one)
+    if isinstance(c, str):   # the file cannot be read: one line, exit 1 (as analyze and report)
+        _echo_err(f"Error: {c}")
+        sys.exit(1)
     if as_json:
         click.echo(json.dumps(c.as_json()))
     else:

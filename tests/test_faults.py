@@ -150,3 +150,17 @@ def test_probe_kills_an_open_that_hangs(tmp_path):
     with pytest.raises(RunFileError, match="no answer"):
         probe(cut, deadline_s=2)
     assert time.monotonic() - t0 < 10
+
+
+@pytest.mark.timeout(120)
+def test_compare_refuses_damaged_files_in_one_line(damaged, tmp_path):
+    """``pamrig compare`` reads through the same checks: a damaged file is one line, exit 1
+    (the files it would read are simulated as twins, which takes seconds: not run here)."""
+    base, files = damaged
+    runner = CliRunner()
+    refused = [(label, p) for label, p, kind in files if kind == "refuse"][::4]
+    for label, p in refused:
+        res = runner.invoke(main, ["compare", str(p)])
+        assert res.exit_code == 1, (label, res.output)
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"Error: {p}"), (label, res.output)
