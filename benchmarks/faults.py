@@ -133,7 +133,9 @@ def damaged_files(work: Path, quick: bool) -> str:
                 print(f"  WRONG FIGURES: {label}: {got}", file=sys.stderr)
             elif kind == "any" and not close and label.startswith("bit"):
                 flipped_other += 1
-    return (f"damaged files: {len(files)} files, {tried} tried (analyze and report), {tracebacks} tracebacks, "
+    from pamrig.validate import bounded_open_available
+    how = "bounded SWMR read attempts" if bounded_open_available() else "forked open under a deadline"
+    return (f"damaged files ({how}): {len(files)} files, {tried} tried (analyze and report), {tracebacks} tracebacks, "
             f"{hangs} hangs (each under {DEADLINE_S:g} s; slowest {slowest:.2f} s), {wrong} wrong figures "
             f"silently; analyze refused {refused} in one line; {flipped_other} with a flipped sample bit "
             f"read as the data they now hold")

@@ -25,7 +25,7 @@ from .conftest import run_pamrig
     (["run", "p7a15sp86v99999999999999999999"], "allowed: v1 to v99999"),
     (["run", "p7a15sp86v" + "9" * 5000], "allowed: v1 to v99999"),
     (["run", "p7a15sp86", "--params", "/nonexistent.toml"], "/nonexistent.toml"),
-    (["run", "p7a15sp86", "--params", "."], "Is a directory"),
+    (["run", "p7a15sp86", "--params", "."], "'.'"),
     (["run", "p7a15sp86", "--bogus"], "--bogus"),
     (["run"], "NAME"),
     (["emulate", "--params", "bogus"], "--params"),

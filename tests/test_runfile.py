@@ -73,3 +73,19 @@ def test_rejects_other_files_and_versions(tmp_path):
     junk.write_text("not hdf5")
     with pytest.raises(RunFileError, match="not an HDF5 file"):
         RunFile(junk)
+
+
+def test_a_run_file_appears_whole_and_never_twice(tmp_path):
+    """Created under a hidden name, then linked: the name exists only with its header, a
+    taken name is FileExistsError, and a set-up file left by a dead run is cleared."""
+    stale = tmp_path / ".run.h5.999999999-abcd1234.part"     # no such process
+    stale.write_bytes(b"")
+    w = _writer(tmp_path / "run.h5")
+    assert not stale.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
+    with RunFile(tmp_path / "run.h5") as r:                 # readable at once, header and all
+        assert r.status == "running" and r.n_samples() == 0
+    with pytest.raises(FileExistsError):
+        _writer(tmp_path / "run.h5")
+    w.close("complete")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.h5"]
