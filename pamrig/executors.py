@@ -61,6 +61,10 @@ class Executor(Protocol):
 
     def as_completed(self, futures: Iterable) -> Iterator: ...
 
+    def map(self, fn: Callable, items: Iterable, /) -> Iterator:
+        """``fn(item)`` for each item, the results in the items' order (as
+        ``concurrent.futures.Executor.map``: a task that raised raises here)."""
+
     def run_on_workers(self, fn: Callable, /, *args: Any) -> dict[str, Any]: ...
 
     def cancel(self, futures: Iterable) -> None: ...
@@ -70,6 +74,9 @@ class Executor(Protocol):
         recover a result lost with its worker)."""
 
     def close(self) -> None: ...
+
+    def shutdown(self) -> None:
+        """The same as :meth:`close` (the ``concurrent.futures`` name)."""
 
     def __enter__(self) -> "Executor": ...
 
@@ -99,6 +106,30 @@ def check_scheduler(scheduler: str) -> str:
                         f"tcp://HOST:PORT, or a scheduler file FILE.json")
 
 
+class _Common:
+    """What every executor here derives from submit, as_completed and close."""
+
+    def map(self, fn: Callable, items: Iterable, /) -> Iterator:
+        futures = [self.submit(fn, item) for item in items]
+
+        def results():
+            try:
+                for f in futures:
+                    yield f.result()
+            finally:
+                self.cancel([f for f in futures if not f.done()])
+        return results()
+
+    def shutdown(self) -> None:
+        self.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 # --- this machine: a process pool that survives a dead worker -----------------------
 
 def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
@@ -126,7 +157,7 @@ class _Task:
         self.pool = self.inner = None  # the pool it was last submitted to, and its future there
 
 
-class LocalPool:
+class LocalPool(_Common):
     """``jobs`` long-lived processes of this machine. ``ProcessPoolExecutor`` breaks as a
     whole when a worker dies (and terminates the others): the pool is rebuilt and every
     task it lost is submitted again; one that was running counts a failure, and fails
@@ -261,12 +292,6 @@ class LocalPool:
         self._supervisor.join(timeout=5)
         shutil.rmtree(self._marks, ignore_errors=True)
 
-    def __enter__(self) -> "LocalPool":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
 
 # --- Dask distributed ----------------------------------------------------------------
 
@@ -293,7 +318,7 @@ def scheduler_address(path: Path) -> str:
     return address
 
 
-class DaskExecutor:
+class DaskExecutor(_Common):
     """Tasks on a Dask cluster: a local one (``"local"``) or a running scheduler."""
 
     def __init__(self, scheduler: str, jobs: int, *, say: Callable[[str], None]):
@@ -373,9 +398,3 @@ class DaskExecutor:
             self.client.close()
         finally:
             self._close_cluster()
-
-    def __enter__(self) -> "DaskExecutor":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from pamrig.cluster import probe_folder, filesystem_type
+from pamrig.cluster import filesystem_type, probe_folder
+from pamrig.executors import ALLOWED_FAILURES, LocalPool, WorkerLost
 from pamrig.runfile import RunFile, RunFileError
 from pamrig.sweep import expand
 
@@ -175,7 +176,8 @@ def dask_cluster(tmp_path_factory):
         assert all("Registered to" in log.read_text() for log in logs), [log.read_text() for log in logs]
         yield {"file": sched_file, "scheduler": procs[0], "workers": procs[1:]}
     finally:
-        stop(*reversed(procs))
+        stop(*procs[1:])   # the workers first: a worker whose scheduler is gone waits for it
+        stop(*procs[:1])
         for h in handles:
             h.close()
 
@@ -205,6 +207,43 @@ def test_sweep_on_dask_workers_matches_a_local_sweep(tmp_path, dask_cluster):
     assert not list((tmp_path / "dask").glob(".pamrig-probe-*"))
 
 
+def _can_unshare() -> bool:
+    try:
+        return subprocess.run(["unshare", "-m", "true"], capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+@pytest.mark.timeout(120)
+def test_a_worker_that_sees_another_folder_stops_the_sweep(tmp_path, dask_cluster):
+    """A third worker in its own mount namespace, where the output folder is a fresh
+    tmpfs: the same path, another folder. The sweep stops before any run, naming it."""
+    if not _can_unshare():
+        pytest.skip("needs unshare -m (mount namespaces) to give a worker another folder at the same path")
+    out = tmp_path / "c"
+    out.mkdir()
+    log = tmp_path / "w3.log"
+    worker = f"mount -t tmpfs none {out} && exec {sys.executable} -m dask worker --scheduler-file " \
+             f"{dask_cluster['file']} --host 127.0.0.1 --nthreads 1 --no-nanny --no-dashboard --name w3"
+    with open(log, "w") as fh:
+        w3 = subprocess.Popen(["unshare", "-m", "sh", "-c", worker], cwd=tmp_path, env=tree_env(tmp_path),
+                              stdout=subprocess.DEVNULL, stderr=fh)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "Registered to" not in log.read_text() and w3.poll() is None:
+            time.sleep(0.2)
+        assert "Registered to" in log.read_text(), log.read_text()
+        res = run_pamrig(["sweep", "p6a20", "--scheduler", str(dask_cluster["file"]), "--out", str(out),
+                          "--ringdown-s", "0.2"], tmp_path, timeout=90)
+    finally:
+        stop(w3)
+    assert res.returncode == 2, res.stdout + res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: worker tcp://127.0.0.1:"), res.stderr
+    assert "not the client's probe file" in lines[0] and "mount it at the same path" in lines[0]
+    assert not list(out.glob("*.h5")) and not list(out.glob(".pamrig-probe-*"))
+
+
 @pytest.mark.timeout(240)
 def test_dask_worker_killed_mid_sweep(tmp_path, dask_cluster):
     """Runs last on the module's cluster: one of its workers is killed."""
@@ -230,6 +269,26 @@ def test_dask_worker_killed_mid_sweep(tmp_path, dask_cluster):
     assert "complete" not in lost.values(), (lost, err)
     for name in lost:   # what the killed worker was writing: kept, out of the campaign
         assert f"{name}: from an attempt whose worker died" in err
+
+
+def _square(x):
+    return x * x
+
+
+def _die(x):
+    os._exit(3)
+
+
+@pytest.mark.timeout(120)
+def test_local_pool_map_and_a_task_that_always_kills_its_worker():
+    said = []
+    with LocalPool(1, say=said.append) as pool:
+        assert list(pool.map(_square, range(5))) == [0, 1, 4, 9, 16]
+        poison = pool.submit(_die, 0, label="poison")
+        with pytest.raises(WorkerLost, match=f"died {ALLOWED_FAILURES + 1} times"):
+            poison.result(timeout=100)
+        assert list(pool.map(_square, [7])) == [49]      # rebuilt, and usable
+    assert sum("running poison" in m for m in said) == ALLOWED_FAILURES + 1, said
 
 
 def test_probe_tells_another_folder_from_the_shared_one(tmp_path):
