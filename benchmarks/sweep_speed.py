@@ -11,9 +11,9 @@ The 20-run campaign ``p{5..8}a05sp{43,57,71,86,100}`` (the lab's durations unles
 
 Wall times include starting the workers. The overhead per task is the core time a
 task costs beyond its run: ``(jobs x wall - work) / runs``, with ``work`` the sum of the
-runs' own times measured inside the warm pool's workers.
+runs' own times measured inside the warm pool's workers (20 x their median).
 
-    python benchmarks/sweep_speed.py [--jobs 2] [--quick]
+    python benchmarks/sweep_speed.py [--jobs 2] [--repeats 1] [--quick]
 """
 
 from __future__ import annotations
@@ -64,51 +64,62 @@ def on_executor(executor, names, out: Path, durations: dict):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="rounds of the three ways, interleaved (the load of a shared machine drifts)")
     ap.add_argument("--quick", action="store_true", help="0.5 s steady and run-out instead of 2 s and 3 s")
     args = ap.parse_args()
     durations = {"steady_s": 0.5, "runout_s": 0.5} if args.quick else {}
     names = expand(PATTERN)
-    root = Path(tempfile.mkdtemp(prefix="pamrig-sweep-bench-"))
-    rows = []
     try:
-        out = root / "processes"
-        t0 = time.perf_counter()
-        one_process_per_run(names, out, args.jobs, durations)
-        rows.append(("one process per run (-j %d)" % args.jobs, time.perf_counter() - t0))
+        import distributed  # noqa: F401
+        dask = True
+    except ImportError:
+        print("(distributed not installed: pip install '.[cluster]' for the Dask row)")
+        dask = False
+    from functools import partial
 
-        from functools import partial
+    from pamrig.executors import DaskExecutor, LocalPool
 
-        from pamrig.executors import LocalPool
-        out = root / "pool"
-        out.mkdir()
-        t0 = time.perf_counter()
-        with LocalPool(args.jobs, say=print, initializer=partial(worker_start, str(out))) as pool:
-            results = on_executor(pool, names, out, durations)
-        rows.append(("warm local pool (-j %d)" % args.jobs, time.perf_counter() - t0))
-        work = sum(r.seconds for r in results)
-        per_run = statistics.median(r.seconds for r in results)
+    labels = [f"one process per run (-j {args.jobs})", f"warm local pool (-j {args.jobs})"]
+    labels += [f"Dask local cluster ({args.jobs} workers)"] if dask else []
+    walls: dict[str, list[float]] = {k: [] for k in labels}
+    run_seconds: list[float] = []
+    root = Path(tempfile.mkdtemp(prefix="pamrig-sweep-bench-"))
+    try:
+        for r in range(args.repeats):
+            out = root / f"processes{r}"
+            t0 = time.perf_counter()
+            one_process_per_run(names, out, args.jobs, durations)
+            walls[labels[0]].append(time.perf_counter() - t0)
 
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            print("(distributed not installed: pip install '.[cluster]' for the Dask row)")
-        else:
-            from pamrig.executors import DaskExecutor
-            out = root / "dask"
+            out = root / f"pool{r}"
             out.mkdir()
             t0 = time.perf_counter()
-            with DaskExecutor("local", args.jobs, say=print) as dask:
-                on_executor(dask, names, out, durations)
-            rows.append(("Dask local cluster (%d workers)" % args.jobs, time.perf_counter() - t0))
+            with LocalPool(args.jobs, say=print, initializer=partial(worker_start, str(out))) as pool:
+                results = on_executor(pool, names, out, durations)
+            walls[labels[1]].append(time.perf_counter() - t0)
+            run_seconds += [x.seconds for x in results]
+
+            if dask:
+                out = root / f"dask{r}"
+                out.mkdir()
+                t0 = time.perf_counter()
+                with DaskExecutor("local", args.jobs, say=print) as cluster:
+                    on_executor(cluster, names, out, durations)
+                walls[labels[2]].append(time.perf_counter() - t0)
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
     what = "0.5 s steady and run-out" if args.quick else "the lab's phase durations"
-    print(f"{len(names)} runs of {PATTERN} ({what}), {args.jobs} at a time")
-    print(f"one run inside a warm worker: median {per_run:.2f} s; work (sum of the runs) {work:.1f} s")
-    base = rows[0][1]
+    per_run = statistics.median(run_seconds)
+    work = per_run * len(names)
+    print(f"{len(names)} runs of {PATTERN} ({what}), {args.jobs} at a time, "
+          f"{args.repeats} round{'s' if args.repeats > 1 else ''} (medians)")
+    print(f"one run inside a warm worker: median {per_run:.2f} s; work = {len(names)} x median = {work:.1f} s")
+    base = statistics.median(walls[labels[0]])
     print(f"{'way':<34} {'wall [s]':>9} {'speed-up':>9} {'overhead per task [core-s]':>27}")
-    for label, wall in rows:
+    for label in labels:
+        wall = statistics.median(walls[label])
         overhead = (args.jobs * wall - work) / len(names)
         print(f"{label:<34} {wall:9.1f} {base / wall:8.2f}x {overhead:27.2f}")
 
