@@ -13,8 +13,8 @@ reach does not drag the others). A parameter is varied as ``ln(value)`` when its
 bounds are positive (a relative step; a lower bound of 0 becomes 1e-4 times the
 start), linearly otherwise. The Jacobian is forward differences with a 5 %
 step, its simulations run ``jobs`` at a time on an executor (a
-:class:`concurrent.futures.ProcessPoolExecutor` by default; any object with
-``map(fn, iterable)`` will do). Before the fit a free parameter with no influence
+:class:`pamrig.executors.LocalPool` by default, Dask workers with ``--scheduler``; any
+object with ``map(fn, iterable)`` will do). Before the fit a free parameter with no influence
 on the targets is reported and kept at its value; after it, pairs that trade off
 (correlation of the estimates above 0.95, from ``(J^T J)^-1``) are reported.
 """
@@ -221,12 +221,13 @@ class InProcess:
         pass
 
 
-def make_executor(jobs: int):
-    """``jobs`` simulations at a time in separate processes (in this one for 1)."""
-    if jobs <= 1:
+def make_executor(jobs: int, scheduler: str | None = None, say: Callable[[str], None] | None = None):
+    """``jobs`` simulations at a time in separate long-lived processes (in this one for 1),
+    or on Dask workers for a ``scheduler`` (:func:`pamrig.executors.make_executor`)."""
+    if jobs <= 1 and scheduler is None:
         return InProcess()
-    from concurrent.futures import ProcessPoolExecutor
-    return ProcessPoolExecutor(max_workers=jobs)
+    from .executors import make_executor as executor_for
+    return executor_for(scheduler, jobs, say=say)
 
 
 def _figures_task(task) -> dict:

@@ -528,7 +528,9 @@ def _writable(path: Path | None, option: str) -> None:
               help="Also write an HTML page of the calibration.")
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
               help="Simulations at once, in separate processes (default: the number of cores).")
-def calibrate(targets, parameters, free, out, as_json, report_path, jobs):
+@click.option("--scheduler", default=None, metavar="local|tcp://HOST:PORT|FILE.json",
+              help="Simulate on Dask workers, as pamrig sweep does (needs pamrig[cluster]; docs/cluster.md).")
+def calibrate(targets, parameters, free, out, as_json, report_path, jobs, scheduler):
     """Fit the simulated motor's parameters to measured figures (system identification).
 
     TARGETS are run files (their figures as pamrig analyze computes them) and/or tables
@@ -556,7 +558,11 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs):
     n_exp = len({t.setup for t in target_list})
     click.echo(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
                f"parameters, from the {base.name} set, {jobs} at a time", err=True)
-    executor = cal.make_executor(jobs)
+    from .executors import ExecutorError
+    try:
+        executor = cal.make_executor(jobs, scheduler, say=lambda line: click.echo(line, err=True))
+    except ExecutorError as exc:
+        raise _SetupError(str(exc)) from None
     try:
         result = cal.calibrate(target_list, base.values, free_specs, executor,
                                progress=lambda line: click.echo(line, err=True))

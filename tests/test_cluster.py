@@ -207,6 +207,21 @@ def test_sweep_on_dask_workers_matches_a_local_sweep(tmp_path, dask_cluster):
     assert not list((tmp_path / "dask").glob(".pamrig-probe-*"))
 
 
+@pytest.mark.timeout(240)
+def test_calibrate_on_dask_workers_fits_as_in_one_process(tmp_path, dask_cluster):
+    import json
+    (tmp_path / "t.csv").write_text("p6a40,damping_ratio,0.05\np6a40,frequency_hz,12.5\n")
+    args = ["calibrate", "t.csv", "--free", "losses.viscous_n_m_s_per_rad", "--json"]
+    here = run_pamrig([*args, "-j", "1", "--out", "here.toml"], tmp_path, timeout=200)
+    there = run_pamrig([*args, "--scheduler", str(dask_cluster["file"]), "--out", "there.toml"],
+                       tmp_path, timeout=200)
+    assert here.returncode in (0, 1) and there.returncode == here.returncode, there.stderr
+    fit_here = json.loads(here.stdout.splitlines()[-1])
+    fit_there = json.loads(there.stdout.splitlines()[-1])
+    assert fit_there["parameters"] == fit_here["parameters"]
+    assert fit_there["cost_after"] == fit_here["cost_after"] < fit_here["cost_before"]
+
+
 def _can_unshare() -> bool:
     try:
         return subprocess.run(["unshare", "-m", "true"], capture_output=True, timeout=10).returncode == 0
