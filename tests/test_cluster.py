@@ -92,6 +92,18 @@ def test_sweep_without_scheduler_imports_no_dask(tmp_path):
     assert "dask imported: []" in res.stdout
 
 
+@pytest.mark.timeout(60)
+def test_scheduler_without_the_cluster_extra_says_which_to_install(tmp_path):
+    code = ("import sys\n"
+            "sys.modules['distributed'] = None  # as if pamrig[cluster] were not installed\n"
+            "from pamrig.cli import main\n"
+            "main(['sweep', 'p6a20', '--out', 'c', '--scheduler', 'local'])\n")
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=tree_env(tmp_path),
+                         capture_output=True, text=True, timeout=50)
+    assert res.returncode == 2
+    assert res.stderr.strip() == "Error: --scheduler needs Dask distributed: pip install 'pamrig[cluster]'"
+
+
 @pytest.mark.timeout(150)
 def test_local_pool_replaces_a_killed_worker(tmp_path):
     """SIGKILL one pool worker in the middle: the pool is rebuilt, the lost runs are done
