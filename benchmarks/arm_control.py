@@ -12,24 +12,13 @@ import numpy as np
 
 from drivers import default_wiring, open_backend
 from experiments.arm import ArmClosedLoop, ThreePositionController
-from experiments.base import Session
-
-
-class _Memory:
-    def __init__(self):
-        self.blocks, self.events = [], []
-
-    def append_block(self, data, sim_states=None):
-        self.blocks.append(data.copy())
-
-    def append_event(self, t_s, kind, detail=""):
-        self.events.append((t_s, kind, detail))
+from experiments.base import MemorySink, Session
 
 
 def run(kind: str, target: float, block_s: float, deadband_bar: float) -> tuple[float, float, float]:
     wiring = dataclasses.replace(default_wiring("arm"), block_s=block_s)
     rig = open_backend("sim", wiring, seed=1)
-    sink = _Memory()
+    sink = MemorySink()
     session = Session(rig, sink)
     exp = ArmClosedLoop(kind, target, hold_s=8.0 if kind == "sine" else 4.0,
                         controller=ThreePositionController(deadband_bar=deadband_bar))

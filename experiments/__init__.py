@@ -1,8 +1,8 @@
 """The lab's protocols, written against the driver Protocols only."""
 
 from .arm import ArmClosedLoop, ArmSequence, ThreePositionController, load_schedule
-from .base import Abort, Block, Progress, RecordSink, Session
+from .base import Abort, Block, MemorySink, Progress, RecordSink, Session
 from .running import RunningTest
 from .vibration import VibrationTest
 
-__all__ = ["ArmClosedLoop", "ArmSequence", "ThreePositionController", "load_schedule", "Abort", "Block", "Progress", "RecordSink", "RunningTest", "Session", "VibrationTest"]
+__all__ = ["ArmClosedLoop", "ArmSequence", "ThreePositionController", "load_schedule", "Abort", "Block", "MemorySink", "Progress", "RecordSink", "RunningTest", "Session", "VibrationTest"]

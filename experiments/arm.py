@@ -158,6 +158,7 @@ class ThreePositionController:
     leaves the deadband, which bounds the switching rate.
     """
 
+    name = "threeposition"
     mean_bar: float = 3.0
     supply_bar: float = 6.0
     deadband_bar: float = 0.025
@@ -216,12 +217,18 @@ class ThreePositionController:
         return new
 
 
+def _default_controller() -> Controller:
+    from .arm_control import make_controller
+    return make_controller()
+
+
 @dataclass
 class ArmClosedLoop:
     """Closed-loop position control: a step (``kind="step"``) or a sine (``kind="sine"``).
 
     ``pre_s`` with target 0 (both muscles brought to the mean pressure), then the
     target: a step to ``target_deg`` held for ``hold_s``, or ``target_deg sin(2 pi t / period_s)``.
+    The controller is any :class:`Controller` (``experiments.arm_control.CONTROLLERS`` names them).
     """
 
     kind: str
@@ -229,7 +236,8 @@ class ArmClosedLoop:
     pre_s: float = 2.0
     hold_s: float = 4.0
     period_s: float = 4.0
-    controller: Controller = field(default_factory=ThreePositionController)
+    #: the default is :class:`experiments.arm_control.PredictiveController`
+    controller: Controller = field(default_factory=_default_controller)
 
     rig = "arm"
 
@@ -245,7 +253,8 @@ class ArmClosedLoop:
 
     def durations(self) -> dict:
         return {"target_deg": self.target_deg, "pre_s": self.pre_s, "hold_s": self.hold_s,
-                "period_s": self.period_s, "controller": type(self.controller).__name__}
+                "period_s": self.period_s,
+                "controller": getattr(self.controller, "name", type(self.controller).__name__)}
 
     def target_at(self, t_s: float) -> float:
         if t_s < self.pre_s:

@@ -31,6 +31,24 @@ class RecordSink(Protocol):
     def append_event(self, t_s: float, kind: str, detail: str = "") -> None: ...
 
 
+class MemorySink:
+    """A :class:`RecordSink` in memory (benchmarks, tests): ``blocks`` (copies, volts) and
+    ``events`` as ``(t_s, kind, detail)``."""
+
+    def __init__(self) -> None:
+        self.blocks: list[np.ndarray] = []
+        self.events: list[tuple[float, str, str]] = []
+
+    def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None:
+        self.blocks.append(data.copy())
+
+    def append_event(self, t_s: float, kind: str, detail: str = "") -> None:
+        self.events.append((t_s, kind, detail))
+
+    def event_times(self, kind: str) -> np.ndarray:
+        return np.array([t for t, k, _ in self.events if k == kind])
+
+
 @dataclass
 class Block:
     """One block of the stream: ``data[i]`` holds role ``roles[i]`` in volts."""

@@ -15,7 +15,7 @@ METRIC_KEYS = (
     "omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
     "runout_theta", "runout_damping_ratio", "runout_frequency_hz",
     "rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
-    "valve_switches_per_s", "tracking_rms_deg",
+    "valve_switches_per_s", "tracking_rms_deg", "hold_switches_per_s", "tracking_max_error_deg",
 )
 
 
@@ -178,15 +178,14 @@ def analyze_arm(run: RunFile, metrics: dict) -> FileAnalysis:
         r = an.step_response(t, a, targets[0].t_s, float(targets[0].detail), switches)
         metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
                        steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
-                       valve_switches_per_s=r.valve_switches_per_s)
+                       valve_switches_per_s=r.valve_switches_per_s, hold_switches_per_s=r.hold_switches_per_s)
         details["step"] = r
     elif run.protocol == "arm-sine" and targets:
         t0, amp, period = targets[0].t_s, float(targets[0].detail), float(params.get("period_s", 4.0))
-        sel = t >= t0 + 0.5 * period   # after the first half period
-        target = amp * np.sin(2 * math.pi * (t - t0) / period)
-        metrics["tracking_rms_deg"] = an.tracking_rms_deg(a[sel], target[sel]) if sel.any() else None
-        dur = t[-1] - t0
-        metrics["valve_switches_per_s"] = float(np.sum(switches >= t0) / dur) if dur > 0 else None
+        tr = an.sine_tracking(t, a, t0, amp, period, switches)
+        metrics.update(tracking_rms_deg=tr.rms_deg, tracking_max_error_deg=tr.max_error_deg,
+                       valve_switches_per_s=tr.valve_switches_per_s)
+        details["tracking"] = tr
     elif len(t):
         metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / fs))
     return FileAnalysis(run.name, run.protocol, run.status, metrics, details)
@@ -210,7 +209,8 @@ def headline(fa: FileAnalysis) -> str:
     if fa.protocol == "arm-step":
         return (f"rise time {f('rise_time_s', '.3f')} s, overshoot {f('overshoot_deg', '.2f')} deg, "
                 f"steady-state error {f('steady_state_error_deg', '.2f')} deg, settled after "
-                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s")
+                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s, "
+                f"{f('hold_switches_per_s', '.1f')}/s over the hold")
     if fa.protocol == "arm-sine":
         return (f"tracking error {f('tracking_rms_deg', '.2f')} deg rms, "
                 f"{f('valve_switches_per_s', '.1f')} valve switches/s")

@@ -73,8 +73,10 @@ def main() -> None:
 @click.option("--period-s", type=float, help="arm-sine: period of the sine [s] (4).")
 @click.option("--schedule", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="arm-sequence: a valve schedule file (lines 't_s, valve, open|close').")
+@click.option("--controller", default=None,
+              help="arm-step/arm-sine: the valve controller, predictive (default) or threeposition.")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, port, **durations):
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, controller, port, **durations):
     """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
 
     NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
@@ -88,6 +90,7 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
 
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
                          realtime=realtime, seed=seed, parameters=parameters, schedule=schedule, port=port,
+                         controller=controller,
                          durations={k: v for k, v in durations.items() if v is not None})
     progress = _Progress(name)
 

@@ -41,14 +41,16 @@ FIGURE_LABELS = {
     "rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
     "steady_state_error_deg": "steady-state error [deg]", "settling_time_s": "settling time (+-1 deg) [s]",
     "valve_switches_per_s": "valve switches per s", "tracking_rms_deg": "tracking error rms [deg]",
+    "hold_switches_per_s": "valve switches per s over the hold",
+    "tracking_max_error_deg": "tracking error max [deg]",
 }
 PROTOCOL_KEYS = {
     "vibration": ("theta", "damping_ratio", "frequency_hz"),
     "running": ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "speed_rpm_at_0p16s",
                 "runout_theta", "runout_damping_ratio", "runout_frequency_hz"),
     "arm-step": ("rise_time_s", "overshoot_deg", "steady_state_error_deg", "settling_time_s",
-                 "valve_switches_per_s"),
-    "arm-sine": ("tracking_rms_deg", "valve_switches_per_s"),
+                 "valve_switches_per_s", "hold_switches_per_s"),
+    "arm-sine": ("tracking_rms_deg", "tracking_max_error_deg", "valve_switches_per_s"),
     "arm-sequence": ("valve_switches_per_s",),
 }
 #: longest stretch of a signal drawn at full resolution; longer ones are reduced to min/max envelopes

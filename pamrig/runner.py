@@ -60,6 +60,8 @@ class RunRequest:
     durations: dict = field(default_factory=dict)
     schedule: str | Path | None = None
     port: str | None = None
+    #: arm-step/arm-sine: a name of ``experiments.arm_control.CONTROLLERS`` (None: the default)
+    controller: str | None = None
 
 
 @dataclass
@@ -108,6 +110,16 @@ def build_experiment(name: ExperimentName, durations: dict, schedule: str | Path
     return exp
 
 
+def _choose_controller(experiment, controller: str) -> None:
+    from experiments.arm_control import make_controller
+    if not isinstance(experiment, ArmClosedLoop):
+        raise UsageProblem(f"--controller applies to arm-step and arm-sine only, not to {experiment.protocol}")
+    try:
+        experiment.controller = make_controller(controller)
+    except ValueError as exc:
+        raise UsageProblem(f"--controller: {exc}") from None
+
+
 def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
     """Check everything that can be checked before the rig is touched."""
     try:
@@ -127,6 +139,8 @@ def prepare(request: RunRequest) -> tuple[Config, ExperimentName, object, Path]:
     if request.backend is not None:
         cfg.backend = request.backend
     experiment = build_experiment(name, request.durations, request.schedule)
+    if request.controller is not None:
+        _choose_controller(experiment, request.controller)
     out_dir = Path(request.out_dir) if request.out_dir is not None else cfg.out_dir
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

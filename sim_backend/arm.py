@@ -84,6 +84,14 @@ class ArmParameters:
         import dataclasses
         return dataclasses.asdict(self)
 
+    def with_volume_scale(self, s: float) -> "ArmParameters":
+        """The same arm with every muscle volume ``s`` times this one's at every pressure
+        and the same contraction (robustness studies): the volume goes as ``1/N^2`` and the
+        contraction depends on ``F_L N^2`` only, so ``N -> N / sqrt(s)``, ``F_L -> s F_L``."""
+        if not s > 0:
+            raise ParameterError(f"volume scale must be > 0, got {s!r}")
+        return self.replace(thread_turns=self.thread_turns / math.sqrt(s), load_n=self.load_n * s)
+
 
 def load_arm_parameters(name_or_path: str = "default") -> ArmParameters:
     doc, source = read_parameter_toml(name_or_path, "arm")

@@ -7,13 +7,13 @@ Usable from a notebook on any recording::
     r.theta, r.damping_ratio, r.frequency_hz
 """
 
-from .arm import StepResponse, step_response, tracking_rms_deg
+from .arm import StepResponse, Tracking, sine_tracking, step_response, tracking_rms_deg
 from .ringdown import (RingDown, Spectrum, analyse_ringdown, damping_ratio, dominant_frequency,
                        log_decrement, lowpass, natural_frequency, noise_rms, spectrum)
 from .running import Acceleration, SteadyState, acceleration, runout, steady_state
 
 __all__ = [
-    "StepResponse", "step_response", "tracking_rms_deg",
+    "StepResponse", "Tracking", "sine_tracking", "step_response", "tracking_rms_deg",
     "Acceleration", "RingDown", "Spectrum", "SteadyState", "acceleration", "analyse_ringdown",
     "damping_ratio", "dominant_frequency", "log_decrement", "lowpass", "natural_frequency",
     "noise_rms", "runout", "spectrum", "steady_state",

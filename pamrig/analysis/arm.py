@@ -15,7 +15,9 @@ class StepResponse:
     beyond the target in the step's direction (0 if none); ``steady_state_error_deg``:
     the mean absolute error over the last ``tail_s``; ``settling_time_s``: after the step,
     from when the error stays within ``band_deg``; ``valve_switches_per_s``: valve
-    commands per second after the step.
+    commands per second after the step; ``hold_switches_per_s``: valve commands per second
+    over the hold, from the settling time to the end (None if the arm never settled or
+    the hold is empty).
     """
 
     rise_time_s: float | None
@@ -23,6 +25,7 @@ class StepResponse:
     steady_state_error_deg: float | None
     settling_time_s: float | None
     valve_switches_per_s: float | None
+    hold_switches_per_s: float | None = None
 
 
 def step_response(t: np.ndarray, angle_deg: np.ndarray, t_step: float, target_deg: float,
@@ -49,11 +52,44 @@ def step_response(t: np.ndarray, angle_deg: np.ndarray, t_step: float, target_de
         settle = float(ts[outside[-1] + 1] - t_step)
     else:
         settle = None
-    rate = None
+    rate = hold_rate = None
     if switch_times_s is not None:
-        n = int(np.sum(np.asarray(switch_times_s) >= t_step))
-        rate = n / float(ts[-1] - t_step) if ts[-1] > t_step else None
-    return StepResponse(rise, overshoot, sse, settle, rate)
+        times = np.asarray(switch_times_s, dtype=float)
+        rate = _rate(times, t_step, float(ts[-1]))
+        if settle is not None:
+            hold_rate = _rate(times, t_step + settle, float(ts[-1]))
+    return StepResponse(rise, overshoot, sse, settle, rate, hold_rate)
+
+
+def _rate(times: np.ndarray, t0: float, t1: float) -> float | None:
+    """Events per second in ``[t0, t1]`` (None for an empty interval)."""
+    if t1 <= t0:
+        return None
+    return float(np.sum((times >= t0) & (times <= t1)) / (t1 - t0))
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """Figures of tracking ``amplitude_deg sin(2 pi (t - t0) / period_s)`` from ``t0``:
+    ``rms_deg`` and ``max_error_deg`` after the first half period (the start-up),
+    ``valve_switches_per_s`` from ``t0`` to the end."""
+
+    rms_deg: float | None
+    max_error_deg: float | None
+    valve_switches_per_s: float | None
+
+
+def sine_tracking(t: np.ndarray, angle_deg: np.ndarray, t0: float, amplitude_deg: float, period_s: float,
+                  switch_times_s: np.ndarray | None = None) -> Tracking:
+    t = np.asarray(t, dtype=float)
+    sel = t >= t0 + 0.5 * period_s
+    rms = max_err = rate = None
+    if sel.any():
+        err = np.asarray(angle_deg, dtype=float)[sel] - amplitude_deg * np.sin(2 * np.pi * (t[sel] - t0) / period_s)
+        rms, max_err = tracking_rms_deg(err, np.zeros_like(err)), float(np.max(np.abs(err)))
+    if switch_times_s is not None and len(t):
+        rate = _rate(np.asarray(switch_times_s, dtype=float), t0, float(t[-1]))
+    return Tracking(rms, max_err, rate)
 
 
 def tracking_rms_deg(angle_deg: np.ndarray, target_deg: np.ndarray) -> float:
