@@ -156,10 +156,16 @@ def test_controller_option(in_tmp):
     with RunFile(in_tmp / "runs" / "arm-step10v1.h5") as r:
         assert r.parameters["controller"] == "predictive"     # the default
     assert out["hold_switches_per_s"] is not None and out["hold_switches_per_s"] <= HOLD_SWITCHES_PER_S
-    for args, says in ((["arm-step10", "--controller", "pid"], "allowed: predictive, threeposition"),
-                       (["arm-sequence", "--controller", "predictive"], "applies to arm-step and arm-sine only")):
+    for args, says in ((["arm-step10", "--controller", "pid"], "--controller pid: allowed predictive, threeposition"),
+                       (["arm-sequence", "--controller", "predictive"], "--controller does not apply")):
         res = CliRunner().invoke(main, ["run", *args])
         assert res.exit_code == 2 and says in res.output, res.output
     assert not (in_tmp / "runs" / "arm-sequencev1.h5").exists()
     with pytest.raises(ValueError, match="allowed"):
         make_controller("bangbang")
+
+
+def test_the_declared_controller_choices_are_the_registry():
+    from experiments.arm_control import CONTROLLERS, DEFAULT_CONTROLLER
+    from pamrig.kinds.arm_step import CONTROLLER
+    assert set(CONTROLLER.choices) == set(CONTROLLERS) and CONTROLLER.default == DEFAULT_CONTROLLER
