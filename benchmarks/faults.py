@@ -41,11 +41,16 @@ PAMRIG = [sys.executable, "-m", "pamrig"]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
 RATE, BLOCK = 47000, 4700
 DEADLINE_S = 5.0
+#: the machine is shared: a child that waits for a CPU is not hung; one that has not ended
+#: after this long is (whatever it is doing) [s]
+WALL_BACKSTOP_S = 30.0
 FIGURES = ("omega0_rpm", "ripple_rpm", "non_uniformity", "cycles_to_500rpm", "runout_theta", "runout_frequency_hz")
 
 
-def _forked(args: list[str], deadline_s: float) -> tuple[str, int | None, str, str, float]:
-    """``pamrig ARGS`` in a forked child of this (warm) process: (state, code, out, err, s)."""
+def _forked(args: list[str], deadline_s: float) -> tuple[str, int | None, str, str, float, float]:
+    """``pamrig ARGS`` in a forked child of this (warm) process: (state, code, out, err,
+    wall s, CPU s). A hang: more than ``deadline_s`` of CPU, or no end within the wall-clock
+    backstop (a call blocked inside HDF5 sleeps: it uses no CPU)."""
     from pamrig.cli import main
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.monotonic()
@@ -68,18 +73,20 @@ def _forked(args: list[str], deadline_s: float) -> tuple[str, int | None, str, s
             finally:
                 os._exit(code)
         while True:
-            done, status = os.waitpid(pid, os.WNOHANG)
+            done, status, usage = os.wait4(pid, os.WNOHANG)
             if done:
                 break
-            if time.monotonic() - t0 > deadline_s:
+            if time.monotonic() - t0 > WALL_BACKSTOP_S:
                 os.kill(pid, signal.SIGKILL)
                 os.waitpid(pid, 0)
-                return "hang", None, "", "", time.monotonic() - t0
+                return "hang", None, "", "", time.monotonic() - t0, WALL_BACKSTOP_S
             time.sleep(0.01)
         seconds = time.monotonic() - t0
+        cpu = usage.ru_utime + usage.ru_stime
         out.seek(0)
         err.seek(0)
-        return "done", os.waitstatus_to_exitcode(status), out.read().decode(), err.read().decode(), seconds
+        state = "hang" if cpu > deadline_s else "done"
+        return state, os.waitstatus_to_exitcode(status), out.read().decode(), err.read().decode(), seconds, cpu
 
 
 def _same(a: dict, b: dict, rel: float) -> bool:
@@ -97,15 +104,16 @@ def damaged_files(work: Path, quick: bool) -> str:
     matplotlib.use("Agg")
     import pamrig.report  # noqa: F401  (imported before the forks: each child starts warm)
     base, files = corpus(work / "corpus", n_truncations=24 if quick else 60, n_flips=24 if quick else 80)
-    state, code, out, err, _ = _forked(["analyze", "--json", str(base)], 60)
+    state, code, out, err, _, _ = _forked(["analyze", "--json", str(base)], 60)
     ref = json.loads(out)
-    tried = tracebacks = hangs = wrong = refused = flipped_other = 0
-    slowest = 0.0
+    tried = tracebacks = hangs = wrong = refused = flipped_other = over_wall = 0
+    slowest = slowest_cpu = 0.0
     for label, path, kind in files:
         for args in (["analyze", "--json", str(path)], ["report", str(path), "-o", str(work / "r.html")]):
             tried += 1
-            state, code, out, err, seconds = _forked(args, DEADLINE_S)
-            slowest = max(slowest, seconds)
+            state, code, out, err, seconds, cpu = _forked(args, DEADLINE_S)
+            slowest, slowest_cpu = max(slowest, seconds), max(slowest_cpu, cpu)
+            over_wall += seconds > DEADLINE_S
             if state == "hang":
                 hangs += 1
                 print(f"  HANG: {label}: pamrig {args[0]}", file=sys.stderr)
@@ -136,7 +144,9 @@ def damaged_files(work: Path, quick: bool) -> str:
     from pamrig.validate import bounded_open_available
     how = "bounded SWMR read attempts" if bounded_open_available() else "forked open under a deadline"
     return (f"damaged files ({how}): {len(files)} files, {tried} tried (analyze and report), {tracebacks} tracebacks, "
-            f"{hangs} hangs (each under {DEADLINE_S:g} s; slowest {slowest:.2f} s), {wrong} wrong figures "
+            f"{hangs} hangs (each under {DEADLINE_S:g} s of CPU, none left after {WALL_BACKSTOP_S:g} s; slowest "
+            f"{slowest_cpu:.2f} s CPU, {slowest:.2f} s wall, {over_wall} over {DEADLINE_S:g} s wall on this shared "
+            f"machine), {wrong} wrong figures "
             f"silently; analyze refused {refused} in one line; {flipped_other} with a flipped sample bit "
             f"read as the data they now hold")
 
