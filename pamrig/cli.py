@@ -74,7 +74,10 @@ def main() -> None:
 @click.option("--schedule", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="arm-sequence: a valve schedule file (lines 't_s, valve, open|close').")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, port, **durations):
+@click.option("--watch", is_flag=True, help="Start `pamrig watch` beside the run: a live page in the browser.")
+@click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, port, watch, no_browser,
+        **durations):
     """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
 
     NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
@@ -94,6 +97,11 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
     def confirm(line: str) -> None:
         click.echo(line)
         click.prompt("press Enter when done", default="", show_default=False)
+
+    if watch:
+        from .watch.launch import run_folder, start_watcher
+        start_watcher(run_folder(out_dir, config), open_browser=not no_browser,
+                      echo=lambda m: click.echo("\n" + m, err=True))
 
     try:
         outcome = run_experiment(request, echo=lambda m: click.echo("\n" + m, err=True),
@@ -116,6 +124,46 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedul
         except Exception as exc:  # the run is recorded; the figures are a bonus
             click.echo(f"(no figures: {exc})", err=True)
     sys.exit(outcome.exit_code)
+
+
+@main.command()
+@click.argument("target", required=False, default=Path("runs"), type=click.Path(path_type=Path))
+@click.option("--port", type=click.IntRange(0, 65535), default=8047, show_default=True,
+              help="Port on 127.0.0.1; 0 picks a free one.")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to serve: the loopback address only (127.0.0.1 or localhost); others are refused.")
+@click.option("--no-browser", is_flag=True, help="Print the URL only; do not open a browser.")
+@click.option("--since", type=float, default=None, hidden=True,
+              help="In a folder, follow only runs started at or after this epoch time.")
+@click.option("--exit-with-parent", type=float, default=None, hidden=True,
+              help="Stop this many seconds after stdin closes (used by `pamrig run --watch`).")
+def watch(target, port, host, no_browser, since, exit_with_parent):
+    """A live page of a run while it runs: TARGET is a run file, or a folder (default runs/).
+
+    Given a folder, it follows the newest run in it, and the next one when it starts. It
+    serves http://127.0.0.1:PORT/ (the URL is the first line printed) and the JSON
+    endpoint /api/state; it only reads the run file (SWMR), so it cannot disturb a run.
+    Ctrl-C stops it.
+    """
+    import errno
+
+    from .watch.server import BindRefused, loopback, serve
+
+    try:
+        loopback(host)
+    except BindRefused as exc:
+        raise click.UsageError(str(exc)) from None
+    if not target.exists() and since is None:
+        raise click.UsageError(f"{target}: no such run file or folder")
+    if target.is_file() and target.suffix != ".h5":
+        raise click.UsageError(f"{target}: not a run file (.h5); give a run file or a folder of runs")
+    try:
+        serve(target, port, host=host, open_browser=not no_browser, since=since,
+              exit_with_parent=exit_with_parent)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise click.UsageError(f"--port {port}: the port is in use; --port 0 picks a free one") from None
+        raise click.ClickException(f"the watcher could not serve on port {port}: {exc.strerror or exc}") from None
 
 
 @main.command()

@@ -195,7 +195,10 @@ class RunFile:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         try:
-            self._f = h5py.File(self.path, "r", libver="latest", swmr=True)
+            # without a file lock: a reader that holds a lock makes the writer's final
+            # reopen (setting ``status``) fail, so a run watched or analysed while it
+            # ends would be recorded as failed
+            self._f = h5py.File(self.path, "r", libver="latest", swmr=True, locking=False)
         except FileNotFoundError:
             raise RunFileError(f"{self.path}: no such file") from None
         except OSError as exc:
