@@ -9,7 +9,26 @@ import click
 
 from . import __version__
 
-BACKEND_CHOICES = click.Choice(["sim", "daqmx", "serial"])
+
+
+class BackendName(click.ParamType):
+    """A backend's name: the built-in ones or any registered under ``pamrig.backends``
+    (looked up when the option is used, so ``--help`` stays fast)."""
+
+    name = "backend"
+
+    def convert(self, value, param, ctx):
+        from drivers.registry import available
+        known = available()
+        if value not in known:
+            self.fail(f"{value!r} is not a backend; allowed: {', '.join(sorted(known))}", param, ctx)
+        return value
+
+    def get_metavar(self, param, ctx=None) -> str:
+        return "[sim|daqmx|serial|plug-in]"
+
+
+BACKEND_CHOICES = BackendName()
 
 
 class _Progress:
@@ -40,7 +59,7 @@ class _Progress:
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="pamrig")
 def main() -> None:
-    """Run, record and analyse experiments on the lab's pneumatic-muscle rigs.
+    """Run, record and analyze experiments on the lab's pneumatic-muscle rigs.
 
     Without a configuration every command runs on the simulated rig:
     `pamrig run p7a15sp86` records runs/p7a15sp86v1.h5.
@@ -257,7 +276,7 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
 @click.argument("files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
 @click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
-              help="Analyse the tacho signal (default) or a simulated run's true speed.")
+              help="Analyze the tacho signal (default) or a simulated run's true speed.")
 @click.option("--peaks", is_flag=True, help="Also list the ring-down peaks (for computing by hand).")
 def analyze(files, as_json, source, peaks):
     """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration."""
@@ -285,6 +304,9 @@ def analyze(files, as_json, source, peaks):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+            if fa.detected:
+                from .instants import describe_detected
+                click.echo(f"  found in the signal (not in the file's events): {describe_detected(fa.detected)}")
             if peaks:
                 for label in ("ringdown", "runout"):
                     r = fa.details.get(label)
@@ -323,6 +345,40 @@ def report(target, output):
         raise click.ClickException(str(exc)) from None
     out.write_text(page, encoding="utf-8")
     click.echo(f"wrote {out}")
+
+
+@main.group()
+def params():
+    """The simulated rigs' parameter sets: list them, show one as TOML."""
+
+
+@params.command("list")
+def params_list():
+    """The shipped parameter sets (usable as --params NAME)."""
+    from sim_backend.params import load_set, shipped_sets
+
+    for rig, name in shipped_sets():
+        ps = load_set(name, rig)
+        first = ps.header.splitlines()[0] if ps.header else ""
+        click.echo(f"{rig:<6} {name:<10} {first.removeprefix('pamrig: ').rstrip(':')}")
+
+
+@params.command("show")
+@click.argument("name_or_file")
+@click.option("--rig", type=click.Choice(["motor", "arm"]), default=None,
+              help="Whose shipped set NAME is (default: the motor's, else the arm's).")
+def params_show(name_or_file, rig):
+    """The full TOML of a parameter set NAME or FILE, each value with its provenance and bounds.
+
+    Start your own set with: pamrig params show default > mine.toml (then --params mine.toml).
+    """
+    from sim_backend.params import ParameterError, load_set
+
+    try:
+        ps = load_set(name_or_file, rig)
+    except ParameterError as exc:
+        raise click.UsageError(str(exc)) from None
+    click.echo(ps.to_toml(), nl=False)
 
 
 @main.command()
