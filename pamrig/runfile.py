@@ -195,6 +195,19 @@ class Event:
     detail: str
 
 
+def _open_for_reading(path: Path) -> h5py.File:
+    """Open with SWMR and without a file lock: a reader holding a lock makes the writer's
+    final reopen (setting ``status``) fail, so a run watched or analysed from another
+    process while it ends would be recorded as failed. A file this process already has
+    open (writing it, say) must be opened with the locking it was opened with."""
+    try:
+        return h5py.File(path, "r", libver="latest", swmr=True, locking=False)
+    except OSError as exc:
+        if "locking flag" not in str(exc):
+            raise
+        return h5py.File(path, "r", libver="latest", swmr=True)
+
+
 class RunFile:
     """Read a run file (also one still being written, or left by a crash).
 
@@ -206,10 +219,7 @@ class RunFile:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         try:
-            # without a file lock: a reader that holds a lock makes the writer's final
-            # reopen (setting ``status``) fail, so a run watched or analysed while it
-            # ends would be recorded as failed
-            self._f = h5py.File(self.path, "r", libver="latest", swmr=True, locking=False)
+            self._f = _open_for_reading(self.path)
         except FileNotFoundError:
             raise RunFileError(f"{self.path}: no such file") from None
         except OSError as exc:

@@ -7,6 +7,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -201,6 +202,27 @@ def test_failed_and_aborted_files_show_their_status_and_reason(tmp_path):
         assert s["figures"] == {} and "omega0_rpm" in s["figures_pending"]
         if status == "failed":
             assert s["lost"] is None and "samples lost" in s["lost_note"]
+
+
+@pytest.mark.timeout(60)
+def test_a_reader_open_in_another_process_does_not_stop_the_writer_closing(tmp_path):
+    path = tmp_path / "p7a15sp86v1.h5"
+    w = RunWriter(path, name=path.stem, protocol="running", rig="motor", backend="sim", parameters={},
+                  config={}, signals=[SignalSpec("tacho_v", "V", RATE)])
+    w.append_block(np.ones((1, 470), dtype=np.float32))
+    code = ("import sys, time; from pamrig.runfile import RunFile; r = RunFile(sys.argv[1]); "
+            "r.n_samples(); print('open', flush=True); time.sleep(60)")
+    reader = subprocess.Popen([sys.executable, "-c", code, str(path)], cwd=tmp_path, env=tree_env(tmp_path),
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "open"
+        w.close("complete")       # reopens the file to set the status: a reader's lock would refuse it
+    finally:
+        stop_process(reader)
+        reader.communicate()
+    from pamrig.runfile import RunFile
+    with RunFile(path) as r:
+        assert r.status == "complete" and r.finished_utc
 
 
 @pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="telling a killed writer needs Linux /proc")
