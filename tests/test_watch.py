@@ -69,16 +69,18 @@ def serve_folder():
         follower = Follower(Path(target), poll_s=poll_s)
         server = WatchServer(follower, 0)
         stop = threading.Event()
-        threading.Thread(target=follower.run, args=(stop,), daemon=True).start()
+        reader = threading.Thread(target=follower.run, args=(stop,), daemon=True)
+        reader.start()
         threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True).start()
-        started.append((server, stop))
+        started.append((server, stop, reader))
         return server.server_port
 
     yield start
-    for server, stop in started:
+    for server, stop, reader in started:
         stop.set()
         server.shutdown()
         server.server_close()
+        reader.join(timeout=30)    # its file handles closed before another test reads the file
 
 
 @pytest.fixture(scope="module")
@@ -208,7 +210,7 @@ def test_failed_and_aborted_files_show_their_status_and_reason(tmp_path):
 def test_a_reader_open_in_another_process_does_not_stop_the_writer_closing(tmp_path):
     path = tmp_path / "p7a15sp86v1.h5"
     w = RunWriter(path, name=path.stem, protocol="running", rig="motor", backend="sim", parameters={},
-                  config={}, signals=[SignalSpec("tacho_v", "V", RATE)])
+                  config={}, signals=[SignalSpec("tacho_v", "V", RATE, attrs=(("rpm_per_volt", 713.0),))])
     w.append_block(np.ones((1, 470), dtype=np.float32))
     code = ("import sys, time; from pamrig.runfile import RunFile; r = RunFile(sys.argv[1]); "
             "r.n_samples(); print('open', flush=True); time.sleep(60)")
@@ -363,12 +365,15 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
         port = int(url.rstrip("/").rsplit(":", 1)[1])
         waiting = look(exe, url, profile)
         assert waiting.ids["status"]["text"] == "waiting"
-        run = pamrig_process(["run", "p7a15sp86", "--realtime", "--seed", "4", "--steady-s", "4",
+        # about 13 s of paced run: time for two looks while it runs, even on a loaded machine
+        run = pamrig_process(["run", "p7a15sp86", "--realtime", "--seed", "4", "--steady-s", "10",
                               "--runout-s", "2"], tmp_path)
         wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > RATE // 2, 60, "samples")
+        t0 = time.monotonic()
         first = look(exe, url, profile)
-        time.sleep(1.5)
+        time.sleep(1.0)
         second = look(exe, url, profile)
+        print(f"two looks in {time.monotonic() - t0:.1f} s")
         n1, n2 = (int(d.ids["plot-whole"]["data-samples"]) for d in (first, second))
         c1, c2 = (int(d.ids["samples"]["data-count"]) for d in (first, second))
         assert first.ids["status"]["text"] == "running" and first.ids["name"]["text"] == "p7a15sp86v1"

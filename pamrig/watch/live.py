@@ -540,7 +540,6 @@ class Follower:
         self._state = b""
         self._plot = b""
         self._plot_version = None
-        self._plot_asked = time.monotonic()
         self._started: dict[Path, tuple[float | None, float]] = {}   # path -> (started epoch, retry at)
         self._last_scan = 0.0
         self.ever_followed = False
@@ -596,9 +595,8 @@ class Follower:
                 tr.poll()
         state = to_json(self._state_dict()).encode()
         plot = None
-        # the plot is built here, in the one thread that reads the file, while a page asks for it
-        if tr is not None and (id(tr), tr.version) != self._plot_version \
-                and time.monotonic() - self._plot_asked < 10.0:
+        # the plot is built here, in the one thread that reads the file, when there is new data
+        if tr is not None and (id(tr), tr.version) != self._plot_version:
             plot = json.dumps(tr.plot()).encode()
         with self._lock:
             self._state = state
@@ -635,7 +633,6 @@ class Follower:
 
     def plot_json(self) -> bytes:
         with self._lock:
-            self._plot_asked = time.monotonic()
             return self._plot or b'{"signal": null, "samples": 0}'
 
     def files(self) -> list[dict]:

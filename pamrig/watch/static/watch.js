@@ -186,7 +186,8 @@ async function tick() {
     final = ["complete", "aborted", "failed", "killed"].includes(s.shown_status);
     const key = `${s.path}|${s.samples_total}|${s.events_total}`;
     // the plot is built by the watcher one poll behind at most: ask again until it has caught up
-    const behind = lastPlot && lastPlot.signal && lastPlot.samples < ((s.samples || {})[lastPlot.signal] || 0);
+    const recorded = lastPlot && lastPlot.signal ? (s.samples || {})[lastPlot.signal] || 0 : s.samples_total || 0;
+    const behind = !lastPlot || (lastPlot.samples || 0) < recorded;
     if (key !== lastKey || behind) {
       lastPlot = await getJSON("/api/plot");
       drawPlots(lastPlot);
