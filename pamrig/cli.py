@@ -31,6 +31,29 @@ class BackendName(click.ParamType):
 BACKEND_CHOICES = BackendName()
 
 
+def kind_options(command):
+    """The options every registered experiment kind declares (``pamrig.kinds``), each once,
+    its help naming the kinds that take it: ``--hold-s  arm-step/arm-sine: time on the target [s] (4).``"""
+    from .kinds import option_help, options
+
+    for name, takers in reversed(list(options().items())):
+        p = takers[0][1]
+        kind = {"float": float, "int": int}.get(p.type) or click.Path(dir_okay=False, path_type=Path)
+        command = click.option(p.flag, name, type=kind, default=None, help=option_help(takers))(command)
+    return command
+
+
+def _run_help() -> str:
+    from .kinds import grammar
+    return (f"""Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
+
+    NAME is one of the kinds': {grammar()} (m for minus: arm-stepm20). Without a version
+    the next free one is used; a run file is never overwritten. Each kind takes the
+    options whose help names it. Exit status: 0 done, 1 failed, 2 bad name or option,
+    130 interrupted.
+    """)
+
+
 class _Progress:
     """One status line on a terminal (stderr); phase changes only elsewhere."""
 
@@ -127,7 +150,7 @@ def main() -> None:
     """
 
 
-@main.command()
+@main.command(help=_run_help())
 @click.argument("name")
 @click.option("--backend", type=BACKEND_CHOICES, default=None, help="Override the configured backend.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -139,38 +162,16 @@ def main() -> None:
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
 @click.option("--params", "parameters", default=None,
               help="Simulated rig's parameter set: default, report, or a .toml path.")
-@click.option("--rest-s", type=float, help="Running test: rest before the start [s] (0.2).")
-@click.option("--max-accel-s", type=float, help="Running test: longest acceleration before steady [s] (5).")
-@click.option("--steady-s", type=float, help="Running test: steady recording window [s] (2).")
-@click.option("--runout-s", type=float, help="Running test: run-out after switch-off [s] (3).")
-@click.option("--pre-trigger-s", type=float, help="Vibration test: kept before the trigger [s] (0.1).")
-@click.option("--ringdown-s", type=float, help="Vibration test: recorded after the trigger [s] (1.5).")
-@click.option("--wait-s", type=float, help="Vibration test: longest wait for the release [s] (120).")
-@click.option("--release-after-s", type=float, help="Simulated vibration test: the operator lets go after [s] (0.5).")
-@click.option("--duration-s", type=float, help="arm-sequence: length of the run [s] (10).")
-@click.option("--pre-s", type=float, help="arm-step/arm-sine: settling at 0 deg before the target [s] (2).")
-@click.option("--hold-s", type=float, help="arm-step/arm-sine: time on the target [s] (4).")
-@click.option("--period-s", type=float, help="arm-sine: period of the sine [s] (4).")
-@click.option("--schedule", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="arm-sequence: a valve schedule file (lines 't_s, valve, open|close').")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
 @click.option("--watch", is_flag=True, help="Start `pamrig watch` beside the run: a live page in the browser.")
 @click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, schedule, port, watch, no_browser,
-        **durations):
-    """Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
-
-    NAME is the lab's: running test p<bar>a<setting>sp<percent>[v<n>],
-    vibration test p<bar>a<degrees>[v<n>]; the arm: arm-sequence, arm-step<deg>,
-    arm-sine<deg> (m for minus: arm-stepm20). Without a version the next free one is
-    used; a run file is never overwritten. Exit status: 0 done, 1 failed, 2 bad
-    name or option, 130 interrupted.
-    """
+@kind_options
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, watch, no_browser, **durations):
     from .runner import RunFailed, RunRequest, UsageProblem
     from .runner import run as run_experiment
 
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
-                         realtime=realtime, seed=seed, parameters=parameters, schedule=schedule, port=port,
+                         realtime=realtime, seed=seed, parameters=parameters, port=port,
                          durations={k: v for k, v in durations.items() if v is not None})
     progress = _Progress(name)
 
@@ -256,16 +257,13 @@ def watch(target, port, host, no_browser, since, exit_with_parent):
 @click.option("--backend", type=BACKEND_CHOICES, default=None)
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise (the same for every run).")
 @click.option("--params", "parameters", default=None, help="Simulated rig's parameter set.")
-@click.option("--steady-s", type=float, help="Running tests: steady recording window [s].")
-@click.option("--runout-s", type=float, help="Running tests: run-out [s].")
-@click.option("--ringdown-s", type=float, help="Vibration tests: ring-down [s].")
 @click.option("--yes", is_flag=True, help="Real hardware: skip the operator prompts.")
 @click.option("--report/--no-report", default=True, show_default=True, help="Write the campaign report at the end.")
 @click.option("--scheduler", default=None, metavar="local|tcp://HOST:PORT|FILE.json",
               help="Run on Dask workers: a local cluster of -j workers, a scheduler's address or "
                    "its scheduler file (needs pamrig[cluster]; docs/cluster.md).")
-def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, runout_s, ringdown_s, yes, report,
-          scheduler):
+@kind_options
+def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, report, scheduler, **durations):
     """Run a grid of experiments, e.g. 'p{5..8}a05sp{43,57,71,86,100}' (quote it).
 
     Runs whose file exists (any version) are skipped. On the simulated rig the runs go to
@@ -274,7 +272,6 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
     Ends with the campaign report of the folder (report.html and CSV tables).
     """
     import os
-    import time
 
     from .config import ConfigError, load_config
     from .sweep import PatternError, plan, sequential
@@ -284,6 +281,7 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
         todo, skipped = plan(list(patterns), out_dir)
     except (PatternError, ConfigError) as exc:
         raise click.UsageError(str(exc)) from None
+    given = {k: v for k, v in durations.items() if v is not None}
     chosen = backend or cfg.backend
     if scheduler is not None and chosen != "sim":
         raise click.UsageError(f"--scheduler runs simulated runs only; the backend is {chosen}")
@@ -291,41 +289,16 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
         click.echo(f"nothing to run: all {len(skipped)} runs have files in {out_dir}")
     else:
         click.echo(f"{len(todo)} runs to do, {len(skipped)} skipped (files exist) -> {out_dir}")
-    t0 = time.monotonic()
-
-    def progress(done, total, name, code):
-        state = {0: "done", 130: "interrupted", 2: "refused"}.get(code, "FAILED")
-        click.echo(f"[{done}/{total}] {name} {state}  ({time.monotonic() - t0:.1f} s)")
-
+    progress = _SweepProgress()
     out_dir.mkdir(parents=True, exist_ok=True)
+    failed: list = []
     if todo and chosen == "sim":
         failed = _sweep_on_workers(todo, out_dir, scheduler, jobs or os.cpu_count() or 1, config,
-                                   dict(seed=seed, parameters=parameters,
-                                        durations={k: v for k, v in (("steady_s", steady_s), ("runout_s", runout_s),
-                                                                     ("ringdown_s", ringdown_s)) if v is not None}),
-                                   progress)
+                                   dict(seed=seed, parameters=parameters, durations=given), progress)
     elif todo:
-        from .runner import RunFailed, RunRequest, UsageProblem
-        from .runner import run as run_experiment
-
-        def one(name: str) -> int:
-            click.echo(f"--- {name}")
-            try:
-                outcome = run_experiment(RunRequest(name=name, backend=backend, out_dir=out_dir, config=config,
-                                                    yes=yes, seed=seed, parameters=parameters),
-                                         echo=lambda m: click.echo(m, err=True),
-                                         confirm=lambda line: click.prompt(line + "  [Enter]", default="",
-                                                                           show_default=False))
-            except UsageProblem as exc:
-                click.echo(f"Error: {exc}", err=True)
-                return 2
-            except RunFailed as exc:
-                click.echo(f"Error: {exc}", err=True)
-                return 1
-            return outcome.exit_code
+        one = _RunHere(dict(backend=backend, out_dir=out_dir, config=config, yes=yes, seed=seed,
+                            parameters=parameters, durations=given))
         failed = sequential(todo, one, progress)
-    else:
-        failed = []
     for name, code, message in failed:
         click.echo(f"{name}: exit {code} {message}", err=True)
     if report:
@@ -336,6 +309,43 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, steady_s, 
         click.echo(f"campaign report: {path}")
     if failed:
         sys.exit(1)
+
+
+class _SweepProgress:
+    """``[3/20] p7a05sp86 done  (12.3 s)`` as each run ends."""
+
+    def __init__(self) -> None:
+        import time
+        self.clock = time.monotonic
+        self.t0 = self.clock()
+
+    def __call__(self, done: int, total: int, name: str, code: int) -> None:
+        state = {0: "done", 130: "interrupted", 2: "refused"}.get(code, "FAILED")
+        click.echo(f"[{done}/{total}] {name} {state}  ({self.clock() - self.t0:.1f} s)")
+
+
+class _RunHere:
+    """One run of a sweep in this process (real hardware: the operator is prompted); its exit code."""
+
+    def __init__(self, request: dict):
+        self.request = request
+
+    def __call__(self, name: str) -> int:
+        from .runner import RunFailed, RunRequest, UsageProblem
+        from .runner import run as run_experiment
+
+        click.echo(f"--- {name}")
+        try:
+            outcome = run_experiment(RunRequest(name=name, **self.request), echo=lambda m: click.echo(m, err=True),
+                                     confirm=lambda line: click.prompt(line + "  [Enter]", default="",
+                                                                       show_default=False))
+        except UsageProblem as exc:
+            click.echo(f"Error: {exc}", err=True)
+            return 2
+        except RunFailed as exc:
+            click.echo(f"Error: {exc}", err=True)
+            return 1
+        return outcome.exit_code
 
 
 class _SetupError(click.ClickException):
@@ -380,7 +390,7 @@ def analyze(files, as_json, source, peaks):
     the exit status is then 1."""
     import json
 
-    from .analyze import METRIC_KEYS, PROTOCOL_KEYS, analyze_run
+    from .analyze import METRIC_KEYS, analyze_run
     from .runfile import RunFile, RunFileError
 
     def one(path):
@@ -400,11 +410,11 @@ def analyze(files, as_json, source, peaks):
             click.echo(json.dumps(fa.as_json()))
         else:
             click.echo(f"{fa.name}  ({fa.protocol}, {fa.status})")
-            for k in METRIC_KEYS:
+            for k in _figure_order(fa.protocol, METRIC_KEYS):
                 v = fa.metrics.get(k)
                 if v is not None:
                     click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
-                elif k in PROTOCOL_KEYS.get(fa.protocol, ()):
+                elif k in _kind_figures(fa.protocol):
                     click.echo(f"  {k:<22} n/a: {fa.reasons.get(k, 'not found')}")
             for k, why in fa.reasons.items():
                 if k not in METRIC_KEYS:
@@ -413,15 +423,27 @@ def analyze(files, as_json, source, peaks):
                 from .instants import describe_detected
                 click.echo(f"  found in the signal (not in the file's events): {describe_detected(fa.detected)}")
             if peaks:
-                for label in ("ringdown", "runout"):
-                    r = fa.details.get(label)
-                    if r is None or not len(r.peak_times_s):
+                for label, r in fa.details.items():
+                    if not len(getattr(r, "peak_times_s", ())):
                         continue
                     click.echo(f"  peaks of the {label} (t [s], speed - offset [rpm], used):")
                     for t, v, u in zip(r.peak_times_s, r.peak_values, r.used):
                         click.echo(f"    {t:9.5f}  {v:9.2f}  {'yes' if u else 'no'}")
     if failed:
         sys.exit(1)
+
+
+def _kind_figures(protocol: str) -> list[str]:
+    """The figures of a protocol's kind, in its order (none for a kind not registered)."""
+    from .kinds import get
+    kind = get(protocol)
+    return list(kind.figures) if kind is not None else []
+
+
+def _figure_order(protocol: str, keys: tuple[str, ...]) -> list[str]:
+    """The kind's figures first, in its order, then any other key."""
+    own = _kind_figures(protocol)
+    return own + [k for k in keys if k not in own]
 
 
 def read_safely(path, fn):
@@ -524,13 +546,140 @@ def params_show(name_or_file, rig):
     click.echo(ps.to_toml(), nl=False)
 
 
+def _motor_set(parameters: str | None):
+    """The motor parameter set of --params (default: the one pamrig run uses), or a UsageError."""
+    from sim_backend.params import ParameterError, load_set
+
+    from .config import Config
+    try:
+        return load_set(parameters or Config().sim_parameters, "motor")
+    except ParameterError as exc:
+        raise click.UsageError(f"--params: {exc}") from None
+
+
+def _writable(path: Path | None, option: str) -> None:
+    if path is not None and not path.parent.is_dir():
+        raise click.UsageError(f"{option} {path}: the folder {path.parent} does not exist")
+
+
+@main.command()
+@click.argument("targets", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--params", "parameters", default=None,
+              help="Parameter set to start from: a name or a .toml path (default: the one pamrig run uses).")
+@click.option("--free", default=None,
+              help="Comma-separated keys to fit, e.g. losses.viscous_n_m_s_per_rad (default: the declared list).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("calibrated.toml"),
+              show_default=True, help="Parameter file to write.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write an HTML page of the calibration.")
+@click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
+              help="Simulations at once, in separate processes (default: the number of cores).")
+def calibrate(targets, parameters, free, out, as_json, report_path, jobs):
+    """Fit the simulated motor's parameters to measured figures (system identification).
+
+    TARGETS are run files (their figures as pamrig analyze computes them) and/or tables
+    in CSV name,key,value[,weight] (e.g. p7a20,frequency_hz,14.6). Writes a parameter
+    file usable wherever --params is. Exit status: 0 converged, 1 not converged (the
+    file is written and says so), 2 bad input (nothing written).
+    """
+    import json
+    import os
+    import shlex
+    from datetime import datetime, timezone
+
+    from . import calibrate as cal
+
+    base = _motor_set(parameters)
+    _writable(out, "--out")
+    _writable(report_path, "--report")
+    try:
+        target_list = cal.read_targets(list(targets))
+        keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(type(base.values))
+        free_specs = cal.free_specs(keys, type(base.values))
+    except cal.CalibrationInput as exc:
+        raise click.UsageError(str(exc)) from None
+    jobs = jobs or os.cpu_count() or 1
+    n_exp = len({t.setup for t in target_list})
+    click.echo(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
+               f"parameters, from the {base.name} set, {jobs} at a time", err=True)
+    executor = cal.make_executor(jobs)
+    try:
+        result = cal.calibrate(target_list, base.values, free_specs, executor,
+                               progress=lambda line: click.echo(line, err=True))
+    finally:
+        executor.shutdown()
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    command = "pamrig calibrate " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["calibrate"] else
+                                              [str(t) for t in targets])
+    new_set = cal.calibrated_set(result, base, out, command, when)
+    out.write_text(new_set.to_toml(), encoding="utf-8")
+    for line in result.errors:
+        click.echo(f"note: a simulation failed: {line}", err=True)
+    if report_path is not None:
+        import matplotlib
+        matplotlib.use("Agg")
+        report_path.write_text(cal.report_html(result, out, command), encoding="utf-8")
+    if as_json:
+        click.echo(json.dumps(result.as_json()))
+    else:
+        for line in cal.table_lines(result):
+            click.echo(line)
+        state = "converged" if result.converged else f"NOT CONVERGED: {result.message}"
+        click.echo(f"\n{state}; cost {result.cost_before:.4g} -> {result.cost_after:.4g}; "
+                   f"{result.simulations} simulations in {result.wall_s:.1f} s")
+        click.echo(f"wrote {out}" + (f"\nwrote {report_path}" if report_path else ""))
+    sys.exit(0 if result.converged else 1)
+
+
+@main.command()
+@click.argument("measured", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--params", "parameters", default=None,
+              help="The twin's parameter set: a name or a .toml path (default: the one pamrig run uses).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write an HTML page with the figures and the speed overlaid.")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as one JSON object.")
+def compare(measured, parameters, output, as_json):
+    """A measured motor run beside its simulated twin: same experiment, settings and timing.
+
+    Every figure measured, simulated and their relative error; with -o, overlay plots of
+    the speed over the whole run and per phase.
+    """
+    import json
+
+    from .compare import compare_html, compare_run, text_lines
+    from .runfile import RunFile, RunFileError
+    from .twin import SetupError
+
+    ps = _motor_set(parameters)
+    _writable(output, "--output")
+    try:
+        with RunFile(measured) as run:
+            c = compare_run(run, ps)
+            if output is not None:
+                import matplotlib
+                matplotlib.use("Agg")
+                output.write_text(compare_html(measured, run, c), encoding="utf-8")
+    except (RunFileError, SetupError) as exc:
+        raise click.UsageError(str(exc)) from None
+    if as_json:
+        click.echo(json.dumps(c.as_json()))
+    else:
+        for line in text_lines(c):
+            click.echo(line)
+        if output is not None:
+            click.echo(f"wrote {output}")
+
+
 @main.command()
 @click.argument("name", required=False, default="p7a15sp86")
 @click.option("--seed", type=int, default=None, help="Seed of the simulated sensor noise.")
 @click.option("--params", "parameters", default=None, help="The simulated motor's parameter set.")
-@click.option("--fault", type=click.Choice(["garbage", "truncate", "stall", "vanish", "gap"]), default=None,
-              help="Misbehave once, for testing the link.")
-def emulate(name, seed, parameters, fault):
+@click.option("--fault", default=None,
+              help="Misbehave once, for testing the link: garbage, truncate, stall, vanish or gap.")
+@click.option("--emulator", default="sim", show_default=True,
+              help="The emulator (built-in: sim; plug-ins register under pamrig.emulators).")
+def emulate(name, seed, parameters, fault, emulator):
     """Emulate a pamrig serial board on a pseudo-terminal, driving the simulated rig.
 
     NAME sets up the emulated rig as the operator would for that experiment (pressure,
@@ -539,17 +688,19 @@ def emulate(name, seed, parameters, fault):
     """
     import time
 
-    from .names import NameError_, parse
-    from .runner import UsageProblem, build_experiment
-    from sim_backend.emulator import BoardEmulator
+    from drivers.errors import DriverError
+    from drivers.registry import open_emulator
+
+    from .runner import UsageProblem, build_experiment, prepare_name
 
     try:
-        exp = build_experiment(parse(name), {})
-    except (NameError_, UsageProblem) as exc:
+        kind, _, exp = build_experiment(prepare_name(name), {})
+        emu = open_emulator(emulator, kind.rig, settings=exp.manual_settings(), parameters=parameters,
+                            seed=seed, fault=fault)
+    except (UsageProblem, DriverError, ValueError) as exc:
         raise click.UsageError(str(exc)) from None
-    emu = BoardEmulator(exp.rig, settings=exp.manual_settings(), parameters=parameters, seed=seed, fault=fault)
     emu.start()
-    click.echo(f"emulated pamrig board ({exp.rig}, set up for {name}) on {emu.port}")
+    click.echo(f"emulated pamrig board ({kind.rig}, set up for {name}) on {emu.port}")
     click.echo(f"run: pamrig run {name} --backend serial --port {emu.port} --yes    (Ctrl-C here to stop)")
     try:
         while True:

@@ -186,6 +186,8 @@ def test_state_of_a_complete_run_has_the_analysis_figures(complete_run, serve_fo
 
 
 def test_failed_and_aborted_files_show_their_status_and_reason(tmp_path):
+    live.preload_analysis()
+    assert live.ANALYSIS_READY.wait(60)
     for status, kind, reason in (("failed", "error", "samples lost: the device's buffer overflowed"),
                                  ("aborted", "abort", "terminated (SIGTERM)")):
         path = tmp_path / f"p7a15sp86v{1 if status == 'failed' else 2}.h5"
@@ -369,11 +371,12 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
         run = pamrig_process(["run", "p7a15sp86", "--realtime", "--seed", "4", "--steady-s", "10",
                               "--runout-s", "2"], tmp_path)
         wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > RATE // 2, 60, "samples")
-        t0 = time.monotonic()
         first = look(exe, url, profile)
-        time.sleep(1.0)
+        seen = int(first.ids["samples"]["data-count"])
+        # the second look once the watcher has read more (on a loaded machine it may lag a moment)
+        wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > seen + RATE // 4, 30,
+                 "more samples")
         second = look(exe, url, profile)
-        print(f"two looks in {time.monotonic() - t0:.1f} s")
         n1, n2 = (int(d.ids["plot-whole"]["data-samples"]) for d in (first, second))
         c1, c2 = (int(d.ids["samples"]["data-count"]) for d in (first, second))
         assert first.ids["status"]["text"] == "running" and first.ids["name"]["text"] == "p7a15sp86v1"

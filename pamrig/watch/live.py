@@ -36,14 +36,16 @@ READ_CHUNK = 2_000_000
 STALE_S = 3.0
 #: the file is reopened (to see a new ``status``) at most this often while it does not grow [s]
 REOPEN_S = 1.0
+#: a read error is shown once it has lasted this long [s]
+ERROR_GRACE_S = 3.0
 #: the speed shown as "now": the mean of the last 10 ms, as the run's status line
 NOW_S = 0.01
 #: the run-file statuses that end a run
 FINAL = ("complete", "aborted", "failed")
 #: held while this process reads run files. HDF5 (2.0) returns wrong data (every chunk read as
 #: the first) from a dataset refreshed while a second handle of it is open, until it is
-#: refreshed alone again: so a tracker keeps one handle per dataset, refreshes each once per
-#: poll, and nobody else in the process refreshes meanwhile
+#: refreshed alone again. A RunFile keeps one handle per dataset; two RunFiles of one file
+#: (the followed run, and an /api/file request for it) must not read at the same time
 FILE_LOCK = threading.RLock()
 
 
@@ -167,6 +169,29 @@ def writer_alive(path: Path) -> bool | None:
     return False
 
 
+ANALYSIS_READY = threading.Event()
+_preload_lock = threading.Lock()
+_preloading: list = []
+
+
+def _import_analysis() -> None:
+    try:
+        from .. import analysis  # noqa: F401  (scipy)
+        from ..kinds import running, vibration  # noqa: F401
+    finally:
+        ANALYSIS_READY.set()
+
+
+def preload_analysis() -> None:
+    """Import the analysis (scipy: seconds on a busy PC) in a thread, once, so that the
+    first figures do not hold up the page."""
+    with _preload_lock:
+        if not _preloading:
+            t = threading.Thread(target=_import_analysis, name="import-analysis", daemon=True)
+            _preloading.append(t)
+            t.start()
+
+
 class RunTracker:
     """The live state of one run file."""
 
@@ -174,7 +199,7 @@ class RunTracker:
         self.path = Path(path)
         self.folder = Path(folder)
         self.rf: RunFile | None = None
-        self._handles: dict = {}
+        self._failing_since: float | None = None
         self.meta: dict = {}
         self.error = ""
         self.events: list = []
@@ -201,8 +226,9 @@ class RunTracker:
             self.rf = RunFile(self.path)
         except (RunFileError, OSError) as exc:
             self.rf = None
-            self.error = str(exc).splitlines()[0]
+            self._failed(str(exc))
             return False
+        self._failing_since = None
         rf = self.rf
         self.meta = {"name": rf.name, "protocol": rf.protocol, "rig": rf.rig, "backend": rf.backend,
                      "status": rf.status, "started_utc": rf.started_utc, "finished_utc": rf.finished_utc,
@@ -218,14 +244,10 @@ class RunTracker:
             except Exception:
                 pass
             self.rf = None
-        self._handles = {}
 
     def _ds(self, name: str):
-        """The one handle of a signal dataset (refreshed once per poll, in :meth:`_read_new`)."""
-        ds = self._handles.get(name)
-        if ds is None:
-            ds = self._handles[name] = self.rf.dataset(name)
-        return ds
+        """A signal dataset: the RunFile's one handle of it, refreshed."""
+        return self.rf.dataset(name)
 
     def _reopen(self) -> bool:
         self.close()
@@ -260,30 +282,32 @@ class RunTracker:
             self._figures()
             self._live_values()
         except (RunFileError, OSError, KeyError, ValueError) as exc:
-            # the file changed under us (e.g. its final reopen by the writer): next poll
-            self.error = f"{self.path.name}: {str(exc).splitlines()[0]}"
+            self._failed(f"{self.path.name}: {exc}")
             self.close()
         self.updated_utc = utc_now()
 
+    def _failed(self, message: str) -> None:
+        """A read failed. The writer's final reopen makes a reader fail for a moment (the file is
+        briefly neither in SWMR mode nor closed): say so only when it lasts."""
+        now = time.monotonic()
+        if self._failing_since is None:
+            self._failing_since = now
+        if not self.meta or now - self._failing_since >= ERROR_GRACE_S:
+            self.error = message.splitlines()[0]
     def _read_new(self) -> bool:
         rf = self.rf
         names = rf.signal_names
-        for n in names:
-            self._ds(n).refresh()
         samples = {n: int(self._ds(n).shape[0]) for n in names}
         self.events = rf.events
         if self.main is None and names:
             if "tacho_v" in names:
-                ds = self._ds("tacho_v")
-                self.main = ("tacho_v", float(ds.attrs.get("rpm_per_volt", 713.0)), "rpm", "speed",
-                             float(ds.attrs["sample_rate_hz"]))
+                # the file's k_n and the tacho's stored units (V or mV), as checked on opening
+                scale = float(rf.signal_attrs("tacho_v")["rpm_per_volt"]) * rf.volts_per_unit("tacho_v")
+                self.main = ("tacho_v", scale, "rpm", "speed", rf.sample_rate("tacho_v"))
             else:
                 name = "angle_deg" if "angle_deg" in names else names[0]
-                ds = self._ds(name)
-                units = ds.attrs.get("units", "")
-                units = units.decode() if isinstance(units, bytes) else str(units)
-                self.main = (name, 1.0, units, "angle" if name == "angle_deg" else name,
-                             float(ds.attrs["sample_rate_hz"]))
+                units = str(rf.signal_attrs(name).get("units", ""))
+                self.main = (name, 1.0, units, "angle" if name == "angle_deg" else name, rf.sample_rate(name))
         grew = samples != self.samples
         self.samples = samples
         if self.main is not None:
@@ -322,7 +346,12 @@ class RunTracker:
     def _figures(self) -> None:
         if self.main is None or self.main[0] != "tacho_v":
             return
-        from ..analyze import RINGDOWN_S, RUNOUT_S   # scipy: imported once there is something to compute
+        if not ANALYSIS_READY.is_set():   # scipy takes seconds to import: meanwhile the page goes on
+            preload_analysis()
+            return
+        # scipy: imported once there is something to compute
+        from ..kinds.running import RUNOUT_S
+        from ..kinds.vibration import RINGDOWN_S
         fs = self.main[4]
         rec_s = self.read_upto / fs
         over = self.finished and self.read_upto >= self.samples.get("tacho_v", 0)
@@ -613,6 +642,7 @@ class Follower:
         return {**self.tracker.state(), **base}
 
     def run(self, stop: threading.Event) -> None:
+        preload_analysis()
         while not stop.is_set():
             t0 = time.monotonic()
             try:

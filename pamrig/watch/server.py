@@ -67,6 +67,7 @@ def _static_files() -> dict[str, bytes]:
 class WatchServer(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = False
+    request_queue_size = 64     # a browser opens several connections at once
 
     def __init__(self, follower: Follower, port: int = 0, host: str = LOOPBACK):
         self.follower = follower
