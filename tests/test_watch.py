@@ -367,8 +367,8 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
         port = int(url.rstrip("/").rsplit(":", 1)[1])
         waiting = look(exe, url, profile)
         assert waiting.ids["status"]["text"] == "waiting"
-        # about 13 s of paced run: time for two looks while it runs, even on a loaded machine
-        run = pamrig_process(["run", "p7a15sp86", "--realtime", "--seed", "4", "--steady-s", "10",
+        # about 23 s of paced run: time for two looks while it runs, even on a loaded machine
+        run = pamrig_process(["run", "p7a15sp86", "--realtime", "--seed", "4", "--steady-s", "20",
                               "--runout-s", "2"], tmp_path)
         wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > RATE // 2, 60, "samples")
         first = look(exe, url, profile)
@@ -379,7 +379,8 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
         second = look(exe, url, profile)
         n1, n2 = (int(d.ids["plot-whole"]["data-samples"]) for d in (first, second))
         c1, c2 = (int(d.ids["samples"]["data-count"]) for d in (first, second))
-        assert first.ids["status"]["text"] == "running" and first.ids["name"]["text"] == "p7a15sp86v1"
+        assert first.ids["status"]["text"] == "running", first.ids["status"]
+        assert first.ids["name"]["text"] == "p7a15sp86v1"
         assert 0 < n1 < n2 and 0 < c1 < c2, (n1, n2, c1, c2)
         assert int(second.ids["plot-recent"]["data-buckets"]) > 0
         assert second.ids["phase"]["text"] in ("acceleration", "steady", "run-out")
