@@ -12,9 +12,9 @@ with a robust loss (soft L1 with a scale of 10 %, so one figure the model cannot
 reach does not drag the others). A parameter is varied as ``ln(value)`` when its
 bounds are positive (a relative step; a lower bound of 0 becomes 1e-4 times the
 start), linearly otherwise. The Jacobian is forward differences with a 5 %
-step, its simulations run ``jobs`` at a time on an executor (a
-:class:`concurrent.futures.ProcessPoolExecutor` by default; any object with
-``map(fn, iterable)`` will do). Before the fit a free parameter with no influence
+step, its simulations run ``jobs`` at a time on an executor (long-lived local
+worker processes or Dask workers, :mod:`pamrig.executors`; any object with
+``submit(fn, arg)`` returning futures, or with ``map(fn, iterable)``, will do). Before the fit a free parameter with no influence
 on the targets is reported and kept at its value; after it, pairs that trade off
 (correlation of the estimates above 0.95, from ``(J^T J)^-1``) are reported.
 """
@@ -214,19 +214,22 @@ class Free:
 class InProcess:
     """An executor that runs in this process (``-j 1``)."""
 
+    description = "this process"
+
     def map(self, fn, iterable):
         return map(fn, iterable)
 
-    def shutdown(self, wait: bool = True) -> None:
+    def close(self) -> None:
         pass
 
 
-def make_executor(jobs: int):
-    """``jobs`` simulations at a time in separate processes (in this one for 1)."""
-    if jobs <= 1:
+def make_executor(jobs: int, scheduler: str | None = None, say: Callable[[str], None] | None = None):
+    """``jobs`` simulations at a time in long-lived worker processes of this machine (in
+    this process for 1), or on Dask workers (``scheduler``, see :mod:`pamrig.executors`)."""
+    if jobs <= 1 and scheduler is None:
         return InProcess()
-    from concurrent.futures import ProcessPoolExecutor
-    return ProcessPoolExecutor(max_workers=jobs)
+    from .executors import make_executor as workers
+    return workers(scheduler, jobs, say=say)
 
 
 def _figures_task(task) -> dict:
@@ -235,6 +238,11 @@ def _figures_task(task) -> dict:
         return twin_figures(setup, params)
     except (ValueError, RuntimeError, FloatingPointError) as exc:  # a parameter vector the plant refuses
         return {"_error": f"{type(exc).__name__}: {exc}"}
+
+
+def _figures_batch(tasks: list) -> list[dict]:
+    """Several simulations in one task: one round trip to a worker for many short runs."""
+    return [_figures_task(t) for t in tasks]
 
 
 @dataclass
@@ -268,7 +276,16 @@ class Problem:
         """Every target's figure at each of the parameter vectors (all simulations submitted at once)."""
         params = [self.params_at(z) for z in zs]
         tasks = [(s, p) for p in params for s in self.setups]
-        results = list(self.executor.map(_figures_task, tasks))
+        if hasattr(self.executor, "submit"):   # pamrig.executors (local pool, Dask) or concurrent.futures
+            # one batch per worker and call: a simulation takes some 50 ms, a round trip is not free
+            n = max(1, min(len(tasks), int(getattr(self.executor, "jobs", len(tasks)) or len(tasks))))
+            pending = [self.executor.submit(_figures_batch, tasks[i::n]) for i in range(n)]
+            batches = [f.result() for f in pending]
+            results = [None] * len(tasks)
+            for i, batch in enumerate(batches):
+                results[i::n] = batch
+        else:
+            results = list(self.executor.map(_figures_task, tasks))
         self.simulations += len(tasks)
         self.evaluations += len(zs)
         out = []

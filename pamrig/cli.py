@@ -528,7 +528,9 @@ def _writable(path: Path | None, option: str) -> None:
               help="Also write an HTML page of the calibration.")
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
               help="Simulations at once, in separate processes (default: the number of cores).")
-def calibrate(targets, parameters, free, out, as_json, report_path, jobs):
+@click.option("--scheduler", default=None, metavar="local|tcp://HOST:PORT|FILE.json",
+              help="Run the simulations on Dask workers (needs pamrig[cluster]; docs/cluster.md).")
+def calibrate(targets, parameters, free, out, as_json, report_path, jobs, scheduler):
     """Fit the simulated motor's parameters to measured figures (system identification).
 
     TARGETS are run files (their figures as pamrig analyze computes them) and/or tables
@@ -552,16 +554,23 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs):
         free_specs = cal.free_specs(keys, type(base.values))
     except cal.CalibrationInput as exc:
         raise click.UsageError(str(exc)) from None
+    from .executors import ExecutorError, check_scheduler
+
     jobs = jobs or os.cpu_count() or 1
-    n_exp = len({t.setup for t in target_list})
-    click.echo(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
-               f"parameters, from the {base.name} set, {jobs} at a time", err=True)
-    executor = cal.make_executor(jobs)
+    say = lambda line: click.echo(line, err=True)  # noqa: E731
     try:
-        result = cal.calibrate(target_list, base.values, free_specs, executor,
-                               progress=lambda line: click.echo(line, err=True))
+        if scheduler is not None:
+            check_scheduler(scheduler)
+        executor = cal.make_executor(jobs, scheduler, say)
+    except ExecutorError as exc:
+        raise click.UsageError(str(exc)) from None
+    n_exp = len({t.setup for t in target_list})
+    say(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
+        f"parameters, from the {base.name} set, on {executor.description}")
+    try:
+        result = cal.calibrate(target_list, base.values, free_specs, executor, progress=say)
     finally:
-        executor.shutdown()
+        executor.close()
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     command = "pamrig calibrate " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["calibrate"] else
                                               [str(t) for t in targets])
