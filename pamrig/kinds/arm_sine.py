@@ -1,15 +1,15 @@
 """``arm-sine<deg>``: closed-loop tracking of ``deg sin(2 pi t / period_s)``, e.g. ``arm-sine15``.
 
-The protocol is :class:`experiments.arm.ArmClosedLoop` with the three-position controller.
+The protocol is :class:`experiments.arm.ArmClosedLoop` with the controller ``--controller``
+names (the predictive one by default).
 """
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, Any
 
 from .arm import SWITCHES, TARGET
-from .arm_step import HOLD, PRE, ArmStepKind
+from .arm_step import CONTROLLER, HOLD, PRE, ArmStepKind
 from .base import Parameter
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -27,27 +27,25 @@ class ArmSineKind(ArmStepKind):
     title = "arm-sine"
     grammar = "arm-sine<deg>"
     example = "arm-sine15"
-    parameters = (TARGET, PRE, HOLD, PERIOD)
-    figures = {"tracking_rms_deg": "tracking error rms [deg]", **SWITCHES}
+    parameters = (TARGET, PRE, HOLD, PERIOD, CONTROLLER)
+    figures = {"tracking_rms_deg": "tracking error rms [deg]", "tracking_max_error_deg": "tracking error max [deg]",
+               **SWITCHES}
 
     def _period(self, run: "RunFile") -> float:
         return float(run.parameters.get("period_s", PERIOD.default))
 
     def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
-        import numpy as np
-
         from pamrig import analysis as an
 
         if not targets:
             fig.why(fig.keys, "no target event in the file")
             return
         t0, amp, period = targets[0].t_s, float(targets[0].detail), self._period(run)
-        sel = t >= t0 + 0.5 * period   # after the first half period
-        target = amp * np.sin(2 * math.pi * (t - t0) / period)
-        fig.metrics["tracking_rms_deg"] = an.tracking_rms_deg(angle[sel], target[sel]) if sel.any() else None
-        fig.why(("tracking_rms_deg",), "the recording ends within the first half period")
-        dur = t[-1] - t0
-        fig.metrics["valve_switches_per_s"] = float(np.sum(switches >= t0) / dur) if dur > 0 else None
+        tr = an.sine_tracking(t, angle, t0, amp, period, switches)
+        fig.metrics.update(tracking_rms_deg=tr.rms_deg, tracking_max_error_deg=tr.max_error_deg,
+                           valve_switches_per_s=tr.valve_switches_per_s)
+        fig.why(("tracking_rms_deg", "tracking_max_error_deg"), "the recording ends within the first half period")
+        fig.details["tracking"] = tr
 
     def target(self, run: "RunFile", t: Any) -> Any:
         import numpy as np
