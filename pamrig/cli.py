@@ -529,7 +529,7 @@ def _writable(path: Path | None, option: str) -> None:
 @click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
               help="Simulations at once, in separate processes (default: the number of cores).")
 @click.option("--scheduler", default=None, metavar="local|tcp://HOST:PORT|FILE.json",
-              help="Run the simulations on Dask workers (needs pamrig[cluster]; docs/cluster.md).")
+              help="Simulate on Dask workers, as pamrig sweep does (needs pamrig[cluster]; docs/cluster.md).")
 def calibrate(targets, parameters, free, out, as_json, report_path, jobs, scheduler):
     """Fit the simulated motor's parameters to measured figures (system identification).
 
@@ -563,7 +563,7 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
             check_scheduler(scheduler)
         executor = cal.make_executor(jobs, scheduler, say)
     except ExecutorError as exc:
-        raise click.UsageError(str(exc)) from None
+        raise _SetupError(str(exc)) from None
     n_exp = len({t.setup for t in target_list})
     say(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
         f"parameters, from the {base.name} set, on {executor.description}")
