@@ -38,8 +38,8 @@ class ParameterError(ValueError):
     """A parameter value outside its declaration; the message says what is allowed."""
 
 
-#: the types a parameter may have: a number, a whole number, or a file
-PARAMETER_TYPES = ("float", "int", "path")
+#: the types a parameter may have: a number, a whole number, a file, or one of named ``choices``
+PARAMETER_TYPES = ("float", "int", "path", "choice")
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class Parameter:
 
     name: str
     unit: str
-    default: float | int | None
+    default: float | int | str | None
     help: str
     minimum: float | None = None
     maximum: float | None = None
@@ -63,12 +63,16 @@ class Parameter:
     #: the minimum itself is not allowed (``above 0``)
     exclusive_minimum: bool = False
     prompt: str = ""
+    #: the allowed values of a ``choice`` parameter (the default among them)
+    choices: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
             raise ValueError(f"parameter name {self.name!r} is not an identifier")
         if self.type not in PARAMETER_TYPES:
             raise ValueError(f"parameter {self.name}: type {self.type!r}; allowed: {', '.join(PARAMETER_TYPES)}")
+        if (self.type == "choice") != bool(self.choices) or (self.choices and self.default not in self.choices):
+            raise ValueError(f"parameter {self.name}: a choice parameter needs choices, its default among them")
 
     @property
     def flag(self) -> str:
@@ -79,6 +83,8 @@ class Parameter:
         """The allowed values in words: ``0 to 60`` or ``above 0 up to 8``."""
         if self.type == "path":
             return "a file"
+        if self.type == "choice":
+            return ", ".join(self.choices)
         lo, hi = self.minimum, self.maximum
         if lo is not None and hi is not None:
             return f"above {lo:g} up to {hi:g}" if self.exclusive_minimum else f"{lo:g} to {hi:g}"
@@ -92,6 +98,10 @@ class Parameter:
         """The value as its type, or :class:`ParameterError` naming the option and the bounds."""
         if self.type == "path":
             return Path(value)
+        if self.type == "choice":
+            if value not in self.choices:
+                raise ParameterError(f"{self.flag} {value}: allowed {self.allowed()}")
+            return value
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
         if ok and self.type == "int":
             ok = float(value).is_integer()
@@ -104,10 +114,18 @@ class Parameter:
                                  + (" (a whole number)" if self.type == "int" else ""))
         return int(value) if self.type == "int" else float(value)
 
+    def default_text(self) -> str:
+        """The default as the docs show it (``0.2``, ``predictive``); empty when there is none."""
+        if self.default is None:
+            return ""
+        return self.default if isinstance(self.default, str) else f"{self.default:g}"
+
     def describe(self) -> str:
         """``rest before the start [s] (0.2)``: the help line of the option."""
         unit = f" [{self.unit}]" if self.unit and self.unit != "1" else ""
-        default = "" if self.default is None else f" ({self.default:g})"
+        if self.type == "choice":
+            unit = f": {self.allowed()}"
+        default = "" if self.default is None else f" ({self.default_text()})"
         return f"{self.help}{unit}{default}"
 
 
