@@ -357,6 +357,10 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
     exe = chromium()
     runs = tmp_path / "runs"
     runs.mkdir()
+    # paced at 10 kS/s: a 47 kS/s paced simulation can fall behind its clock (and fail, samples
+    # lost) on a machine loaded far beyond its cores; benchmarks/watch_load.py measures 47 kS/s
+    rate = 10000
+    (tmp_path / "pamrig.toml").write_text(f"[motor]\nsample_rate_hz = {rate}\n")
     watcher = subprocess.Popen([*PAMRIG, "watch", "runs", "--port", "0", "--no-browser"], cwd=tmp_path,
                                env=tree_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     run = None
@@ -370,11 +374,11 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
         # about 23 s of paced run: time for two looks while it runs, even on a loaded machine
         run = pamrig_process(["run", "p7a15sp86", "--realtime", "--seed", "4", "--steady-s", "20",
                               "--runout-s", "2"], tmp_path)
-        wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > RATE // 2, 60, "samples")
+        wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > rate // 2, 60, "samples")
         first = look(exe, url, profile)
         seen = int(first.ids["samples"]["data-count"])
         # the second look once the watcher has read more (on a loaded machine it may lag a moment)
-        wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > seen + RATE // 4, 30,
+        wait_for(lambda: get_json(port, "/api/state").get("samples_total", 0) > seen + rate // 4, 30,
                  "more samples")
         second = look(exe, url, profile)
         n1, n2 = (int(d.ids["plot-whole"]["data-samples"]) for d in (first, second))
