@@ -271,6 +271,57 @@ def analyze(files, as_json, source, peaks):
         sys.exit(1)
 
 
+@main.command("import")
+@click.argument("src", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--name", "name", required=True, help="The experiment's name, e.g. p7a15sp86v3 or p8a40.")
+@click.option("--channel", default=None, help="The channel to take (name, or number from 1) when the file has several.")
+@click.option("--rate", "rate_hz", type=float, default=None, help="Sample rate [Hz], when the file does not say it.")
+@click.option("--units", type=click.Choice(["V", "rpm"]), default=None,
+              help="What the samples are, when the file does not say it (default V).")
+@click.option("--rpm-per-volt", type=float, default=None, help="The tacho's constant [rpm/V] (default 713).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs"),
+              show_default=True, help="Folder for the run file.")
+def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):
+    """Bring a recording (TDMS, LabVIEW LVM, MATLAB .mat, CSV) into a pamrig run file.
+
+    The tacho signal is stored in volts with its rate and rpm_per_volt, the parameters
+    come from NAME; channel, rate and units from the file where it says them. Then
+    `pamrig analyze` finds the start, steady window and switch-off in the signal.
+    """
+    from .importers import ImportProblem, import_recording
+
+    try:
+        imp = import_recording(src, name, channel=channel, rate_hz=rate_hz, units=units,
+                               rpm_per_volt=rpm_per_volt, out_dir=out_dir)
+    except ImportProblem as exc:
+        raise click.UsageError(str(exc)) from None
+    click.echo(f"{imp.path}  ({imp.n_samples} samples of {imp.channel!r} at {imp.rate_hz:g} Hz "
+               f"[{imp.rate_from}], {imp.units}, {imp.rpm_per_volt:g} rpm/V)")
+    from .analyze import analyze_path, headline
+    click.echo(headline(analyze_path(imp.path)))
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--to", "to", type=click.Choice(["mat", "csv"]), required=True, help="MATLAB .mat or CSV.")
+@click.option("--out", "out", type=click.Path(path_type=Path), default=None,
+              help="File (or folder) to write (default: beside the run file).")
+@click.option("--mat-version", type=click.Choice(["5", "7.3"]), default=None,
+              help="MATLAB file format (default: 5 up to 32 MB of signals, else 7.3).")
+@click.option("--with-sim", is_flag=True, help="CSV: add a simulated run's true states as columns.")
+def export(file, to, out, mat_version, with_sim):
+    """Export a run FILE to MATLAB (.mat, for load) or CSV (signals, and events beside)."""
+    from .export import ExportProblem, export_run
+    from .runfile import RunFileError
+
+    try:
+        written, what = export_run(file, to, out, mat_version, with_sim)
+    except (ExportProblem, RunFileError) as exc:
+        raise click.UsageError(str(exc)) from None
+    for p in written:
+        click.echo(f"wrote {p}  ({what})")
+
+
 @main.command()
 @click.argument("target", type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,

@@ -43,10 +43,10 @@ class Known:
         return np.arange(len(self.speed_rpm)) / self.fs
 
 
-def running(fs: float = 10000.0, W: float = 850.0, A: float = 90.0, tau: float = 0.15,
-            t_start: float = 0.3, t_off: float = 3.3, theta_r: float = 0.15, f_r: float = 4.25,
-            t_end: float = 5.5, seed: int = 0) -> Known:
-    t = np.arange(int(round(t_end * fs))) / fs
+def running_speed(t: np.ndarray, *, W: float = 850.0, A: float = 90.0, tau: float = 0.15,
+                  t_start: float = 0.3, t_off: float = 3.3, theta_r: float = 0.15,
+                  f_r: float = 4.25) -> np.ndarray:
+    """The running test's speed [rpm] at the times ``t``, without offset and noise."""
     s = np.clip(t - t_start, 0.0, None)
     env = np.where(t >= t_start, W * (1.0 - np.exp(-s / tau)), 0.0)
     turns_env = np.where(t >= t_start, W / 60.0 * (s - tau * (1.0 - np.exp(-s / tau))), 0.0)
@@ -54,6 +54,14 @@ def running(fs: float = 10000.0, W: float = 850.0, A: float = 90.0, tau: float =
     after = t >= t_off
     so = t[after] - t_off
     speed[after] = W * np.exp(-theta_r * f_r * so) * np.cos(2 * math.pi * f_r * so)
+    return speed
+
+
+def running(fs: float = 10000.0, W: float = 850.0, A: float = 90.0, tau: float = 0.15,
+            t_start: float = 0.3, t_off: float = 3.3, theta_r: float = 0.15, f_r: float = 4.25,
+            t_end: float = 5.5, seed: int = 0) -> Known:
+    t = np.arange(int(round(t_end * fs))) / fs
+    speed = running_speed(t, W=W, A=A, tau=tau, t_start=t_start, t_off=t_off, theta_r=theta_r, f_r=f_r)
     rng = np.random.default_rng(seed)
     speed = speed + OFFSET_RPM + rng.normal(0.0, NOISE_RPM, t.size)
     # acceleration figures from the closed forms

@@ -5,6 +5,7 @@ Arrays in, dataclasses out; no file I/O (docs/cli.md "Analyzing").
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -33,11 +34,18 @@ def natural_frequency(t_n: float, t_nk: float, k: int) -> float:
     return k / (t_nk - t_n)
 
 
+@functools.lru_cache(maxsize=32)
+def _butter_sos(order: int, cutoff_hz: float, fs: float) -> np.ndarray:
+    """The filter's design, once per (order, cutoff, rate): a long recording is filtered in chunks."""
+    sos = signal.butter(order, cutoff_hz, fs=fs, output="sos")
+    return sos
+
+
 def lowpass(x: np.ndarray, fs: float, cutoff_hz: float = 200.0, order: int = 4) -> np.ndarray:
     """Zero-phase Butterworth low-pass (``sosfiltfilt``), the lab's 200 Hz by default."""
     if cutoff_hz >= fs / 2:
         return np.asarray(x, dtype=float)
-    sos = signal.butter(order, cutoff_hz, fs=fs, output="sos")
+    sos = _butter_sos(order, float(cutoff_hz), float(fs))
     if len(x) <= 3 * (2 * sos.shape[0] + 1):
         return np.asarray(x, dtype=float)
     return signal.sosfiltfilt(sos, x)

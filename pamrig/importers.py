@@ -1,0 +1,688 @@
+"""Readers of the lab's older recordings: TDMS, LabVIEW LVM, MATLAB .mat (v4/v5, v7.3), CSV.
+
+Each reader lists the file's signal channels as :class:`Channel` objects (name, length,
+sample rate and units where the file says them) whose samples are read in chunks, so a
+recording of any length is imported in bounded memory (except a v4/v5 .mat, which
+scipy.io reads whole). :func:`import_recording` (``pamrig import``) turns one channel
+into a run file of format version 1 with ``backend = "import"``.
+
+TDMS needs npTDMS, in the optional extra ``[legacy]``; nothing else here needs more
+than numpy, scipy and h5py. Every problem with a file or the options is one line
+(:class:`ImportProblem`, exit 2).
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import re
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: samples per chunk read from a source and appended to the run file
+CHUNK = 1 << 20
+#: the lab's tacho generator [rpm/V] (MODEL.md), when neither the file nor --rpm-per-volt says
+DEFAULT_RPM_PER_VOLT = 713.0
+#: a channel shorter than this is a setting, not a signal
+MIN_SAMPLES = 16
+LEGACY_HINT = 'reading TDMS files needs npTDMS: pip install "pamrig[legacy]"'
+
+_VOLT_UNITS = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "millivolts": 1e-3}
+_RPM_UNITS = {"rpm", "1/min", "u/min", "min^-1", "min-1", "r/min", "rev/min"}
+_RATE_KEYS = {"fs", "rate", "sample_rate", "sample_rate_hz", "samplerate", "sampling_rate", "srate",
+              "sampling_frequency", "rate_hz"}
+_STEP_KEYS = {"dt", "ts", "delta_x", "wf_increment", "sample_interval", "dx", "dt_s"}
+_TIME_KEYS = {"t", "time", "t_s", "time_s", "zeit", "x_value", "timestamp"}
+_UNIT_KEYS = {"units", "unit", "unit_string", "y_unit_label"}
+
+
+class ImportProblem(ValueError):
+    """A file that cannot be imported as asked, or options that do not fit it (exit 2)."""
+
+
+@dataclass
+class Channel:
+    """One signal of a source file."""
+
+    name: str
+    chunks: Callable[[], Iterator[np.ndarray]]   # the samples, chunk after chunk
+    n_samples: int | None = None                  # None: not known before reading (text files)
+    rate_hz: float | None = None
+    rate_from: str = ""                           # where the rate came from ("wf_increment", ...)
+    units: str | None = None                      # as the file says them
+    rpm_per_volt: float | None = None             # when the file says it (pamrig's own exports)
+
+    def describe(self) -> str:
+        bits = [f"{self.n_samples} samples" if self.n_samples is not None else None,
+                f"{self.rate_hz:g} Hz" if self.rate_hz else "no rate",
+                self.units or None]
+        return f"{self.name} ({', '.join(b for b in bits if b)})"
+
+
+@dataclass
+class Source:
+    path: Path
+    format: str              # "tdms", "lvm", "mat5", "mat73", "csv"
+    channels: list[Channel]
+    close: Callable[[], None] = lambda: None
+
+
+def _ident(key: str) -> str:
+    return re.sub(r"[\s\[\]()]+", "_", key.strip().lower()).strip("_")
+
+
+def _unit_key(text: str | None) -> str:
+    return "" if text is None else text.strip().lower()
+
+
+def volts_factor(units: str | None, rpm_per_volt: float) -> tuple[float, str] | None:
+    """``(factor, canonical units)`` turning samples in ``units`` into volts; None if unknown."""
+    u = _unit_key(units)
+    if u in _VOLT_UNITS:
+        return _VOLT_UNITS[u], "V" if u not in ("mv", "millivolts") else "mV"
+    if u in _RPM_UNITS:
+        return 1.0 / rpm_per_volt, "rpm"
+    return None
+
+
+# ------------------------------------------------------------------ TDMS
+class _TdmsWarnings(logging.Handler):
+    """npTDMS's warnings (it logs a segment that ends early and reads on), collected
+    instead of printed, so that a truncated file is refused in one line."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record) -> None:
+        self.messages.append(record.getMessage())
+
+    def __enter__(self):
+        # npTDMS gives each of its modules a logger with its own console handler
+        names = ["nptdms"] + [n for n in logging.root.manager.loggerDict if n.startswith("nptdms.")]
+        self.saved = []
+        for n in names:
+            log = logging.getLogger(n)
+            self.saved.append((log, log.handlers[:], log.propagate))
+            log.handlers[:] = [self]
+            log.propagate = False
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for log, handlers, propagate in self.saved:
+            log.handlers[:] = handlers
+            log.propagate = propagate
+
+
+def open_tdms(path: Path) -> Source:
+    try:
+        from nptdms import TdmsFile
+    except ImportError:
+        raise ImportProblem(f"{path}: {LEGACY_HINT}") from None
+    fh = open(path, "rb")
+    with _TdmsWarnings() as warned:
+        try:
+            f = TdmsFile.open(fh)
+        except Exception as exc:  # npTDMS raises many kinds on a damaged file
+            fh.close()
+            raise ImportProblem(f"{path}: not a readable TDMS file ({_short(exc)})") from None
+    if warned.messages:
+        f.close()
+        fh.close()
+        raise ImportProblem(f"{path}: truncated or damaged TDMS file ({warned.messages[0][:160]})")
+    channels = []
+    try:
+        for group in f.groups():
+            for ch in group.channels():
+                try:
+                    n = len(ch)
+                    kind = np.dtype(ch.dtype).kind if ch.dtype is not None else ""
+                except Exception:  # a channel of a type npTDMS cannot size (strings, timestamps)
+                    continue
+                if kind not in "fiu" or n < MIN_SAMPLES:
+                    continue
+                props = ch.properties
+                inc = props.get("wf_increment")
+                rate = 1.0 / float(inc) if inc and float(inc) > 0 else None
+                channels.append(Channel(f"{group.name}/{ch.name}", _tdms_chunks(ch, n), n, rate,
+                                        "wf_increment" if rate else "", props.get("unit_string")))
+    except Exception as exc:
+        f.close()
+        fh.close()
+        raise ImportProblem(f"{path}: not a readable TDMS file ({_short(exc)})") from None
+
+    def close() -> None:
+        f.close()
+        fh.close()
+    return Source(path, "tdms", channels, close)
+
+
+def _tdms_chunks(ch, n: int):
+    def gen():
+        for a in range(0, n, CHUNK):
+            yield np.asarray(ch.read_data(offset=a, length=min(CHUNK, n - a)), dtype=float)
+    return gen
+
+
+# ------------------------------------------------------------------ LVM
+def _split_header(line: str) -> list[str]:
+    return line.rstrip("\r\n").split("\t")
+
+
+def _lvm_header(fh, path: Path, what: str) -> dict[str, list[str]]:
+    """Key/value lines up to ``***End_of_Header***`` (readline keeps ``tell()`` usable)."""
+    out: dict[str, list[str]] = {}
+    while True:
+        line = fh.readline()
+        if not line:
+            raise ImportProblem(f"{path}: the LVM {what} has no end (***End_of_Header***): truncated?")
+        if line.startswith("***End_of_Header***"):
+            return out
+        parts = _split_header(line)
+        if parts and parts[0]:
+            out[parts[0]] = parts[1:]
+
+
+def open_lvm(path: Path) -> Source:
+    """A LabVIEW Measurement text file (one or more segments of the same channels)."""
+    fh = open(path, "r", encoding="latin-1", newline="")
+    try:
+        first = fh.readline()
+        if not first.startswith("LabVIEW Measurement"):
+            raise ImportProblem(f"{path}: not a LabVIEW LVM file (it does not start with 'LabVIEW Measurement')")
+        head = _lvm_header(fh, path, "header")
+        seg = _lvm_header(fh, path, "segment header")
+        columns_line = fh.readline()
+        data_start = fh.tell()
+    finally:
+        fh.close()
+    decimal = (head.get("Decimal_Separator") or ["."])[0] or "."
+    x_cols = (head.get("X_Columns") or ["One"])[0]
+    names = _split_header(columns_line)
+    if names and names[-1] == "Comment":
+        names = names[:-1]
+    try:
+        n_ch = int((seg.get("Channels") or [str(max(1, len(names) - (x_cols == "One")))])[0])
+    except ValueError:
+        raise ImportProblem(f"{path}: LVM header 'Channels' is not a number") from None
+
+    def per_channel(key: str) -> list[str]:
+        v = [x for x in seg.get(key, [])]
+        return (v + [""] * n_ch)[:n_ch]
+    deltas, units = per_channel("Delta_X"), per_channel("Y_Unit_Label")
+    # the data columns of each channel
+    if x_cols == "Multi":
+        y_cols = [2 * i + 1 for i in range(n_ch)]
+    elif x_cols == "No":
+        y_cols = list(range(n_ch))
+    else:
+        y_cols = [i + 1 for i in range(n_ch)]
+    channels = []
+    for i, col in enumerate(y_cols):
+        label = names[col] if col < len(names) and names[col] else f"channel {i + 1}"
+        try:
+            dx = float(deltas[i].replace(decimal, ".")) if deltas[i] else None
+        except ValueError:
+            dx = None
+        rate = 1.0 / dx if dx and dx > 0 else None
+        try:
+            expected = int((seg.get("Samples") or [""])[i if i < len(seg.get("Samples", [])) else 0])
+        except (ValueError, IndexError):
+            expected = None
+        channels.append(Channel(label, _text_chunks(path, data_start, "\t", decimal, col,
+                                                    expected_rows=expected), None, rate,
+                                "Delta_X" if rate else "", units[i] or None))
+    return Source(path, "lvm", channels)
+
+
+_NUMERIC_START = re.compile(r"^\s*[-+.\d]")
+
+
+def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, col: int,
+                 time_col: int | None = None, rate_hz: float | None = None,
+                 expected_rows: int | None = None):
+    """Column ``col`` of a delimited text file from byte ``offset``, in chunks of rows.
+
+    Lines that are not numbers (a later segment's header) are skipped. With ``time_col``
+    the time column's spacing is checked against ``rate_hz`` (a gap or a restart is refused).
+    A file whose last line is cut (no line end) or that holds fewer rows than its header's
+    ``expected_rows`` (LVM: the segments' ``Samples``) is refused as truncated.
+    """
+    def parse(lines: list[str], first_row: int) -> tuple[np.ndarray, np.ndarray | None]:
+        text = "".join(ln for ln in lines if _NUMERIC_START.match(ln))
+        if decimal != ".":
+            text = text.replace(decimal, ".")
+        cols = (col,) if time_col is None else (time_col, col)
+        try:
+            arr = np.loadtxt(io.StringIO(text), delimiter=delimiter, usecols=cols, ndmin=2, dtype=float)
+        except ValueError as exc:
+            raise ImportProblem(f"{path}: row {first_row + 1} and after: not numbers ({_short(exc)})") from None
+        if time_col is None:
+            return arr[:, 0], None
+        return arr[:, 1], arr[:, 0]
+
+    def gen():
+        t_prev = None
+        row = 0
+        expected = expected_rows
+        n_values = 0
+        with open(path, "r", encoding="latin-1", newline="") as fh:
+            fh.seek(offset)
+            while True:
+                lines = fh.readlines(CHUNK * 16)
+                if not lines:
+                    break
+                if not lines[-1].endswith("\n"):
+                    raise ImportProblem(f"{path}: truncated (the last line, row {row + len(lines)}, is cut)")
+                if expected is not None:
+                    # a later segment's header adds its samples (LVM)
+                    more = [ln for ln in lines if ln.startswith("Samples\t")]
+                    for ln in more:
+                        try:
+                            expected += int(ln.split("\t")[1])
+                        except (ValueError, IndexError):
+                            pass
+                y, t = parse(lines, row)
+                row += len(lines)
+                if t is not None and len(t):
+                    _check_spacing(path, t, t_prev, rate_hz, row - len(lines))
+                    t_prev = float(t[-1])
+                n_values += len(y)
+                if len(y):
+                    yield y
+        if expected is not None and n_values < expected:
+            raise ImportProblem(f"{path}: truncated: {n_values} of the {expected} samples its header "
+                                f"announces are in the file")
+    return gen
+
+
+def _check_spacing(path: Path, t: np.ndarray, t_prev: float | None, rate_hz: float, row: int) -> None:
+    dt = 1.0 / rate_hz
+    steps = np.diff(t) if t_prev is None else np.diff(np.concatenate([[t_prev], t]))
+    bad = np.flatnonzero(np.abs(steps - dt) > 0.5 * dt)
+    if bad.size:
+        i = int(bad[0]) + (1 if t_prev is None else 0)
+        raise ImportProblem(f"{path}: the time column is not evenly spaced near row {row + i + 1} "
+                            f"(step {steps[bad[0]]:.6g} s, expected {dt:.6g} s): a gap or a restart; "
+                            f"pamrig needs an evenly sampled signal")
+
+
+# ------------------------------------------------------------------ CSV
+def _is_number(s: str, decimal: str) -> bool:
+    try:
+        float(s.strip().replace(decimal, ".") if decimal != "." else s.strip())
+        return True
+    except ValueError:
+        return False
+
+
+def _delimiter(lines: list[str]) -> str | None:
+    """The delimiter of the data rows: a comma, semicolon or tab found the same number of
+    times in each of the first rows after the first; else runs of blanks (None)."""
+    rows = lines[1:21] if len(lines) > 1 else lines
+    for d in (",", ";", "\t"):
+        counts = {r.count(d) for r in rows}
+        if len(counts) == 1 and counts.pop() > 0:
+            return d
+    return None
+
+
+def open_csv(path: Path) -> Source:
+    """A delimited text file: a time column and signal columns, or signal columns only."""
+    with open(path, "r", encoding="latin-1", newline="") as fh:
+        sample = fh.read(65536)
+    lines = [ln for ln in sample.splitlines() if ln.strip()]
+    if not lines:
+        raise ImportProblem(f"{path}: empty file")
+    if "\x00" in sample:
+        raise ImportProblem(f"{path}: not a text file (CSV expected)")
+    delimiter = _delimiter(lines)
+    decimal = "," if delimiter in (";", "\t", None) and re.search(r"\d,\d", lines[-1]) else "."
+
+    def split(line: str) -> list[str]:
+        return line.split(delimiter) if delimiter else line.split()
+    header = [c.strip().strip('"') for c in split(lines[0])]
+    has_header = not all(_is_number(c, decimal) for c in header if c)
+    if has_header and len(header) > 1 and len(lines) > 1 and len(split(lines[1])) == 1:
+        header = [lines[0].strip().strip('"')]   # one column whose name has blanks
+    body = lines[1:] if has_header else lines
+    if not body:
+        raise ImportProblem(f"{path}: no data rows")
+    first = split(body[0])
+    if not all(_is_number(c, decimal) for c in first if c.strip()):
+        raise ImportProblem(f"{path}: row {2 if has_header else 1} is not numbers: {body[0][:60]!r}")
+    n_cols = len(first)
+    names = header if has_header and len(header) == n_cols else [f"column {i + 1}" for i in range(n_cols)]
+    # skip the header line exactly, in bytes
+    with open(path, "rb") as fh:
+        offset = len(fh.readline()) if has_header else 0
+    # a time column: named so, or (no header) a first column rising evenly
+    head_rows = [[float(c.replace(decimal, ".")) for c in split(r)] for r in body[:200] if len(split(r)) == n_cols]
+    arr = np.array(head_rows)
+    time_col = None
+    for i, name in enumerate(names):
+        key = _ident(re.sub(r"\[.*?\]|\(.*?\)", "", name))
+        if key in _TIME_KEYS:
+            time_col = i
+            break
+    if time_col is None and not has_header and n_cols >= 2 and len(arr) >= 3:
+        d = np.diff(arr[:, 0])
+        if np.all(d > 0) and np.ptp(d) <= 0.01 * np.mean(d) + 1e-12:
+            time_col = 0
+    rate = rate_file = None
+    if time_col is not None:
+        if len(arr) < 2:
+            raise ImportProblem(f"{path}: too few rows to tell the sample rate from the time column")
+        steps = np.diff(arr[:, time_col])
+        if not np.all(steps > 0):
+            raise ImportProblem(f"{path}: the time column {names[time_col]!r} does not rise")
+        rate_file = float((len(arr) - 1) / (arr[-1, time_col] - arr[0, time_col]))
+        # the time column in seconds, unless its header says ms
+        t_scale = 1e-3 if re.search(r"\bms\b|\[ms\]|\(ms\)", names[time_col]) else 1.0
+        rate = rate_file / t_scale
+    channels = []
+    for i, name in enumerate(names):
+        if i == time_col:
+            continue
+        m = re.search(r"\[(.*?)\]|\((.*?)\)", name)
+        units = (m.group(1) or m.group(2)) if m else None
+        chunks = _text_chunks(path, offset, delimiter, decimal, i, time_col, rate_file)
+        channels.append(Channel(name, chunks, None, rate, "time column" if rate else "", units))
+    return Source(path, "csv", channels)
+
+
+# ------------------------------------------------------------------ MAT
+def open_mat(path: Path) -> Source:
+    from scipy.io.matlab import matfile_version
+    try:
+        major, _ = matfile_version(str(path))
+    except Exception as exc:
+        raise ImportProblem(f"{path}: not a MATLAB .mat file ({_short(exc)})") from None
+    if major == 2:
+        return _open_mat73(path)
+    return _open_mat5(path)
+
+
+def _rate_of(d: dict, length: int, prefix: str = "") -> tuple[float | None, str]:
+    """A sample rate among the scalars (or a time vector) of a MATLAB struct / workspace."""
+    for key, v in d.items():
+        k = _ident(key)
+        try:
+            x = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            continue
+        if x.size == 1 and math.isfinite(float(x)) and float(x) > 0:
+            if k in _RATE_KEYS:
+                return float(x), f"{prefix}{key}"
+            if k in _STEP_KEYS:
+                return 1.0 / float(x), f"1/{prefix}{key}"
+        if k in _TIME_KEYS and x.ndim == 1 and x.size == length and length >= 2:
+            d_t = np.diff(x)
+            if np.all(d_t > 0) and np.ptp(d_t) <= 0.01 * np.mean(d_t):
+                return float((length - 1) / (x[-1] - x[0])), f"time vector {prefix}{key}"
+    return None, ""
+
+
+def _text_of(v) -> str | None:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, np.ndarray) and v.dtype.kind == "U":
+        return "".join(v.ravel().tolist()).strip()
+    return None
+
+
+def _scalar_of(d: dict, key: str) -> float | None:
+    if key not in d:
+        return None
+    try:
+        x = np.asarray(d.get(key), dtype=float)
+        return float(x) if x.size == 1 else None
+    except (TypeError, ValueError):
+        return None
+
+
+def _mat_candidates(tree: dict, make_chunks, prefix: str = "", parents: tuple = ()) -> list[Channel]:
+    out = []
+    for key, v in tree.items():
+        if key.startswith("__") or key.startswith("#"):
+            continue
+        if isinstance(v, dict):
+            out += _mat_candidates(v, make_chunks, f"{prefix}{key}.", parents + (tree,))
+            continue
+        shape = getattr(v, "shape", ())
+        kind = getattr(getattr(v, "dtype", None), "kind", "")
+        if kind not in "fiu" or not shape or len([s for s in shape if s > 1]) != 1:
+            continue
+        n = int(max(shape))
+        if n < MIN_SAMPLES or _ident(key) in _TIME_KEYS:
+            continue
+        name = prefix.rstrip(".") if key == "data" and prefix else f"{prefix}{key}"
+        rate, rate_from = _rate_of(tree, n, prefix)
+        for p in reversed(parents):   # a rate at an outer level applies to what it holds
+            if rate is None:
+                rate, rate_from = _rate_of(p, n)
+        units = next((_text_of(tree[k]) for k in tree if _ident(k) in _UNIT_KEYS and _text_of(tree[k])), None)
+        if units is None and f"{key}_units" in tree:
+            units = _text_of(tree[f"{key}_units"])
+        k_n = _scalar_of(tree, "rpm_per_volt")
+        out.append(Channel(name, make_chunks(v, n), n, rate, rate_from, units, k_n))
+    return out
+
+
+def _open_mat5(path: Path) -> Source:
+    from scipy.io import loadmat
+    try:
+        tree = loadmat(str(path), squeeze_me=True, simplify_cells=True)
+    except Exception as exc:
+        raise ImportProblem(f"{path}: not a readable MATLAB file ({_short(exc)})") from None
+
+    def make_chunks(v, n):
+        flat = np.ravel(v)
+
+        def gen():
+            for a in range(0, n, CHUNK):
+                yield np.asarray(flat[a:a + CHUNK], dtype=float)
+        return gen
+    return Source(path, "mat5", _mat_candidates(tree, make_chunks))
+
+
+class _Lazy:
+    """A v7.3 dataset seen as a MATLAB array (shape transposed), read only on demand."""
+
+    def __init__(self, ds):
+        self.ds = ds
+        self.shape = tuple(reversed(ds.shape))
+        self.dtype = ds.dtype
+
+    def __array__(self, dtype=None, copy=None):
+        return np.asarray(self.ds[...].T, dtype=dtype)
+
+
+def _h5_tree(group) -> dict:
+    import h5py
+    out = {}
+    for key, obj in group.items():
+        if key.startswith("#"):
+            continue
+        cls = obj.attrs.get("MATLAB_class", b"")
+        cls = cls.decode() if isinstance(cls, bytes) else str(cls)
+        if isinstance(obj, h5py.Group):
+            out[key] = _h5_tree(obj)
+        elif cls == "char":
+            out[key] = "".join(chr(c) for c in np.asarray(obj[...]).ravel() if c)
+        elif obj.dtype.kind in "fiu" and obj.size <= 16:
+            out[key] = np.asarray(obj[...]).T.squeeze()
+        elif obj.dtype.kind in "fiu":
+            out[key] = _Lazy(obj)
+    return out
+
+
+def _open_mat73(path: Path) -> Source:
+    import h5py
+    try:
+        f = h5py.File(path, "r")
+        tree = _h5_tree(f)
+    except Exception as exc:
+        raise ImportProblem(f"{path}: not a readable MATLAB v7.3 file ({_short(exc)})") from None
+
+    def make_chunks(v: _Lazy, n):
+        ds = v.ds
+
+        def gen():
+            for a in range(0, n, CHUNK):
+                b = min(n, a + CHUNK)
+                sel = ds[a:b] if ds.ndim == 1 else (ds[0, a:b] if ds.shape[0] == 1 else ds[a:b, 0])
+                yield np.asarray(sel, dtype=float)
+        return gen
+    return Source(path, "mat73", _mat_candidates(tree, make_chunks), f.close)
+
+
+# ------------------------------------------------------------------ common
+READERS = {".tdms": open_tdms, ".lvm": open_lvm, ".mat": open_mat, ".csv": open_csv, ".txt": open_csv,
+           ".tsv": open_csv, ".dat": open_csv}
+
+
+def open_source(path: Path) -> Source:
+    path = Path(path)
+    if not path.is_file():
+        raise ImportProblem(f"{path}: no such file")
+    reader = READERS.get(path.suffix.lower())
+    if reader is None:
+        raise ImportProblem(f"{path}: unknown kind of file {path.suffix!r}; pamrig imports "
+                            f"{', '.join(sorted(READERS))}")
+    return reader(path)
+
+
+def _short(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else type(exc).__name__)[:160]
+
+
+def choose_channel(src: Source, channel: str | None) -> Channel:
+    if not src.channels:
+        raise ImportProblem(f"{src.path}: no signal in the file (no numeric channel of {MIN_SAMPLES} "
+                            f"samples or more)")
+    if channel is None:
+        if len(src.channels) == 1:
+            return src.channels[0]
+        raise ImportProblem(f"{src.path} has {len(src.channels)} channels; choose one with --channel: "
+                            + "; ".join(c.describe() for c in src.channels))
+    for c in src.channels:
+        if channel in (c.name, c.name.rsplit("/", 1)[-1]):
+            return c
+    if channel.isdigit() and 1 <= int(channel) <= len(src.channels):
+        return src.channels[int(channel) - 1]
+    raise ImportProblem(f"--channel {channel!r} is not in {src.path}; it has: "
+                        + "; ".join(c.describe() for c in src.channels))
+
+
+# ------------------------------------------------------------------ into a run file
+@dataclass
+class Imported:
+    path: Path
+    name: str
+    source_format: str
+    channel: str
+    rate_hz: float
+    rate_from: str
+    units: str
+    rpm_per_volt: float
+    n_samples: int
+
+
+def _positive(value: float | None, option: str) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ImportProblem(f"{option} {value:g}: must be a positive number")
+
+
+def import_recording(src_path, name_text: str, *, channel: str | None = None, rate_hz: float | None = None,
+                     units: str | None = None, rpm_per_volt: float | None = None,
+                     out_dir: Path = Path("runs")) -> Imported:
+    """Import one channel of ``src_path`` as the run ``name_text`` into ``out_dir``.
+
+    The tacho signal is stored in volts (rpm divided by ``rpm_per_volt``); the rate,
+    channel and units come from the file where it says them, the options win. The run
+    file is never overwritten; a failed import leaves no file behind.
+    """
+    from .names import NameError_, next_version, parse
+    from .provenance import collect, sha256_file
+    from .runfile import RunWriter, SignalSpec
+
+    try:
+        name = parse(name_text)
+    except NameError_ as exc:
+        raise ImportProblem(str(exc)) from None
+    if name.rig != "motor":
+        raise ImportProblem(f"{name_text}: pamrig import brings in the motor's tacho recordings "
+                            f"(running and vibration tests); {name.protocol} is an arm experiment")
+    _positive(rate_hz, "--rate")
+    _positive(rpm_per_volt, "--rpm-per-volt")
+    src = open_source(Path(src_path))
+    try:
+        ch = choose_channel(src, channel)
+        rate = rate_hz or ch.rate_hz
+        if rate is None:
+            raise ImportProblem(f"{src.path}: the file does not say the sample rate of {ch.name!r}; "
+                                f"give it with --rate HZ")
+        k_n = rpm_per_volt or ch.rpm_per_volt or DEFAULT_RPM_PER_VOLT
+        k_from = "--rpm-per-volt" if rpm_per_volt else ("the file" if ch.rpm_per_volt else
+                                                        "the lab's generator (default)")
+        unit_text = units or ch.units or "V"
+        conv = volts_factor(unit_text, k_n)
+        if conv is None:
+            raise ImportProblem(f"{src.path}: channel {ch.name!r} is in {ch.units!r}; "
+                                f"say what it is with --units V or --units rpm")
+        factor, canonical = conv
+        out_dir = Path(out_dir)
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ImportProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
+        if name.version is None:
+            name = name.with_version(next_version(out_dir, name.base))
+        path = out_dir / f"{name.format()}.h5"
+        if path.exists():
+            raise ImportProblem(f"{path} exists and a run file is never overwritten; leave out the version "
+                                f"to get the next free one")
+        source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
+                  "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
+        parameters = {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
+        config = {"import": {"format": src.format, "channel": ch.name, "rate_hz": rate,
+                             "rate_from": "--rate" if rate_hz else ch.rate_from,
+                             "units": canonical, "units_from": "--units" if units else
+                             ("the file" if ch.units else "assumed (the file does not say)"),
+                             "rpm_per_volt": k_n, "rpm_per_volt_from": k_from}}
+        writer = RunWriter(path, name=name.format(), protocol=name.protocol, rig="motor", backend="import",
+                           parameters=parameters, config=config,
+                           signals=[SignalSpec("tacho_v", "V", rate, attrs=(("rpm_per_volt", k_n),))],
+                           pamrig_version=_version(), provenance=collect(source=source))
+        n = 0
+        try:
+            for chunk in ch.chunks():
+                writer.append_block((chunk * factor).astype(np.float32)[None, :])
+                n += len(chunk)
+            if n < MIN_SAMPLES:
+                raise ImportProblem(f"{src.path}: channel {ch.name!r} holds {n} samples; nothing to analyze")
+            writer.close("complete")
+        except BaseException as exc:
+            try:
+                writer.close("failed")
+            finally:
+                path.unlink(missing_ok=True)
+            if isinstance(exc, (ImportProblem, KeyboardInterrupt)):
+                raise
+            raise ImportProblem(f"{src.path}: reading {ch.name!r} failed after {n} samples "
+                                f"({_short(exc)}); nothing imported") from None
+    finally:
+        src.close()
+    return Imported(path, name.format(), src.format, ch.name, rate, config["import"]["rate_from"],
+                    canonical, k_n, n)
+
+
+def _version() -> str:
+    from . import __version__
+    return __version__
