@@ -227,12 +227,13 @@ class DaqmxRig:
         self.do_roles = tuple(ch.role for ch in wiring.of_kind("do"))
         self.di_roles = tuple(ch.role for ch in wiring.of_kind("di"))
         self.buffer_samples = max(int(BUFFER_S * wiring.sample_rate_hz), 10 * wiring.block_samples)
-        self._tasks = []
+        self._tasks: list = []
         terminals = {"diff": c.TerminalConfiguration.DIFF, "rse": c.TerminalConfiguration.RSE,
                      "nrse": c.TerminalConfiguration.NRSE}
         try:
             self.ai_task = self._task(nidaqmx, "pamrig-ai")
             for ch in wiring.of_kind("ai"):
+                assert ch.range_v is not None   # check_wiring refused an analog input without a range
                 self.ai_task.ai_channels.add_ai_voltage_chan(
                     ch.channel, name_to_assign_to_channel=ch.role, terminal_config=terminals[ch.terminal],
                     min_val=-ch.range_v, max_val=ch.range_v, units=c.VoltageUnits.VOLTS)

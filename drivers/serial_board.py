@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 
 HANDSHAKE_S = 4.0
 REPLY_S = 0.5
+#: a board may take longer to set up its acquisition (the emulated one builds its simulated rig)
+CONFIGURE_S = 5.0
 WATCHDOG_MS = 500
 KEEPALIVE_S = 0.15
 #: board pins of each role when the wiring names USB-6009 channels instead of board pins
@@ -301,7 +303,7 @@ class SerialRig:
                 raise WiringError(f"the board has {info.n_out} outputs; the wiring uses out{max(self.out_pins.values())}")
             per_frame = max(1, min(int(wiring.sample_rate_hz // 100), (sp.MAX_PAYLOAD - 6) // (2 * max(1, len(adc_pins)))))
             self.board.request(sp.CONFIGURE, sp.Config(int(wiring.sample_rate_hz), adc_pins, per_frame,
-                                                       WATCHDOG_MS).pack())
+                                                       WATCHDOG_MS).pack(), timeout_s=CONFIGURE_S)
             self.analog = SerialAnalogStream(self)
             self.outputs = SerialOutputs(self)
             self.inputs = SerialInputs(self)

@@ -144,8 +144,8 @@ class BoardInfo:
     def unpack(cls, payload: bytes) -> "BoardInfo":
         if len(payload) < cls._fmt.size:
             raise ValueError(f"HELLO_ACK of {len(payload)} bytes; expected at least {cls._fmt.size}")
-        fields = cls._fmt.unpack_from(payload)
-        return cls(*fields, payload[cls._fmt.size:].decode("ascii", "replace"))
+        version, n_adc, n_out, n_in, rate, bits, range_v = cls._fmt.unpack_from(payload)
+        return cls(version, n_adc, n_out, n_in, rate, bits, range_v, payload[cls._fmt.size:].decode("ascii", "replace"))
 
 
 @dataclass(frozen=True)

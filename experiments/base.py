@@ -16,6 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
+from drivers.errors import WiringError
 from drivers.protocols import Rig, SupportsTrueStates
 from drivers.rigs.arm import ArmManualSettings
 from drivers.rigs.motor import MotorManualSettings
@@ -146,6 +147,13 @@ class Session:
         if "tacho" not in self.roles:
             return None
         return block.data[self.roles.index("tacho")] * self.rpm_per_volt
+
+    def tacho_rpm(self, block: Block) -> np.ndarray:
+        """The tacho row of a block in rpm, for a protocol that cannot run without it."""
+        speed = self.speed_rpm(block)
+        if speed is None:
+            raise WiringError(f"this protocol needs the tacho; wired analog inputs: {', '.join(self.roles) or 'none'}")
+        return speed
 
     def physical(self, block: Block, role: str) -> np.ndarray:
         """A role's row of a block in physical units (``scale * volts + offset`` of its channel)."""

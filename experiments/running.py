@@ -62,7 +62,7 @@ class RunningTest:
             t_start = s.t_s
             while not s.stop_requested:
                 block = s.read()
-                speed = s.speed_rpm(block)
+                speed = s.tacho_rpm(block)
                 means.append(float(np.mean(speed)))
                 if len(means) == window and steady(list(means), self.steady_tolerance):
                     s.event("steady", f"mean {np.mean(means):.1f} rpm")

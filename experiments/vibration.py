@@ -50,7 +50,7 @@ class VibrationTest:
         while s.samples < waited_until and not s.stop_requested:
             block = s.read(record=False)
             pre.append(block.copy())
-            speed = np.abs(s.speed_rpm(block))
+            speed = np.abs(s.tacho_rpm(block))
             above = np.flatnonzero(speed > self.trigger_rpm)
             if above.size:
                 trigger_sample = block.first_sample + int(above[0])

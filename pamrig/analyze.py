@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -71,7 +72,7 @@ class SignalView:
 class SpeedSource:
     """Where the speed comes from: the tacho (volts times k_n) or the sim's true speed."""
 
-    ds: object
+    ds: Any
     scale: float
     fs: float
     #: |speed| [rpm] beyond which a sample is damage, not a measurement (None: no check)

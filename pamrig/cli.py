@@ -277,6 +277,10 @@ class _SweepProgress:
         click.echo(f"[{done}/{total}] {name} {state}  ({self.clock() - self.t0:.1f} s)")
 
 
+def _confirm(line: str) -> None:
+    click.prompt(line + "  [Enter]", default="", show_default=False)
+
+
 class _RunHere:
     """One run of a sweep in this process (real hardware: the operator is prompted); its exit code."""
 
@@ -290,8 +294,7 @@ class _RunHere:
         click.echo(f"--- {name}")
         try:
             outcome = run_experiment(RunRequest(name=name, **self.request), echo=lambda m: click.echo(m, err=True),
-                                     confirm=lambda line: click.prompt(line + "  [Enter]", default="",
-                                                                       show_default=False))
+                                     confirm=_confirm)
         except UsageProblem as exc:
             click.echo(f"Error: {exc}", err=True)
             return 2

@@ -29,6 +29,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 from pathlib import Path
 
 from .executors import Executor, ExecutorError, WorkerLost
@@ -299,9 +300,10 @@ def open_executor(scheduler: str | None, jobs: int, out_dir: Path, say: Callable
     executor = make_executor(scheduler, jobs, say=say, initializer=partial(worker_start, str(out_dir)))
     if scheduler not in (None, "local"):
         try:
-            if not executor.workers():
+            dask: Any = executor   # a DaskExecutor: it has workers
+            if not dask.workers():
                 say("no worker has joined the scheduler yet: waiting for one (Ctrl-C stops)")
-                executor.wait_for_workers(1)
+                dask.wait_for_workers(1)
         except BaseException:
             executor.close()
             raise

@@ -35,6 +35,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent import futures as cf
+from functools import partial
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -172,7 +173,7 @@ class LocalPool:
             self._lost.put(task)
             return
         task.inner = inner
-        inner.add_done_callback(lambda f, task=task: self._finished(task, f))
+        inner.add_done_callback(partial(self._finished, task))
 
     def _finished(self, task: _Task, inner: cf.Future) -> None:
         if task.outer.done():  # cancelled by the client
@@ -348,7 +349,7 @@ class DaskExecutor:
         self.client.wait_for_workers(n, timeout=timeout)
 
     def submit(self, fn: Callable, /, *args: Any, label: str | None = None):
-        label = label or getattr(fn, "__name__", "task")
+        label = label or str(getattr(fn, "__name__", "task"))
         key = f"{label}-{uuid.uuid4().hex[:12]}"
         self._labels[key] = label
         # pure=False: the same arguments twice are two runs

@@ -34,7 +34,7 @@ def _version(dist: str) -> str | None:
 
 
 def versions() -> dict:
-    out = {"pamrig": __version__, "python": platform.python_version()}
+    out: dict[str, str | None] = {"pamrig": __version__, "python": platform.python_version()}
     out.update({d: _version(d) for d in DISTRIBUTIONS})
     try:
         import h5py

@@ -115,7 +115,7 @@ def ringdown_plot(run: RunFile, r: an.RingDown, t_from: float, t_to: float, titl
     if len(r.peak_times_s):
         ax.plot(r.peak_times_s[r.used], r.peak_values[r.used], "o", color="g", ms=4, label="peaks used")
         ax.plot(r.peak_times_s[~r.used], r.peak_values[~r.used], "x", color="r", ms=5, label="peaks not used")
-    if r.theta is not None and r.frequency_hz and r.envelope_a0:
+    if r.theta is not None and r.frequency_hz and r.envelope_a0 and r.envelope_t0 is not None:
         te = np.linspace(r.envelope_t0, r.peak_times_s[r.used][-1], 200)
         ax.plot(te, r.envelope_a0 * np.exp(-r.theta * r.frequency_hz * (te - r.envelope_t0)),
                 color="orange", label=f"envelope, theta = {r.theta:.3f}")
@@ -146,9 +146,12 @@ def spectrum_plot(run: RunFile, t_from: float, t_to: float) -> tuple[str, np.nda
 
 
 def steady_plot(run: RunFile, ss: an.SteadyState) -> str:
+    """The first revolutions of the steady window, with omega0 and the ripple band."""
+    if ss.omega0_rpm is None or ss.ripple_rpm is None or ss.t_from_s is None or ss.t_to_s is None:
+        return "<p>No steady-state plot: no whole revolution in the steady window.</p>"
     src = speed_source(run)
     t0 = ss.t_from_s
-    span = 0.5 if ss.omega0_rpm is None else min(ss.t_to_s - t0, max(0.3, 4 * 60.0 / ss.omega0_rpm))
+    span = min(ss.t_to_s - t0, max(0.3, 4 * 60.0 / ss.omega0_rpm))
     t, v = src.window(t0, t0 + span)
     y = an.lowpass(v, src.fs)
     fig = Figure(figsize=(10, 3.2))

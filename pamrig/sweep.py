@@ -64,7 +64,8 @@ def plan(patterns: list[str], out_dir: Path) -> tuple[list[str], list[str]]:
                 raise PatternError(f"{n}: suffixes name parts of a recording; a sweep records whole runs")
             if n not in names:
                 names.append(n)
-    todo, skipped = [], []
+    todo: list[str] = []
+    skipped: list[str] = []
     for n in names:
         parsed = parse(n)
         exists = (out_dir / f"{n}.h5").exists() if parsed.version else bool(existing_versions(out_dir, parsed.base))

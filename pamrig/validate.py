@@ -450,7 +450,7 @@ def check_structure(f, path) -> Checked:
     if int(v) != FORMAT_VERSION:
         raise RunFileError(f"{path}: run-file format_version {int(v)} is not supported; "
                            f"this pamrig reads format_version {FORMAT_VERSION}")
-    attrs = {"format_version": int(v)}
+    attrs: dict = {"format_version": int(v)}
     for key in ("name", "protocol", "rig", "backend", "status"):
         attrs[key] = _text_attr(a, key, path)
     for key in ("started_utc", "finished_utc", "pamrig_version", "parameters", "config"):

@@ -81,7 +81,9 @@ class ArmParameters(_Parameters):
 
 def load_arm_parameters(name_or_path: str = "default") -> ArmParameters:
     """Read an arm parameter set: ``"default"`` or a TOML path."""
-    return load_set(name_or_path, "arm").values
+    values = load_set(name_or_path, "arm").values
+    assert isinstance(values, ArmParameters)
+    return values
 
 
 # ---------------------------------------------------------------- equations

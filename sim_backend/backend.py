@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,7 @@ class _Pacer:
 
     def __init__(self, rate: float):
         self.rate = rate
-        self.t0: float | None = None
+        self.t0 = 0.0
 
     def start(self) -> None:
         self.t0 = time.monotonic()
@@ -201,7 +202,7 @@ class SimOutputs(_SimOutputs):
 
 
 class SimInputs:
-    def __init__(self, rig: "SimMotorRig"):
+    def __init__(self, rig: "_SimRig"):
         self._rig = rig
         self._roles = tuple(c.role for c in rig.wiring.of_kind("di"))
 
@@ -221,6 +222,9 @@ class _SimRig:
 
     backend = "sim"
     rig = ""
+    analog: Any
+    outputs: Any
+    inputs: Any
 
     def __init__(self, wiring: Wiring, seed: int | None, realtime: bool):
         if wiring.rig != self.rig:
@@ -228,7 +232,7 @@ class _SimRig:
         self.wiring = wiring
         self.rng = np.random.default_rng(seed)
         self.realtime = realtime
-        self.plant = None
+        self.plant: Any = None
 
     def _new_plant(self):  # pragma: no cover - overridden
         raise NotImplementedError

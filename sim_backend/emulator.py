@@ -19,6 +19,7 @@ import select
 import threading
 import time
 import tty
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,6 +42,20 @@ OUTBOX_LIMIT = 256 * 1024
 #: the board's ADC channels and outputs of each rig, in pin order
 PINS = {name: {"adc": facts.BOARD_ADC, "out": facts.BOARD_OUT} for name, facts in RIGS.items()}
 MOTOR_PINS, ARM_PINS = PINS["motor"], PINS["arm"]
+
+
+@dataclass
+class _Session:
+    """What the board holds between frames: its configuration, the rig, the stream's clock."""
+
+    decoder: sp.Decoder
+    last_heard: float
+    cfg: sp.Config | None = None
+    rig: SimMotorRig | SimArmRig | None = None
+    buf: np.ndarray | None = None
+    streaming: bool = False
+    t0: float = 0.0
+    sent: int = 0
 
 
 class BoardEmulator:
@@ -75,6 +90,8 @@ class BoardEmulator:
         self.watchdog_tripped = False
         self.safe_states = 0
         self.received: list[sp.Frame] = []
+        self.info = sp.BoardInfo(sp.VERSION, len(self.pins["adc"]), len(self.pins["out"]), 1, MAX_RATE, ADC_BITS,
+                                 ADC_RANGE_V, f"pamrig-emulator ({self.rig_name})")
 
     # -- lifetime
     def start(self) -> "BoardEmulator":
@@ -146,85 +163,103 @@ class BoardEmulator:
                 rig.outputs.write(role, bool(self.outputs_mask >> k & 1))
 
     def _serve(self) -> None:
-        decoder = sp.Decoder()
-        info = sp.BoardInfo(sp.VERSION, len(self.pins["adc"]), len(self.pins["out"]), 1, MAX_RATE, ADC_BITS,
-                            ADC_RANGE_V, f"pamrig-emulator ({self.rig_name})")
-        cfg: sp.Config | None = None
-        rig = None
-        streaming = False
-        t0 = 0.0
-        sent_samples = 0
-        last_heard = time.monotonic()
-        buf = None
+        """The board's main loop: answer frames, watch the host, stream samples."""
+        state = _Session(sp.Decoder(), time.monotonic())
         try:
             while not self._stop.is_set():
                 self._flush()
                 r, _, _ = select.select([self.master], [], [], 0.002)
-                if r:
-                    try:
-                        data = os.read(self.master, 65536)
-                    except BlockingIOError:
-                        data = b""
-                    except OSError:
-                        return
-                    for f in decoder.feed(data):
-                        last_heard = time.monotonic()
-                        self.received.append(f)
-                        if f.type == sp.HELLO:
-                            self._send(sp.HELLO_ACK, info.pack())
-                        elif f.type == sp.CONFIGURE:
-                            try:
-                                cfg = sp.Config.unpack(f.payload)
-                                if not 0 < cfg.rate_hz <= MAX_RATE or any(p >= info.n_adc for p in cfg.adc_pins):
-                                    raise ValueError("rate or pins out of range")
-                                rig = self._make_rig(cfg)
-                                buf = np.empty((len(cfg.adc_pins), cfg.samples_per_frame))
-                                self._send(sp.ACK, bytes([sp.CONFIGURE]))
-                            except (ValueError, IndexError) as exc:
-                                self._send(sp.ERROR, sp.pack_error(sp.ERR_BAD_CONFIG, str(exc)))
-                        elif f.type == sp.START:
-                            if rig is None:
-                                self._send(sp.ERROR, sp.pack_error(sp.ERR_NOT_CONFIGURED))
-                                continue
-                            rig.analog.start()
-                            self._apply_outputs(rig)
-                            streaming, t0, sent_samples = True, time.monotonic(), 0
-                            self._send(sp.ACK, bytes([sp.START]))
-                        elif f.type == sp.STOP:
-                            streaming = False
-                            self._send(sp.ACK, bytes([sp.STOP]))
-                        elif f.type == sp.SET_OUTPUTS:
-                            self.outputs_mask = int.from_bytes(f.payload[:2], "little")
-                            if rig is not None:
-                                self._apply_outputs(rig)
-                            self._send(sp.ACK, bytes([sp.SET_OUTPUTS]))
-                        elif f.type == sp.GET_INPUTS:
-                            self._send(sp.INPUTS, (0).to_bytes(2, "little"))
-                        elif f.type == sp.PING:
-                            self._send(sp.ACK, bytes([sp.PING]))
-                        else:
-                            self._send(sp.ERROR, sp.pack_error(sp.ERR_UNKNOWN_TYPE, f"type 0x{f.type:02X}"))
-                now = time.monotonic()
-                if streaming and cfg is not None and now - last_heard > cfg.watchdog_ms / 1000.0:
-                    self._go_safe(rig)
-                    streaming = False
-                    self.watchdog_tripped = True
-                    self._send(sp.ERROR, sp.pack_error(sp.ERR_WATCHDOG, f"no frame for {cfg.watchdog_ms} ms"))
+                if r and not self._receive(state):
+                    return
+                if state.streaming and self._watchdog_expired(state):
                     continue
-                if streaming and cfg is not None:
-                    due = int((now - t0) * cfg.rate_hz)
-                    while sent_samples + cfg.samples_per_frame <= due:
-                        rig.analog.read_into(buf)
-                        codes = np.clip(np.rint(buf.T / ADC_RANGE_V * (1 << (ADC_BITS - 1))), -32768, 32767).astype("<i2")
-                        if self._misbehave(sent_samples, codes):
-                            if self.fault in ("stall", "vanish"):
-                                return
-                        else:
-                            self._send(sp.SAMPLES, sp.pack_samples(sent_samples, codes))
-                        sent_samples += cfg.samples_per_frame
+                if state.streaming and not self._stream(state):
+                    return
         finally:
-            if rig is not None:
-                self._go_safe(rig)
+            if state.rig is not None:
+                self._go_safe(state.rig)
+
+    def _receive(self, state: "_Session") -> bool:
+        """Read what the host sent and answer each frame; False when the port is gone."""
+        try:
+            data = os.read(self.master, 65536)
+        except BlockingIOError:
+            data = b""
+        except OSError:
+            return False
+        for f in state.decoder.feed(data):
+            state.last_heard = time.monotonic()
+            self.received.append(f)
+            self._answer(f, state)
+        return True
+
+    def _answer(self, f: sp.Frame, state: "_Session") -> None:
+        if f.type == sp.HELLO:
+            self._send(sp.HELLO_ACK, self.info.pack())
+        elif f.type == sp.CONFIGURE:
+            self._configure(f, state)
+        elif f.type == sp.START:
+            if state.rig is None:
+                self._send(sp.ERROR, sp.pack_error(sp.ERR_NOT_CONFIGURED))
+                return
+            state.rig.analog.start()
+            self._apply_outputs(state.rig)
+            state.streaming, state.t0, state.sent = True, time.monotonic(), 0
+            self._send(sp.ACK, bytes([sp.START]))
+        elif f.type == sp.STOP:
+            state.streaming = False
+            self._send(sp.ACK, bytes([sp.STOP]))
+        elif f.type == sp.SET_OUTPUTS:
+            self.outputs_mask = int.from_bytes(f.payload[:2], "little")
+            if state.rig is not None:
+                self._apply_outputs(state.rig)
+            self._send(sp.ACK, bytes([sp.SET_OUTPUTS]))
+        elif f.type == sp.GET_INPUTS:
+            self._send(sp.INPUTS, (0).to_bytes(2, "little"))
+        elif f.type == sp.PING:
+            self._send(sp.ACK, bytes([sp.PING]))
+        else:
+            self._send(sp.ERROR, sp.pack_error(sp.ERR_UNKNOWN_TYPE, f"type 0x{f.type:02X}"))
+
+    def _configure(self, f: sp.Frame, state: "_Session") -> None:
+        try:
+            cfg = sp.Config.unpack(f.payload)
+            if not 0 < cfg.rate_hz <= MAX_RATE or any(p >= self.info.n_adc for p in cfg.adc_pins):
+                raise ValueError("rate or pins out of range")
+            state.rig = self._make_rig(cfg)
+            state.cfg = cfg
+            state.buf = np.empty((len(cfg.adc_pins), cfg.samples_per_frame))
+            self._send(sp.ACK, bytes([sp.CONFIGURE]))
+        except (ValueError, IndexError) as exc:
+            self._send(sp.ERROR, sp.pack_error(sp.ERR_BAD_CONFIG, str(exc)))
+
+    def _watchdog_expired(self, state: "_Session") -> bool:
+        """Like firmware: a silent host while streaming puts the outputs in the safe state."""
+        cfg = state.cfg
+        if cfg is None or time.monotonic() - state.last_heard <= cfg.watchdog_ms / 1000.0:
+            return False
+        self._go_safe(state.rig)
+        state.streaming = False
+        self.watchdog_tripped = True
+        self._send(sp.ERROR, sp.pack_error(sp.ERR_WATCHDOG, f"no frame for {cfg.watchdog_ms} ms"))
+        return True
+
+    def _stream(self, state: "_Session") -> bool:
+        """Send the sample frames that are due by the wall clock; False when a fault ends the link."""
+        cfg, rig, buf = state.cfg, state.rig, state.buf
+        if cfg is None or rig is None or buf is None:
+            return True
+        due = int((time.monotonic() - state.t0) * cfg.rate_hz)
+        while state.sent + cfg.samples_per_frame <= due:
+            rig.analog.read_into(buf)
+            codes = np.clip(np.rint(buf.T / ADC_RANGE_V * (1 << (ADC_BITS - 1))), -32768, 32767).astype("<i2")
+            if self._misbehave(state.sent, codes):
+                if self.fault in ("stall", "vanish"):
+                    return False
+            else:
+                self._send(sp.SAMPLES, sp.pack_samples(state.sent, codes))
+            state.sent += cfg.samples_per_frame
+        return True
 
     def _go_safe(self, rig) -> None:
         self.outputs_mask = 0

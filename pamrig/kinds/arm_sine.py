@@ -18,7 +18,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from .base import Formatter
 
-PERIOD = Parameter("period_s", "s", 4.0, "period of the sine", 0.2, 600.0)
+DEFAULT_PERIOD_S = 4.0
+PERIOD = Parameter("period_s", "s", DEFAULT_PERIOD_S, "period of the sine", 0.2, 600.0)
 
 
 class ArmSineKind(ArmStepKind):
@@ -31,7 +32,7 @@ class ArmSineKind(ArmStepKind):
     figures = {"tracking_rms_deg": "tracking error rms [deg]", **SWITCHES}
 
     def _period(self, run: "RunFile") -> float:
-        return float(run.parameters.get("period_s", PERIOD.default))
+        return float(run.parameters.get("period_s", DEFAULT_PERIOD_S))
 
     def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         import numpy as np

@@ -5,7 +5,7 @@ The protocol is :class:`experiments.arm.ArmClosedLoop` with the three-position c
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from .arm import SWITCHES, TARGET, ArmKind, first_target
 from .base import Parameter
@@ -27,7 +27,7 @@ class ArmStepKind(ArmKind):
     title = "arm-step"
     grammar = "arm-step<deg>"
     example = "arm-stepm20"
-    parameters = (TARGET, PRE, HOLD)
+    parameters: ClassVar[tuple[Parameter, ...]] = (TARGET, PRE, HOLD)
     figures = {"rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
                "steady_state_error_deg": "steady-state error [deg]",
                "settling_time_s": "settling time (+-1 deg) [s]", **SWITCHES}

@@ -114,8 +114,11 @@ class Parameter:
 class ExperimentName(Protocol):
     """A parsed experiment name: it formats itself and names its kind."""
 
-    version: int | None
-    suffix: str
+    @property
+    def version(self) -> int | None: ...
+
+    @property
+    def suffix(self) -> str: ...
 
     @property
     def protocol(self) -> str: ...
