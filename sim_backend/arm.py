@@ -78,6 +78,14 @@ class ArmParameters(_Parameters):
             raise ParameterError("muscle.thread_length_m must exceed muscle.nominal_length_m "
                                  "(b > l0: the braid is at an angle)")
 
+    def with_volume_scale(self, s: float) -> "ArmParameters":
+        """The same arm with every muscle volume ``s`` times this one's at every pressure
+        and the same contraction (robustness studies): the volume goes as ``1/N^2`` and the
+        contraction depends on ``F_L N^2`` only, so ``N -> N / sqrt(s)``, ``F_L -> s F_L``."""
+        if not s > 0:
+            raise ParameterError(f"volume scale must be > 0, got {s!r}")
+        return self.replace(thread_turns=self.thread_turns / math.sqrt(s), load_n=self.load_n * s)
+
 
 def load_arm_parameters(name_or_path: str = "default") -> ArmParameters:
     """Read an arm parameter set: ``"default"`` or a TOML path."""
