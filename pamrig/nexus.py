@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from drivers.rigs.motor import RPM_PER_VOLT
+
 from .analysis.detect import block_means
 
 #: largest number of points of the quick look
@@ -28,7 +30,7 @@ def write_default_plot(f) -> bool:
         return False
     if "tacho_v" in sig:
         ds, name, units, long_name = sig["tacho_v"], "speed_rpm", "rpm", "speed [rpm]"
-        scale = float(ds.attrs.get("rpm_per_volt", 713.0))
+        scale = float(ds.attrs.get("rpm_per_volt", RPM_PER_VOLT))
     elif len(sig):
         key = "angle_deg" if "angle_deg" in sig else sorted(sig)[0]
         ds, name = sig[key], key
