@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent import futures as cf
 from functools import partial
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 #: how long to wait for a scheduler before saying it cannot be reached [s] (chosen)
 CONNECT_TIMEOUT_S = 4.0
@@ -109,6 +109,13 @@ def check_scheduler(scheduler: str) -> str:
 
 class _Common:
     """What every executor here derives from submit, as_completed and close."""
+
+    if TYPE_CHECKING:  # pragma: no cover - each executor defines them
+        def submit(self, fn: Callable, /, *args: Any, label: str | None = None) -> Any: ...
+
+        def cancel(self, futures: list) -> None: ...
+
+        def close(self) -> None: ...
 
     def map(self, fn: Callable, items: Iterable, /) -> Iterator:
         futures = [self.submit(fn, item) for item in items]
