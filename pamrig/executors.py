@@ -35,8 +35,9 @@ import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent import futures as cf
+from functools import partial
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 #: how long to wait for a scheduler before saying it cannot be reached [s] (chosen)
 CONNECT_TIMEOUT_S = 4.0
@@ -108,6 +109,13 @@ def check_scheduler(scheduler: str) -> str:
 
 class _Common:
     """What every executor here derives from submit, as_completed and close."""
+
+    if TYPE_CHECKING:  # pragma: no cover - each executor defines them
+        def submit(self, fn: Callable, /, *args: Any, label: str | None = None) -> Any: ...
+
+        def cancel(self, futures: list) -> None: ...
+
+        def close(self) -> None: ...
 
     def map(self, fn: Callable, items: Iterable, /) -> Iterator:
         futures = [self.submit(fn, item) for item in items]
@@ -203,7 +211,7 @@ class LocalPool(_Common):
             self._lost.put(task)
             return
         task.inner = inner
-        inner.add_done_callback(lambda f, task=task: self._finished(task, f))
+        inner.add_done_callback(partial(self._finished, task))
 
     def _finished(self, task: _Task, inner: cf.Future) -> None:
         if task.outer.done():  # cancelled by the client
@@ -373,7 +381,7 @@ class DaskExecutor(_Common):
         self.client.wait_for_workers(n, timeout=timeout)
 
     def submit(self, fn: Callable, /, *args: Any, label: str | None = None):
-        label = label or getattr(fn, "__name__", "task")
+        label = label or str(getattr(fn, "__name__", "task"))
         key = f"{label}-{uuid.uuid4().hex[:12]}"
         self._labels[key] = label
         # pure=False: the same arguments twice are two runs
