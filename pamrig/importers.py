@@ -358,8 +358,8 @@ def open_csv(path: Path) -> Source:
     n_cols = len(first)
     names = header if has_header and len(header) == n_cols else [f"column {i + 1}" for i in range(n_cols)]
     # skip the header line exactly, in bytes
-    with open(path, "rb") as fh:
-        offset = len(fh.readline()) if has_header else 0
+    with open(path, "rb") as raw:
+        offset = len(raw.readline()) if has_header else 0
     # a time column: named so, or (no header) a first column rising evenly
     head_rows = [[float(c.replace(decimal, ".")) for c in split(r)] for r in body[:200] if len(split(r)) == n_cols]
     arr = np.array(head_rows)
@@ -504,7 +504,7 @@ class _Lazy:
 
 def _h5_tree(group) -> dict:
     import h5py
-    out = {}
+    out: dict[str, object] = {}
     for key, obj in group.items():
         if key.startswith("#"):
             continue
@@ -616,7 +616,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
         name = parse(name_text)
     except NameError_ as exc:
         raise ImportProblem(str(exc)) from None
-    if name.rig != "motor":
+    if getattr(name, "rig", None) != "motor":
         raise ImportProblem(f"{name_text}: pamrig import brings in the motor's tacho recordings "
                             f"(running and vibration tests); {name.protocol} is an arm experiment")
     _positive(rate_hz, "--rate")
@@ -651,8 +651,9 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
         source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
                   "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
         parameters = {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
+        rate_from = "--rate" if rate_hz else ch.rate_from
         config = {"import": {"format": src.format, "channel": ch.name, "rate_hz": rate,
-                             "rate_from": "--rate" if rate_hz else ch.rate_from,
+                             "rate_from": rate_from,
                              "units": canonical, "units_from": "--units" if units else
                              ("the file" if ch.units else "assumed (the file does not say)"),
                              "rpm_per_volt": k_n, "rpm_per_volt_from": k_from}}
@@ -679,7 +680,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
                                 f"({_short(exc)}); nothing imported") from None
     finally:
         src.close()
-    return Imported(path, name.format(), src.format, ch.name, rate, config["import"]["rate_from"],
+    return Imported(path, name.format(), src.format, ch.name, rate, rate_from,
                     canonical, k_n, n)
 
 
