@@ -26,6 +26,7 @@ import secrets
 import socket
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -126,11 +127,17 @@ def worker_start(out_dir: str) -> None:
 
 # --- the shared-folder probe ----------------------------------------------------------
 
-def probe_folder(out_dir: str, token: str) -> tuple[bool, str]:
+def probe_folder(out_dir: str, token: str, version: str | None = None) -> tuple[bool, str]:
     """On a worker: read the client's probe file, write this worker's. Returns
-    (True, the name written) or (False, what is wrong)."""
+    (True, the name written) or (False, what is wrong). With ``version`` (the client's
+    pamrig), a worker running another version answers False."""
+    from . import __version__
+
     folder = Path(out_dir)
     host = socket.gethostname()
+    if version is not None and version != __version__:
+        return False, (f"runs pamrig {__version__} on {host}, the client pamrig {version}: "
+                       f"install the same on every worker")
     if not folder.is_dir():
         return False, f"cannot see the output folder {out_dir} (no such folder on {host})"
     try:
@@ -160,11 +167,14 @@ def check_folder(executor: Executor, out_dir: Path) -> str:
         mine.write_text(token)
     except OSError as exc:
         raise FolderNotShared(f"cannot write to the output folder {out_dir}: {exc.strerror or exc}") from None
+    from . import __version__
+
     try:
-        answers = executor.run_on_workers(probe_folder, str(out_dir), token)
-    except (OSError, TimeoutError) as exc:
+        answers = executor.run_on_workers(probe_folder, str(out_dir), token, __version__)
+    except Exception as exc:  # e.g. a worker without pamrig: the check cannot even run there
         remove_probes(out_dir, token)
-        raise ExecutorError(f"the workers did not answer the folder check: {exc}") from None
+        raise ExecutorError(f"the workers could not run the folder check (is pamrig installed on every "
+                            f"worker?): {one_line(exc)}") from None
     try:
         for worker, (ok, detail) in sorted(answers.items()):
             if not ok:
@@ -218,7 +228,8 @@ def run_task(request, token: str | None = None) -> RunResult:
         return RunResult(request.name, 2, str(exc), worker=me)
     except RunFailed as exc:
         return RunResult(request.name, 1, str(exc), worker=me, seconds=time.perf_counter() - t0)
-    if outcome.status == "aborted" and outcome.message.startswith("terminated"):
+    if (outcome.status == "aborted" and outcome.message.startswith("terminated")
+            and threading.current_thread() is threading.main_thread()):
         # SIGTERM or SIGHUP: the file is closed; now end this worker process as asked
         os._exit(128 + 15)
     return RunResult(request.name, outcome.exit_code, outcome.message, str(outcome.path),
@@ -248,7 +259,7 @@ def run_campaign(names: list[str], template, executor: Executor,
             except WorkerLost as exc:
                 res = RunResult(name, 1, str(exc))
             except Exception as exc:  # e.g. Dask's KilledWorker after too many worker deaths
-                res = RunResult(name, 1, f"{type(exc).__name__}: {exc}")
+                res = RunResult(name, 1, one_line(exc))
             executor.release(fut)
             del fut
             if res.unshared:
@@ -263,6 +274,12 @@ def run_campaign(names: list[str], template, executor: Executor,
         remove_probes(out_dir, token)
     _set_aside_lost(out_dir, before, names, results, say)
     return results
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 def _set_aside_lost(out_dir: Path, before: set[Path], names: list[str], results: list[RunResult],

@@ -328,4 +328,6 @@ def test_probe_tells_another_folder_from_the_shared_one(tmp_path):
     assert ok and (folder / name).read_text() == "abc123"
     ok, detail = probe_folder(str(tmp_path / "absent"), "abc123")
     assert not ok and "no such folder" in detail
+    ok, detail = probe_folder(str(folder), "abc123", "0.0.0-other")
+    assert not ok and "the client pamrig 0.0.0-other" in detail
     assert filesystem_type(tmp_path) is not None or not Path("/proc/mounts").exists()
