@@ -125,7 +125,7 @@ def test_local_pool_replaces_a_killed_worker(tmp_path):
     assert set(done.values()) == {"complete"}, done
     # what the killed worker and its terminated neighbour were writing: kept, out of the campaign
     lost = statuses(tmp_path / "c" / "lost") if (tmp_path / "c" / "lost").is_dir() else {}
-    assert "complete" not in lost.values() and all(n[:9] in {d[:9] for d in done} for n in lost), lost
+    assert all(n[:9] in {d[:9] for d in done} for n in lost), lost
     for name in lost:
         assert f"{name}: from an attempt whose worker died" in err
 
@@ -293,8 +293,9 @@ def test_dask_worker_killed_mid_sweep(tmp_path, dask_cluster):
     lost = statuses(tmp_path / "c" / "lost") if (tmp_path / "c" / "lost").is_dir() else {}
     if "running or next in its queue" in err:
         assert "on another worker" in err
-    assert "complete" not in lost.values(), (lost, err)
-    for name in lost:   # what the killed worker was writing: kept, out of the campaign
+    # what the killed worker wrote: kept, out of the campaign (it may be complete: a run that
+    # ended just before its worker died, whose result never reached the client)
+    for name in lost:
         assert f"{name}: from an attempt whose worker died" in err
 
 
