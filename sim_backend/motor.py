@@ -46,7 +46,7 @@ CONFIGURATIONS = MOTOR_CONFIGURATIONS
 # ---------------------------------------------------------------- parameter vector
 (R, E, L0, INERTIA, VISC, COUL, WS, CHI, RGAS, TEMP, PAMB, PSUP,
  C_IN_FWD, C_IN_REV, B_IN, FACTOR, C_OUT, B_OUT, LAM, TD, BETA, M2,
- C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, N_PARAMS) = range(38)
+ C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, VH, N_PARAMS) = range(39)
 
 # ---------------------------------------------------------------- discrete state
 (D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
@@ -134,6 +134,7 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[SIN_E] = math.sin(v[E])
     v[KF] = p.braid_friction_n_per_pa
     v[VS] = p.braid_friction_smoothing_m_per_s
+    v[VH] = p.hose_volume_m3
     return v
 
 
@@ -212,13 +213,13 @@ def motor_derivatives(alpha, omega, p1, p2, spool, held, P):
         torque = f1 * ds1 + f2 * ds2 - ph.loss_torque(omega, P[VISC], P[COUL], P[WS])
         domega = torque / P[INERTIA]
     l1 = P[L0] - s1
-    vol1 = ph.muscle_volume(l1, P[V1], P[V2], P[V3], P[V4])
+    vol1 = ph.chamber_volume(ph.muscle_volume(l1, P[V1], P[V2], P[V3], P[V4]), P[VH])
     dv1 = ph.muscle_volume_slope(l1, P[V1], P[V2], P[V3]) * (-ds1 * omega)
     dp1 = ph.pressure_rate(p1, vol1, dv1, m1, P[CHI], P[RGAS], P[TEMP])
     dp2 = 0.0
     if P[M2] > 0.5:
         l2 = P[L0] - s2
-        vol2 = ph.muscle_volume(l2, P[V1], P[V2], P[V3], P[V4])
+        vol2 = ph.chamber_volume(ph.muscle_volume(l2, P[V1], P[V2], P[V3], P[V4]), P[VH])
         dv2 = ph.muscle_volume_slope(l2, P[V1], P[V2], P[V3]) * (-ds2 * omega)
         dp2 = ph.pressure_rate(p2, vol2, dv2, m2, P[CHI], P[RGAS], P[TEMP])
     return dalpha, domega, dp1, dp2
@@ -495,7 +496,7 @@ def stable_step_s(P: np.ndarray) -> float:
     b = max(P[B_IN], P[B_OUT])
     xl = (P[LAM] - b) / (1.0 - b)
     dm_dp = c * ph.RHO0_KG_M3 * math.sqrt(ph.T0_K / P[TEMP]) * math.sqrt(1.0 - xl * xl) / (1.0 - P[LAM])
-    v_min = ph.muscle_volume(P[L0], P[V1], P[V2], P[V3], P[V4])
+    v_min = ph.chamber_volume(ph.muscle_volume(P[L0], P[V1], P[V2], P[V3], P[V4]), P[VH])
     lam_gas = P[CHI] * P[RGAS] * P[TEMP] / v_min * dm_dp
     lam_friction = P[COUL] / (P[WS] * P[INERTIA]) + P[VISC] / P[INERTIA]
     if P[KF] > 0.0:

@@ -15,8 +15,9 @@ or, in the fields form, ``key = {value = 0.022, unit = "m", provenance = "..."}`
 A note that starts with a kind (``published:``, ``fitted:`` ...) gives the value's
 kind in this set; otherwise the declared kind holds.
 
-``load_motor_parameters("default")`` or ``("report")`` reads a shipped set; a path
-reads a user's own file (same keys; start from ``pamrig params show default``).
+``load_motor_parameters("lab")``, ``("prior")`` or ``("report")`` reads a shipped set
+(``"default"`` stands for the motor's ``lab`` set, :data:`DEFAULT_SETS`); a path reads a
+user's own file (same keys; start from ``pamrig params show lab``).
 ``MotorParameters.replace(...)`` changes single values in code.
 """
 
@@ -44,6 +45,13 @@ KINDS = ("published", "datasheet", "standard", "measured", "chosen", "fitted")
 THROTTLE_MODELS = ("spindle", "needle", "factor")
 #: the rigs that have parameter sets, and the prefix of their shipped files
 RIGS = ("motor", "arm")
+#: the set the name ``default`` stands for, per rig: the motor's is the calibrated ``lab`` set
+DEFAULT_SETS = {"motor": "lab", "arm": "default"}
+
+
+def resolve_set_name(rig: str, name: str) -> str:
+    """The shipped set's own name for ``name`` (``default`` is the rig's default set)."""
+    return DEFAULT_SETS.get(rig, name) if name == "default" else name
 
 
 class ParameterError(ValueError):
@@ -204,6 +212,8 @@ class MotorParameters(_Parameters):
     braid_friction_smoothing_m_per_s: float = declare("muscle", "m/s", 1e-4, 0.1, "chosen",
                                                       "tanh regularisation speed of the braid friction",
                                                       default=0.005)
+    hose_volume_m3: float = declare("muscle", "m^3", 0.0, 1e-4, "chosen",
+                                    "dead volume of each muscle's hose and fittings (valve to muscle)", default=0.0)
     # gas
     polytropic_exponent: float = declare("gas", "1", 1.0, 1.4, "published",
                                          "polytropic exponent chi (isothermal 1 to adiabatic 1.4)")
@@ -444,7 +454,8 @@ def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
             raise ParameterError(f"cannot read the parameter file {path}: {exc.strerror or exc}") from None
         source = str(path)
     else:
-        shipped = _shipped(prefix, str(name_or_path))
+        name_or_path = resolve_set_name(prefix, str(name_or_path))
+        shipped = _shipped(prefix, name_or_path)
         if not shipped.is_file():
             names = ", ".join(n for _r, n in shipped_sets(prefix))
             raise ParameterError(f"no parameter set {str(name_or_path)!r}; shipped: {names} (or give a .toml path)")
@@ -551,7 +562,7 @@ def load_set(name_or_path: str | Path = "default", rig: str | None = "motor") ->
             doc, _source, _text = _read_text(name_or_path, "motor")
             rig = rig_of_document(doc)
         else:
-            have = [r for r, n in shipped_sets() if n == str(name_or_path)]
+            have = [r for r, n in shipped_sets() if n == resolve_set_name(r, str(name_or_path))]
             rig = have[0] if have else "motor"
     cls = _rig_class(rig)
     doc, source, text = _read_text(name_or_path, rig)

@@ -91,6 +91,17 @@ def muscle_volume_slope(length, v1, v2, v3):
 
 
 @register_jitable
+def chamber_volume(muscle_volume_m3, hose_volume_m3):
+    """Volume [m^3] the valve fills and vents for one muscle: ``V = V_muscle(l) + V_hose``.
+
+    The hose from the 5/2 valve to the muscle and the muscle's end fittings hold air
+    that is pressurised and vented with the muscle but does not change with its
+    length, so it enters ``p' = chi/V (R_s T m' - p V')`` in ``V`` and not in ``V'``.
+    """
+    return muscle_volume_m3 + hose_volume_m3
+
+
+@register_jitable
 def iso6358_mass_flow(p_up, p_down, conductance, b, temperature, laminar_ratio):
     """Mass flow [kg/s] from ``p_up`` to ``p_down`` (absolute Pa) through a restriction.
 

@@ -1,6 +1,6 @@
 """The model's additions beyond the published one (docs/model.md "Model additions"):
-the inertia that turns with the shaft, the braid friction of the muscles and the
-spindle throttle, each against a hand case, and the fast path against the reference
+the inertia that turns with the shaft, the braid friction of the muscles, the hoses'
+dead volume and the spindle throttle, each against a hand case, and the fast path against the reference
 with all of them on."""
 
 import math
@@ -23,7 +23,7 @@ def full():
         model="spindle", viscous_n_m_s_per_rad=0.004, coulomb_n_m=0.0, attached_kg_m2=1.8e-4,
         linkage_per_muscle_kg_m2=1e-5, braid_friction_n_per_pa=1.5e-5, inlet_conductance_m3_per_s_pa=2.5e-8,
         needle_conductance_max_m3_per_s_pa=2e-8, spindle_dead_opening=0.3, spindle_exponent=1.5,
-        outlet_conductance_m3_per_s_pa=0.6e-8, switching_delay_s=0.002)
+        outlet_conductance_m3_per_s_pa=0.6e-8, switching_delay_s=0.002, hose_volume_m3=1e-5)
 
 
 def _crossing_frequency(run, after_s):

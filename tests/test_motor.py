@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim_backend import physics as ph
-from sim_backend.motor import MotorPlant, MotorSettings, simulate
+from sim_backend.motor import INERTIA, MotorPlant, MotorSettings, pack_parameters, simulate
 from sim_backend.params import ParameterError, load_motor_parameters
 from sim_backend.reference import simulate_reference
 
@@ -16,7 +16,13 @@ LAB_VIBRATION_HZ = {5: 9.6, 6: 12.1, 7: 14.6, 8: 16.6}  # the lab's a20 runs
 
 @pytest.fixture(scope="module")
 def lossless():
-    return load_motor_parameters("default").replace(viscous_n_m_s_per_rad=0.0, coulomb_n_m=0.0)
+    return load_motor_parameters("default").replace(viscous_n_m_s_per_rad=0.0, coulomb_n_m=0.0,
+                                                    braid_friction_n_per_pa=0.0)
+
+
+def _inertia(params, configuration):
+    """The shaft's inertia as the plant packs it (published part plus what turns with it)."""
+    return pack_parameters(params, MotorSettings(configuration=configuration))[INERTIA]
 
 
 def _muscle_work(run, params):
@@ -31,7 +37,7 @@ def _muscle_work(run, params):
 def test_energy_balance_without_losses(lossless):
     run = simulate("running", parameters=lossless, supply_pressure_bar=6, spindle_pct=71,
                    beta_deg=16, on_s=0.05, off_s=1.0, duration_s=1.5)
-    kinetic = 0.5 * lossless.running_kg_m2 * run.omega_rad_s**2
+    kinetic = 0.5 * _inertia(lossless, "running") * run.omega_rad_s**2
     work = _muscle_work(run, lossless)
     scale = kinetic.max()
     assert scale > 1.0  # it really ran (joules)
@@ -41,7 +47,7 @@ def test_energy_balance_without_losses(lossless):
 def test_energy_balance_vibration(lossless):
     run = simulate("vibration", parameters=lossless, supply_pressure_bar=7, displacement_deg=40,
                    release_at_s=0.02, duration_s=0.3)
-    kinetic = 0.5 * lossless.shaft_kg_m2 * run.omega_rad_s**2
+    kinetic = 0.5 * _inertia(lossless, "vibration") * run.omega_rad_s**2
     work = _muscle_work(run, lossless)
     assert kinetic.max() > 0.1
     assert np.max(np.abs(work - kinetic)) < 2e-3 * kinetic.max()
@@ -51,7 +57,7 @@ def test_losses_take_energy_out():
     p = load_motor_parameters("default")
     run = simulate("vibration", parameters=p, supply_pressure_bar=7, displacement_deg=40,
                    release_at_s=0.02, duration_s=0.6)
-    kinetic = 0.5 * p.shaft_kg_m2 * run.omega_rad_s**2
+    kinetic = 0.5 * _inertia(p, "vibration") * run.omega_rad_s**2
     assert (kinetic - _muscle_work(run, p))[-1] < -0.05  # the work done exceeds what is left
 
 
@@ -106,8 +112,8 @@ def test_vibration_frequency_rises_with_pressure_near_the_lab_values():
         freqs[p] = 47000 / np.median(np.diff(up[:4]))
     assert freqs[5] < freqs[6] < freqs[7] < freqs[8]
     for p, f in freqs.items():
-        # the model rings about 30 % above the lab's figures (see docs/model.md)
-        assert 0.8 * LAB_VIBRATION_HZ[p] < f < 1.5 * LAB_VIBRATION_HZ[p]
+        # the lab set (the default) is calibrated to these within 10 % (benchmarks/fidelity.py)
+        assert 0.9 * LAB_VIBRATION_HZ[p] < f < 1.1 * LAB_VIBRATION_HZ[p]
 
 
 def test_fast_path_agrees_with_the_reference_integration():

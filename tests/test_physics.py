@@ -200,3 +200,11 @@ def test_shaft_inertia_adds_what_turns_with_the_shaft():
     assert ph.shaft_inertia(2.347e-4, 1e-4, 2e-5, 1.0) == pytest.approx(3.547e-4)
     assert ph.shaft_inertia(55.25e-4, 1e-4, 2e-5, 2.0) == pytest.approx(56.65e-4)
     assert ph.shaft_inertia(55.25e-4, 0.0, 0.0, 2.0) == 55.25e-4
+
+
+def test_hose_volume_adds_to_the_muscle_and_slows_the_filling():
+    assert ph.chamber_volume(3e-5, 1e-5) == pytest.approx(4e-5)
+    # choked filling of a fixed volume: p' = chi R T m' / V, so twice the volume, half the rate
+    m = flow(9e5, 2e5)
+    rate = [ph.pressure_rate(2e5, ph.chamber_volume(2e-5, h), 0.0, m, 1.26, 288.0, T) for h in (0.0, 2e-5)]
+    assert rate[1] == pytest.approx(rate[0] / 2)
