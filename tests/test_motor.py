@@ -171,8 +171,11 @@ def test_bad_parameters_are_refused():
 
 
 def test_stable_step_bound_follows_the_conductance():
-    base = MotorPlant("default")
-    big = MotorPlant(load_motor_parameters("default").replace(outlet_conductance_m3_per_s_pa=4e-8))
+    p = load_motor_parameters("default")
+    base = MotorPlant(p)
+    # the bound follows the largest conductance (the check valve's back-flow passes the 5/2 valve's inlet)
+    c = max(p.inlet_conductance_m3_per_s_pa, p.outlet_conductance_m3_per_s_pa)
+    big = MotorPlant(p.replace(outlet_conductance_m3_per_s_pa=4 * c))
     assert big.h_max == pytest.approx(base.h_max / 4, rel=1e-6)
     assert big.samples_per_step < base.samples_per_step
     assert ph.RHO0_KG_M3 == 1.185
@@ -191,8 +194,15 @@ def test_logged_forces_and_flows_match_the_equations():
     s1 = r + r * np.cos(run.alpha_rad - e)
     s2 = r - r * np.cos(run.alpha_rad)
     fit = fit_force()
-    assert np.allclose(run.force1_n, fit(s1, run.p1_pa - p.ambient_pa), atol=1e-6)
-    assert np.allclose(run.force2_n, fit(s2, run.p2_pa - p.ambient_pa), atol=1e-6)
+    # the pull is MuscleSim's force less the braid friction at the stroke rate, clipped at 0
+    friction = np.vectorize(lambda rate, p_rel: ph.braid_friction(rate, p_rel, p.braid_friction_n_per_pa,
+                                                                   p.braid_friction_smoothing_m_per_s))
+    rate1 = -r * np.sin(run.alpha_rad - e) * run.omega_rad_s
+    rate2 = r * np.sin(run.alpha_rad) * run.omega_rad_s
+    p1, p2 = run.p1_pa - p.ambient_pa, run.p2_pa - p.ambient_pa
+    assert p.braid_friction_n_per_pa > 0
+    assert np.allclose(run.force1_n, np.maximum(fit(s1, p1) - friction(rate1, p1), 0.0), atol=1e-6)
+    assert np.allclose(run.force2_n, np.maximum(fit(s2, p2) - friction(rate2, p2), 0.0), atol=1e-6)
     for j in range(0, len(run.t_s), 997):
         m1, m2 = muscle_flows(run.p1_pa[j], run.p2_pa[j], run.valve[j], P)
         assert (run.mdot1_kg_s[j], run.mdot2_kg_s[j]) == pytest.approx((m1, m2), rel=1e-9, abs=1e-15)

@@ -31,7 +31,7 @@ def test_every_parameter_is_declared_with_unit_bounds_and_provenance():
 
 def test_every_shipped_set_loads_within_its_bounds_and_names_its_sources():
     sets = shipped_sets()
-    assert ("motor", "default") in sets and ("motor", "report") in sets and ("arm", "default") in sets
+    assert ("motor", "lab") in sets and ("motor", "prior") in sets and ("motor", "report") in sets and ("arm", "default") in sets
     for rig, name in sets:
         ps = load_set(name, rig)
         for s in specs(type(ps.values)):
@@ -65,15 +65,15 @@ def test_with_values_replaces_the_note_of_a_changed_value():
 
 
 BAD_FILES = [
-    # (edit of the default file, what the one line must name)
+    # (edit of the prior set's file, what the one line must name)
     (("viscous_n_m_s_per_rad = 0.004", "viscous_n_m_s_per_rad = -0.5"), "losses.viscous_n_m_s_per_rad"),
     (("crank_radius_m = 0.022", "crank_radius_m = 22.0"), "geometry.crank_radius_m"),
     (("crank_radius_m = 0.022", "crank_radius_mm = 22.0"), "crank_radius_mm"),
     (("crank_radius_m = 0.022", 'crank_radius_m = "22 mm"'), "geometry.crank_radius_m"),
     (("crank_radius_m = 0.022", 'crank_radius_m = {value = 22, unit = "mm"}'), "geometry.crank_radius_m"),
-    (("coulomb_n_m = 0.004", "coulomb_n_m = 0.004\nbraid_friction = 1.0"), "losses.braid_friction"),
+    (("coulomb_n_m = 0.01", "coulomb_n_m = 0.01\nbraid_friction = 1.0"), "losses.braid_friction"),
     (("[tacho]", "[tachometer]"), "[tachometer]"),
-    (("model = \"needle\"", "model = \"magic\""), "throttle.model"),
+    (("model = \"spindle\"", "model = \"magic\""), "throttle.model"),
     (("polytropic_exponent = 1.26", "polytropic_exponent = 1.6"), "gas.polytropic_exponent"),
     (("laminar_ratio = 0.999", "laminar_ratio = 0.2"), "valve.laminar_ratio"),
     (("rpm_per_volt = 713.0", ""), "tacho.rpm_per_volt"),
@@ -82,7 +82,7 @@ BAD_FILES = [
 
 @pytest.mark.parametrize("edit,named", BAD_FILES, ids=[b[1] for b in BAD_FILES])
 def test_a_bad_file_is_refused_in_one_line_naming_the_key(tmp_path, edit, named):
-    original = resources.files("sim_backend").joinpath("data").joinpath("motor_default.toml").read_text()
+    original = resources.files("sim_backend").joinpath("data").joinpath("motor_prior.toml").read_text()
     path = tmp_path / "bad.toml"
     path.write_text(_edit(original, *edit))
     with pytest.raises(ParameterError) as info:

@@ -46,7 +46,7 @@ def test_a_sim_run_records_its_provenance(sim_file):
     assert v["python"] == ".".join(map(str, sys.version_info[:3]))
     assert p["device"] is None                      # the simulated rig
     ps = p["parameter_set"]
-    assert ps["name"] == "default" and re.fullmatch(r"[0-9a-f]{64}", ps["sha256"])
+    assert ps["name"] == "lab" and re.fullmatch(r"[0-9a-f]{64}", ps["sha256"])
     # the hash is over the parameter set's values, as the file records them in /sim
     assert ps == provenance.parameter_set(model)
     changed = json.loads(json.dumps(model))
