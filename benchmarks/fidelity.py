@@ -30,7 +30,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ROOT / "sim_backend" / "data" / "lab_targets.csv"
 #: the command that produces the shipped lab set (docs/model.md "The lab set"), run from the tree's root
-CALIBRATION = ["calibrate", "sim_backend/data/lab_targets.csv", "--params", "prior", "-j", "2"]
+LAB_FREE = ("inertia.attached_kg_m2,losses.viscous_n_m_s_per_rad,losses.coulomb_n_m,muscle.braid_friction_n_per_pa,"
+            "muscle.hose_volume_m3,valve.inlet_conductance_m3_per_s_pa,valve.outlet_conductance_m3_per_s_pa,"
+            "valve.switching_delay_s,throttle.needle_conductance_max_m3_per_s_pa,throttle.spindle_dead_opening")
+CALIBRATION = ["calibrate", "sim_backend/data/lab_targets.csv", "--params", "prior", "-j", "2", "--free", LAB_FREE]
 #: what each figure must meet (issue's targets): relative tolerance
 TOLERANCE = {"frequency_hz": 0.10, "runout_frequency_hz": 0.10, "damping_ratio": 0.25,
              "runout_damping_ratio": 0.25, "omega0_rpm": 0.15}
@@ -124,7 +127,8 @@ def calibration() -> None:
         proc = subprocess.run([sys.executable, "-m", "pamrig", *CALIBRATION, "--out", str(out)], cwd=ROOT,
                               capture_output=True, text=True)
         wall = time.perf_counter() - t0
-        print(f"\nlab calibration: pamrig {' '.join(CALIBRATION)} --out lab.toml")
+        print(f"\nlab calibration: pamrig {' '.join(CALIBRATION[:-2])} --free (the {len(LAB_FREE.split(','))} keys "
+              f"of docs/model.md) --out lab.toml")
         print(f"  wall time {wall:.0f} s on this machine (exit {proc.returncode})")
         if proc.returncode not in (0, 1):
             print("  " + (proc.stderr.strip().splitlines() or ["(no message)"])[-1])
