@@ -78,7 +78,8 @@ def print_table(rows, sets=("report", "lab")) -> dict:
             misses.append(f"{name} {key}")
         print(line + f"  {'yes' if ok else 'NO'} (+-{TOLERANCE[key]:.0%})")
     print("-" * len(head))
-    print(f"{'mean |relative error|':<46}" + "".join(f"{np.mean(errs[n]):>12.1%}{'':>8}" for n in sets))
+    print(f"{'mean |relative error|':<46}" + "".join(f"{np.mean(errs[n]):>12.1%}{'':>8}" for n in sets)
+          + "  (a figure the set cannot produce, n/a, counts as 100 %)")
     print(f"lab set outside its tolerance: {', '.join(misses) if misses else 'none'}")
     return {n: float(np.mean(errs[n])) for n in sets}
 
