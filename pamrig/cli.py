@@ -38,7 +38,7 @@ def kind_options(command):
 
     for name, takers in reversed(list(options().items())):
         p = takers[0][1]
-        kind = {"float": float, "int": int}.get(p.type) or click.Path(dir_okay=False, path_type=Path)
+        kind = {"float": float, "int": int, "choice": str}.get(p.type) or click.Path(dir_okay=False, path_type=Path)
         command = click.option(p.flag, name, type=kind, default=None, help=option_help(takers))(command)
     return command
 

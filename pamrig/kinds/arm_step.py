@@ -1,6 +1,7 @@
 """``arm-step<deg>``: closed-loop position control to a step, e.g. ``arm-step20``, ``arm-stepm20``.
 
-The protocol is :class:`experiments.arm.ArmClosedLoop` with the three-position controller.
+The protocol is :class:`experiments.arm.ArmClosedLoop` with the controller ``--controller``
+names (``experiments.arm_control.CONTROLLERS``; the predictive one by default).
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ if TYPE_CHECKING:  # pragma: no cover
 
 PRE = Parameter("pre_s", "s", 2.0, "settling at 0 deg before the target", 0.0, 60.0)
 HOLD = Parameter("hold_s", "s", 4.0, "time on the target", 0.1, 600.0)
+#: the names of ``experiments.arm_control.CONTROLLERS`` (a test keeps them equal; this module stays light)
+CONTROLLER = Parameter("controller", "", "predictive", "the valve controller (docs/arm.md)", type="choice",
+                       choices=("predictive", "threeposition"))
 
 
 class ArmStepKind(ArmKind):
@@ -27,18 +31,18 @@ class ArmStepKind(ArmKind):
     title = "arm-step"
     grammar = "arm-step<deg>"
     example = "arm-stepm20"
-    parameters = (TARGET, PRE, HOLD)
+    parameters = (TARGET, PRE, HOLD, CONTROLLER)
     figures = {"rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",
                "steady_state_error_deg": "steady-state error [deg]",
-               "settling_time_s": "settling time (+-1 deg) [s]", **SWITCHES}
+               "settling_time_s": "settling time (+-1 deg) [s]", **SWITCHES,
+               "hold_switches_per_s": "valve switches per s over the hold"}
 
     def protocol(self, name, values: dict) -> "ArmClosedLoop":
         from experiments.arm import ArmClosedLoop
+        from experiments.arm_control import make_controller
         return ArmClosedLoop(self.short, values["target_deg"], pre_s=values["pre_s"], hold_s=values["hold_s"],
+                             controller=make_controller(values["controller"]),
                              **{k: values[k] for k in ("period_s",) if k in values})
-
-    def recorded(self, values: dict, experiment: Any) -> dict:
-        return {**super().recorded(values, experiment), "controller": type(experiment.controller).__name__}
 
     def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         from pamrig import analysis as an
@@ -49,7 +53,8 @@ class ArmStepKind(ArmKind):
         r = an.step_response(t, angle, targets[0].t_s, float(targets[0].detail), switches)
         fig.metrics.update(rise_time_s=r.rise_time_s, overshoot_deg=r.overshoot_deg,
                            steady_state_error_deg=r.steady_state_error_deg, settling_time_s=r.settling_time_s,
-                           valve_switches_per_s=r.valve_switches_per_s)
+                           valve_switches_per_s=r.valve_switches_per_s, hold_switches_per_s=r.hold_switches_per_s)
+        fig.why(("settling_time_s", "hold_switches_per_s"), "the arm did not stay within +-1 deg of the target")
         fig.details["step"] = r
 
     def target(self, run: "RunFile", t: Any) -> Any:
@@ -61,7 +66,8 @@ class ArmStepKind(ArmKind):
     def headline(self, f: "Formatter") -> str:
         return (f"rise time {f('rise_time_s', '.3f')} s, overshoot {f('overshoot_deg', '.2f')} deg, "
                 f"steady-state error {f('steady_state_error_deg', '.2f')} deg, settled after "
-                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s")
+                f"{f('settling_time_s', '.2f')} s, {f('valve_switches_per_s', '.1f')} valve switches/s, "
+                f"{f('hold_switches_per_s', '.1f')}/s over the hold")
 
 
 KIND = ArmStepKind()

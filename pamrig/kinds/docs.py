@@ -20,7 +20,7 @@ CLI_MD = Path(__file__).resolve().parents[2] / "docs" / "cli.md"
 
 
 def _cell(p: Parameter) -> tuple[str, ...]:
-    default = "" if p.default is None else f"{p.default:g}"
+    default = p.default_text()
     where = f"`{p.flag}`" if p.option else ("name" if p.default is None else "fixed")
     cells = (f"`{p.name}`", where, p.unit if p.unit not in ("", "1") else "", default, p.allowed(), p.help)
     return tuple(c.replace("|", "\\|") for c in cells)
