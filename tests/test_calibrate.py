@@ -18,16 +18,18 @@ from .conftest import run_pamrig
 
 DEFAULT = load_set("default")
 TRUE_VISCOUS = 2.0 * DEFAULT.values.viscous_n_m_s_per_rad
-TRUE_INLET = 0.6 * DEFAULT.values.inlet_conductance_m3_per_s_pa
+# the exhaust, not the inlet: in the lab set the spindle in series with the inlet leaves the
+# inlet conductance weakly determined by one run at 100 % (it trades off with the spindle)
+TRUE_OUTLET = 0.6 * DEFAULT.values.outlet_conductance_m3_per_s_pa
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Simulated recordings (with tacho noise): the default set, and a perturbed set's
-    "measured" runs (viscous loss x2, inlet conductance x0.6)."""
+    "measured" runs (viscous loss x2, exhaust conductance x0.6)."""
     root = tmp_path_factory.mktemp("runs")
     perturbed = DEFAULT.with_values({"losses.viscous_n_m_s_per_rad": TRUE_VISCOUS,
-                                     "valve.inlet_conductance_m3_per_s_pa": TRUE_INLET}, name="perturbed")
+                                     "valve.outlet_conductance_m3_per_s_pa": TRUE_OUTLET}, name="perturbed")
     (root / "perturbed.toml").write_text(perturbed.to_toml())
     for args in (["p8a05sp100", "--out", "default"], ["p7a20", "--out", "default"],
                  ["p8a05sp100", "--out", "perturbed", "--params", "perturbed.toml"]):
@@ -39,7 +41,7 @@ def runs(tmp_path_factory):
 def test_recovers_known_parameters_from_measured_runs(runs):
     out = runs / "fitted.toml"
     res = run_pamrig(["calibrate", "perturbed/p8a05sp100v1.h5", "--free",
-                      "losses.viscous_n_m_s_per_rad,valve.inlet_conductance_m3_per_s_pa",
+                      "losses.viscous_n_m_s_per_rad,valve.outlet_conductance_m3_per_s_pa",
                       "--out", "fitted.toml", "--json", "-j", "2"], runs, timeout=240)
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
@@ -47,7 +49,7 @@ def test_recovers_known_parameters_from_measured_runs(runs):
     assert doc["converged"] is True and doc["cost_after"] < 0.01 * doc["cost_before"]
     p = doc["parameters"]
     assert p["losses.viscous_n_m_s_per_rad"] == pytest.approx(TRUE_VISCOUS, rel=0.05)
-    assert p["valve.inlet_conductance_m3_per_s_pa"] == pytest.approx(TRUE_INLET, rel=0.05)
+    assert p["valve.outlet_conductance_m3_per_s_pa"] == pytest.approx(TRUE_OUTLET, rel=0.05)
     for t in doc["targets"]:
         assert set(t) == {"name", "key", "measured", "before", "after"}
         assert t["after"] == pytest.approx(t["measured"], rel=0.02)
@@ -60,7 +62,7 @@ def test_recovers_known_parameters_from_measured_runs(runs):
         assert "final cost" in note and "UTC" in note
     assert fitted.note("geometry.crank_radius_m") == DEFAULT.note("geometry.crank_radius_m")
     assert "(converged)" in fitted.header.splitlines()[0]
-    assert load_motor_parameters(out).inlet_conductance_m3_per_s_pa == pytest.approx(TRUE_INLET, rel=0.05)
+    assert load_motor_parameters(out).outlet_conductance_m3_per_s_pa == pytest.approx(TRUE_OUTLET, rel=0.05)
 
 
 def test_twin_figures_equal_analyze_and_compare_is_near_zero(runs):
