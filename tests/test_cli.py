@@ -191,9 +191,9 @@ def test_cycles_to_500rpm_from_the_recorded_optocoupler(in_tmp):
         '[motor]\nsample_rate_hz = 24000\n[motor.tacho]\nchannel = "Dev1/ai0"\nrange_v = 5.0\n'
         '[motor.optocoupler]\nchannel = "Dev1/ai1"\nrange_v = 10.0\nterminal = "rse"\n'
         '[motor.optocoupler_supply]\nchannel = "Dev1/port0/line0"\n')
-    res = invoke("run", "p5a05sp57", "--seed", "1", *SHORT)
+    res = invoke("run", "p5a1sp100", "--seed", "1", *SHORT)
     assert res.exit_code == 0, res.output
-    path = in_tmp / "runs" / "p5a05sp57v1.h5"
+    path = in_tmp / "runs" / "p5a1sp100v1.h5"
     with RunFile(path) as r:
         assert "optocoupler" in r.signal_names and r.sample_rate("optocoupler") == 24000
         from pamrig.analyze import optocoupler_edges
