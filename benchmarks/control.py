@@ -2,7 +2,8 @@
 
 The arm: steps to +-10 and +-20 deg (2 s at 0 deg, then 4 s on the target) and a 15 deg
 sine of period 4 s (8 s), with each controller on the nominal plant, then the default
-controller with the plant's dead time and muscle volumes 20 % off its model.
+controller with the plant's dead time and muscle volumes 20 % off its model, then with
+other noise seeds and with 2 ms blocks.
 
     python benchmarks/control.py
 
@@ -12,6 +13,7 @@ over the hold; the sine within 1.0 deg rms at no more than 50 switches per secon
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -28,8 +30,11 @@ SINE_DEG, SINE_PERIOD_S = 15.0, 4.0
 SETTLE_TARGET_S, HOLD_SWITCH_TARGET, RMS_TARGET_DEG, SINE_SWITCH_TARGET = 0.5, 5.0, 1.0, 50.0
 
 
-def run_one(controller: str, kind: str, target: float, parameters, seed: int = 1):
-    rig = open_backend("sim", default_wiring("arm"), parameters=parameters, seed=seed)
+def run_one(controller: str, kind: str, target: float, parameters, seed: int = 1, block_s: float | None = None):
+    wiring = default_wiring("arm")
+    if block_s is not None:
+        wiring = dataclasses.replace(wiring, block_s=block_s)
+    rig = open_backend("sim", wiring, parameters=parameters, seed=seed)
     exp = ArmClosedLoop(kind, target, hold_s=8.0 if kind == "sine" else 4.0, period_s=SINE_PERIOD_S,
                         controller=make_controller(controller))
     try:
@@ -41,14 +46,14 @@ def run_one(controller: str, kind: str, target: float, parameters, seed: int = 1
     return step_response(t, angle, exp.pre_s, target, switches)
 
 
-def row(controller: str, parameters) -> tuple[str, bool]:
+def row(controller: str, parameters, **kw) -> tuple[str, bool]:
     cells, ok = [], True
     for target in STEPS:
-        r = run_one(controller, "step", target, parameters)
+        r = run_one(controller, "step", target, parameters, **kw)
         st, hold = r.settling_time_s, r.hold_switches_per_s
         ok &= st is not None and st < SETTLE_TARGET_S and hold is not None and hold <= HOLD_SWITCH_TARGET
         cells.append(f"{_f(st, '5.2f')} {_f(hold, '5.1f')}")
-    tr = run_one(controller, "sine", SINE_DEG, parameters)
+    tr = run_one(controller, "sine", SINE_DEG, parameters, **kw)
     ok &= tr.rms_deg is not None and tr.rms_deg <= RMS_TARGET_DEG and tr.valve_switches_per_s <= SINE_SWITCH_TARGET
     cells.append(f"{_f(tr.rms_deg, '5.2f')} {_f(tr.max_error_deg, '5.2f')} {_f(tr.valve_switches_per_s, '5.0f')}")
     return " | ".join(cells), ok
@@ -81,6 +86,11 @@ def main() -> None:
                 ("volumes +20%", p0.with_volume_scale(1.2)))
     for label, parameters in variants:
         cells, ok = row(DEFAULT_CONTROLLER, parameters)
+        print(f"{label:14s} | {cells} | {'yes' if ok else 'NO'}")
+    print(f"\narm, {DEFAULT_CONTROLLER} controller, nominal plant: other noise seeds, 2 ms blocks")
+    print(f"{'set-up':14s} | {header}")
+    for label, kw in (("seed 2", {"seed": 2}), ("seed 3", {"seed": 3}), ("block 2 ms", {"block_s": 0.002})):
+        cells, ok = row(DEFAULT_CONTROLLER, p0, **kw)
         print(f"{label:14s} | {cells} | {'yes' if ok else 'NO'}")
     print(f"\n({time.perf_counter() - t0:.0f} s; python {sys.version.split()[0]}, numpy {np.__version__})")
 

@@ -23,7 +23,8 @@ and again while the arm is on target: 25-70 switches a second over a held step.
    angle there; the cost is the squared angle error (against the target, led by the dead
    time and the arm's lag when the target moves), a price for each valve opened (it also
    has to close again), and a penalty when the mean pressure leaves its band. The cheapest
-   state is sent. A valve stays closed at least ``min_closed_s`` before it reopens.
+   state is sent. A valve stays open at least ``min_open_s`` and closed at least
+   ``min_closed_s`` before it reopens.
 5. **A hold band with hysteresis** for a target that does not move: once no valve state
    improves the predicted angle, or its error is within ``hold_enter_deg``, all valves
    close and stay closed until the predicted error leaves ``hold_leave_deg`` (or the mean
@@ -47,6 +48,8 @@ from .base import MemorySink, Session
 
 #: muscle modes: vent, closed, fill
 VENT, CLOSED, FILL = -1, 0, 1
+#: the block length the observer gains are given for [s]
+OBSERVER_BLOCK_S = 0.005
 #: the nine valve states the controller chooses among: (mode of muscle 1, mode of muscle 2)
 STATES = tuple((m1, m2) for m1 in (FILL, CLOSED, VENT) for m2 in (FILL, CLOSED, VENT))
 
@@ -178,17 +181,20 @@ class PredictiveController:
     #: cost of a mean pressure outside its band, deg^2 per bar^2
     mean_weight_deg2_per_bar2: float = 20.0
     #: chosen: price of opening a valve (it has to close again), deg^2
-    switch_cost_deg2: float = 0.03
+    switch_cost_deg2: float = 0.1
     #: chosen: a held target is good enough within this predicted error
     hold_enter_deg: float = 0.2
     #: chosen: a held target is corrected again when the predicted error leaves this band
     hold_leave_deg: float = 0.5
     #: chosen: a valve stays closed at least this long before it reopens
     min_closed_s: float = 0.015
+    #: chosen: a valve stays open at least this long (one 5 ms block of the default set-up;
+    #: with shorter blocks the pulses would get smaller and more frequent)
+    min_open_s: float = 0.005
     #: chosen: the arm is not driven the other way sooner than this after a pulse (the
     #: lines' dead time and the observer need it to see the pulse's effect)
     reverse_after_s: float = 0.04
-    #: observer gains: the measurement's weight per block while a muscle flows / is closed
+    #: observer gains: the measurement's weight per 5 ms block while a muscle flows / is closed
     observer_gain_flowing: float = 0.4
     observer_gain_closed: float = 0.1
     #: chosen: the angle-bias observer's time constant
@@ -205,6 +211,7 @@ class PredictiveController:
         self._p: list[float] | None = None        # observed pressures now [bar]
         self._commands: list[tuple[float, tuple[int, int]]] = [(-1.0, (CLOSED, CLOSED))]
         self._closed_at = {v: -1.0 for v in VALVES}
+        self._opened_at = [-1.0, -1.0]     # when each muscle's open valve opened
         self._last_target: float | None = None
         self._holding = False
         self._bias = 0.0
@@ -257,6 +264,7 @@ class PredictiveController:
             flowing = self._acting_modes(prev, now)
             for k in (0, 1):
                 gain = self.observer_gain_flowing if flowing[k] else self.observer_gain_closed
+                gain = 1.0 - (1.0 - gain) ** (dt_s / OBSERVER_BLOCK_S)   # the same per second at any block
                 self._p[k] = predicted[k] + gain * (measured[k] - predicted[k])
         # output bias: measured angle against the model's lagged angle
         settle_now = m.angle_deg(self._p[0] - self._p[1])
@@ -275,8 +283,10 @@ class PredictiveController:
         # the pressures when the command sent now starts to act, and one block later
         p_act = self._propagate(self._p, now, now + m.dead_time_s)
         costs = {}
+        pulse = max(dt_s, self.min_open_s)    # a valve opened now stays open this long
         for state in STATES:
-            q1, q2 = m.advance(p_act[0], state[0], dt_s), m.advance(p_act[1], state[1], dt_s)
+            q1, q2 = (m.advance(p_act[k], state[k], pulse if state[k] not in (CLOSED, self._state[k]) else dt_s)
+                      for k in (0, 1))
             err = aim - (m.angle_deg(q1 - q2) + self._bias)
             mean_off = max(0.0, abs(0.5 * (q1 + q2) - self.mean_bar) - self.mean_band_bar)
             opened = sum(1 for v, is_open in _valves(state).items() if is_open and not self._is_open(v))
@@ -297,6 +307,7 @@ class PredictiveController:
                 self._holding = False
         else:
             self._holding = False
+        best = self._keep_young_pulses(best, now)
         self._send(best, now)
         self._t = now + dt_s
         return _valves(best)
@@ -304,7 +315,14 @@ class PredictiveController:
     def _is_open(self, valve: str) -> bool:
         return _valves(self._state)[valve]
 
+    def _keep_young_pulses(self, state: tuple[int, int], now: float) -> tuple[int, int]:
+        """``state`` with each muscle whose valve opened less than ``min_open_s`` ago kept as it is."""
+        young = [self._state[k] != CLOSED and now - self._opened_at[k] < self.min_open_s - 1e-9 for k in (0, 1)]
+        return tuple(self._state[k] if young[k] else state[k] for k in (0, 1))
+
     def _allowed(self, state: tuple[int, int], now: float) -> bool:
+        if self._keep_young_pulses(state, now) != state:
+            return False
         for v, is_open in _valves(state).items():
             if not is_open or self._is_open(v):
                 continue
@@ -319,6 +337,9 @@ class PredictiveController:
         for v, was_open in _valves(self._state).items():
             if was_open and not new[v]:
                 self._closed_at[v] = now
+        for k in (0, 1):
+            if state[k] != CLOSED and state[k] != self._state[k]:
+                self._opened_at[k] = now
         if state != self._state:
             self._commands.append((now, state))
         self._state = state

@@ -121,6 +121,34 @@ def test_targets_hold_with_the_plant_off_the_model(plant, variant):
     assert tr.rms_deg <= SINE_RMS_DEG and tr.valve_switches_per_s <= SINE_SWITCHES_PER_S, tr
 
 
+@pytest.mark.timeout(120)
+def test_dwell_times_hold_with_short_blocks():
+    """With 2 ms blocks every valve still stays open 5 ms and closed 15 ms at least."""
+    import dataclasses
+
+    from experiments.base import MemorySink, Session
+    c = PredictiveController()
+    rig = open_backend("sim", dataclasses.replace(default_wiring("arm"), block_s=0.002), seed=1)
+    sink = MemorySink()
+    try:
+        ArmClosedLoop("sine", 15.0, pre_s=1.0, hold_s=2.0, controller=c).run(Session(rig, sink))
+    finally:
+        rig.close()
+    opened, closed, pulses = {}, {}, 0
+    for t, kind, detail in sink.events:
+        if kind != "valve":
+            continue
+        valve, action = detail.split("=")
+        if action == "open":
+            assert t - closed.get(valve, -1.0) >= c.min_closed_s - 1e-9, (t, detail)
+            opened[valve] = t
+        else:
+            assert t - opened[valve] >= c.min_open_s - 1e-9, (t, detail)
+            closed[valve] = t
+            pulses += 1
+    assert pulses > 20          # it did pulse
+
+
 # ---------------------------------------------------------------- the analysis figures
 def test_hold_switching_rate_counts_after_settling_only():
     t = np.arange(0, 4.0, 0.001)
