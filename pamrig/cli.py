@@ -554,20 +554,23 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
         free_specs = cal.free_specs(keys, type(base.values))
     except cal.CalibrationInput as exc:
         raise click.UsageError(str(exc)) from None
+    from .executors import ExecutorError, check_scheduler
+
     jobs = jobs or os.cpu_count() or 1
-    n_exp = len({t.setup for t in target_list})
-    click.echo(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
-               f"parameters, from the {base.name} set, {jobs} at a time", err=True)
-    from .executors import ExecutorError
+    say = lambda line: click.echo(line, err=True)  # noqa: E731
     try:
-        executor = cal.make_executor(jobs, scheduler, say=lambda line: click.echo(line, err=True))
+        if scheduler is not None:
+            check_scheduler(scheduler)
+        executor = cal.make_executor(jobs, scheduler, say)
     except ExecutorError as exc:
         raise _SetupError(str(exc)) from None
+    n_exp = len({t.setup for t in target_list})
+    say(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
+        f"parameters, from the {base.name} set, on {executor.description}")
     try:
-        result = cal.calibrate(target_list, base.values, free_specs, executor,
-                               progress=lambda line: click.echo(line, err=True))
+        result = cal.calibrate(target_list, base.values, free_specs, executor, progress=say)
     finally:
-        executor.shutdown()
+        executor.close()
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     command = "pamrig calibrate " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["calibrate"] else
                                               [str(t) for t in targets])
