@@ -318,7 +318,7 @@ class PredictiveController:
     def _keep_young_pulses(self, state: tuple[int, int], now: float) -> tuple[int, int]:
         """``state`` with each muscle whose valve opened less than ``min_open_s`` ago kept as it is."""
         young = [self._state[k] != CLOSED and now - self._opened_at[k] < self.min_open_s - 1e-9 for k in (0, 1)]
-        return tuple(self._state[k] if young[k] else state[k] for k in (0, 1))
+        return (self._state[0] if young[0] else state[0], self._state[1] if young[1] else state[1])
 
     def _allowed(self, state: tuple[int, int], now: float) -> bool:
         if self._keep_young_pulses(state, now) != state:
