@@ -185,8 +185,10 @@ def main() -> None:
 @click.option("--params", "parameters", default=None,
               help="Simulated rig's parameter set: default, report, or a .toml path.")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
+@click.option("--watch", is_flag=True, help="Start `pamrig watch` beside the run: a live page in the browser.")
+@click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")
 @kind_options
-def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, **durations):
+def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, watch, no_browser, **durations):
     from .runner import RunFailed, RunRequest, UsageProblem
     from .runner import run as run_experiment
 
@@ -198,6 +200,11 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, *
     def confirm(line: str) -> None:
         click.echo(line)
         click.prompt("press Enter when done", default="", show_default=False)
+
+    if watch:
+        from .watch.launch import run_folder, start_watcher
+        start_watcher(run_folder(out_dir, config), open_browser=not no_browser,
+                      echo=lambda m: click.echo("\n" + m, err=True))
 
     try:
         outcome = run_experiment(request, echo=lambda m: _echo_err("\n" + m),
@@ -221,6 +228,46 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, *
         except Exception as exc:  # the run is recorded; the figures are a bonus
             _echo_err(f"(no figures: {one_line(exc)})")
     sys.exit(outcome.exit_code)
+
+
+@main.command()
+@click.argument("target", required=False, default=Path("runs"), type=click.Path(path_type=Path))
+@click.option("--port", type=click.IntRange(0, 65535), default=8047, show_default=True,
+              help="Port on 127.0.0.1; 0 picks a free one.")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to serve: the loopback address only (127.0.0.1 or localhost); others are refused.")
+@click.option("--no-browser", is_flag=True, help="Print the URL only; do not open a browser.")
+@click.option("--since", type=float, default=None, hidden=True,
+              help="In a folder, follow only runs started at or after this epoch time.")
+@click.option("--exit-with-parent", type=float, default=None, hidden=True,
+              help="Stop this many seconds after stdin closes (used by `pamrig run --watch`).")
+def watch(target, port, host, no_browser, since, exit_with_parent):
+    """A live page of a run while it runs: TARGET is a run file, or a folder (default runs/).
+
+    Given a folder, it follows the newest run in it, and the next one when it starts. It
+    serves http://127.0.0.1:PORT/ (the URL is the first line printed) and the JSON
+    endpoint /api/state; it only reads the run file (SWMR), so it cannot disturb a run.
+    Ctrl-C stops it.
+    """
+    import errno
+
+    from .watch.server import BindRefused, loopback, serve
+
+    try:
+        loopback(host)
+    except BindRefused as exc:
+        raise click.UsageError(str(exc)) from None
+    if not target.exists() and since is None:
+        raise click.UsageError(f"{target}: no such run file or folder")
+    if target.is_file() and target.suffix != ".h5":
+        raise click.UsageError(f"{target}: not a run file (.h5); give a run file or a folder of runs")
+    try:
+        serve(target, port, host=host, open_browser=not no_browser, since=since,
+              exit_with_parent=exit_with_parent)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise click.UsageError(f"--port {port}: the port is in use; --port 0 picks a free one") from None
+        raise click.ClickException(f"the watcher could not serve on port {port}: {exc.strerror or exc}") from None
 
 
 @main.command()
@@ -326,6 +373,10 @@ class _SweepProgress:
         _echo_out(f"[{done}/{total}] {name} {state}  ({self.clock() - self.t0:.1f} s)")
 
 
+def _confirm(line: str) -> None:
+    click.prompt(line + "  [Enter]", default="", show_default=False)
+
+
 class _RunHere:
     """One run of a sweep in this process (real hardware: the operator is prompted); its exit code."""
 
@@ -339,8 +390,7 @@ class _RunHere:
         click.echo(f"--- {name}")
         try:
             outcome = run_experiment(RunRequest(name=name, **self.request), echo=lambda m: click.echo(m, err=True),
-                                     confirm=lambda line: click.prompt(line + "  [Enter]", default="",
-                                                                       show_default=False))
+                                     confirm=_confirm)
         except UsageProblem as exc:
             click.echo(f"Error: {exc}", err=True)
             return 2
@@ -433,6 +483,57 @@ def analyze(files, as_json, source, peaks):
                         click.echo(f"    {t:9.5f}  {v:9.2f}  {'yes' if u else 'no'}")
     if failed:
         sys.exit(1)
+
+
+@main.command("import")
+@click.argument("src", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--name", "name", required=True, help="The experiment's name, e.g. p7a15sp86v3 or p8a40.")
+@click.option("--channel", default=None, help="The channel to take (name, or number from 1) when the file has several.")
+@click.option("--rate", "rate_hz", type=float, default=None, help="Sample rate [Hz], when the file does not say it.")
+@click.option("--units", type=click.Choice(["V", "rpm"]), default=None,
+              help="What the samples are, when the file does not say it (default V).")
+@click.option("--rpm-per-volt", type=float, default=None, help="The tacho's constant [rpm/V] (default 713).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs"),
+              show_default=True, help="Folder for the run file.")
+def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):
+    """Bring a recording (TDMS, LabVIEW LVM, MATLAB .mat, CSV) into a pamrig run file.
+
+    The tacho signal is stored in volts with its rate and rpm_per_volt, the parameters
+    come from NAME; channel, rate and units from the file where it says them. Then
+    `pamrig analyze` finds the start, steady window and switch-off in the signal.
+    """
+    from .importers import ImportProblem, import_recording
+
+    try:
+        imp = import_recording(src, name, channel=channel, rate_hz=rate_hz, units=units,
+                               rpm_per_volt=rpm_per_volt, out_dir=out_dir)
+    except ImportProblem as exc:
+        raise click.UsageError(str(exc)) from None
+    click.echo(f"{imp.path}  ({imp.n_samples} samples of {imp.channel!r} at {imp.rate_hz:g} Hz "
+               f"[{imp.rate_from}], {imp.units}, {imp.rpm_per_volt:g} rpm/V)")
+    from .analyze import analyze_path, headline
+    click.echo(headline(analyze_path(imp.path)))
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--to", "to", type=click.Choice(["mat", "csv"]), required=True, help="MATLAB .mat or CSV.")
+@click.option("--out", "out", type=click.Path(path_type=Path), default=None,
+              help="File (or folder) to write (default: beside the run file).")
+@click.option("--mat-version", type=click.Choice(["5", "7.3"]), default=None,
+              help="MATLAB file format (default: 5 up to 32 MB of signals, else 7.3).")
+@click.option("--with-sim", is_flag=True, help="CSV: add a simulated run's true states as columns.")
+def export(file, to, out, mat_version, with_sim):
+    """Export a run FILE to MATLAB (.mat, for load) or CSV (signals, and events beside)."""
+    from .export import ExportProblem, export_run
+    from .runfile import RunFileError
+
+    try:
+        written, what = export_run(file, to, out, mat_version, with_sim)
+    except (ExportProblem, RunFileError) as exc:
+        raise click.UsageError(str(exc)) from None
+    for p in written:
+        click.echo(f"wrote {p}  ({what})")
 
 
 def _kind_figures(protocol: str) -> list[str]:
@@ -603,20 +704,23 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
         free_specs = cal.free_specs(keys, type(base.values))
     except cal.CalibrationInput as exc:
         raise click.UsageError(str(exc)) from None
+    from .executors import ExecutorError, check_scheduler
+
     jobs = jobs or os.cpu_count() or 1
-    n_exp = len({t.setup for t in target_list})
-    click.echo(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
-               f"parameters, from the {base.name} set, {jobs} at a time", err=True)
-    from .executors import ExecutorError
+    say = lambda line: click.echo(line, err=True)  # noqa: E731
     try:
-        executor = cal.make_executor(jobs, scheduler, say=lambda line: click.echo(line, err=True))
+        if scheduler is not None:
+            check_scheduler(scheduler)
+        executor = cal.make_executor(jobs, scheduler, say)
     except ExecutorError as exc:
         raise _SetupError(str(exc)) from None
+    n_exp = len({t.setup for t in target_list})
+    say(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
+        f"parameters, from the {base.name} set, on {executor.description}")
     try:
-        result = cal.calibrate(target_list, base.values, free_specs, executor,
-                               progress=lambda line: click.echo(line, err=True))
+        result = cal.calibrate(target_list, base.values, free_specs, executor, progress=say)
     finally:
-        executor.shutdown()
+        executor.close()
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     command = "pamrig calibrate " + shlex.join(sys.argv[2:] if sys.argv[1:2] == ["calibrate"] else
                                               [str(t) for t in targets])

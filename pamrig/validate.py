@@ -178,6 +178,25 @@ def bounded_open_available() -> bool:
     return _bounded_fapl() is not None
 
 
+def _plain_open(path: Path):
+    def open_(unlocked: bool):
+        return h5py.File(path, "r", libver="latest", swmr=True, **({"locking": False} if unlocked else {}))
+    return open_
+
+
+def without_lock(open_):
+    """``open_(True)``: the file opened without a file lock, for a reader that holds a lock
+    makes the writer's final reopen (setting ``status``) fail, so a run watched or analysed
+    from another process while it ends would be recorded as failed. A file this process
+    has open already (writing it, say) must be opened as it was: ``open_(False)``."""
+    try:
+        return open_(True)
+    except OSError as exc:
+        if "locking flag values don't match" not in str(exc):
+            raise
+        return open_(False)
+
+
 def open_h5(path: Path):
     """``h5py.File`` of ``path`` for SWMR reading, with bounded metadata read attempts.
 
@@ -185,12 +204,18 @@ def open_h5(path: Path):
     from h5py import h5f
     precheck(path)
     fapl = _bounded_fapl()
+
+    def bounded(unlocked: bool):
+        f = fapl if unlocked else _bounded_fapl()
+        if unlocked:
+            f.set_file_locking(False, True)
+        return h5py.File(h5f.open(os.fsencode(str(path)), h5f.ACC_RDONLY | h5f.ACC_SWMR_READ, fapl=f))
+
     try:
         if fapl is None:
             probe(path)
-            return h5py.File(path, "r", libver="latest", swmr=True)
-        fid = h5f.open(os.fsencode(str(path)), h5f.ACC_RDONLY | h5f.ACC_SWMR_READ, fapl=fapl)
-        return h5py.File(fid)
+            return without_lock(_plain_open(path))
+        return without_lock(bounded)
     except RunFileError:
         raise
     except FileNotFoundError:
@@ -214,7 +239,7 @@ def probe(path: Path, deadline_s: float = PROBE_DEADLINE_S) -> None:
             os.close(r)
             msg = b""
             try:
-                with h5py.File(path, "r", libver="latest", swmr=True) as f:
+                with without_lock(_plain_open(path)) as f:
                     check_structure(f, path)
             except RunFileError as exc:
                 msg = str(exc).encode("utf-8", "replace")
@@ -450,7 +475,7 @@ def check_structure(f, path) -> Checked:
     if int(v) != FORMAT_VERSION:
         raise RunFileError(f"{path}: run-file format_version {int(v)} is not supported; "
                            f"this pamrig reads format_version {FORMAT_VERSION}")
-    attrs = {"format_version": int(v)}
+    attrs: dict = {"format_version": int(v)}
     for key in ("name", "protocol", "rig", "backend", "status"):
         attrs[key] = _text_attr(a, key, path)
     for key in ("started_utc", "finished_utc", "pamrig_version", "parameters", "config"):
