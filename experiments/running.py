@@ -66,7 +66,7 @@ class RunningTest:
             moving = False
             while not s.stop_requested:
                 block = s.read()
-                if detector.add(float(np.mean(s.tacho_rpm(block)))):
+                if detector.add(float(np.mean(s.tacho_rpm(block)))) and detector.last is not None:
                     s.event("steady", f"mean {np.mean(detector.last):.1f} rpm")
                     break
                 elapsed = s.t_s - t_start

@@ -110,6 +110,7 @@ def verdict(name: str, out_dir: Path, wanted: Wanted) -> Verdict:
                 kind = "aborted" if status in ("aborted", "running") else "failed"
                 killed = " (killed while running)" if status == "running" else ""
                 first = Verdict(name, False, f"{path.name} is {status}{killed}", kind, path)
+    assert first is not None, "every candidate gives a verdict"
     return first
 
 

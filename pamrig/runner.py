@@ -339,7 +339,7 @@ def _open_writer(plan: Plan, rig: Rig, seed: int | None, explicit: bool) -> tupl
                 raise RunFailed(f"{plan.path} exists (made meanwhile by another run); a run file is never "
                                 f"overwritten") from None
             folder = plan.path.parent
-            plan.name = plan.name.with_version(max(plan.name.version + 1, next_version(folder, plan.name.base)))
+            plan.name = plan.name.with_version(max((plan.name.version or 0) + 1, next_version(folder, plan.name.base)))
             plan.path = folder / f"{plan.name.format()}.h5"
     raise RunFailed(f"no free version of {plan.name.base} in {plan.path.parent} after {VERSION_ATTEMPTS} attempts")
 

@@ -7,11 +7,14 @@ pool or Dask), :func:`sequential` one after another on real hardware.
 
 from __future__ import annotations
 
+import dataclasses
+
 import itertools
 import re
 from collections.abc import Callable
 from pathlib import Path
 
+from .kinds import kind_of
 from .names import NameError_, parse
 from .resume import REDO_CHOICES, Wanted, plan_runs
 
@@ -103,7 +106,8 @@ def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None,
             values = load_set(parameters or cfg.sim_parameters, "motor").values
         except ParameterError as exc:
             raise PatternError(f"--params: {exc}") from None
-        sha = (parameter_set({"parameters": values.as_dict()}) or {}).get("sha256")
+        assert dataclasses.is_dataclass(values) and not isinstance(values, type)
+        sha = (parameter_set({"parameters": dataclasses.asdict(values)}) or {}).get("sha256")
 
     def wanted_of(name: str) -> Wanted:
         try:
@@ -111,7 +115,7 @@ def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None,
         except UsageProblem as exc:
             raise PatternError(str(exc)) from None
         return Wanted(seed=seed if seed is not None else cfg.sim_seed, durations=options,
-                      parameter_set_sha256=sha if parse(name).rig == "motor" else None)
+                      parameter_set_sha256=sha if kind_of(parse(name)).rig == "motor" else None)
     return wanted_of
 
 

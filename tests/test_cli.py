@@ -191,7 +191,8 @@ def test_cycles_to_500rpm_from_the_recorded_optocoupler(in_tmp):
         '[motor]\nsample_rate_hz = 24000\n[motor.tacho]\nchannel = "Dev1/ai0"\nrange_v = 5.0\n'
         '[motor.optocoupler]\nchannel = "Dev1/ai1"\nrange_v = 10.0\nterminal = "rse"\n'
         '[motor.optocoupler_supply]\nchannel = "Dev1/port0/line0"\n')
-    res = invoke("run", "p5a1sp100", "--seed", "1", *SHORT)
+    # at 5 bar the lab set's motor is still gaining speed at 1.5 s: give it the time to settle
+    res = invoke("run", "p5a1sp100", "--seed", "1", *SHORT, "--max-accel-s", "4")
     assert res.exit_code == 0, res.output
     path = in_tmp / "runs" / "p5a1sp100v1.h5"
     with RunFile(path) as r:

@@ -51,6 +51,7 @@ def start_watcher(folder: Path, *, open_browser: bool, echo: Callable[[str], Non
         return None
 
     def announce() -> None:
+        assert proc.stdout is not None, "the watcher's stdout is a pipe"
         line = proc.stdout.readline().decode(errors="replace").strip()
         if line.startswith("http"):
             echo(f"watch: {line}  (watcher pid {proc.pid}; it stops {linger_s:g} s after the run)")

@@ -19,6 +19,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
@@ -70,7 +71,7 @@ class Envelope:
         self.k = 1
         self.mn = np.empty(0)
         self.mx = np.empty(0)
-        self.part = None          # (min, max, count) of the bucket being filled
+        self.part: tuple[float, float, int] | None = None          # (min, max, count) of the bucket being filled
         self.samples = 0
 
     def add(self, x: np.ndarray) -> None:
@@ -204,7 +205,7 @@ class RunTracker:
         self.error = ""
         self.events: list = []
         self.samples: dict[str, int] = {}
-        self.main = None            # (dataset name, scale, units, label, fs)
+        self.main: tuple[str, float, str, str, float] | None = None  # (dataset name, scale, units, label, fs)
         self.env = Envelope()
         self.recent = np.empty(0)
         self.read_upto = 0
@@ -247,6 +248,7 @@ class RunTracker:
 
     def _ds(self, name: str):
         """A signal dataset: the RunFile's one handle of it, refreshed."""
+        assert self.rf is not None, "read while no file is open"
         return self.rf.dataset(name)
 
     def _reopen(self) -> bool:
@@ -296,6 +298,7 @@ class RunTracker:
             self.error = message.splitlines()[0]
     def _read_new(self) -> bool:
         rf = self.rf
+        assert rf is not None, "read while no file is open"
         names = rf.signal_names
         samples = {n: int(self._ds(n).shape[0]) for n in names}
         self.events = rf.events
@@ -329,6 +332,7 @@ class RunTracker:
 
     # ------------------------------------------------------------ figures
     def _window(self, t_from: float, t_to: float) -> tuple[np.ndarray, np.ndarray]:
+        assert self.main is not None, "no signal chosen yet"
         name, scale, _, _, fs = self.main
         a, b = max(0, int(round(t_from * fs))), max(0, int(round(t_to * fs)))
         v = np.asarray(self._ds(name)[a:b], dtype=float) * scale
@@ -356,7 +360,7 @@ class RunTracker:
         rec_s = self.read_upto / fs
         over = self.finished and self.read_upto >= self.samples.get("tacho_v", 0)
         kinds = [(e.kind, e.detail, e.t_s) for e in self.events]
-        first = {}
+        first: dict[str, float] = {}
         for kind, detail, t in kinds:
             first.setdefault(kind, t)
             if kind == "phase":
@@ -382,6 +386,7 @@ class RunTracker:
         if span <= 0 or not self._due("steady", span, final, step_s=1.0, grow=1.25):
             return
         from .. import analysis as an
+        assert self.main is not None, "no signal chosen yet"
         name, scale, _, _, _ = self.main
         a, b = int(round(t_steady * fs)), int(round(end * fs))
         ss = an.steady_state(np.asarray(self._ds(name)[a:b]), fs, t0_s=t_steady, scale=scale)
@@ -417,15 +422,16 @@ class RunTracker:
             return
         from .. import analysis as an
         t, v = self._window(t0, end)
+        assert self.main is not None, "no signal chosen yet"
         fs = self.main[4]
-        r = an.runout(t, v, t0, fs) if group == "runout" else an.analyse_ringdown(t, v, fs=fs)
+        r = an.runout(t, v, t0, fs) if group == "runout" else an.analyze_ringdown(t, v, fs=fs)
         self._marks[group] = "final" if final else span
         if not len(r.peak_times_s):
             reason = "no oscillation above the noise"
         else:
             reason = f"{int(np.sum(r.used))} usable peaks (3 needed)"
-        for k, v in zip(keys, (r.theta, r.damping_ratio, r.frequency_hz)):
-            self._set(k, v, final, reason if not final else f"cannot be computed: {reason}")
+        for k, value in zip(keys, (r.theta, r.damping_ratio, r.frequency_hz)):
+            self._set(k, value, final, reason if not final else f"cannot be computed: {reason}")
 
     # ------------------------------------------------------------ live values
     def _live_values(self) -> None:
@@ -568,11 +574,11 @@ class Follower:
         self._lock = threading.Lock()
         self._state = b""
         self._plot = b""
-        self._plot_version = None
+        self._plot_version: tuple[int, int] | None = None
         self._started: dict[Path, tuple[float | None, float]] = {}   # path -> (started epoch, retry at)
         self._last_scan = 0.0
         self.ever_followed = False
-        self.on_first_file = None
+        self.on_first_file: Callable[[], None] | None = None
 
     # --------------------------------------------------------- choosing the file
     def runs(self) -> list[tuple[float, Path]]:
@@ -629,7 +635,7 @@ class Follower:
             plot = json.dumps(tr.plot()).encode()
         with self._lock:
             self._state = state
-            if plot is not None:
+            if plot is not None and tr is not None:
                 self._plot, self._plot_version = plot, (id(tr), tr.version)
 
     def _state_dict(self) -> dict:
