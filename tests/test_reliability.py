@@ -101,7 +101,7 @@ def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
 @pytest.mark.timeout(60)
 def test_sigint_during_start_up_exits_130_in_one_line(tmp_path):
     proc = pamrig_process(["run", "p7a15sp86", "--realtime"], tmp_path)
-    time.sleep(1.0)              # the interpreter is up; the command is importing or opening the rig
+    time.sleep(0.3)              # the interpreter is up; the command is importing or opening the rig
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err

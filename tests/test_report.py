@@ -10,7 +10,8 @@ from click.testing import CliRunner
 
 from pamrig.cli import main
 
-SHORT = ["--rest-s", "0.1", "--max-accel-s", "1.5", "--steady-s", "1", "--runout-s", "1.5"]
+# the lab set's motor settles within about 2-3 s at 5-8 bar
+SHORT = ["--rest-s", "0.1", "--max-accel-s", "4", "--steady-s", "1", "--runout-s", "1.5"]
 
 
 @pytest.fixture(scope="module")

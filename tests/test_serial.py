@@ -170,7 +170,7 @@ def test_missing_port_is_one_line():
 def _run(emu, *extra):
     return CliRunner().invoke(main, ["run", "p7a15sp86", "--backend", "serial", "--port", emu.port, "--yes",
                                      "--rest-s", "0.1", "--steady-s", "0.5", "--runout-s", "0.5",
-                                     "--max-accel-s", "1.5", *extra])
+                                     "--max-accel-s", "4", *extra])
 
 
 def test_run_over_the_serial_link(in_tmp):
