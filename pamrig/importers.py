@@ -608,7 +608,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
     channel and units come from the file where it says them, the options win. The run
     file is never overwritten; a failed import leaves no file behind.
     """
-    from .names import NameError_, next_version, parse
+    from .names import NameError_, parse, run_file_path
     from .provenance import collect, sha256_file
     from .runfile import RunWriter, SignalSpec
 
@@ -642,12 +642,10 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ImportProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
-        if name.version is None:
-            name = name.with_version(next_version(out_dir, name.base))
-        path = out_dir / f"{name.format()}.h5"
-        if path.exists():
-            raise ImportProblem(f"{path} exists and a run file is never overwritten; leave out the version "
-                                f"to get the next free one")
+        try:
+            name, path = run_file_path(out_dir, name)
+        except FileExistsError as exc:
+            raise ImportProblem(str(exc)) from None
         source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
                   "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
         parameters = {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}

@@ -33,3 +33,16 @@ def existing_versions(out_dir: Path, base: str) -> list[int]:
 def next_version(out_dir: Path, base: str) -> int:
     versions = existing_versions(out_dir, base)
     return (versions[-1] + 1) if versions else 1
+
+
+def run_file_path(out_dir: Path, name):
+    """``(name, path)`` of a new run file in ``out_dir``: the next free version when the
+    name has none; ``FileExistsError`` (one line) when a given version is taken, since a
+    run file is never overwritten."""
+    if name.version is None:
+        name = name.with_version(next_version(out_dir, name.base))
+    path = out_dir / f"{name.format()}.h5"
+    if path.exists():
+        raise FileExistsError(f"{path} exists and a run file is never overwritten; leave out the version "
+                              f"to get the next free one (v{next_version(out_dir, name.base)})")
+    return name, path

@@ -28,7 +28,7 @@ from . import __version__, provenance
 from .config import Config, ConfigError, load_config
 from .kinds import Kind, NameError_, ParameterError, kind_of, parse
 from .kinds.base import ExperimentName
-from .names import next_version
+from .names import next_version, run_file_path
 from .runfile import RunWriter, SignalSpec
 
 #: exit statuses (a bad name or option exits 2, through click)
@@ -152,12 +152,10 @@ def prepare(request: RunRequest) -> Plan:
         raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {kind.rig!r} that is not "
                            f"configured; rigs: {', '.join(cfg.wiring)}")
     out_dir = _out_dir(request, cfg)
-    if name.version is None:
-        name = name.with_version(next_version(out_dir, name.base))
-    path = out_dir / f"{name.format()}.h5"
-    if path.exists():
-        raise UsageProblem(f"{path} exists and a run file is never overwritten; leave out the version "
-                           f"to get the next free one (v{next_version(out_dir, name.base)})")
+    try:
+        name, path = run_file_path(out_dir, name)
+    except FileExistsError as exc:
+        raise UsageProblem(str(exc)) from None
     return Plan(cfg, name, kind, values, experiment, path)
 
 
