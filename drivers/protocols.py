@@ -15,6 +15,7 @@ import numpy as np
 from .describe import DataDescriptor
 from .rigs.arm import ArmManualSettings
 from .rigs.motor import MotorManualSettings
+from .rigs.motor2v import Commutation
 from .wiring import Wiring
 
 
@@ -124,3 +125,19 @@ class SupportsDeviceInfo(Protocol):
     """
 
     def device_info(self) -> dict: ...
+
+
+@runtime_checkable
+class SupportsCommutation(Protocol):
+    """A rig that commutates its valves itself from its encoder (the two-valve motor,
+    ``drivers.rigs.motor2v``: its serial board, ``pamrig emulate``, the simulated rig).
+
+    ``set_commutation(c)`` loads the fill windows; they take effect at the next encoder
+    count, also while commutating. ``commutate(True)`` hands the valves to the encoder
+    (the motor runs); ``commutate(False)`` hands them back to ``outputs.write``, both
+    valves de-energised. ``outputs.safe_state()`` also stops commutating.
+    """
+
+    def set_commutation(self, commutation: Commutation) -> None: ...
+
+    def commutate(self, on: bool) -> None: ...

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 from . import rigs
 from .rigs import RIG_ROLES, SAFE_OUTPUTS
 
-KINDS = ("ai", "di", "do")
+#: analog input, digital input, digital output, counter input (an encoder)
+KINDS = ("ai", "di", "do", "ci")
 TERMINALS = ("diff", "rse", "nrse")
 
 #: the roles each rig knows and the safe outputs: the rigs' facts (drivers/rigs/)

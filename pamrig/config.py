@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from drivers import registry, usb6009
-from drivers.rigs import MAX_PRESSURE_BAR, motor
+from drivers.rigs import MAX_PRESSURE_BAR, MOTOR_RIGS, motor
 from drivers.wiring import KINDS, RIG_ROLES, TERMINALS, Channel, Wiring, default_wiring
 
 if sys.version_info >= (3, 11):
@@ -41,10 +41,21 @@ class Config:
     serial_port: str | None = None
     serial_baud: int = 115200
     source: str = "built-in defaults (simulated rig)"
+    #: the motor variant the file wires (a ``[motor]`` or a ``[motor-2v]`` table); None: neither
+    mounted_motor: str | None = None
+
+    def rig_for(self, runs_on: tuple[str, ...]) -> str | None:
+        """The rig a kind that runs on ``runs_on`` (its own rig first) uses here: the motor
+        variant the file mounts, or the kind's own when the file mounts none; None when the
+        mounted variant is not among ``runs_on``."""
+        if self.mounted_motor is not None and runs_on[0] in MOTOR_RIGS:
+            return self.mounted_motor if self.mounted_motor in runs_on else None
+        return runs_on[0]
 
     def as_dict(self) -> dict:
         return {
             "backend": self.backend, "source": self.source, "max_pressure_bar": self.max_pressure_bar,
+            "mounted_motor": self.mounted_motor,
             "sim": {"parameters": self.sim_parameters, "seed": self.sim_seed},
             "serial": {"port": self.serial_port, "baud": self.serial_baud},
             "rigs": {rig: {"sample_rate_hz": w.sample_rate_hz, "block_s": w.block_s,
@@ -97,7 +108,7 @@ def _type_names(types) -> str:
                         dict: "a table"}.get(t, t.__name__) for t in types)
 
 
-TOP_KEYS = {"backend", "out_dir", "limits", "sim", "serial", "motor", "arm"}
+TOP_KEYS = {"backend", "out_dir", "limits", "sim", "serial", *RIG_ROLES}
 
 
 def config_from_dict(doc: dict, source: str = "config") -> Config:
@@ -132,7 +143,12 @@ def config_from_dict(doc: dict, source: str = "config") -> Config:
             raise ConfigError(f"{source}: serial.{k} is unknown; allowed: serial.port, serial.baud")
     cfg.serial_port = _get(serial, "port", str, "serial.", None)
     cfg.serial_baud = _get(serial, "baud", int, "serial.", 115200)
-    for rig in ("motor", "arm"):
+    motors = [rig for rig in MOTOR_RIGS if rig in doc]
+    if len(motors) > 1:
+        raise ConfigError(f"{source}: both [{motors[0]}] and [{motors[1]}]; a rig PC wires one motor "
+                          f"(allowed: one of {', '.join(f'[{m}]' for m in MOTOR_RIGS)})")
+    cfg.mounted_motor = motors[0] if motors else None
+    for rig in RIG_ROLES:
         if rig in doc:
             cfg.wiring[rig] = _wiring(rig, _get(doc, rig, dict, ""), source)
     return cfg

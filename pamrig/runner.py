@@ -78,15 +78,20 @@ class Plan:
     values: dict
     experiment: Experiment
     path: Path
+    #: the rig it runs on (one of the kind's :attr:`~pamrig.kinds.base.Kind.runs_on`)
+    rig: str = ""
+
+    def __post_init__(self) -> None:
+        self.rig = self.rig or self.kind.rig
 
 
-def build_experiment(name: ExperimentName, given: dict) -> tuple[Kind, dict, Experiment]:
+def build_experiment(name: ExperimentName, given: dict, rig: str | None = None) -> tuple[Kind, dict, Experiment]:
     """The kind of a parsed name, every parameter of the run (checked against the kind's
-    declarations) and the protocol object."""
+    declarations) and the protocol object for ``rig`` (the kind's own when None)."""
     kind = kind_of(name)
     try:
         values = kind.values(name, given)
-        return kind, values, kind.protocol(name, values)
+        return kind, values, kind.protocol_on(rig or kind.rig, name, values)
     except ParameterError as exc:
         raise UsageProblem(str(exc)) from None
 
@@ -147,16 +152,22 @@ def prepare(request: RunRequest) -> Plan:
     if request.backend is not None:
         cfg.backend = request.backend
     check_backend_options(cfg.backend, request)
-    kind, values, experiment = build_experiment(name, request.durations)
-    if kind.rig not in cfg.wiring:
-        raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {kind.rig!r} that is not "
+    kind = kind_of(name)
+    rig = cfg.rig_for(kind.runs_on)
+    if rig is None:
+        raise UsageProblem(f"{request.name}: the {kind.title.lower()} runs on the {' or '.join(kind.runs_on)} rig; "
+                           f"{cfg.source} wires the {cfg.mounted_motor} (pamrig init --rig {kind.runs_on[0]} "
+                           f"writes a configuration for it)")
+    if rig not in cfg.wiring:
+        raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {rig!r} that is not "
                            f"configured; rigs: {', '.join(cfg.wiring)}")
+    kind, values, experiment = build_experiment(name, request.durations, rig)
     out_dir = _out_dir(request, cfg)
     try:
         name, path = run_file_path(out_dir, name)
     except FileExistsError as exc:
         raise UsageProblem(str(exc)) from None
-    return Plan(cfg, name, kind, values, experiment, path)
+    return Plan(cfg, name, kind, values, experiment, path, rig)
 
 
 class _DescribedSink:
@@ -274,7 +285,7 @@ def _signal_handlers(record: _Record, echo: Callable[[str], None]) -> Iterator[N
 
 def _open_rig(plan: Plan, options: dict) -> Rig:
     try:
-        return open_backend(plan.cfg.backend, plan.cfg.wiring[plan.kind.rig], **options)
+        return open_backend(plan.cfg.backend, plan.cfg.wiring[plan.rig], **options)
     except WiringError as exc:  # the configuration or the options do not fit the rig
         raise UsageProblem(str(exc)) from None
     except DriverError as exc:
@@ -322,7 +333,7 @@ def _open_writer(plan: Plan, rig: Rig, seed: int | None, explicit: bool) -> tupl
         raise RunFailed(f"cannot create the output folder {plan.path.parent}: {exc.strerror or exc}") from None
     for _ in range(VERSION_ATTEMPTS):
         try:
-            writer = RunWriter(plan.path, name=plan.name.format(), protocol=plan.kind.name, rig=plan.kind.rig,
+            writer = RunWriter(plan.path, name=plan.name.format(), protocol=plan.kind.name, rig=plan.rig,
                                backend=plan.cfg.backend, config=plan.cfg.as_dict(),
                                parameters={**plan.kind.recorded(plan.values, plan.experiment), "seed": seed,
                                            "version": plan.name.version},

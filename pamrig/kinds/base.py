@@ -200,8 +200,11 @@ class Kind(ABC):
 
     #: the protocol's name, recorded as the run file's ``protocol`` (e.g. ``"running"``)
     name: ClassVar[str]
-    #: which rig it runs on (``drivers.rigs``: ``"motor"``, ``"arm"``)
+    #: which rig it runs on (``drivers.rigs``: ``"motor"``, ``"motor-2v"``, ``"arm"``)
     rig: ClassVar[str]
+    #: every rig it can run on, ``rig`` first (e.g. the running test: ``("motor", "motor-2v")``);
+    #: the runner picks the one the configuration mounts (:meth:`pamrig.config.Config.rig_for`)
+    rigs: ClassVar[tuple[str, ...]] = ()
     #: how the CLI help and the docs call it (``"Running test"``)
     title: ClassVar[str]
     #: its name grammar in words, e.g. ``p<bar>a<setting>sp<percent>[v<n>]``
@@ -270,6 +273,16 @@ class Kind(ABC):
     @abstractmethod
     def protocol(self, name: ExperimentName, values: dict) -> "Experiment":
         """The protocol object (``experiments/``) that runs this experiment."""
+
+    @property
+    def runs_on(self) -> tuple[str, ...]:
+        """The rigs it can run on, its own ``rig`` first."""
+        return self.rigs or (self.rig,)
+
+    def protocol_on(self, rig: str, name: ExperimentName, values: dict) -> "Experiment":
+        """The protocol object for ``rig`` (one of :attr:`runs_on`); a kind that runs on
+        several rigs overrides this. By default, :meth:`protocol`."""
+        return self.protocol(name, values)
 
     # -- analysis and report
     def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
