@@ -168,7 +168,7 @@ def test_every_protocol_string_has_one_kind():
     for text in ("p7a15sp86", "p8a40", "arm-sequence", "arm-step20", "arm-sinem12.5v2"):
         n = parse(text)
         assert get(n.protocol).name == n.protocol
-    assert [k.name for k, _ in options()["hold_s"]] == ["arm-step", "arm-sine"]
+    assert [k.name for k, _ in options()["hold_s"]] == ["arm-step", "arm-sine", "speed"]
 
 
 def test_a_kind_may_not_take_a_command_option_or_a_taken_name():
@@ -206,7 +206,8 @@ def test_prompts_come_from_the_declarations():
 def test_run_options_are_generated_with_their_kinds(in_tmp):
     res = CliRunner().invoke(main, ["run", "--help"])
     text = " ".join(res.output.split())
-    assert "arm-step/arm-sine: time on the target [s] (4)." in text
+    assert ("arm-step/arm-sine: time on the target [s] (4); Speed-controlled running test: time at the set "
+            "speed [s] (3).") in text
     assert "Running test: steady recording window [s] (2)." in text
     res = CliRunner().invoke(main, ["run", "arm-step20", "--period-s", "2"])
     assert res.exit_code == 2 and "does not apply to an arm-step test" in res.output

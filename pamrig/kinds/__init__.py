@@ -1,6 +1,6 @@
 """The experiment kinds, one module each, and their registry.
 
-Built-in kinds: :mod:`.running`, :mod:`.vibration`, :mod:`.arm_step`, :mod:`.arm_sine`,
+Built-in kinds: :mod:`.running`, :mod:`.vibration`, :mod:`.arm_step`, :mod:`.arm_sine`, :mod:`.speed`,
 :mod:`.arm_sequence`. A kind in another package registers under the entry-point group
 ``pamrig.kinds`` (an entry point naming a :class:`Kind` instance or subclass) and is then
 known everywhere: names, ``pamrig run`` options, analysis, reports, docs. See docs/kinds.md.
@@ -24,7 +24,7 @@ __all__ = ["ExperimentName", "Kind", "NameError_", "Parameter", "ParameterError"
 log = logging.getLogger(__name__)
 
 #: the built-in kinds, in the order they are listed (names, options, figures, docs)
-BUILTIN = ("running", "vibration", "arm_sequence", "arm_step", "arm_sine")
+BUILTIN = ("running", "vibration", "arm_sequence", "arm_step", "arm_sine", "speed")
 ENTRY_POINT_GROUP = "pamrig.kinds"
 #: option names the commands use themselves: no kind may declare them
 RESERVED = frozenset({"backend", "out", "out_dir", "config", "yes", "realtime", "seed", "params", "parameters",

@@ -1,0 +1,314 @@
+"""The speed-controlled running test on the two-valve motor, and its host speed controller.
+
+The two-valve motor (``drivers.rigs.motor2v``) commutates its valves itself from its
+encoder, each muscle inside its fill window (:class:`Commutation`). The host runs a
+speed controller once per block (``drivers.rigs.motor2v.BLOCK_S``, 20 times a second)
+that moves the windows to hold a set speed:
+
+1. **The measured speed** (:class:`TurnSpeed`): the mean speed over the crank's last
+   half-turn, from the encoder count of every sample. Each half-turn holds one power
+   stroke, so the ripple of the two strokes per turn averages out exactly at every
+   speed, with no filter tuned for one speed; the count and the sample clock are exact,
+   so the figure has neither the tacho's noise nor its calibration's tolerance.
+2. **One knob for the windows** (:class:`WindowSchedule`): ``u`` from 0 (the weakest
+   windows) to 1 (the strongest) moves each muscle's fill window along a path of
+   (advance, length) points: the advance is the half-disc's pre-shift ``beta`` (a fill
+   that starts earlier has its pressure up by the dead point, and the motor runs faster),
+   the length is the fill's duration in crank angle (a shorter fill vents the muscle
+   earlier in its stroke: less torque and less air, like a steam engine's cut-off).
+3. **A PI law on the relative speed error with conditional integration**
+   (:class:`SpeedController`): ``u = I + k_p e`` with ``e = (n_set - n) / n_set``,
+   ``I' = k_p e / T_i``; the integrator starts at the feed-forward ``u_ff`` and is held
+   (not integrated) whenever the output is at a limit and the error pushes it further,
+   and it never leaves [0, 1]. Saturated at the strongest windows, the integrator waits
+   where it was, so the controller never winds up: when the speed comes within reach,
+   the proportional part alone brings ``u`` off the limit at once.
+4. **The out-of-reach verdict**: saturated at the strongest windows with the speed
+   steady below the set speed, the set speed is out of reach at this pressure and
+   throttle; the run ends there (``failed``, the run-out recorded) and says the highest
+   speed reached.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.protocols import SupportsCommutation
+from drivers.rigs.motor import MotorManualSettings
+from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
+
+from .base import Session, SteadyDetector
+
+__all__ = ["TurnSpeed", "WindowSchedule", "SpeedController", "SpeedControlledRun", "DEFAULT_SCHEDULE"]
+
+
+class TurnSpeed:
+    """The crank's mean speed [rpm] over its last ``turns`` of a turn, from the encoder.
+
+    Fed the encoder count of every sample of each block (:meth:`add`). While the history
+    (``history_s``) holds less than ``turns`` of motion (at the start, or below a few rpm)
+    the speed is the mean over the whole history instead.
+    """
+
+    def __init__(self, rate_hz: float, turns: float = 0.5, history_s: float = 1.0,
+                 counts_per_rev: int = COUNTS_PER_REV):
+        self.rate_hz = rate_hz
+        self.turns = turns
+        self.counts_per_rev = counts_per_rev
+        self._keep = max(2, int(round(history_s * rate_hz)))
+        self._counts = np.empty(0)
+
+    def add(self, counts: np.ndarray) -> float | None:
+        """Add one block's counts; the speed [rpm] at its end (None before two samples)."""
+        self._counts = np.concatenate([self._counts, np.asarray(counts, dtype=float)])[-self._keep:]
+        h = self._counts
+        if len(h) < 2:
+            return None
+        now = h[-1]
+        behind = np.flatnonzero(h <= now - self.turns * self.counts_per_rev)
+        i = int(behind[-1]) if len(behind) else 0
+        dt_s = (len(h) - 1 - i) / self.rate_hz
+        return float((now - h[i]) / self.counts_per_rev / dt_s * 60.0)
+
+
+@dataclass(frozen=True)
+class WindowSchedule:
+    """The controller's knob ``u`` in [0, 1] as fill windows.
+
+    ``path`` lists (advance [deg], length [deg]) points at evenly spaced ``u`` from 0 to 1;
+    between them both are interpolated linearly. At advance ``a`` and length ``L``,
+    muscle 2 is filled on ``[-a, L - a)`` and muscle 1 half a turn later; ``a = beta``,
+    ``L = 180`` is the half-disc at pre-shift ``beta`` (:meth:`Commutation.half_disc`).
+    """
+
+    path: tuple[tuple[float, float], ...]
+
+    def __post_init__(self) -> None:
+        if len(self.path) < 2:
+            raise ValueError("window schedule: at least two (advance, length) points")
+        for a, length in self.path:
+            if not (math.isfinite(a) and -180.0 < a < 180.0 and 1.0 <= length <= 359.0):
+                raise ValueError(f"window schedule: point ({a:g}, {length:g}); allowed: advance -180 to 180 deg, "
+                                 f"length 1 to 359 deg")
+
+    def point(self, u: float) -> tuple[float, float]:
+        """(advance, length) [deg] at ``u`` (clipped to [0, 1])."""
+        x = min(max(u, 0.0), 1.0) * (len(self.path) - 1)
+        k = min(int(x), len(self.path) - 2)
+        f = x - k
+        (a0, l0), (a1, l1) = self.path[k], self.path[k + 1]
+        return a0 + f * (a1 - a0), l0 + f * (l1 - l0)
+
+    def windows(self, u: float) -> Commutation:
+        a, length = self.point(u)
+        return windows_of(a, length)
+
+
+def windows_of(advance_deg: float, length_deg: float) -> Commutation:
+    """Both muscles' fill windows at an advance and a length (the half-disc's pattern)."""
+    on_2 = (-advance_deg) % 360.0
+    return Commutation(on_1_deg=(on_2 + 180.0) % 360.0, off_1_deg=(on_2 + 180.0 + length_deg) % 360.0,
+                       on_2_deg=on_2, off_2_deg=(on_2 + length_deg) % 360.0)
+
+
+#: chosen on the simulated rig (benchmarks/control.py's commutation sweep): from short,
+#: late fills (the slowest the motor runs) through the half-disc's pattern to the
+#: strongest windows the sweep found
+DEFAULT_SCHEDULE = WindowSchedule(((0.0, 60.0), (20.0, 120.0), (40.0, 180.0), (80.0, 180.0)))
+
+
+#: an output within this of a limit, pushed towards it, counts as saturated
+SATURATED = 0.01
+
+
+@dataclass
+class SpeedController:
+    """PI on the relative speed error with conditional integration (module docstring, 3.).
+
+    ``update(speed, dt)`` once per block returns ``u``; :meth:`windows` its fill windows.
+    ``saturation``: +1 at the strongest windows with the error pushing further, -1 at the
+    weakest, 0 otherwise.
+    """
+
+    setpoint_rpm: float
+    #: chosen on the simulated rig: ``u`` per unit of relative speed error
+    kp: float = 2.0
+    #: chosen on the simulated rig: the integral time [s]
+    ti_s: float = 1.0
+    schedule: WindowSchedule = DEFAULT_SCHEDULE
+    #: the integrator's start (feed-forward); None: the middle of the range
+    u_ff: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.setpoint_rpm > 0 and self.kp > 0 and self.ti_s > 0):
+            raise ValueError("speed controller: set speed, k_p and T_i must be positive")
+        self.integral = 0.5 if self.u_ff is None else min(max(self.u_ff, 0.0), 1.0)
+        self.u = self.integral
+        self.saturation = 0
+
+    def update(self, speed_rpm: float, dt_s: float) -> float:
+        e = (self.setpoint_rpm - speed_rpm) / self.setpoint_rpm
+        v = self.integral + self.kp * e
+        self.u = min(max(v, 0.0), 1.0)
+        if not (v >= 1.0 and e > 0 or v <= 0.0 and e < 0):   # conditional integration: no wind-up
+            self.integral = min(max(self.integral + self.kp * e * dt_s / self.ti_s, 0.0), 1.0)
+        # the integrator holds the output at the limit from just below it: within SATURATED of it counts
+        self.saturation = 1 if v >= 1.0 - SATURATED and e > 0 else -1 if v <= SATURATED and e < 0 else 0
+        return self.u
+
+    def windows(self) -> Commutation:
+        return self.schedule.windows(self.u)
+
+
+@dataclass
+class SpeedControlledRun:
+    """The speed-controlled running test; its parameters are declared by ``pamrig.kinds.speed``.
+
+    Rest; ``start`` (commutation on, the controller's windows); reach: the controller
+    runs until the measured speed has stayed within ``tolerance`` of the set speed for
+    ``settle_s``; hold: ``hold_s`` more at the set speed; ``switch_off`` (commutation
+    off, valve 1 energised: muscle 1 pulls the shaft back, as the 5/2 valve does) and the
+    run-out. A set speed out of reach ends the reach early (see the module docstring).
+    """
+
+    name: str
+    pressure_bar: float
+    spindle_pct: float
+    setpoint_rpm: float
+    rest_s: float = 0.2
+    max_reach_s: float = 10.0
+    hold_s: float = 3.0
+    runout_s: float = 3.0
+    #: the band around the set speed that counts as reached (relative)
+    tolerance: float = 0.02
+    #: the speed stays in the band this long before the hold begins [s]
+    settle_s: float = 0.5
+    kp: float = 2.0
+    ti_s: float = 1.0
+    schedule: WindowSchedule = field(default_factory=lambda: DEFAULT_SCHEDULE)
+    #: out of reach when saturated and the means of two windows of ``steady_window_s``
+    #: agree within ``steady_tolerance`` (:class:`SteadyDetector`)
+    steady_tolerance: float = 0.005
+    steady_window_s: float = 1.0
+
+    protocol = "speed"
+    rig = "motor-2v"
+
+    def manual_settings(self) -> MotorManualSettings:
+        return MotorManualSettings(configuration="running", pressure_bar=self.pressure_bar,
+                                   spindle_pct=self.spindle_pct, beta_deg=0.0,
+                                   displacement_deg=0.0, release_after_s=None)
+
+    def controller(self) -> SpeedController:
+        return SpeedController(self.setpoint_rpm, self.kp, self.ti_s, self.schedule)
+
+    def run(self, s: Session) -> None:
+        rig = s.rig
+        if not isinstance(rig, SupportsCommutation):
+            s.fail(f"the {s.rig.rig} rig does not commutate its valves from an encoder; the speed-controlled "
+                   f"running test needs the two-valve motor (motor-2v)")
+            return
+        if "encoder" not in s.roles:
+            s.fail(f"the speed controller needs the encoder; wired analog inputs: {', '.join(s.roles)}")
+            return
+        s.start()
+        s.enter("rest")
+        s.read_for(self.rest_s, until=lambda: s.stop_requested)
+        if not s.stop_requested:
+            loop = _Loop(self, s, rig)
+            loop.switch_on()
+            if loop.reach() and not s.stop_requested:
+                s.enter("hold")
+                loop.hold()
+        if s.stop_requested:
+            s.event("stop", "stop requested by the operator")
+        switch_off(s, rig)
+        s.enter("run-out")
+        s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
+
+
+def switch_off(s: Session, rig: SupportsCommutation) -> None:
+    """Commutation off, then valve 1 energised: muscle 1 pulls the shaft back (the run-out)."""
+    rig.commutate(False)
+    s.set_output("valve_1", True, kind="switch_off", detail="commutation off, valve_1 on")
+
+
+class _Loop:
+    """The controller in the loop of one run: measure, update, set the windows, each block."""
+
+    def __init__(self, run: SpeedControlledRun, s: Session, rig: SupportsCommutation):
+        self.run, self.s, self.rig = run, s, rig
+        self.ctl = run.controller()
+        self.speed = TurnSpeed(s.rate)
+        self.dt_s = s.block_samples / s.rate
+        self.highest_rpm = 0.0
+        self.last_rpm = 0.0
+        self.windows = self.ctl.windows()
+
+    def switch_on(self) -> None:
+        self.rig.set_commutation(self.windows)
+        self.rig.commutate(True)
+        self.s.event("start", f"commutation on, set speed {self.run.setpoint_rpm:g} rpm")
+        self.s.enter("reach")
+
+    def step(self) -> float:
+        """One block: read, measure, update the controller, send its windows; the speed [rpm]."""
+        block = self.s.read()
+        n = self.speed.add(self.s.physical(block, "encoder"))
+        n = self.last_rpm = 0.0 if n is None else n
+        self.highest_rpm = max(self.highest_rpm, n)
+        self.ctl.update(n, self.dt_s)
+        windows = self.ctl.windows()
+        if windows.counts() != self.windows.counts():
+            self.rig.set_commutation(windows)
+            self.windows = windows
+        self.s.event("control", f"n {n:.1f} rpm, u {self.ctl.u:.4f}")
+        return n
+
+    def blocks(self, duration_s: float) -> Iterator[float]:
+        """The measured speed of each block for ``duration_s`` (stream time), until a stop request."""
+        end = self.s.t_s + duration_s
+        while self.s.t_s < end - 1e-9 and not self.s.stop_requested:
+            yield self.step()
+
+    def reach(self) -> bool:
+        """Run until the speed has settled in the band; False (the run failed) if it cannot."""
+        r, s = self.run, self.s
+        band = r.tolerance * r.setpoint_rpm
+        inside = 0
+        need = max(1, int(math.ceil(r.settle_s / self.dt_s - 1e-9)))
+        detector = self._detector()
+        for n in self.blocks(r.max_reach_s):
+            inside = inside + 1 if abs(n - r.setpoint_rpm) <= band else 0
+            if inside >= need:
+                s.event("settled", f"within {100 * r.tolerance:g} % of {r.setpoint_rpm:g} rpm for {r.settle_s:g} s")
+                return True
+            if self.ctl.saturation == 0:
+                detector = self._detector()
+            elif detector.add(n) and detector.last is not None:
+                s.fail(self._out_of_reach(float(np.mean(detector.last))))
+                return False
+        if not s.stop_requested:
+            s.fail(f"{r.name}: not within {100 * r.tolerance:g} % of {r.setpoint_rpm:g} rpm after "
+                   f"{r.max_reach_s:g} s (the speed was {self.last_rpm:.0f} rpm, the highest {self.highest_rpm:.0f} rpm)")
+        return False
+
+    def hold(self) -> None:
+        for _ in self.blocks(self.run.hold_s):
+            pass
+
+    def _detector(self) -> SteadyDetector:
+        return SteadyDetector(self.dt_s, self.run.steady_tolerance, self.run.steady_window_s)
+
+    def _out_of_reach(self, steady_rpm: float) -> str:
+        r = self.run
+        where = f"at {r.pressure_bar:g} bar and {r.spindle_pct:g} %"
+        if self.ctl.saturation > 0:
+            return (f"{r.name}: {r.setpoint_rpm:g} rpm is out of reach {where}: the highest speed reached "
+                    f"was {self.highest_rpm:.0f} rpm")
+        return (f"{r.name}: {r.setpoint_rpm:g} rpm is below what the weakest windows hold {where}: "
+                f"the motor stays at {steady_rpm:.0f} rpm")

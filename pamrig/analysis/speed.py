@@ -1,0 +1,72 @@
+"""The speed-controlled running test: how well the set speed was held.
+
+Definitions (docs/cli.md "Analyzing"):
+
+- the speed of a revolution: the mean speed over one whole turn of the crank, turns
+  counted from the start (the integral of the speed), so the ripple of the strokes
+  within a turn averages out;
+- ``speed_error_rpm``: the mean, over the whole revolutions of the hold, of
+  ``|revolution speed - set speed|``;
+- ``settling_time_s``: from the start to the end of the last revolution outside the band
+  (2 % of the set speed) before the switch-off: from then on every revolution is in it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import cumulative_trapezoid
+
+
+@dataclass(frozen=True)
+class Revolutions:
+    """Whole revolutions of a recording: when each ended [s] and its mean speed [rpm]."""
+
+    t_end_s: np.ndarray
+    speed_rpm: np.ndarray
+    #: when the first one started [s]
+    t0_s: float
+
+
+def revolutions(t_s: np.ndarray, speed_rpm: np.ndarray) -> Revolutions:
+    """The whole revolutions from ``t_s[0]`` on (the last, unfinished one left out).
+
+    Turns are the trapezoid integral of the speed, kept from going back (a shaft that
+    rocks at the start does not count a turn twice).
+    """
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(speed_rpm, dtype=float)
+    if len(t) < 2:
+        return Revolutions(np.empty(0), np.empty(0), float(t[0]) if len(t) else 0.0)
+    turns = np.maximum.accumulate(cumulative_trapezoid(v / 60.0, t, initial=0.0))
+    whole = np.floor(turns).astype(np.int64)
+    bounds = np.flatnonzero(np.diff(whole)) + 1     # the first sample of each new turn
+    edges = np.concatenate([[0], bounds])
+    sums = np.add.reduceat(v, edges)[:-1] if len(bounds) else np.empty(0)
+    counts = np.diff(edges)
+    return Revolutions(t[bounds], sums / np.maximum(counts, 1), float(t[0]))
+
+
+def speed_error_rpm(revs: Revolutions, setpoint_rpm: float, t_from_s: float, t_to_s: float) -> float | None:
+    """Mean absolute error of the revolutions that lie wholly in ``[t_from_s, t_to_s]``
+    (None if there is none)."""
+    starts = np.concatenate([[revs.t0_s], revs.t_end_s[:-1]])
+    inside = (starts >= t_from_s) & (revs.t_end_s <= t_to_s)
+    if not inside.any():
+        return None
+    return float(np.mean(np.abs(revs.speed_rpm[inside] - setpoint_rpm)))
+
+
+def settling_time_s(revs: Revolutions, setpoint_rpm: float, tolerance: float = 0.02) -> float | None:
+    """From the start of ``revs`` to the end of the last revolution outside the band; None
+    when the last revolution itself is outside it (or there is none)."""
+    if not len(revs.speed_rpm):
+        return None
+    outside = np.flatnonzero(np.abs(revs.speed_rpm - setpoint_rpm) > tolerance * setpoint_rpm)
+    if not len(outside):
+        return 0.0
+    k = int(outside[-1])
+    if k == len(revs.speed_rpm) - 1:
+        return None
+    return float(revs.t_end_s[k] - revs.t0_s)

@@ -1,0 +1,194 @@
+"""The speed-controlled running test ``p<bar>sp<percent>n<rpm>[v<n>]``, e.g. ``p7sp86n600``.
+
+On the two-valve motor (rig ``motor-2v``) only: the host's speed controller moves the
+fill windows to hold ``n`` rpm at ``p`` bar and a throttle opening of ``sp`` %. The
+protocol is :class:`experiments.speed_control.SpeedControlledRun`: start, reach, hold,
+switch-off and run-out; the figures are how well the set speed was held, the hold's
+steady-state figures (as the running test computes them) and the run-out's.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from drivers.rigs import motor as facts
+
+from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
+from .running import NUM, PRESSURE, check_pressure
+
+if TYPE_CHECKING:  # pragma: no cover
+    from experiments.speed_control import SpeedControlledRun
+    from pamrig.analyze import FileAnalysis, Figures, SpeedSource
+    from pamrig.runfile import RunFile
+
+    from .base import Formatter
+
+_NAME = re.compile(rf"^p(?P<p>{NUM})sp(?P<sp>\d+)n(?P<n>\d+)(?:v(?P<v>\d+))?$", re.ASCII)
+
+#: chosen: the set speeds a name may ask for [rpm]; below 100 rpm a power stroke takes
+#: longer than six of the controller's blocks, and no pressure the muscles are rated for
+#: turns the motor at 2000 rpm
+MIN_RPM, MAX_RPM = 100, 2000
+SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MAX_RPM, type="int", option=False)
+SPINDLE = Parameter("spindle_pct", "%", None, "throttle spindle opening", 0, 100, type="int", option=False,
+                    prompt="Set the throttle spindle to {spindle_pct:g} % = {spindle_turns:.1f} turns open "
+                           f"({facts.SPINDLE_TURNS:g} turns = 100 %).")
+
+
+@dataclass(frozen=True)
+class SpeedName(VersionedName):
+    """``p<bar>sp<percent>n<rpm>[v<n>]``."""
+
+    pressure_bar: float
+    spindle_pct: int
+    setpoint_rpm: int
+    version: int | None = None
+
+    protocol = "speed"
+
+    @property
+    def base(self) -> str:
+        return f"p{fmt_number(self.pressure_bar)}sp{self.spindle_pct}n{self.setpoint_rpm}"
+
+    def parameters(self) -> dict:
+        return {"pressure_bar": self.pressure_bar, "spindle_pct": self.spindle_pct,
+                "spindle_turns": facts.spindle_turns(self.spindle_pct),
+                "speed_setpoint_rpm": self.setpoint_rpm, "version": self.version}
+
+
+class SpeedKind(Kind):
+    name = "speed"
+    rig = "motor-2v"
+    title = "Speed-controlled running test"
+    family = "running-test"
+    grammar = "p<bar>sp<percent>n<rpm>[v<n>]"
+    example = "p7sp86n600"
+    setup_prompts = ("Mount both muscles and the flywheel; both valves de-energised.",)
+    parameters = (
+        PRESSURE, SPINDLE, SETPOINT,
+        Parameter("rest_s", "s", 0.2, "rest before the start", 0.0, 60.0),
+        Parameter("max_reach_s", "s", 10.0, "longest time to reach the set speed", 0.5, 120.0),
+        Parameter("hold_s", "s", 3.0, "time at the set speed", 0.1, 600.0),
+        Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
+        Parameter("speed_tolerance_pct", "%", 2.0, "band around the set speed that counts as reached",
+                  0.1, 20.0),
+        Parameter("speed_kp", "1", 2.0, "speed controller's gain: windows (0 to 1) per relative speed error",
+                  0.01, 50.0, exclusive_minimum=True),
+        Parameter("speed_ti_s", "s", 1.0, "speed controller's integral time", 0.01, 60.0),
+    )
+    figures = {
+        "speed_setpoint_rpm": "set speed [rpm]", "speed_error_rpm": "speed error (mean abs) [rpm]",
+        "settling_time_s": "settling time (+-2 %) [s]",
+        "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
+        "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
+        "runout_frequency_hz": "run-out f [Hz]",
+    }
+
+    # -- names
+    def claims(self, text: str) -> bool:
+        return _NAME.match(text) is not None
+
+    def resembles(self, text: str) -> bool:
+        return "sp" in text
+
+    def parse(self, text: str) -> SpeedName:
+        m = _NAME.match(text)
+        if m is None:
+            raise NameError_(f"not a speed-controlled running-test name: {text!r}; allowed: {self.grammar} "
+                             f"(e.g. {self.example})")
+        p = check_pressure(m["p"], text)
+        sp = int(m["sp"]) if len(m["sp"]) <= 3 else 999
+        if sp > 100:
+            raise NameError_(f"{text}: spindle opening sp{m['sp']} %; allowed: sp0 to sp100")
+        n = int(m["n"]) if len(m["n"]) <= 5 else MAX_RPM + 1
+        if not MIN_RPM <= n <= MAX_RPM:
+            raise NameError_(f"{text}: set speed n{m['n'][:8]} rpm is not one the motor can be held at; "
+                             f"allowed: n{MIN_RPM} to n{MAX_RPM} rpm")
+        return SpeedName(p, sp, n, check_version(m["v"], text))
+
+    # -- the protocol
+    def protocol(self, name, values: dict) -> "SpeedControlledRun":
+        from experiments.speed_control import SpeedControlledRun
+        return SpeedControlledRun(name.format(), values["pressure_bar"], values["spindle_pct"],
+                                  values["speed_setpoint_rpm"], rest_s=values["rest_s"],
+                                  max_reach_s=values["max_reach_s"], hold_s=values["hold_s"],
+                                  runout_s=values["runout_s"], tolerance=values["speed_tolerance_pct"] / 100.0,
+                                  kp=values["speed_kp"], ti_s=values["speed_ti_s"])
+
+    # -- analysis
+    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+        from pamrig.analyze import tacho_source
+
+        from .running import _runout, _steady
+
+        src = tacho_source(run, source, fig)
+        if src is None:
+            return
+        ins = hold_instants(run, src)
+        fig.detected = ins.detected
+        setpoint = run.parameters.get("speed_setpoint_rpm")
+        if setpoint is None:
+            fig.why(("speed_setpoint_rpm", *HELD_KEYS), "no set speed among the file's parameters")
+        else:
+            fig.metrics["speed_setpoint_rpm"] = float(setpoint)
+            tolerance = float(run.parameters.get("speed_tolerance_pct", 2.0)) / 100.0
+            _held(run, src, ins, float(setpoint), tolerance, fig)
+        _steady(run, src, ins, fig)
+        _runout(src, ins.switch_off_s, fig)
+
+    def headline(self, f: "Formatter") -> str:
+        return (f"set {f('speed_setpoint_rpm', '.0f')} rpm: error {f('speed_error_rpm', '.1f')} rpm, "
+                f"settled after {f('settling_time_s', '.2f')} s, omega0 {f('omega0_rpm', '.1f')} rpm, "
+                f"lambda {f('non_uniformity', '.4f')}, run-out theta {f('runout_theta', '.3f')} "
+                f"D {f('runout_damping_ratio', '.4f')} f {f('runout_frequency_hz', '.2f')} Hz")
+
+    # -- report: the running test's plots (speed, steady state, run-out)
+    def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
+        from .running import KIND as RUNNING
+        return RUNNING.report_sections(run, fa)
+
+    def campaign_plot(self, rows: list) -> str | None:
+        from pamrig import report as rp
+        return rp.campaign_plot(rows, "pressure_bar", "speed_setpoint_rpm", ("speed_error_rpm", "settling_time_s"),
+                                "set speed [rpm]", ("speed error [rpm]", "settling time [s]"),
+                                lambda p: f"{p:g} bar")
+
+
+KIND = SpeedKind()
+
+HELD_KEYS = ("speed_error_rpm", "settling_time_s")
+
+
+def hold_instants(run: "RunFile", src: "SpeedSource"):
+    """Start, hold (the steady window) and switch-off from the file's events; what is
+    missing is found in the signal as for a running test."""
+    from pamrig.instants import RunningInstants, running_instants
+
+    starts, offs = run.event_times("start"), run.event_times("switch_off")
+    holds = [e.t_s for e in run.events if e.kind == "phase" and e.detail == "hold"]
+    if starts and offs and holds and offs[0] > holds[0]:
+        return RunningInstants(starts[0], holds[0], offs[0], offs[0])
+    return running_instants(run, src)
+
+
+def _held(run: "RunFile", src: "SpeedSource", ins, setpoint: float, tolerance: float, fig: "Figures") -> None:
+    """The speed error over the hold and the settling time, from whole revolutions."""
+    from pamrig.analysis.speed import revolutions, settling_time_s, speed_error_rpm
+
+    if ins.start_s is None or ins.switch_off_s is None:
+        fig.why(HELD_KEYS, "no start or no switch_off: not in the file's events, nor found in the signal")
+        return
+
+    def held() -> None:
+        revs = revolutions(*src.window(ins.start_s, ins.switch_off_s))
+        if ins.steady_from_s is not None:
+            fig.metrics["speed_error_rpm"] = speed_error_rpm(revs, setpoint, ins.steady_from_s, ins.switch_off_s)
+        fig.metrics["settling_time_s"] = settling_time_s(revs, setpoint, tolerance)
+        fig.details["revolutions"] = revs
+        failures = [e.detail for e in run.events if e.kind == "error"]
+        fig.why(("speed_error_rpm",), "no hold: " + failures[0] if failures else "no whole revolution in the hold")
+        fig.why(("settling_time_s",), f"the speed was not within {100 * tolerance:g} % of {setpoint:g} rpm "
+                                      f"at the switch-off")
+    fig.attempt(HELD_KEYS, held)
