@@ -17,8 +17,10 @@ that moves the windows to hold a set speed:
    the length is the fill's duration in crank angle (a shorter fill vents the muscle
    earlier in its stroke: less torque and less air, like a steam engine's cut-off).
 3. **A PI law on the relative speed error with conditional integration**
-   (:class:`SpeedController`): ``u = I + k_p e`` with ``e = (n_set - n) / n_set``,
-   ``I' = k_p e / T_i``; the integrator starts at the feed-forward ``u_ff`` and is held
+   (:class:`SpeedController`): ``u = I + K e`` with ``e = (n_set - n) / n_set``,
+   ``I' = K e / T_i`` and the gain ``K = k_p n_set / 600 rpm`` (the loop's dead time is
+   a fraction of a turn, so its gain may grow with the speed); the integrator starts at the feed-forward ``u_ff`` (the ``u``
+   that held the set speed on the simulated rig, :data:`STEADY_MAP`) and is held
    (not integrated) whenever the output is at a limit and the error pushes it further,
    and it never leaves [0, 1]. Saturated at the strongest windows, the integrator waits
    where it was, so the controller never winds up: when the speed comes within reach,
@@ -43,7 +45,8 @@ from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 
 from .base import Session, SteadyDetector
 
-__all__ = ["TurnSpeed", "WindowSchedule", "SpeedController", "SpeedControlledRun", "DEFAULT_SCHEDULE"]
+__all__ = ["TurnSpeed", "WindowSchedule", "SpeedController", "SpeedControlledRun", "DEFAULT_SCHEDULE",
+           "STEADY_MAP", "feed_forward", "windows_of"]
 
 
 class TurnSpeed:
@@ -115,11 +118,35 @@ def windows_of(advance_deg: float, length_deg: float) -> Commutation:
                        on_2_deg=on_2, off_2_deg=(on_2 + length_deg) % 360.0)
 
 
-#: chosen on the simulated rig (benchmarks/control.py's commutation sweep): from short,
-#: late fills (the slowest the motor runs) through the half-disc's pattern to the
-#: strongest windows the sweep found
-DEFAULT_SCHEDULE = WindowSchedule(((0.0, 60.0), (20.0, 120.0), (40.0, 180.0), (80.0, 180.0)))
+#: chosen from a sweep of the windows on the simulated rig (lab set, 7 bar, 86 %;
+#: benchmarks/control.py prints it): along the least air per turn for each speed. The
+#: weakest windows are short fills well after the dead point (a pulse in mid-stroke); the
+#: fill then moves ahead of the dead point and lengthens to the fastest windows found
+#: (advance 50 deg, 105 deg long: the muscle vents well before the other one pulls
+#: against it). The steady speed rises with ``u`` all along at 7 bar and 86 %.
+DEFAULT_SCHEDULE = WindowSchedule(((-90.0, 30.0), (-60.0, 30.0), (-40.0, 30.0), (-20.0, 40.0), (0.0, 45.0),
+                                   (20.0, 50.0), (35.0, 70.0), (50.0, 105.0)))
 
+#: the steady speed [rpm] at each ``u`` of :data:`DEFAULT_SCHEDULE` (measured on the
+#: simulated rig, lab set, 7 bar and 86 %, 4 s at each ``u``): the feed-forward's map. At
+#: another pressure or throttle it is only where the integrator starts.
+STEADY_MAP: tuple[tuple[float, float], ...] = (
+    (272.0, 0.0), (312.0, 0.0714), (366.0, 0.1429), (413.0, 0.2143), (473.0, 0.2857), (612.0, 0.3571),
+    (816.0, 0.4286), (991.0, 0.5), (1144.0, 0.5714), (1267.0, 0.6429), (1352.0, 0.7143), (1548.0, 0.7857),
+    (1695.0, 0.8571), (1856.0, 0.9286), (1907.0, 1.0))
+
+
+def feed_forward(setpoint_rpm: float, steady_map: tuple[tuple[float, float], ...] = STEADY_MAP) -> float:
+    """``u`` that holds ``setpoint_rpm`` on the map (linear between its points, 0 or 1 beyond)."""
+    return float(np.interp(setpoint_rpm, [n for n, _ in steady_map], [u for _, u in steady_map]))
+
+
+#: the set speed at which the gain is ``kp``; it grows in proportion to the set speed
+#: because the loop's dead time does not: the half-turn the speed is averaged over, and the
+#: stroke a new window first acts in, both last ``30 / n`` seconds, so the loop may be as
+#: much faster as the motor turns (chosen: the gain that holds 300-600 rpm without a limit
+#: cycle is too slow at 1850 rpm, where 3-4 times as much settles without one)
+GAIN_REF_RPM = 600.0
 
 #: an output within this of a limit, pushed towards it, counts as saturated
 SATURATED = 0.01
@@ -135,27 +162,31 @@ class SpeedController:
     """
 
     setpoint_rpm: float
-    #: chosen on the simulated rig: ``u`` per unit of relative speed error
-    kp: float = 2.0
-    #: chosen on the simulated rig: the integral time [s]
-    ti_s: float = 1.0
+    #: chosen on the simulated rig (settled in 0.5-2 s from 300 to 1850 rpm at 7 bar, 86 %):
+    #: ``u`` per unit of relative speed error at :data:`GAIN_REF_RPM`; the gain used is
+    #: ``kp n_set / GAIN_REF_RPM`` (:attr:`gain`)
+    kp: float = 1.4
+    #: chosen with ``kp``: the integral time [s]
+    ti_s: float = 0.35
     schedule: WindowSchedule = DEFAULT_SCHEDULE
-    #: the integrator's start (feed-forward); None: the middle of the range
+    #: the integrator's start (feed-forward); None: from :data:`STEADY_MAP`
     u_ff: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.setpoint_rpm > 0 and self.kp > 0 and self.ti_s > 0):
             raise ValueError("speed controller: set speed, k_p and T_i must be positive")
-        self.integral = 0.5 if self.u_ff is None else min(max(self.u_ff, 0.0), 1.0)
+        u_ff = feed_forward(self.setpoint_rpm) if self.u_ff is None else self.u_ff
+        self.integral = min(max(u_ff, 0.0), 1.0)
+        self.gain = self.kp * self.setpoint_rpm / GAIN_REF_RPM
         self.u = self.integral
         self.saturation = 0
 
     def update(self, speed_rpm: float, dt_s: float) -> float:
         e = (self.setpoint_rpm - speed_rpm) / self.setpoint_rpm
-        v = self.integral + self.kp * e
+        v = self.integral + self.gain * e
         self.u = min(max(v, 0.0), 1.0)
         if not (v >= 1.0 and e > 0 or v <= 0.0 and e < 0):   # conditional integration: no wind-up
-            self.integral = min(max(self.integral + self.kp * e * dt_s / self.ti_s, 0.0), 1.0)
+            self.integral = min(max(self.integral + self.gain * e * dt_s / self.ti_s, 0.0), 1.0)
         # the integrator holds the output at the limit from just below it: within SATURATED of it counts
         self.saturation = 1 if v >= 1.0 - SATURATED and e > 0 else -1 if v <= SATURATED and e < 0 else 0
         return self.u
@@ -168,11 +199,13 @@ class SpeedController:
 class SpeedControlledRun:
     """The speed-controlled running test; its parameters are declared by ``pamrig.kinds.speed``.
 
-    Rest; ``start`` (commutation on, the controller's windows); reach: the controller
-    runs until the measured speed has stayed within ``tolerance`` of the set speed for
-    ``settle_s``; hold: ``hold_s`` more at the set speed; ``switch_off`` (commutation
-    off, valve 1 energised: muscle 1 pulls the shaft back, as the 5/2 valve does) and the
-    run-out. A set speed out of reach ends the reach early (see the module docstring).
+    Rest with valve 1 energised (muscle 1 holds the shaft at its dead point, as the 5/2
+    valve does at rest); ``start`` (commutation on, the controller's windows); reach: the
+    controller runs until the measured speed has stayed within ``tolerance`` of the set
+    speed for ``settle_s``; hold: ``hold_s`` more at the set speed; ``switch_off``
+    (commutation off, valve 1 energised: muscle 1 pulls the shaft back) and the run-out.
+    A set speed out of reach ends the reach early (see the module docstring); so does a
+    motor that does not turn.
     """
 
     name: str
@@ -187,13 +220,17 @@ class SpeedControlledRun:
     tolerance: float = 0.02
     #: the speed stays in the band this long before the hold begins [s]
     settle_s: float = 0.5
-    kp: float = 2.0
-    ti_s: float = 1.0
+    kp: float = 1.4
+    ti_s: float = 0.35
     schedule: WindowSchedule = field(default_factory=lambda: DEFAULT_SCHEDULE)
     #: out of reach when saturated and the means of two windows of ``steady_window_s``
     #: agree within ``steady_tolerance`` (:class:`SteadyDetector`)
     steady_tolerance: float = 0.005
     steady_window_s: float = 1.0
+    #: the motor turns when faster than ``moving_rpm``; not turning for ``start_check_s``
+    #: (after the start, or later) ends the run
+    start_check_s: float = 1.5
+    moving_rpm: float = 30.0
 
     protocol = "speed"
     rig = "motor-2v"
@@ -208,15 +245,13 @@ class SpeedControlledRun:
 
     def run(self, s: Session) -> None:
         rig = s.rig
-        if not isinstance(rig, SupportsCommutation):
-            s.fail(f"the {s.rig.rig} rig does not commutate its valves from an encoder; the speed-controlled "
-                   f"running test needs the two-valve motor (motor-2v)")
-            return
-        if "encoder" not in s.roles:
-            s.fail(f"the speed controller needs the encoder; wired analog inputs: {', '.join(s.roles)}")
+        if not isinstance(rig, SupportsCommutation) or "encoder" not in s.roles:
+            s.fail(f"{self.name}: the speed-controlled running test needs the two-valve motor's encoder and "
+                   f"commutation (motor-2v); this {s.rig.rig} rig streams {', '.join(s.roles) or 'nothing'}")
             return
         s.start()
         s.enter("rest")
+        s.set_output("valve_1", True, detail="valve_1 on: muscle 1 holds the shaft")
         s.read_for(self.rest_s, until=lambda: s.stop_requested)
         if not s.stop_requested:
             loop = _Loop(self, s, rig)
@@ -228,6 +263,7 @@ class SpeedControlledRun:
             s.event("stop", "stop requested by the operator")
         switch_off(s, rig)
         s.enter("run-out")
+        # as in the running test: a stop during the run-out cuts it short, one before does not
         s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
 
 
@@ -243,10 +279,11 @@ class _Loop:
     def __init__(self, run: SpeedControlledRun, s: Session, rig: SupportsCommutation):
         self.run, self.s, self.rig = run, s, rig
         self.ctl = run.controller()
+        self.ctl.update(0.0, 0.0)          # at rest: the strongest windows, to start
         self.speed = TurnSpeed(s.rate)
         self.dt_s = s.block_samples / s.rate
-        self.highest_rpm = 0.0
-        self.last_rpm = 0.0
+        self.highest_rpm = self.last_rpm = 0.0
+        self.still_s = 0.0                 # how long the motor has not turned
         self.windows = self.ctl.windows()
 
     def switch_on(self) -> None:
@@ -261,6 +298,7 @@ class _Loop:
         n = self.speed.add(self.s.physical(block, "encoder"))
         n = self.last_rpm = 0.0 if n is None else n
         self.highest_rpm = max(self.highest_rpm, n)
+        self.still_s = self.still_s + self.dt_s if abs(n) < self.run.moving_rpm else 0.0
         self.ctl.update(n, self.dt_s)
         windows = self.ctl.windows()
         if windows.counts() != self.windows.counts():
@@ -270,10 +308,15 @@ class _Loop:
         return n
 
     def blocks(self, duration_s: float) -> Iterator[float]:
-        """The measured speed of each block for ``duration_s`` (stream time), until a stop request."""
+        """The measured speed of each block for ``duration_s`` (stream time), until a stop
+        request or a motor that does not turn (the run then fails)."""
         end = self.s.t_s + duration_s
-        while self.s.t_s < end - 1e-9 and not self.s.stop_requested:
-            yield self.step()
+        while self.s.t_s < end - 1e-9 and not self.s.stop_requested and self.s.failure is None:
+            n = self.step()
+            if self.still_s >= self.run.start_check_s:
+                self.s.fail(self._not_turning())
+                return
+            yield n
 
     def reach(self) -> bool:
         """Run until the speed has settled in the band; False (the run failed) if it cannot."""
@@ -292,7 +335,7 @@ class _Loop:
             elif detector.add(n) and detector.last is not None:
                 s.fail(self._out_of_reach(float(np.mean(detector.last))))
                 return False
-        if not s.stop_requested:
+        if not s.stop_requested and s.failure is None:
             s.fail(f"{r.name}: not within {100 * r.tolerance:g} % of {r.setpoint_rpm:g} rpm after "
                    f"{r.max_reach_s:g} s (the speed was {self.last_rpm:.0f} rpm, the highest {self.highest_rpm:.0f} rpm)")
         return False
@@ -304,11 +347,22 @@ class _Loop:
     def _detector(self) -> SteadyDetector:
         return SteadyDetector(self.dt_s, self.run.steady_tolerance, self.run.steady_window_s)
 
+    def _where(self) -> str:
+        return f"at {self.run.pressure_bar:g} bar and {self.run.spindle_pct:g} %"
+
     def _out_of_reach(self, steady_rpm: float) -> str:
         r = self.run
-        where = f"at {r.pressure_bar:g} bar and {r.spindle_pct:g} %"
         if self.ctl.saturation > 0:
-            return (f"{r.name}: {r.setpoint_rpm:g} rpm is out of reach {where}: the highest speed reached "
+            return (f"{r.name}: {r.setpoint_rpm:g} rpm is out of reach {self._where()}: the highest speed reached "
                     f"was {self.highest_rpm:.0f} rpm")
-        return (f"{r.name}: {r.setpoint_rpm:g} rpm is below what the weakest windows hold {where}: "
+        return (f"{r.name}: {r.setpoint_rpm:g} rpm is below what the weakest windows hold {self._where()}: "
                 f"the motor stays at {steady_rpm:.0f} rpm")
+
+    def _not_turning(self) -> str:
+        r = self.run
+        if self.highest_rpm < r.moving_rpm:
+            why = " (the throttle is closed: sp0)" if r.spindle_pct == 0 else ""
+            return (f"{r.name}: the motor did not start {self._where()}: {self.last_rpm:.0f} rpm "
+                    f"{r.start_check_s:g} s after the start{why}")
+        return (f"{r.name}: the motor stopped {self._where()} (below {r.moving_rpm:g} rpm for {r.start_check_s:g} s, "
+                f"after {self.highest_rpm:.0f} rpm)")

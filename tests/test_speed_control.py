@@ -64,11 +64,11 @@ def test_schedule_interpolates_its_path_and_clips_u():
 
 # ---------------------------------------------------------------- the PI law on a stand-in plant
 def strength(c: Commutation) -> float:
-    """The stand-in plant's torque from the windows: advance plus length, 0 to 1 over the default path."""
+    """The stand-in plant's drive from the windows: advance plus length, 0 to 1 along the default path."""
     advance = (-c.on_2_deg) % 360.0
     advance = advance - 360.0 if advance > 180.0 else advance
     length = (c.off_2_deg - c.on_2_deg) % 360.0
-    return (advance + length) / 260.0
+    return (advance + length + 60.0) / 215.0
 
 
 def first_order(n: float, n_ss: float, dt: float, tau: float = 0.6) -> float:
@@ -99,7 +99,7 @@ def test_saturated_the_integrator_waits_and_the_speed_comes_back_without_wind_up
     during = [r for r in trace if 3.5 <= r[0] < 6.0]
     assert all(r[2] > 0.99 and r[4] == 1 for r in during)
     # held at 1 - k_p e with e = (600 - 500) / 600
-    assert max(r[3] for r in during) == pytest.approx(1.0 - 2.0 * 100.0 / 600.0, abs=0.01)
+    assert max(r[3] for r in during) == pytest.approx(1.0 - ctl.gain * 100.0 / 600.0, abs=0.01)
     after = [r for r in trace if r[0] >= 6.0]
     first_off = next(r[0] for r in after if r[4] == 0)
     assert first_off <= 6.3                              # off the limit within a few blocks

@@ -2,9 +2,9 @@
 
 Definitions (docs/cli.md "Analyzing"):
 
-- the speed of a revolution: the mean speed over one whole turn of the crank, turns
-  counted from the start (the integral of the speed), so the ripple of the strokes
-  within a turn averages out;
+- the speed of a revolution: one whole turn of the crank over the time it took, turns
+  counted from the start (the encoder's count, or the integral of the speed), so the
+  ripple of the strokes within a turn averages out;
 - ``speed_error_rpm``: the mean, over the whole revolutions of the hold, of
   ``|revolution speed - set speed|``;
 - ``settling_time_s``: from the start to the end of the last revolution outside the band
@@ -30,22 +30,26 @@ class Revolutions:
 
 
 def revolutions(t_s: np.ndarray, speed_rpm: np.ndarray) -> Revolutions:
-    """The whole revolutions from ``t_s[0]`` on (the last, unfinished one left out).
-
-    Turns are the trapezoid integral of the speed, kept from going back (a shaft that
-    rocks at the start does not count a turn twice).
-    """
+    """The whole revolutions of a speed signal from ``t_s[0]`` on (the last, unfinished one
+    left out): turns are the trapezoid integral of the speed."""
     t = np.asarray(t_s, dtype=float)
-    v = np.asarray(speed_rpm, dtype=float)
     if len(t) < 2:
         return Revolutions(np.empty(0), np.empty(0), float(t[0]) if len(t) else 0.0)
-    turns = np.maximum.accumulate(cumulative_trapezoid(v / 60.0, t, initial=0.0))
-    whole = np.floor(turns).astype(np.int64)
-    bounds = np.flatnonzero(np.diff(whole)) + 1     # the first sample of each new turn
-    edges = np.concatenate([[0], bounds])
-    sums = np.add.reduceat(v, edges)[:-1] if len(bounds) else np.empty(0)
-    counts = np.diff(edges)
-    return Revolutions(t[bounds], sums / np.maximum(counts, 1), float(t[0]))
+    return revolutions_of_turns(t, cumulative_trapezoid(np.asarray(speed_rpm, dtype=float) / 60.0, t, initial=0.0))
+
+
+def revolutions_of_turns(t_s: np.ndarray, turns: np.ndarray) -> Revolutions:
+    """The whole revolutions of an angle in turns (an encoder's count over its counts per
+    turn, or an integrated speed) from ``t_s[0]`` on; the angle is kept from going back
+    (a shaft that rocks does not count a turn twice). A revolution's speed is one turn
+    over its duration."""
+    t = np.asarray(t_s, dtype=float)
+    if len(t) < 2:
+        return Revolutions(np.empty(0), np.empty(0), float(t[0]) if len(t) else 0.0)
+    x = np.maximum.accumulate(np.asarray(turns, dtype=float) - float(turns[0]))
+    bounds = np.flatnonzero(np.diff(np.floor(x))) + 1     # the first sample of each new turn
+    ends = t[bounds]
+    return Revolutions(ends, 60.0 / np.diff(np.concatenate([[t[0]], ends])), float(t[0]))
 
 
 def speed_error_rpm(revs: Revolutions, setpoint_rpm: float, t_from_s: float, t_to_s: float) -> float | None:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from drivers.rigs import motor as facts
+from drivers.rigs import motor2v
+from drivers.rigs.motor2v import COUNTS_PER_REV
 
 from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 from .running import NUM, PRESSURE, check_pressure
@@ -74,9 +76,9 @@ class SpeedKind(Kind):
         Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
         Parameter("speed_tolerance_pct", "%", 2.0, "band around the set speed that counts as reached",
                   0.1, 20.0),
-        Parameter("speed_kp", "1", 2.0, "speed controller's gain: windows (0 to 1) per relative speed error",
-                  0.01, 50.0, exclusive_minimum=True),
-        Parameter("speed_ti_s", "s", 1.0, "speed controller's integral time", 0.01, 60.0),
+        Parameter("speed_kp", "1", 1.4, "speed controller's gain at 600 rpm (in proportion to the set speed): "
+                  "windows (0 to 1) per relative speed error", 0.0, 50.0, exclusive_minimum=True),
+        Parameter("speed_ti_s", "s", 0.35, "speed controller's integral time", 0.01, 60.0),
     )
     figures = {
         "speed_setpoint_rpm": "set speed [rpm]", "speed_error_rpm": "speed error (mean abs) [rpm]",
@@ -134,7 +136,7 @@ class SpeedKind(Kind):
         else:
             fig.metrics["speed_setpoint_rpm"] = float(setpoint)
             tolerance = float(run.parameters.get("speed_tolerance_pct", 2.0)) / 100.0
-            _held(run, src, ins, float(setpoint), tolerance, fig)
+            _held(run, src, source, ins, float(setpoint), tolerance, fig)
         _steady(run, src, ins, fig)
         _runout(src, ins.switch_off_s, fig)
 
@@ -159,6 +161,8 @@ class SpeedKind(Kind):
 KIND = SpeedKind()
 
 HELD_KEYS = ("speed_error_rpm", "settling_time_s")
+#: the encoder's signal in a run file (drivers.rigs.motor2v.SIGNAL_NAMES)
+ENCODER = motor2v.SIGNAL_NAMES["encoder"]
 
 
 def hold_instants(run: "RunFile", src: "SpeedSource"):
@@ -173,16 +177,34 @@ def hold_instants(run: "RunFile", src: "SpeedSource"):
     return running_instants(run, src)
 
 
-def _held(run: "RunFile", src: "SpeedSource", ins, setpoint: float, tolerance: float, fig: "Figures") -> None:
+def held_revolutions(run: "RunFile", src: "SpeedSource", source: str, t_from: float, t_to: float):
+    """The whole revolutions from ``t_from`` to ``t_to``: counted by the encoder when the file
+    has its count and the source is the measurement (it is what the controller held, and
+    exact), else from the speed (the tacho, or ``--source sim``: the simulated true speed)."""
+    import numpy as np
+
+    from pamrig.analysis.speed import revolutions, revolutions_of_turns
+
+    if source == "sim" or ENCODER not in run.signal_names:
+        return revolutions(*src.window(t_from, t_to))
+    ds = run.dataset(ENCODER)
+    fs = run.sample_rate(ENCODER)
+    a, b = int(max(0, round(t_from * fs))), int(min(ds.shape[0], round(t_to * fs)))
+    per_rev = float(run.signal_attrs(ENCODER).get("counts_per_rev", COUNTS_PER_REV))
+    return revolutions_of_turns(np.arange(a, b) / fs, np.asarray(ds[a:b], dtype=float) / per_rev)
+
+
+def _held(run: "RunFile", src: "SpeedSource", source: str, ins, setpoint: float, tolerance: float,
+          fig: "Figures") -> None:
     """The speed error over the hold and the settling time, from whole revolutions."""
-    from pamrig.analysis.speed import revolutions, settling_time_s, speed_error_rpm
+    from pamrig.analysis.speed import settling_time_s, speed_error_rpm
 
     if ins.start_s is None or ins.switch_off_s is None:
         fig.why(HELD_KEYS, "no start or no switch_off: not in the file's events, nor found in the signal")
         return
 
     def held() -> None:
-        revs = revolutions(*src.window(ins.start_s, ins.switch_off_s))
+        revs = held_revolutions(run, src, source, ins.start_s, ins.switch_off_s)
         if ins.steady_from_s is not None:
             fig.metrics["speed_error_rpm"] = speed_error_rpm(revs, setpoint, ins.steady_from_s, ins.switch_off_s)
         fig.metrics["settling_time_s"] = settling_time_s(revs, setpoint, tolerance)
