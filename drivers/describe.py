@@ -39,17 +39,20 @@ class DataDescriptor:
 
 def describe_channels(wiring: Wiring, roles: tuple[str, ...], rate: float) -> list[DataDescriptor]:
     """The descriptors of the analog roles ``roles`` as wired: a role the rig's facts name
-    (``SIGNAL_NAMES``, e.g. the tacho as ``tacho_v``) under that name with the facts' attributes;
+    (``SIGNAL_NAMES``, e.g. the tacho as ``tacho_v``) under that name with the facts' attributes
+    and dtype (``SIGNAL_DTYPES``; single precision unless named);
     any other as ``<role>_<units>`` with its calibration (``volts_scale``, ``volts_offset``)."""
     facts = RIGS.get(wiring.rig)
     named: dict[str, str] = getattr(facts, "SIGNAL_NAMES", {})
+    dtypes: dict[str, str] = getattr(facts, "SIGNAL_DTYPES", {})
     out = []
     for role in roles:
         ch = wiring.channels[role]
         scale, offset = (ch.scale, ch.offset) if ch.calibrated else (1.0, 0.0)
         if role in named:
             attrs = tuple(facts.signal_attrs(role, wiring)) if facts is not None else ()
-            out.append(DataDescriptor(named[role], ch.units, rate, role, attrs=attrs, scale=scale, offset=offset))
+            out.append(DataDescriptor(named[role], ch.units, rate, role, dtype=dtypes.get(role, "<f4"),
+                                      attrs=attrs, scale=scale, offset=offset))
         else:
             out.append(DataDescriptor(f"{role}_{ch.units.lower()}", ch.units, rate, role,
                                       attrs=(("volts_scale", ch.scale), ("volts_offset", ch.offset)),

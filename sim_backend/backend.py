@@ -23,10 +23,12 @@ from drivers.describe import DataDescriptor, describe_channels
 from drivers.rigs import SAFE_OUTPUTS
 from drivers.rigs.arm import ArmManualSettings
 from drivers.rigs.motor import MotorManualSettings
+from drivers.rigs.motor2v import Commutation
 from drivers.wiring import Wiring
 
 from .arm import VALVES, ArmParameters, ArmPlant, load_arm_parameters
 from .motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
+from .motor2v import Motor2VPlant, supply_mass_flow
 from .params import MotorParameters, load_motor_parameters
 
 #: resolution of the USB-6009's analog inputs in differential mode
@@ -39,6 +41,7 @@ DEVICE_BUFFER_S = 1.0
 SIM_UNITS = {
     "crank_angle_rad": "rad", "speed_rad_s": "rad/s", "p1_pa": "Pa", "p2_pa": "Pa",
     "mdot1_kg_s": "kg/s", "mdot2_kg_s": "kg/s", "force1_n": "N", "force2_n": "N", "valve": "1",
+    "mdot_supply_kg_s": "kg/s",
 }
 
 
@@ -81,7 +84,7 @@ class _SimStream:
 
     def __init__(self, rig):
         self._rig = rig
-        self._channels = rig.wiring.of_kind("ai")
+        self._channels = self._wired(rig.wiring)
         for c in self._channels:
             if c.role not in self.allowed_roles:
                 raise WiringError(f"the simulated {rig.rig} has no analog signal for role {c.role!r}; "
@@ -90,6 +93,11 @@ class _SimStream:
         self._read = 0
         self._pacer = _Pacer(self._rate)
         self._started = False
+
+    @staticmethod
+    def _wired(wiring: Wiring) -> tuple:
+        """The channels this stream delivers, in the wiring's order (the analog inputs)."""
+        return wiring.of_kind("ai")
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -143,17 +151,22 @@ class SimAnalogStream(_SimStream):
             rig._derived = np.empty((n, 4))
         states = rig.plant.advance(n, derived=rig._derived)
         rig._last_states = states
-        rng = rig.rng
-        p: MotorParameters = rig.parameters
         for row, c in enumerate(self._channels):
             if c.role == "tacho":
-                v = states[:, 1] * (RAD_S_TO_RPM / p.rpm_per_volt) + p.offset_v
-                if p.noise_v > 0:
-                    v = v + rng.normal(0.0, p.noise_v, n)
+                v = tacho_volts(rig, states[:, 1])
             else:
                 lit = rig.plant.optocoupler_lit(states[:, 0]) if supply else np.zeros(n, bool)
-                v = np.where(lit, OPTO_HIGH_V, 0.0) + rng.normal(0.0, 0.002, n)
+                v = np.where(lit, OPTO_HIGH_V, 0.0) + rig.rng.normal(0.0, 0.002, n)
             buffer[row] = quantise(v, c.range_v or 10.0)
+
+
+def tacho_volts(rig: "_SimCrankMotor", omega_rad_s: np.ndarray) -> np.ndarray:
+    """The tachogenerator's voltage at these speeds, with its offset and noise (unquantised)."""
+    p: MotorParameters = rig.parameters
+    v = omega_rad_s * (RAD_S_TO_RPM / p.rpm_per_volt) + p.offset_v
+    if p.noise_v > 0:
+        v = v + rig.rng.normal(0.0, p.noise_v, omega_rad_s.shape[0])
+    return v
 
 
 class _SimOutputs:
@@ -264,12 +277,13 @@ class _SimRig:
         self.close()
 
 
-class SimMotorRig(_SimRig):
-    """The simulated crank motor as a :class:`drivers.Rig`."""
+class _SimCrankMotor(_SimRig):
+    """What both simulated crank motors share (the 5/2 valve's and the two valves'):
+    the parameter set, the operator's settings, the true states of the shaft and muscles."""
 
-    rig = "motor"
-    true_state_units = SIM_UNITS
     true_state_dtypes = {"crank_angle_rad": "<f8"}
+    analog_stream: type[SimAnalogStream]
+    digital_outputs: type[_SimOutputs]
 
     def __init__(self, wiring: Wiring, parameters: MotorParameters | str = "default",
                  seed: int | None = None, realtime: bool = False):
@@ -278,8 +292,8 @@ class SimMotorRig(_SimRig):
         self.settings = MotorSettings()
         self._last_states = np.empty((0, 5))
         self._derived = np.empty((0, 4))
-        self.analog = SimAnalogStream(self)
-        self.outputs = SimOutputs(self)
+        self.analog = self.analog_stream(self)
+        self.outputs = self.digital_outputs(self)
         self.inputs = SimInputs(self)
 
     # -- manual settings: the simulated operator does them
@@ -300,17 +314,15 @@ class SimMotorRig(_SimRig):
         )
         self.plant = self._new_plant()
 
-    def _new_plant(self) -> MotorPlant:
-        return MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
-
     # -- true states for the run file
-    def true_states(self) -> dict[str, np.ndarray]:
+    def _shaft_states(self) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """The block last read: its states, flows and pulls, and the true states both motors have."""
         s = self._last_states
         der = self._derived[:s.shape[0]]
-        return {
+        return s, der, {
             "crank_angle_rad": s[:, 0], "speed_rad_s": s[:, 1], "p1_pa": s[:, 2], "p2_pa": s[:, 3],
             "mdot1_kg_s": der[:, 0], "mdot2_kg_s": der[:, 1], "force1_n": der[:, 2],
-            "force2_n": der[:, 3], "valve": s[:, 4],
+            "force2_n": der[:, 3],
         }
 
     def model_parameters(self) -> dict:
@@ -318,6 +330,109 @@ class SimMotorRig(_SimRig):
                 "settings": {k: (None if isinstance(v, float) and math.isinf(v) else v)
                              for k, v in vars(self.settings).items()},
                 "samples_per_step": self._ensure_plant().samples_per_step}
+
+
+class SimMotorRig(_SimCrankMotor):
+    """The simulated crank motor as a :class:`drivers.Rig`."""
+
+    rig = "motor"
+    true_state_units = SIM_UNITS
+    analog_stream = SimAnalogStream
+    digital_outputs = SimOutputs
+
+    def _new_plant(self) -> MotorPlant:
+        return MotorPlant(self.parameters, self.settings, self.wiring.sample_rate_hz)
+
+    def true_states(self) -> dict[str, np.ndarray]:
+        s, der, out = self._shaft_states()
+        on_supply = s[:, 4] < 0.5   # spool 0: muscle 1 on supply; spool 1: muscle 2
+        return {**out, "valve": s[:, 4], "mdot_supply_kg_s": np.where(on_supply, der[:, 0], der[:, 1])}
+
+
+# ---------------------------------------------------------------- the two-valve motor
+MOTOR2V_SIM_UNITS = {**{k: u for k, u in SIM_UNITS.items() if k != "valve"}, "valve_1": "1", "valve_2": "1"}
+
+
+class SimMotor2VStream(SimAnalogStream):
+    """The tacho (volts) and the encoder (its quantised, unwrapped count as float64) of the
+    simulated two-valve motor, in the wiring's order."""
+
+    allowed_roles = ("tacho", "encoder")
+
+    @staticmethod
+    def _wired(wiring: Wiring) -> tuple:
+        return tuple(c for c in wiring.channels.values() if c.kind in ("ai", "ci"))
+
+    def _fill(self, buffer: np.ndarray, n: int) -> None:
+        rig = self._rig
+        if rig._derived.shape[0] != n:
+            rig._derived = np.empty((n, 4))
+        states = rig.plant.advance(n, derived=rig._derived)
+        rig._last_states = states
+        for row, c in enumerate(self._channels):
+            if c.role == "encoder":
+                buffer[row] = rig.plant.encoder_count(states[:, 0])
+            else:
+                buffer[row] = quantise(tacho_volts(rig, states[:, 1]), c.range_v or 10.0)
+
+
+class SimMotor2VOutputs(_SimOutputs):
+    """The two valves: written directly while the rig does not commutate, refused while it does."""
+
+    allowed = ("valve_1", "valve_2")
+
+    def write(self, role: str, value: bool) -> None:
+        plant = self._rig.plant
+        if plant is not None and plant.commutating:
+            raise WiringError(f"{role}: the valves follow the encoder while the rig commutates; "
+                              f"commutate(False) first")
+        super().write(role, value)
+
+    def _apply(self, plant, role: str, value: bool) -> None:
+        plant.set_valve(1 if role == "valve_1" else 2, value)
+
+    def safe_state(self) -> None:
+        """Commutation off and both valves de-energised (both muscles vented)."""
+        plant = self._rig.plant
+        if plant is not None:
+            plant.commutate(False)
+        super().safe_state()
+
+
+class SimMotor2VRig(_SimCrankMotor):
+    """The simulated two-valve motor (``motor-2v``) as a :class:`drivers.Rig` that commutates
+    its valves itself from its encoder (:class:`drivers.protocols.SupportsCommutation`), as
+    the board's firmware does. ``beta_deg`` of the manual settings is not used (no half-disc)."""
+
+    rig = "motor-2v"
+    true_state_units = MOTOR2V_SIM_UNITS
+    analog_stream = SimMotor2VStream
+    digital_outputs = SimMotor2VOutputs
+
+    def __init__(self, wiring: Wiring, parameters: MotorParameters | str = "default",
+                 seed: int | None = None, realtime: bool = False):
+        self.commutation = Commutation.half_disc(0.0)
+        super().__init__(wiring, parameters, seed, realtime)
+        self._last_states = np.empty((0, 6))
+
+    def _new_plant(self) -> Motor2VPlant:
+        return Motor2VPlant(self.parameters, self.settings, self.wiring.sample_rate_hz,
+                            commutation=self.commutation)
+
+    def set_commutation(self, commutation: Commutation) -> None:
+        """Load the fill windows (from the next encoder count, also while commutating)."""
+        if not isinstance(commutation, Commutation):
+            raise TypeError(f"set_commutation takes a Commutation, got {type(commutation).__name__}")
+        self.commutation = commutation
+        self._ensure_plant().set_commutation(commutation)
+
+    def commutate(self, on: bool) -> None:
+        """True: the valves follow the encoder windows; False: both de-energised, back to ``outputs.write``."""
+        self._ensure_plant().commutate(bool(on))
+
+    def true_states(self) -> dict[str, np.ndarray]:
+        s, der, out = self._shaft_states()
+        return {**out, "valve_1": s[:, 4], "valve_2": s[:, 5], "mdot_supply_kg_s": supply_mass_flow(s, der)}
 
 
 # ---------------------------------------------------------------- the arm
@@ -395,8 +510,10 @@ def open_rig(wiring: Wiring, *, parameters=None, seed: int | None = None,
     (name, path or object) of that rig; the motor's ``"default"`` when None."""
     if wiring.rig == "motor":
         return SimMotorRig(wiring, parameters=parameters or "default", seed=seed, realtime=realtime)
+    if wiring.rig == "motor-2v":
+        return SimMotor2VRig(wiring, parameters=parameters or "default", seed=seed, realtime=realtime)
     if wiring.rig == "arm":
         # the motor's set names ("default", "report") mean the arm's default set
         own = isinstance(parameters, ArmParameters) or (isinstance(parameters, str) and parameters.endswith(".toml"))
         return SimArmRig(wiring, parameters=parameters if own else "default", seed=seed, realtime=realtime)
-    raise WiringError(f"the simulated backend has no {wiring.rig!r} rig; it has: motor, arm")
+    raise WiringError(f"the simulated backend has no {wiring.rig!r} rig; it has: motor, motor-2v, arm")

@@ -141,29 +141,42 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
 # ---------------------------------------------------------------- equations
 @register_jitable
 def muscle_flows(p1, p2, spool, P):
-    """Net mass flows into muscle 1 and 2 [kg/s] for the valve position ``spool``.
+    """Net mass flows into muscle 1 and 2 [kg/s] for the 5/2 valve's position ``spool``.
 
     Spool 0 (coil de-energised): muscle 1 on supply through the throttle, muscle 2
-    vented to ambient. Spool 1: the other way round. The one-way throttle limits
-    the flow *into* the muscles only; back-flow to the supply passes its check valve.
+    vented to ambient. Spool 1: the other way round. A 5/2 valve is two 3/2 valves
+    (:func:`valve_flows`) switched together by one spool.
     """
+    return valve_flows(p1, p2, spool < 0.5, spool >= 0.5, P)
+
+
+@register_jitable
+def supply_flow(p, P):
+    """Mass flow [kg/s] from the supply into a muscle at ``p`` through the valve's inlet
+    path and the throttle. The one-way throttle limits the flow *into* the muscle only;
+    back-flow to the supply passes its check valve."""
     psup = P[PSUP]
-    if spool < 0.5:
-        p_in, p_out = p1, p2
-    else:
-        p_in, p_out = p2, p1
-    if psup >= p_in:
-        m_in = P[FACTOR] * ph.iso6358_mass_flow(psup, p_in, P[C_IN_FWD], P[B_IN], P[TEMP], P[LAM])
-    else:
-        m_in = ph.iso6358_mass_flow(psup, p_in, P[C_IN_REV], P[B_IN], P[TEMP], P[LAM])
-    m_out = -ph.iso6358_mass_flow(p_out, P[PAMB], P[C_OUT], P[B_OUT], P[TEMP], P[LAM])
-    if P[M2] < 0.5:  # vibration test: muscle 2 removed
-        if spool < 0.5:
-            return m_in, 0.0
-        return m_out, 0.0
-    if spool < 0.5:
-        return m_in, m_out
-    return m_out, m_in
+    if psup >= p:
+        return P[FACTOR] * ph.iso6358_mass_flow(psup, p, P[C_IN_FWD], P[B_IN], P[TEMP], P[LAM])
+    return ph.iso6358_mass_flow(psup, p, P[C_IN_REV], P[B_IN], P[TEMP], P[LAM])
+
+
+@register_jitable
+def vent_flow(p, P):
+    """Mass flow [kg/s] into a muscle at ``p`` vented through the valve's outlet path (<= 0)."""
+    return -ph.iso6358_mass_flow(p, P[PAMB], P[C_OUT], P[B_OUT], P[TEMP], P[LAM])
+
+
+@register_jitable
+def valve_flows(p1, p2, on1, on2, P):
+    """Net mass flows into muscle 1 and 2 [kg/s], each muscle on its own 3/2 valve:
+    ``on`` (energised) on supply (:func:`supply_flow`), otherwise vented
+    (:func:`vent_flow`). Muscle 2 removed (vibration test): no flow."""
+    m1 = supply_flow(p1, P) if on1 else vent_flow(p1, P)
+    if P[M2] < 0.5:
+        return m1, 0.0
+    m2 = supply_flow(p2, P) if on2 else vent_flow(p2, P)
+    return m1, m2
 
 
 @register_jitable
@@ -201,10 +214,17 @@ def motor_derivatives(alpha, omega, p1, p2, spool, held, P):
     ``V' = dV/dl * dl/dt``, ``l = l0 - s``, ``dl/dt = -ds/dalpha * omega``.
     While the operator holds the shaft (``held``) it does not move.
     """
+    m1, m2 = muscle_flows(p1, p2, spool, P)
+    return derivatives_with_flows(alpha, omega, p1, p2, m1, m2, held, P)
+
+
+@register_jitable
+def derivatives_with_flows(alpha, omega, p1, p2, m1, m2, held, P):
+    """:func:`motor_derivatives` with the muscles' mass flows ``m1``, ``m2`` [kg/s] given
+    (whatever valves deliver them: the 5/2 valve, or two 3/2 valves)."""
     if held > 0.5:
         omega = 0.0
     ds1, f1, ds2, f2, s1, s2 = muscle_forces(alpha, omega, p1, p2, P)
-    m1, m2 = muscle_flows(p1, p2, spool, P)
     if held > 0.5:
         dalpha = 0.0
         domega = 0.0

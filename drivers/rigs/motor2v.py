@@ -38,6 +38,8 @@ DEFAULT_CHANNELS: dict[str, dict] = {
     "valve_2": {"kind": "do", "channel": "out1"},
 }
 SIGNAL_NAMES = {"tacho": "tacho_v", "encoder": "encoder_counts"}
+#: the unwrapped count grows without bound: double precision holds every count exactly (to 2^53)
+SIGNAL_DTYPES = {"encoder": "<f8"}
 
 
 def signal_attrs(role: str, wiring) -> tuple[tuple[str, float], ...]:
