@@ -147,10 +147,7 @@ class SimAnalogStream(_SimStream):
     def _fill(self, buffer: np.ndarray, n: int) -> None:
         rig = self._rig
         supply = rig.plant.optocoupler_supply
-        if rig._derived.shape[0] != n:
-            rig._derived = np.empty((n, 4))
-        states = rig.plant.advance(n, derived=rig._derived)
-        rig._last_states = states
+        states = rig.advance_plant(n)
         for row, c in enumerate(self._channels):
             if c.role == "tacho":
                 v = tacho_volts(rig, states[:, 1])
@@ -314,6 +311,13 @@ class _SimCrankMotor(_SimRig):
         )
         self.plant = self._new_plant()
 
+    def advance_plant(self, n: int) -> np.ndarray:
+        """Advance the plant by ``n`` samples, keeping their true states, flows and pulls."""
+        if self._derived.shape[0] != n:
+            self._derived = np.empty((n, 4))
+        self._last_states = self.plant.advance(n, derived=self._derived)
+        return self._last_states
+
     # -- true states for the run file
     def _shaft_states(self) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """The block last read: its states, flows and pulls, and the true states both motors have."""
@@ -365,10 +369,7 @@ class SimMotor2VStream(SimAnalogStream):
 
     def _fill(self, buffer: np.ndarray, n: int) -> None:
         rig = self._rig
-        if rig._derived.shape[0] != n:
-            rig._derived = np.empty((n, 4))
-        states = rig.plant.advance(n, derived=rig._derived)
-        rig._last_states = states
+        states = rig.advance_plant(n)
         for row, c in enumerate(self._channels):
             if c.role == "encoder":
                 buffer[row] = rig.plant.encoder_count(states[:, 0])

@@ -411,18 +411,16 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
 
 
 # ---------------------------------------------------------------- the plant object
-class MotorPlant:
-    """The crank motor as a stateful object that advances in sample periods.
+class CrankPlant:
+    """What every crank-motor plant sets up once (the 5/2 valve's :class:`MotorPlant`, the two
+    valves' :class:`sim_backend.motor2v.Motor2VPlant`): the parameter set and the operator's
+    settings, the packed vector, the stable step and the RK4 grid, the sample clock."""
 
-    ``plant.advance(n)`` integrates ``n`` sample periods with the inputs as they
-    are and returns the true states of those samples (a view into a reused
-    buffer: copy what you keep). ``plant.set_optocoupler_supply(True)`` starts the
-    motor from the current instant.
-    """
+    #: columns of the true states the plant's ``advance`` returns
+    columns: tuple[str, ...] = STATE_COLUMNS
 
-    def __init__(self, parameters: MotorParameters | str = "default",
-                 settings: MotorSettings | None = None, sample_rate_hz: float = TACHO_RATE_HZ,
-                 samples_per_step: int | None = None):
+    def __init__(self, parameters: MotorParameters | str, settings: MotorSettings | None,
+                 sample_rate_hz: float, samples_per_step: int | None):
         if isinstance(parameters, str):
             parameters = load_motor_parameters(parameters)
         self.parameters = parameters
@@ -436,16 +434,50 @@ class MotorPlant:
         if samples_per_step < 1:
             raise ValueError("samples_per_step must be >= 1")
         self.samples_per_step = int(samples_per_step)
-        self.x, self.d = initial_state(self.P, self.settings)
         self.samples = 0
-        self._buf = np.empty((0, len(STATE_COLUMNS)))
-        _compile_now(self.P, self.dt)
-        self._edges = np.empty(0)
-        self.edge_times_s: list[float] = []
+        self._buf = np.empty((0, len(self.columns)))
 
     @property
     def time_s(self) -> float:
         return self.samples * self.dt
+
+    def _buffers(self, n: int, out: np.ndarray | None, derived: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Where ``advance`` writes ``n`` samples: ``out`` or a reused buffer, ``derived`` or none."""
+        if out is None:
+            if self._buf.shape[0] < n:
+                self._buf = np.empty((n, len(self.columns)))
+            out = self._buf[:n]
+        if derived is None:
+            derived = _NO_DERIVED
+        elif derived.shape != (n, 4):
+            raise ValueError(f"derived must have shape ({n}, 4), got {derived.shape}")
+        return out, derived
+
+    def _tick(self, n: int) -> None:
+        """``n`` samples done: the stepper's clock is t0 + n dt; keep it exact in samples to avoid drift."""
+        self.samples += n
+        self.d[D_T] = self.samples * self.dt   # both plants keep their clock in d[D_T] = d[0]
+
+    d: np.ndarray
+
+
+class MotorPlant(CrankPlant):
+    """The crank motor as a stateful object that advances in sample periods.
+
+    ``plant.advance(n)`` integrates ``n`` sample periods with the inputs as they
+    are and returns the true states of those samples (a view into a reused
+    buffer: copy what you keep). ``plant.set_optocoupler_supply(True)`` starts the
+    motor from the current instant.
+    """
+
+    def __init__(self, parameters: MotorParameters | str = "default",
+                 settings: MotorSettings | None = None, sample_rate_hz: float = TACHO_RATE_HZ,
+                 samples_per_step: int | None = None):
+        super().__init__(parameters, settings, sample_rate_hz, samples_per_step)
+        self.x, self.d = initial_state(self.P, self.settings)
+        _compile_now(self.P, self.dt)
+        self._edges = np.empty(0)
+        self.edge_times_s: list[float] = []
 
     @property
     def optocoupler_supply(self) -> bool:
@@ -474,14 +506,7 @@ class MotorPlant:
         With ``derived`` (shape ``(n, 4)``) the mass flows and forces of every
         sample are written there too, ``(m1, m2, F1, F2)``.
         """
-        if out is None:
-            if self._buf.shape[0] < n:
-                self._buf = np.empty((n, len(STATE_COLUMNS)))
-            out = self._buf[:n]
-        if derived is None:
-            derived = _NO_DERIVED
-        elif derived.shape != (n, 4):
-            raise ValueError(f"derived must have shape ({n}, 4), got {derived.shape}")
+        out, derived = self._buffers(n, out, derived)
         edges = self._edges
         if edges.shape[0] < 16 + n // 100:
             edges = self._edges = np.empty(16 + n // 100)
@@ -490,9 +515,7 @@ class MotorPlant:
         if ne > edges.shape[0]:
             raise RuntimeError(f"{ne} optocoupler edges in {n} samples: the shaft turns faster than the model allows")
         self.edge_times_s.extend(edges[:ne].tolist())
-        # the stepper's clock is t0 + n dt; keep it exact in samples to avoid drift
-        self.samples += n
-        self.d[D_T] = self.samples * self.dt
+        self._tick(n)
         return out
 
 

@@ -35,9 +35,9 @@ from drivers.rigs.motor import TACHO_RATE_HZ
 from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 
 from . import motor as mo
-from .motor import (MAX_SAMPLES_PER_STEP, RAD_S_TO_RPM, TD, MotorSettings, derivatives_with_flows,
-                    muscle_forces_cs, pack_parameters, stable_step_s, valve_flows)
-from .params import MotorParameters, load_motor_parameters
+from .motor import (RAD_S_TO_RPM, TD, CrankPlant, MotorSettings, derivatives_with_flows, muscle_forces_cs,
+                    valve_flows)
+from .params import MotorParameters
 
 #: encoder counts per radian of crank angle
 COUNTS_PER_RAD = COUNTS_PER_REV / (2.0 * math.pi)
@@ -299,7 +299,7 @@ def initial_state_2v(P: np.ndarray, s: MotorSettings) -> tuple[np.ndarray, np.nd
     return x, d
 
 
-class Motor2VPlant:
+class Motor2VPlant(CrankPlant):
     """The two-valve motor as a stateful object that advances in sample periods.
 
     ``plant.advance(n)`` integrates ``n`` sample periods and returns the true states of
@@ -308,32 +308,17 @@ class Motor2VPlant:
     ``settings.beta_deg`` is not used: the variant has no half-disc.
     """
 
+    columns = STATE_COLUMNS
+
     def __init__(self, parameters: MotorParameters | str = "default",
                  settings: MotorSettings | None = None, sample_rate_hz: float = TACHO_RATE_HZ,
                  samples_per_step: int | None = None, commutation: Commutation | None = None):
-        if isinstance(parameters, str):
-            parameters = load_motor_parameters(parameters)
-        self.parameters = parameters
-        self.settings = settings or MotorSettings()
-        self.dt = 1.0 / float(sample_rate_hz)
-        self.P = pack_parameters(parameters, self.settings)
-        self.h_max = stable_step_s(self.P)
-        if samples_per_step is None:
-            samples_per_step = max(1, min(MAX_SAMPLES_PER_STEP, int(self.h_max / self.dt)))
-        if samples_per_step < 1:
-            raise ValueError("samples_per_step must be >= 1")
-        self.samples_per_step = int(samples_per_step)
+        super().__init__(parameters, settings, sample_rate_hz, samples_per_step)
         self.x, self.d = initial_state_2v(self.P, self.settings)
-        self.samples = 0
-        self._buf = np.empty((0, len(STATE_COLUMNS)))
         self._edges = np.empty((0, len(EDGE_COLUMNS)))
         self.edges: list[tuple[float, int, int, int]] = []
         self.set_commutation(commutation or Commutation.half_disc(0.0))
         _compile_now(self.P, self.dt)
-
-    @property
-    def time_s(self) -> float:
-        return self.samples * self.dt
 
     @property
     def commutating(self) -> bool:
@@ -370,14 +355,7 @@ class Motor2VPlant:
                 derived: np.ndarray | None = None) -> np.ndarray:
         """True states of the next ``n`` samples, shape ``(n, 6)``; with ``derived``
         (shape ``(n, 4)``) the flows and pulls ``(m1, m2, F1, F2)`` of every sample too."""
-        if out is None:
-            if self._buf.shape[0] < n:
-                self._buf = np.empty((n, len(STATE_COLUMNS)))
-            out = self._buf[:n]
-        if derived is None:
-            derived = _NO_DERIVED
-        elif derived.shape != (n, 4):
-            raise ValueError(f"derived must have shape ({n}, 4), got {derived.shape}")
+        out, derived = self._buffers(n, out, derived)
         if self._edges.shape[0] < 16 + n // 10:
             self._edges = np.empty((16 + n // 10, len(EDGE_COLUMNS)))
         ne = advance_2v(self.x, self.d, self.P, n, self.dt, self.samples_per_step, self.h_max, out,
@@ -385,8 +363,7 @@ class Motor2VPlant:
         if ne > self._edges.shape[0]:
             raise RuntimeError(f"{ne} valve switches in {n} samples: the shaft turns faster than the model allows")
         self.edges.extend((float(r[0]), int(r[1]), int(r[2]), int(r[3])) for r in self._edges[:ne])
-        self.samples += n
-        self.d[D_T] = self.samples * self.dt
+        self._tick(n)
         return out
 
 
