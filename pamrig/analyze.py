@@ -10,7 +10,7 @@ import numpy as np
 
 from . import analysis as an
 from .kinds import Kind, get, metric_keys
-from .runfile import RunFile, RunFileError
+from .runfile import Recording, RunFile, RunFileError
 from .validate import damaged
 
 #: the keys of ``pamrig analyze --json``: every figure every registered kind declares
@@ -112,7 +112,7 @@ MAX_INPUT_V = 20.0
 MAX_SPEED_RAD_S = 1.0e4
 
 
-def speed_source(run: RunFile, source: str = "tacho") -> SpeedSource:
+def speed_source(run: Recording, source: str = "tacho") -> SpeedSource:
     if source == "sim":
         ds = run.dataset("speed_rad_s", group="sim")
         return SpeedSource(ds, 30.0 / math.pi, run.sample_rate("speed_rad_s", "sim"), MAX_SPEED_RAD_S * 30.0 / math.pi,
@@ -124,7 +124,7 @@ def speed_source(run: RunFile, source: str = "tacho") -> SpeedSource:
         run.signal_attrs("tacho_v")["rpm_per_volt"])), str(run.path), "/signals/tacho_v")
 
 
-def speed_rpm(run: RunFile) -> tuple[np.ndarray, np.ndarray, float]:
+def speed_rpm(run: Recording) -> tuple[np.ndarray, np.ndarray, float]:
     """``(t_s, speed_rpm, fs)`` of the whole recording, from the tacho and the file's k_n."""
     src = speed_source(run)
     t, v = src.window(0.0, len(src) / src.fs)
@@ -137,7 +137,7 @@ def ring_figures(prefix: str, r: an.RingDown) -> dict:
             f"{prefix}frequency_hz": r.frequency_hz}
 
 
-def optocoupler_edges(run: RunFile, t_from: float, t_to: float) -> np.ndarray | None:
+def optocoupler_edges(run: Recording, t_from: float, t_to: float) -> np.ndarray | None:
     """Times of the optocoupler's edges (half-turns), when its signal was recorded."""
     if "optocoupler" not in run.signal_names:
         return None
@@ -177,13 +177,13 @@ class Figures:
         except Exception as exc:  # a figure that cannot be computed says why
             self.why(keys, f"could not be computed ({type(exc).__name__}: {exc})")
 
-    def result(self, run: RunFile, fallback: str) -> FileAnalysis:
+    def result(self, run: Recording, fallback: str) -> FileAnalysis:
         self.why(self.keys, fallback)
         return FileAnalysis(run.name, run.protocol, run.status, self.metrics, self.details,
                             detected=self.detected, reasons=self.reasons)
 
 
-def tacho_source(run: RunFile, source: str, fig: Figures) -> SpeedSource | None:
+def tacho_source(run: Recording, source: str, fig: Figures) -> SpeedSource | None:
     """The speed of a motor run, or None with the reason given to every figure."""
     if "tacho_v" not in run.signal_names:
         fig.why(fig.keys, f"no analysis for rig {run.rig!r} without a tacho signal")
@@ -195,7 +195,7 @@ def tacho_source(run: RunFile, source: str, fig: Figures) -> SpeedSource | None:
     return src
 
 
-def analyze_run(run: RunFile, source: str = "tacho") -> FileAnalysis:
+def analyze_run(run: Recording, source: str = "tacho") -> FileAnalysis:
     """All figures of a run, by its kind; ``source="sim"`` uses the simulated true speed.
 
     Every key of :data:`METRIC_KEYS` is there (None where it does not apply). Only the

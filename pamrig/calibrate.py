@@ -27,10 +27,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .twin import FIGURE_KEYS, Setup, SetupError, setup_from_name, setup_from_run, twin_figures
+
+if TYPE_CHECKING:
+    from sim_backend.params import Spec
 
 #: figures of a run file used as targets (cycles to 500 rpm is an integer, with no gradient;
 #: theta and lambda repeat D and the ripple)
@@ -163,7 +167,7 @@ def default_free(cls) -> list[str]:
     return [s.dotted for s in specs(cls) if s.fit]
 
 
-def free_specs(keys: list[str], cls) -> list:
+def free_specs(keys: list[str], cls) -> list[Spec]:
     """The declarations of the free keys, or one line naming the key that cannot be fitted."""
     from sim_backend.params import _suggest, spec_map, specs
     m = spec_map(cls)
@@ -187,27 +191,29 @@ def free_specs(keys: list[str], cls) -> list:
 class Free:
     """One free parameter and the fit's variable for it: ``z = ln(v / v0)`` or ``(v - v0) / scale``."""
 
-    spec: object
+    spec: Spec
     start: float
     log: bool
     scale: float
 
     @classmethod
-    def of(cls, spec, start: float) -> "Free":
-        if start > 0 and spec.low >= 0:
+    def of(cls, spec: Spec, start: float) -> "Free":
+        low, high = spec.limits
+        if start > 0 and low >= 0:
             return cls(spec, start, True, 1.0)
-        return cls(spec, start, False, max(abs(start), 1e-3 * (spec.high - spec.low)))
+        return cls(spec, start, False, max(abs(start), 1e-3 * (high - low)))
 
     def value(self, z: float) -> float:
+        low, high = self.spec.limits
         v = self.start * math.exp(z) if self.log else self.start + z * self.scale
-        return min(max(v, self.spec.low), self.spec.high)
+        return min(max(v, low), high)
 
     def bounds(self) -> tuple[float, float]:
-        s = self.spec
+        low, high = self.spec.limits
         if self.log:
-            lo = max(s.low, 1e-4 * self.start)
-            return math.log(lo / self.start), math.log(s.high / self.start)
-        return (s.low - self.start) / self.scale, (s.high - self.start) / self.scale
+            lo = max(low, 1e-4 * self.start)
+            return math.log(lo / self.start), math.log(high / self.start)
+        return (low - self.start) / self.scale, (high - self.start) / self.scale
 
 
 # ---------------------------------------------------------------- evaluation
@@ -281,9 +287,7 @@ class Problem:
             n = max(1, min(len(tasks), int(getattr(self.executor, "jobs", len(tasks)) or len(tasks))))
             pending = [self.executor.submit(_figures_batch, tasks[i::n]) for i in range(n)]
             batches = [f.result() for f in pending]
-            results = [None] * len(tasks)
-            for i, batch in enumerate(batches):
-                results[i::n] = batch
+            results = [batches[k % n][k // n] for k in range(len(tasks))]   # batch i holds tasks i, i + n, ...
         else:
             results = list(self.executor.map(_figures_task, tasks))
         self.simulations += len(tasks)
@@ -400,8 +404,6 @@ def calibrate(targets: list[Target], base_params, free_keys: list, executor,
               progress: Callable[[str], None] = lambda s: None,
               max_evaluations: int = MAX_EVALUATIONS) -> Result:
     """Fit the free parameters (their declarations) of ``base_params`` to the targets."""
-    from scipy.optimize import least_squares
-
     t0 = time.monotonic()
     free_all = [Free.of(s, float(getattr(base_params, s.key))) for s in free_keys]
     problem = Problem(targets, base_params, free_all, executor, progress)
@@ -410,63 +412,87 @@ def calibrate(targets: list[Target], base_params, free_keys: list, executor,
     lb, ub = (np.array(b) for b in zip(*[f.bounds() for f in free_all]))
     start = problem.evaluate([z0])[0]
     J0 = jacobian(problem, z0, start.residuals, (lb, ub))
-    progress(f"start: cost {robust_cost(start.residuals):.5g}, rms relative error "
-             f"{_rms(start.residuals):.2%}  [{problem.simulations} simulations, {time.monotonic() - t0:.1f} s]")
+    progress(_status("start", start.residuals, problem, t0))
     first = identifiability(J0, keys_all)
     for line in first.lines()[:len(first.no_influence)]:
         progress(line)
     keep = [i for i, k in enumerate(keys_all) if k not in first.no_influence]
-    free = [free_all[i] for i in keep]
-    problem.free = free
-    final_params, final_res = base_params, start.residuals
-    converged, message = False, "no free parameter has an influence on the targets: nothing fitted"
-    ident = first
-    if free:
-        cache = {z0[keep].tobytes(): (start, J0[:, keep])}
-        state = {"n": 0}
+    problem.free = [free_all[i] for i in keep]
+    if problem.free:
+        fit = _Fit(problem, (lb[keep], ub[keep]), t0, z0[keep], start, J0[:, keep])
+        outcome = fit.run(first, max_evaluations)
+    else:
+        outcome = _Outcome(base_params, start.residuals, start, False,
+                           "no free parameter has an influence on the targets: nothing fitted", first)
+    values = {f.spec.dotted: float(getattr(outcome.params, f.spec.key)) for f in free_all}
+    return Result(targets, free_all, [f.spec.dotted for f in problem.free], values,
+                  problem.simulated(start.figures), problem.simulated(outcome.evaluation.figures),
+                  robust_cost(start.residuals), robust_cost(outcome.residuals), outcome.converged, outcome.message,
+                  outcome.identifiability, outcome.params, problem.evaluations, problem.simulations,
+                  time.monotonic() - t0, problem.errors)
 
-        def fun(z):
-            key = z.tobytes()
-            if key in cache:
-                return cache[key][0].residuals
-            ev = problem.evaluate([z])[0]
-            cache[key] = (ev, None)
-            state["n"] += 1
-            progress(f"evaluation {state['n']}: cost {robust_cost(ev.residuals):.5g}, rms relative error "
-                     f"{_rms(ev.residuals):.2%}  [{problem.simulations} simulations, {time.monotonic() - t0:.1f} s]")
-            return ev.residuals
 
-        def jac(z, *args):
-            key = z.tobytes()
-            ev, J = cache.get(key, (None, None))
-            if J is None:
-                f0 = fun(z)
-                J = jacobian(problem, z, f0, (lb[keep], ub[keep]))
-                cache[key] = (cache[key][0], J)
-            return J
+def _status(what: str, residuals: np.ndarray, problem: Problem, t0: float) -> str:
+    return (f"{what}: cost {robust_cost(residuals):.5g}, rms relative error {_rms(residuals):.2%}  "
+            f"[{problem.simulations} simulations, {time.monotonic() - t0:.1f} s]")
 
-        res = least_squares(fun, z0[keep], jac=jac, bounds=(lb[keep], ub[keep]), loss=LOSS, f_scale=F_SCALE,
+
+@dataclass
+class _Outcome:
+    """Where the fit ended: the parameters, their residuals and figures, and what it says."""
+
+    params: object
+    residuals: np.ndarray
+    evaluation: Evaluation
+    converged: bool
+    message: str
+    identifiability: Identifiability
+
+
+class _Fit:
+    """``least_squares`` over the problem's free parameters, each vector evaluated once
+    (its residuals and, when asked, its Jacobian kept)."""
+
+    def __init__(self, problem: Problem, bounds: tuple[np.ndarray, np.ndarray], t0: float,
+                 z0: np.ndarray, start: Evaluation, J0: np.ndarray):
+        self.problem, self.bounds, self.t0, self.z0 = problem, bounds, t0, z0
+        self.cache: dict[bytes, tuple[Evaluation, np.ndarray | None]] = {z0.tobytes(): (start, J0)}
+        self.n = 0
+
+    def fun(self, z: np.ndarray) -> np.ndarray:
+        key = z.tobytes()
+        if key in self.cache:
+            return self.cache[key][0].residuals
+        ev = self.problem.evaluate([z])[0]
+        self.cache[key] = (ev, None)
+        self.n += 1
+        self.problem.progress(_status(f"evaluation {self.n}", ev.residuals, self.problem, self.t0))
+        return ev.residuals
+
+    def jac(self, z: np.ndarray, *args) -> np.ndarray:
+        key = z.tobytes()
+        J = self.cache[key][1] if key in self.cache else None
+        if J is None:
+            f0 = self.fun(z)
+            J = jacobian(self.problem, z, f0, self.bounds)
+            self.cache[key] = (self.cache[key][0], J)
+        return J
+
+    def run(self, first: Identifiability, max_evaluations: int) -> _Outcome:
+        from scipy.optimize import least_squares
+
+        res = least_squares(self.fun, self.z0, jac=self.jac, bounds=self.bounds, loss=LOSS, f_scale=F_SCALE,
                             method="trf", x_scale=1.0, ftol=FTOL, xtol=XTOL, gtol=1e-8,
                             max_nfev=max_evaluations)
-        converged = bool(res.status > 0)
-        message = res.message
-        final_params = problem.params_at(res.x)
-        final_res = cache[res.x.tobytes()][0].residuals if res.x.tobytes() in cache else res.fun
-        fitted_keys = [f.spec.dotted for f in free]
-        after_ident = identifiability(jac(res.x), fitted_keys)
-        ident = Identifiability(first.no_influence, after_ident.trade_offs, first.sensitivity)
-        for line in after_ident.lines():
+        key = res.x.tobytes()
+        final_res = self.cache[key][0].residuals if key in self.cache else res.fun
+        after = identifiability(self.jac(res.x), [f.spec.dotted for f in self.problem.free])
+        for line in after.lines():
             if "trade off" in line:
-                progress(line)
-        final_eval = cache.get(res.x.tobytes(), (None,))[0] or problem.evaluate([res.x])[0]
-    else:
-        final_eval = start
-    sim_before = problem.simulated(start.figures)
-    sim_after = problem.simulated(final_eval.figures)
-    values = {f.spec.dotted: float(getattr(final_params, f.spec.key)) for f in free_all}
-    return Result(targets, free_all, [f.spec.dotted for f in free], values, sim_before, sim_after,
-                  robust_cost(start.residuals), robust_cost(final_res), converged, message, ident,
-                  final_params, problem.evaluations, problem.simulations, time.monotonic() - t0, problem.errors)
+                self.problem.progress(line)
+        final = self.cache[key][0] if key in self.cache else self.problem.evaluate([res.x])[0]
+        return _Outcome(self.problem.params_at(res.x), final_res, final, bool(res.status > 0), res.message,
+                        Identifiability(first.no_influence, after.trade_offs, first.sensitivity))
 
 
 def _rms(r: np.ndarray) -> float:
@@ -502,17 +528,25 @@ def calibrated_set(result: Result, base_set, out: Path, command: str, when: str)
                                 header="\n".join(header), name=out.stem)
 
 
+def _value(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:+.1%}"
+
+
+def _target_rows(result: Result) -> list[tuple[str, str, str, str, str, str, str]]:
+    """Per target: its run, its figure, measured, before, after, and the relative errors (text)."""
+    return [(t.name, t.key, _value(t.measured), _value(b), _value(a), _pct(eb), _pct(ea))
+            for t, b, a, eb, ea in zip(result.targets, result.before, result.after, result.rel_errors("before"),
+                                       result.rel_errors("after"))]
+
+
 def table_lines(result: Result) -> list[str]:
     """The before/after table: target, measured, before, after, relative errors."""
-    def f(v):
-        return "n/a" if v is None else f"{v:.4g}"
-
-    def pct(v):
-        return "n/a" if v is None else f"{v:+.1%}"
-    rows = [("target", "measured", "before", "after", "error before", "error after")]
-    for t, b, a, eb, ea in zip(result.targets, result.before, result.after, result.rel_errors("before"),
-                               result.rel_errors("after")):
-        rows.append((t.label, f(t.measured), f(b), f(a), pct(eb), pct(ea)))
+    rows: list[tuple[str, ...]] = [("target", "measured", "before", "after", "error before", "error after")]
+    rows += [(f"{name} {key}", *cells) for name, key, *cells in _target_rows(result)]
     widths = [max(len(r[i]) for r in rows) for i in range(6)]
     lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
     lines.append("")
@@ -526,25 +560,37 @@ def table_lines(result: Result) -> list[str]:
 
 def report_html(result: Result, out_toml: Path, command: str) -> str:
     """A page with the before/after table, the parameters, the identifiability notes and a plot."""
-    from matplotlib.figure import Figure
-
     from .report import _page, _png, esc
 
-    def f(v):
-        return "n/a" if v is None else f"{v:.4g}"
-
-    def pct(v):
-        return "n/a" if v is None else f"{v:+.1%}"
-    rows = "".join(
-        f"<tr><td class='l'>{esc(t.name)}</td><td class='l'>{esc(t.key)}</td><td>{f(t.measured)}</td>"
-        f"<td>{f(b)}</td><td>{f(a)}</td><td>{pct(eb)}</td><td>{pct(ea)}</td></tr>"
-        for t, b, a, eb, ea in zip(result.targets, result.before, result.after, result.rel_errors("before"),
-                                   result.rel_errors("after")))
+    rows = "".join("<tr>" + "".join(f"<td class='l'>{esc(c)}</td>" for c in cells[:2])
+                   + "".join(f"<td>{c}</td>" for c in cells[2:]) + "</tr>" for cells in _target_rows(result))
     params = "".join(
         f"<tr><td class='l'>{esc(fr.spec.dotted)}</td><td class='l'>{esc(fr.spec.unit)}</td><td>{fr.start:.6g}</td>"
         f"<td>{result.values[fr.spec.dotted]:.6g}</td><td>{result.identifiability.sensitivity.get(fr.spec.dotted, 0):.3g}</td>"
         f"<td class='l'>{'fitted' if fr.spec.dotted in result.fitted else 'no influence: not fitted'}</td></tr>"
         for fr in result.free)
+    state = "converged" if result.converged else f"NOT CONVERGED ({result.message})"
+    notes = "".join(f"<li>{esc(line)}</li>" for line in result.identifiability.lines()) or "<li>none</li>"
+    parts = [f"<h1>Calibration: {esc(out_toml.name)}</h1>",
+             f"<p><code>{esc(command)}</code></p>",
+             f"<p>{esc(state)}; cost {result.cost_before:.4g} &rarr; {result.cost_after:.4g}; rms relative error "
+             f"{result.rms('before'):.1%} &rarr; {result.rms():.1%}; {result.simulations} simulations in "
+             f"{result.wall_s:.1f} s.</p>",
+             "<h2>Figures</h2><table><tr><th class='l'>run</th><th class='l'>figure</th><th>measured</th>"
+             "<th>before</th><th>after</th><th>error before</th><th>error after</th></tr>" + rows + "</table>",
+             _png(_errors_figure(result)),
+             "<h2>Free parameters</h2><table><tr><th class='l'>key</th><th class='l'>unit</th><th>before</th>"
+             "<th>after</th><th>sensitivity</th><th class='l'></th></tr>" + params + "</table>"
+             "<p>Sensitivity: the norm of the parameter's Jacobian column (change of the weighted relative errors "
+             "per e-fold change of the parameter) at the start.</p>",
+             "<h2>What the targets cannot determine</h2><ul>" + notes + "</ul>"]
+    return _page(f"calibration {esc(out_toml.name)}", parts)
+
+
+def _errors_figure(result: Result):
+    """Each target's relative error before and after the fit, as bars."""
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(10, max(2.5, 0.28 * len(result.targets) + 1)))
     ax = fig.add_subplot()
     y = np.arange(len(result.targets))
@@ -558,19 +604,4 @@ def report_html(result: Result, out_toml: Path, command: str) -> str:
     ax.set_xlabel("relative error [%]")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="x")
-    state = "converged" if result.converged else f"NOT CONVERGED ({result.message})"
-    notes = "".join(f"<li>{esc(line)}</li>" for line in result.identifiability.lines()) or "<li>none</li>"
-    parts = [f"<h1>Calibration: {esc(out_toml.name)}</h1>",
-             f"<p><code>{esc(command)}</code></p>",
-             f"<p>{esc(state)}; cost {result.cost_before:.4g} &rarr; {result.cost_after:.4g}; rms relative error "
-             f"{result.rms('before'):.1%} &rarr; {result.rms():.1%}; {result.simulations} simulations in "
-             f"{result.wall_s:.1f} s.</p>",
-             "<h2>Figures</h2><table><tr><th class='l'>run</th><th class='l'>figure</th><th>measured</th>"
-             "<th>before</th><th>after</th><th>error before</th><th>error after</th></tr>" + rows + "</table>",
-             _png(fig),
-             "<h2>Free parameters</h2><table><tr><th class='l'>key</th><th class='l'>unit</th><th>before</th>"
-             "<th>after</th><th>sensitivity</th><th class='l'></th></tr>" + params + "</table>"
-             "<p>Sensitivity: the norm of the parameter's Jacobian column (change of the weighted relative errors "
-             "per e-fold change of the parameter) at the start.</p>",
-             "<h2>What the targets cannot determine</h2><ul>" + notes + "</ul>"]
-    return _page(f"calibration {esc(out_toml.name)}", parts)
+    return fig

@@ -16,7 +16,7 @@ import numpy as np
 
 from .analyze import FileAnalysis, analyze_run, speed_source
 from .runfile import RunFile
-from .twin import FIGURE_KEYS, Setup, TwinRun, setup_from_run, twin_analysis
+from .twin import FIGURE_KEYS, Setup, SetupError, TwinRun, setup_from_run, twin_analysis
 
 
 @dataclass
@@ -127,14 +127,24 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
              "<h2>Figures</h2><table><tr><th class='l'>figure</th><th>measured</th><th>simulated</th>"
              "<th>relative error</th></tr>" + rows + "</table>",
              "<h2>Speed over the whole run</h2>" + _overlay(run, c.twin, 0.0, end, "whole run", events)]
-    if s.protocol == "running":
-        t_steady = next((t for t, k in events if k == "steady"), s.t_start + 1.0)
-        phases = [("acceleration", s.t_start - 0.05, min(t_steady, s.t_start + 1.0)),
-                  ("steady state", t_steady, min(s.t_off, t_steady + 0.5)),
-                  ("run-out", s.t_off, min(end, s.t_off + 3.0))]
-    else:
-        phases = [("ring-down", max(0.0, s.t_trigger - 0.05), min(end, s.t_trigger + 1.0))]
+    try:
+        phases = _phases(s, events, end)
+    except SetupError as exc:   # setup_from_run gives every time the phases need; said, never guessed
+        parts.append(f"<p>No plots per phase: {esc(str(exc))}.</p>")
+        phases = []
     for title, a, b in phases:
         if b > a:
             parts.append(f"<h2>{esc(title)}</h2>" + _overlay(run, c.twin, a, b, title, events))
     return _page(f"{esc(c.name)} compared", parts)
+
+
+def _phases(s: Setup, events: list, end: float) -> list[tuple[str, float, float]]:
+    """The windows plotted per phase (title, from, to) [s]."""
+    if s.protocol == "running":
+        t_start, t_off = s.need("t_start", "t_off")
+        t_steady = next((t for t, k in events if k == "steady"), t_start + 1.0)
+        return [("acceleration", t_start - 0.05, min(t_steady, t_start + 1.0)),
+                ("steady state", t_steady, min(t_off, t_steady + 0.5)),
+                ("run-out", t_off, min(end, t_off + 3.0))]
+    (t_trigger,) = s.need("t_trigger")
+    return [("ring-down", max(0.0, t_trigger - 0.05), min(end, t_trigger + 1.0))]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -27,10 +28,18 @@ from .analyze import FileAnalysis, analyze_run
 from .kinds import get as get_kind
 from .runfile import Event
 
+
+def _figures_of(protocol: str) -> tuple[str, ...]:
+    kind = get_kind(protocol)
+    if kind is None:  # pragma: no cover - the motor's kinds are built in
+        raise RuntimeError(f"no experiment kind {protocol!r} is registered")
+    return tuple(kind.figures)
+
+
 #: the figures ``pamrig analyze`` gives for each motor protocol (the kinds' declarations)
-FIGURE_KEYS = {k: tuple(get_kind(k).figures) for k in ("vibration", "running")}
+FIGURE_KEYS = {k: _figures_of(k) for k in ("vibration", "running")}
 #: the tacho input's range on the lab's wiring [V] (its ADC steps are part of the signal)
-TACHO_RANGE_V = 5.0
+TACHO_RANGE_V = float(facts.DEFAULT_CHANNELS["tacho"]["range_v"])
 #: seed of the twin's tacho noise: the same noise for every parameter set, so a fit sees smooth figures
 TWIN_SEED = 0
 
@@ -78,6 +87,15 @@ class Setup:
     @property
     def figure_keys(self) -> tuple[str, ...]:
         return FIGURE_KEYS[self.protocol]
+
+    def need(self, *attrs: str) -> tuple[float, ...]:
+        """The values of these times and durations, or :class:`SetupError` naming those this
+        setup lacks (each protocol's setup has its own; the other protocol's are None)."""
+        values = tuple(getattr(self, a) for a in attrs)
+        missing = [a for a, v in zip(attrs, values) if v is None]
+        if missing:
+            raise SetupError(f"{self.name}: the {self.protocol} test's setup has no {', '.join(missing)}")
+        return values
 
 
 #: the protocol's attributes the twin follows (the running test's rest is the twin's t_start)
@@ -171,7 +189,7 @@ def setup_from_run(run) -> Setup:
     if s.protocol != run.protocol:
         raise SetupError(f"{run.name}: the name says a {s.protocol} test, the file a {run.protocol} test")
     p = run.parameters or {}
-    changes = {k: float(p[k]) for k in ("pressure_bar", "spindle_pct", "beta_deg", "displacement_deg",
+    changes: dict[str, Any] = {k: float(p[k]) for k in ("pressure_bar", "spindle_pct", "beta_deg", "displacement_deg",
                                         "max_accel_s", "steady_s", "runout_s", "pre_trigger_s",
                                         "ringdown_s", "release_after_s", "trigger_rpm")
                if isinstance(p.get(k), (int, float)) and not isinstance(p.get(k), bool)}
@@ -280,72 +298,114 @@ def _tacho(omega: np.ndarray, params, rng) -> np.ndarray:
 
 def simulate_twin(setup: Setup, params, seed: int | None = TWIN_SEED) -> TwinRun:
     """The twin's recording of ``setup`` with the motor parameters ``params``."""
-    from experiments.base import steady
-    from sim_backend.motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
+    rng = np.random.default_rng(seed)
+    if setup.protocol == "vibration":
+        return _simulate_vibration(setup, params, rng)
+    return _simulate_running(setup, params, rng)
+
+
+def _simulate_vibration(setup: Setup, params, rng) -> TwinRun:
+    """Displace, release, and keep the ring-down from the pre-trigger on, as the protocol records it."""
+    from sim_backend.motor import MotorPlant, MotorSettings
 
     fs = setup.sample_rate_hz
-    rng = np.random.default_rng(seed)
-    n_of = lambda t: int(round(t * fs))  # noqa: E731
-    if setup.protocol == "vibration":
-        t_trig = setup.t_trigger if setup.t_trigger is not None else setup.pre_trigger_s
-        release = max(setup.release_after_s, t_trig + setup.block_s)
-        settings = MotorSettings(configuration="vibration", supply_pressure_bar=setup.pressure_bar,
-                                 displacement_deg=setup.displacement_deg, release_at_s=release)
-        plant = MotorPlant(params, settings, fs)
-        n = n_of(release + 1.0 + setup.ringdown_s)
-        omega = plant.advance(n)[:, 1].copy()
-        tacho = _tacho(omega, params, rng)
-        above = np.flatnonzero(np.abs(tacho * params.rpm_per_volt) > setup.trigger_rpm)
-        if not above.size:
-            return TwinRun(setup.name, "vibration", fs, tacho[:0], omega[:0],
-                           [Event(0.0, "no_trigger", "the shaft never moved")], {})
-        k = int(above[0])
-        origin = max(0, k - n_of(t_trig))
-        end = min(n, k + n_of(setup.ringdown_s))
-        events = [Event(0.0, "armed", ""), Event((k - origin) / fs, "trigger", f"|speed| > {setup.trigger_rpm:g} rpm")]
-        return TwinRun(setup.name, "vibration", fs, tacho[origin:end], omega[origin:end], _kept(events, setup),
-                       {"pressure_bar": setup.pressure_bar, "displacement_deg": setup.displacement_deg},
-                       rpm_per_volt=params.rpm_per_volt)
+    ringdown_s, trigger_rpm, release_after_s = setup.need("ringdown_s", "trigger_rpm", "release_after_s")
+    t_trig = setup.t_trigger if setup.t_trigger is not None else setup.need("pre_trigger_s")[0]
+    release = max(release_after_s, t_trig + setup.block_s)
+    settings = MotorSettings(configuration="vibration", supply_pressure_bar=setup.pressure_bar,
+                             displacement_deg=setup.displacement_deg, release_at_s=release)
+    plant = MotorPlant(params, settings, fs)
+    n = _samples(release + 1.0 + ringdown_s, fs)
+    omega = plant.advance(n)[:, 1].copy()
+    tacho = _tacho(omega, params, rng)
+    above = np.flatnonzero(np.abs(tacho * params.rpm_per_volt) > trigger_rpm)
+    if not above.size:
+        return TwinRun(setup.name, "vibration", fs, tacho[:0], omega[:0],
+                       [Event(0.0, "no_trigger", "the shaft never moved")], {})
+    k = int(above[0])
+    origin = max(0, k - _samples(t_trig, fs))
+    end = min(n, k + _samples(ringdown_s, fs))
+    events = [Event(0.0, "armed", ""), Event((k - origin) / fs, "trigger", f"|speed| > {trigger_rpm:g} rpm")]
+    return TwinRun(setup.name, "vibration", fs, tacho[origin:end], omega[origin:end], _kept(events, setup),
+                   {"pressure_bar": setup.pressure_bar, "displacement_deg": setup.displacement_deg},
+                   rpm_per_volt=params.rpm_per_volt)
+
+
+def _samples(t: float, fs: float) -> int:
+    return int(round(t * fs))
+
+
+class _Shaft:
+    """The plant advanced sample by sample, its shaft speed kept [rad/s]."""
+
+    def __init__(self, plant, fs: float):
+        self.plant, self.fs = plant, fs
+        self.chunks: list[np.ndarray] = []
+        self.done = 0
+
+    @property
+    def t(self) -> float:
+        return self.done / self.fs
+
+    def advance(self, n: int) -> np.ndarray:
+        chunk = self.plant.advance(n)[:, 1].copy()
+        self.chunks.append(chunk)
+        self.done += n
+        return chunk
+
+    def advance_to(self, t: float) -> None:
+        k = _samples(t, self.fs) - self.done
+        if k > 0:
+            self.advance(k)
+
+    def omega(self) -> np.ndarray:
+        return np.concatenate(self.chunks) if self.chunks else np.empty(0)
+
+
+def _run_to_steady(shaft: _Shaft, setup: Setup, t_start: float) -> float:
+    """Run on block by block until the block means are steady as the protocol finds them (or
+    the acceleration phase ends); the time reached."""
+    from experiments.base import steady
+    from sim_backend.motor import RAD_S_TO_RPM
+
+    max_accel_s, window_s, tolerance = setup.need("max_accel_s", "steady_window_s", "steady_tolerance")
+    block = max(1, _samples(setup.block_s, shaft.fs))
+    window = max(2, int(round(window_s / setup.block_s)))
+    means: list[float] = []
+    t_limit = t_start + max_accel_s
+    while True:
+        means = (means + [float(np.mean(shaft.advance(block))) * RAD_S_TO_RPM])[-window:]
+        if len(means) == window and steady(means, tolerance):
+            break
+        if shaft.t >= t_limit - 1e-9:
+            break
+    return shaft.t
+
+
+def _simulate_running(setup: Setup, params, rng) -> TwinRun:
+    """Rest, start, accelerate to the steady state, switch off and run out, at the setup's times."""
+    from sim_backend.motor import MotorPlant, MotorSettings
+
+    fs = setup.sample_rate_hz
     settings = MotorSettings(configuration="running", supply_pressure_bar=setup.pressure_bar,
                              spindle_pct=setup.spindle_pct, beta_deg=setup.beta_deg)
-    plant = MotorPlant(params, settings, fs)
-    chunks: list[np.ndarray] = []
-    done = 0
-
-    def advance_to(t: float) -> None:
-        nonlocal done
-        k = n_of(t) - done
-        if k > 0:
-            chunks.append(plant.advance(k)[:, 1].copy())
-            done += k
-
-    advance_to(setup.t_start)
-    plant.set_optocoupler_supply(True)
-    events = [Event(0.0, "phase", "rest"), Event(setup.t_start, "start", "optocoupler supply on")]
-    t_steady = setup.t_steady
-    if t_steady is None:  # detect the steady state as the protocol does, on block means
-        block = max(1, n_of(setup.block_s))
-        window = max(2, int(round(setup.steady_window_s / setup.block_s)))
-        means: list[float] = []
-        t_limit = setup.t_start + setup.max_accel_s
-        while True:
-            chunks.append(plant.advance(block)[:, 1].copy())
-            done += block
-            means = (means + [float(np.mean(chunks[-1])) * RAD_S_TO_RPM])[-window:]
-            if len(means) == window and steady(means, setup.steady_tolerance):
-                break
-            if done / fs >= t_limit - 1e-9:
-                break
-        t_steady = done / fs
+    shaft = _Shaft(MotorPlant(params, settings, fs), fs)
+    (t_start,) = setup.need("t_start")
+    shaft.advance_to(t_start)
+    shaft.plant.set_optocoupler_supply(True)
+    events = [Event(0.0, "phase", "rest"), Event(t_start, "start", "optocoupler supply on")]
+    if setup.t_steady is None:  # detect the steady state as the protocol does, on block means
+        t_steady = _run_to_steady(shaft, setup, t_start)
     else:
-        advance_to(t_steady)
+        t_steady = setup.t_steady
+        shaft.advance_to(t_steady)
     events.append(Event(t_steady, "phase", "steady"))
-    t_off = setup.t_off if setup.t_off is not None else t_steady + setup.steady_s
-    advance_to(t_off)
-    plant.set_optocoupler_supply(False)
+    t_off = setup.t_off if setup.t_off is not None else t_steady + setup.need("steady_s")[0]
+    shaft.advance_to(t_off)
+    shaft.plant.set_optocoupler_supply(False)
     events.append(Event(t_off, "switch_off", "optocoupler supply off"))
-    advance_to(setup.t_end if setup.t_end is not None else t_off + setup.runout_s)
-    omega = np.concatenate(chunks) if chunks else np.empty(0)
+    shaft.advance_to(setup.t_end if setup.t_end is not None else t_off + setup.need("runout_s")[0])
+    omega = shaft.omega()
     return TwinRun(setup.name, "running", fs, _tacho(omega, params, rng), omega, _kept(events, setup),
                    {"pressure_bar": setup.pressure_bar, "spindle_pct": setup.spindle_pct,
                     "beta_deg": setup.beta_deg}, rpm_per_volt=params.rpm_per_volt)

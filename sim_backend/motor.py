@@ -568,7 +568,7 @@ def simulate(configuration: str = "running", *, parameters: MotorParameters | st
     plant = MotorPlant(parameters, settings, sample_rate_hz, samples_per_step)
     n_total = int(round(duration_s * sample_rate_hz))
     states = np.empty((n_total, len(STATE_COLUMNS)))
-    der = np.empty((n_total, 4)) if derived else None
+    der: np.ndarray | None = np.empty((n_total, 4)) if derived else None
     on = int(round(on_s * sample_rate_hz)) if not vib else None
     off = int(round(off_s * sample_rate_hz)) if (off_s is not None and not vib) else None
     marks = sorted({0, n_total} | {k for k in (on, off) if k is not None and 0 <= k <= n_total})
@@ -577,8 +577,8 @@ def simulate(configuration: str = "running", *, parameters: MotorParameters | st
             plant.set_optocoupler_supply(True)
         if a == off:
             plant.set_optocoupler_supply(False)
-        plant.advance(b - a, out=states[a:b], derived=der[a:b] if derived else None)
-    if not derived:  # not computed: one read-only NaN column stands for all four
+        plant.advance(b - a, out=states[a:b], derived=None if der is None else der[a:b])
+    if der is None:  # not computed: one read-only NaN column stands for all four
         der = np.broadcast_to(np.full(1, np.nan), (n_total, 4))
     return MotorRun(sample_rate_hz, np.arange(n_total) / sample_rate_hz,
                     states[:, 0], states[:, 1], states[:, 2], states[:, 3], states[:, 4],

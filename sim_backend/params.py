@@ -30,9 +30,9 @@ import math
 import re
 import sys
 from dataclasses import dataclass, field, fields
-from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Any, ClassVar, TypeVar
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -87,10 +87,18 @@ class Spec:
         return (self.numeric and self.low is not None and self.high is not None
                 and math.isfinite(self.low) and math.isfinite(self.high) and self.high > self.low)
 
+    @property
+    def limits(self) -> tuple[float, float]:
+        """The bounds of a numeric parameter (a parameter that takes one of its choices has none)."""
+        if self.low is None or self.high is None:
+            raise ParameterError(f"{self.dotted} takes one of: {', '.join(self.choices)}; it has no numeric bounds")
+        return self.low, self.high
+
     def bounds_text(self) -> str:
         if self.choices:
             return "one of: " + ", ".join(self.choices)
-        return f"{self.unit}; {_num(self.low)} .. {_num(self.high)}"
+        low, high = self.limits
+        return f"{self.unit}; {_num(low)} .. {_num(high)}"
 
     def check(self, value, source: str = "parameters"):
         """The value as stored (a float, or one of the choices); one line if it is wrong."""
@@ -104,10 +112,11 @@ class Spec:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{where} must be a number in {self.unit}, got {value!r}")
         v = float(value)
-        if not math.isfinite(v) or not self.low <= v <= self.high:
+        low, high = self.limits
+        if not math.isfinite(v) or not low <= v <= high:
             unit = "" if self.unit == "1" else f" {self.unit}"
             raise ParameterError(f"{where} = {value!r} is out of its bounds; allowed: "
-                                 f"{_num(self.low)} to {_num(self.high)}{unit}")
+                                 f"{_num(low)} to {_num(high)}{unit}")
         return v
 
 
@@ -131,18 +140,17 @@ def declare_choice(section: str, choices: tuple[str, ...], kind: str, doc: str, 
                                         doc=doc, choices=tuple(choices), default=default)})
 
 
-@lru_cache(maxsize=None)
-def specs(cls) -> tuple[Spec, ...]:
-    """The declared parameters of a parameter class, in declaration order."""
-    out = []
-    for f in fields(cls):
-        meta = f.metadata.get("spec")
-        if meta is not None:
-            out.append(Spec(key=f.name, **meta))
-    return tuple(out)
+_SPECS: dict[type, tuple[Spec, ...]] = {}
 
 
-def spec_map(cls) -> dict[str, Spec]:
+def specs(cls: type[_Parameters]) -> tuple[Spec, ...]:
+    """The declared parameters of a parameter class, in declaration order (read once per class)."""
+    if cls not in _SPECS:
+        _SPECS[cls] = tuple(Spec(key=f.name, **f.metadata["spec"]) for f in fields(cls) if "spec" in f.metadata)
+    return _SPECS[cls]
+
+
+def spec_map(cls: type[_Parameters]) -> dict[str, Spec]:
     """Declared parameters by key and by dotted key."""
     m = {}
     for s in specs(cls):
@@ -151,11 +159,11 @@ def spec_map(cls) -> dict[str, Spec]:
     return m
 
 
-def sections(cls) -> tuple[str, ...]:
+def sections(cls: type[_Parameters]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(s.section for s in specs(cls)))
 
 
-def validate_declared(p) -> None:
+def validate_declared(p: _Parameters) -> None:
     """Every declared value within its declaration (for :meth:`replace` and the loader)."""
     for s in specs(type(p)):
         s.check(getattr(p, s.key), "")
@@ -165,10 +173,16 @@ def _num(x: float) -> str:
     return format(x, ".6g")
 
 
-class _Parameters:
-    """What both rigs' parameter classes share."""
+_P = TypeVar("_P", bound="_Parameters")
 
-    def replace(self, **changes):
+
+class _Parameters:
+    """What both rigs' parameter classes share (each is a frozen dataclass with a ``name``)."""
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+    name: str
+
+    def replace(self: _P, **changes) -> _P:
         """A copy with some values changed (validated like a file)."""
         new = dataclasses.replace(self, **changes)
         new.validate()
@@ -257,7 +271,7 @@ class MotorParameters(_Parameters):
 
 
 # ---------------------------------------------------------------- reading
-def _rig_class(rig: str):
+def _rig_class(rig: str) -> type[_Parameters]:
     if rig == "motor":
         return MotorParameters
     if rig == "arm":
@@ -383,7 +397,7 @@ def _suggest(key: str, cls) -> str:
                 n += 1
             if n > best_n:
                 best, best_n = k, n
-        close = [best] if best_n >= 1 else []
+        close = [best] if best is not None else []   # best is set once a word is shared
     if not close:
         return ""
     s = spec_map(cls)[close[0]]
@@ -472,7 +486,10 @@ def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
 
 def load_motor_parameters(name_or_path: str | Path = "default") -> MotorParameters:
     """Read a crank-motor parameter set: a shipped name (``"default"``, ``"report"``) or a TOML path."""
-    return load_set(name_or_path, "motor").values
+    values = load_set(name_or_path, "motor").values
+    if not isinstance(values, MotorParameters):  # pragma: no cover - load_set reads the rig it is given
+        raise ParameterError(f"{name_or_path}: not a crank-motor parameter set")
+    return values
 
 
 # ---------------------------------------------------------------- sets with their provenance
@@ -480,7 +497,7 @@ def load_motor_parameters(name_or_path: str | Path = "default") -> MotorParamete
 class ParameterSet:
     """A parameter object with the provenance notes and the header of its file."""
 
-    values: object
+    values: _Parameters
     notes: dict = field(default_factory=dict)
     header: str = ""
     source: str = ""
@@ -551,7 +568,7 @@ def rig_of_document(doc: dict) -> str:
     """Which rig a parsed parameter file is for, from its tables."""
     tables = {k for k, v in doc.items() if isinstance(v, dict)}
     scores = {rig: len(tables & set(sections(_rig_class(rig)))) for rig in RIGS}
-    best = max(scores, key=scores.get)
+    best = max(scores, key=lambda rig: scores[rig])
     return best if scores[best] else "motor"
 
 

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from drivers.rigs.motor import TACHO_RATE_HZ
+
 from .motor import (BETA, STATE_COLUMNS, TD, MotorRun, MotorSettings, initial_state,
                     motor_derivatives, pack_parameters)
 from .params import MotorParameters, load_motor_parameters
@@ -21,11 +23,24 @@ from .params import MotorParameters, load_motor_parameters
 DEFAULT_ATOL = np.array([1e-9, 1e-7, 1e-3, 1e-3])
 
 
+class _Crossing:
+    """A ``solve_ivp`` event: the crank angle plus the pre-shift ``beta`` crossing the
+    half-turn boundary ``k`` pi in ``direction`` (an optocoupler edge, which ends the step)."""
+
+    terminal = True
+
+    def __init__(self, beta: float, k: int, direction: float):
+        self.beta, self.k, self.direction = beta, k, direction
+
+    def __call__(self, _t: float, y: np.ndarray) -> float:
+        return y[0] + self.beta - self.k * math.pi
+
+
 def simulate_reference(configuration: str = "running", *, parameters: MotorParameters | str = "default",
                        supply_pressure_bar: float = 7.0, spindle_pct: float = 100.0,
                        beta_deg: float = 0.0, displacement_deg: float = 20.0, on_s: float = 0.1,
                        off_s: float | None = None, release_at_s: float = 0.1,
-                       duration_s: float = 2.0, sample_rate_hz: float = 47_000.0,
+                       duration_s: float = 2.0, sample_rate_hz: float = TACHO_RATE_HZ,
                        rtol: float = 1e-9, atol: np.ndarray = DEFAULT_ATOL) -> MotorRun:
     """Like :func:`sim_backend.motor.simulate` (same arguments), integrated by ``solve_ivp``."""
     if isinstance(parameters, str):
@@ -75,16 +90,7 @@ def simulate_reference(configuration: str = "running", *, parameters: MotorParam
         t_next = min(boundaries)
         events = []
         if supply:
-            k = half_turn
-
-            def up(_t, y, k=k):
-                return y[0] + beta - (k + 1) * math.pi
-
-            def down(_t, y, k=k):
-                return y[0] + beta - k * math.pi
-            up.terminal, up.direction = True, 1.0
-            down.terminal, down.direction = True, -1.0
-            events = [up, down]
+            events = [_Crossing(beta, half_turn + 1, 1.0), _Crossing(beta, half_turn, -1.0)]
         if t_next > t:
             first = np.searchsorted(t_samples, t, "left")
             last = np.searchsorted(t_samples, t_next, "left")
@@ -123,6 +129,6 @@ def simulate_reference(configuration: str = "running", *, parameters: MotorParam
             supply = False
             change_coil(0.0, t)
     run = MotorRun(sample_rate_hz, t_samples, states[:, 0], states[:, 1], states[:, 2],
-                   states[:, 3], states[:, 4], *(np.full(n, np.nan) for _ in range(4)),
-                   edge_times_s=np.asarray(edges))
+                   states[:, 3], states[:, 4], np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan),
+                   np.full(n, np.nan), edge_times_s=np.asarray(edges))
     return run

@@ -16,7 +16,7 @@ from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt
 
 if TYPE_CHECKING:  # pragma: no cover
     from pamrig.analyze import FileAnalysis, Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording, RunFile
 
 _NAME = re.compile(r"^arm-(?P<kind>[a-z]+?)(?P<m>m)?(?P<deg>\d+(?:\.\d+)?)?(?:v(?P<v>\d+))?$", re.ASCII)
 #: the largest target a name may ask for, a degree inside the arm's reach [deg]
@@ -94,7 +94,7 @@ class ArmKind(Kind):
         return ArmName(self.short, deg, version)
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+    def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig.analyze import MIN_SAMPLES
 
         if "angle_deg" not in run.signal_names:
@@ -111,10 +111,10 @@ class ArmKind(Kind):
         targets = [e for e in run.events if e.kind == "target"]
         fig.attempt(fig.keys, lambda: self.arm_figures(run, t, a, switches, targets, fig))
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
+    def arm_figures(self, run: "Recording", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         """The figures from the angle ``angle(t)``, the valve-event times and the target events."""
 
-    def target(self, run: "RunFile", t: Any) -> Any:
+    def target(self, run: "Recording", t: Any) -> Any:
         """The target angle at the times ``t``, or None when the run has no target."""
         return None
 
@@ -123,7 +123,7 @@ class ArmKind(Kind):
         return ["<h2>Angle, pressures, valves</h2>" + rp.arm_plot(run, self.target)]
 
 
-def first_target(run: "RunFile") -> tuple[float, float] | None:
+def first_target(run: "Recording") -> tuple[float, float] | None:
     """``(t_s, degrees)`` of the run's first target event."""
     targets = [e for e in run.events if e.kind == "target"]
     return (targets[0].t_s, float(targets[0].detail)) if targets else None

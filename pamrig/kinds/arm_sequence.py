@@ -13,7 +13,7 @@ from .base import Parameter, ParameterError
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.arm import ArmSequence
     from pamrig.analyze import Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording
 
     from .base import Formatter
 
@@ -45,7 +45,7 @@ class ArmSequenceKind(ArmKind):
     def recorded(self, values: dict, experiment: Any) -> dict:
         return {**super().recorded(values, experiment), "schedule": [list(r) for r in experiment.schedule]}
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
+    def arm_figures(self, run: "Recording", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         if len(t):
             fig.metrics["valve_switches_per_s"] = float(len(switches) / (len(t) / run.sample_rate("angle_deg")))
 

@@ -14,7 +14,7 @@ from .base import Parameter
 
 if TYPE_CHECKING:  # pragma: no cover
     from pamrig.analyze import Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording
 
     from .base import Formatter
 
@@ -32,10 +32,10 @@ class ArmSineKind(ArmStepKind):
     figures = {"tracking_rms_deg": "tracking error rms [deg]", "tracking_max_error_deg": "tracking error max [deg]",
                **SWITCHES}
 
-    def _period(self, run: "RunFile") -> float:
+    def _period(self, run: "Recording") -> float:
         return float(run.parameters.get("period_s", DEFAULT_PERIOD_S))
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
+    def arm_figures(self, run: "Recording", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         from pamrig import analysis as an
 
         if not targets:
@@ -48,7 +48,7 @@ class ArmSineKind(ArmStepKind):
         fig.why(("tracking_rms_deg", "tracking_max_error_deg"), "the recording ends within the first half period")
         fig.details["tracking"] = tr
 
-    def target(self, run: "RunFile", t: Any) -> Any:
+    def target(self, run: "Recording", t: Any) -> Any:
         import numpy as np
 
         targets = [e for e in run.events if e.kind == "target"]

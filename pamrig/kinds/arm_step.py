@@ -14,7 +14,7 @@ from .base import Parameter
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.arm import ArmClosedLoop
     from pamrig.analyze import Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording
 
     from .base import Formatter
 
@@ -44,7 +44,7 @@ class ArmStepKind(ArmKind):
                              controller=make_controller(values["controller"]),
                              **{k: values[k] for k in ("period_s",) if k in values})
 
-    def arm_figures(self, run: "RunFile", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
+    def arm_figures(self, run: "Recording", t: Any, angle: Any, switches: Any, targets: list, fig: "Figures") -> None:
         from pamrig import analysis as an
 
         if not targets:
@@ -57,7 +57,7 @@ class ArmStepKind(ArmKind):
         fig.why(("settling_time_s", "hold_switches_per_s"), "the arm did not stay within +-1 deg of the target")
         fig.details["step"] = r
 
-    def target(self, run: "RunFile", t: Any) -> Any:
+    def target(self, run: "Recording", t: Any) -> Any:
         import numpy as np
 
         first = first_target(run)

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.base import Experiment
     from pamrig.analyze import FileAnalysis, Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording, RunFile
 
 #: how a headline formats a figure: ``f("omega0_rpm", ".1f")`` -> ``"853.9"`` or ``"n/a"``
 Formatter = Callable[[str, str], str]
@@ -272,7 +272,7 @@ class Kind(ABC):
         """The protocol object (``experiments/``) that runs this experiment."""
 
     # -- analysis and report
-    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+    def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         """Compute this kind's figures of a run file into ``fig`` (``fig.metrics`` by the
         keys of ``figures``, ``fig.details``, ``fig.detected``); ``fig.why(keys, reason)``
         for each figure that cannot be found, ``fig.attempt(keys, fn)`` around a step that

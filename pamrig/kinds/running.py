@@ -24,7 +24,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from pamrig.analyze import FileAnalysis, Figures
 
     from .base import Formatter
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording, RunFile
 
 #: suffixes name parts of a recording (acceleration, steady state, run-out; f = filtered)
 SUFFIXES = ("acc", "ss", "ro", "f", "accf", "ssf", "rof")
@@ -144,7 +144,7 @@ class RunningKind(Kind):
                            steady_s=values["steady_s"], runout_s=values["runout_s"])
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+    def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig.analyze import tacho_source
         from pamrig.instants import running_instants
 

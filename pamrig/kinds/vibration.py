@@ -17,7 +17,7 @@ from .running import NUM, PRESSURE, check_pressure
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.vibration import VibrationTest
     from pamrig.analyze import FileAnalysis, Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording, RunFile
 
     from .base import Formatter
 
@@ -92,7 +92,7 @@ class VibrationKind(Kind):
                              release_after_s=values["release_after_s"])
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+    def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig import analysis as an
         from pamrig.analyze import RING_KEYS, ring_figures, ring_reason, tacho_source
         from pamrig.instants import vibration_trigger
