@@ -222,3 +222,64 @@ def test_an_unreachable_set_speed_ends_the_reach_with_the_highest_speed():
     assert t_off < 8.0                       # ended once steady at the limit, not at max_reach_s
     assert "hold" not in [d for _, k, d in sink.events if k == "phase"]
     assert rig.log[-2:] == ["commutate=False", "valve_1=True"]
+
+
+# ---------------------------------------------------------------- end to end on the simulated two-valve motor
+def test_the_kind_declares_the_controllers_defaults():
+    from experiments.speed_control import SpeedController
+    from pamrig.kinds.speed import KIND
+
+    ctl = SpeedController(600.0)
+    assert KIND.parameter("speed_kp").default == ctl.kp and KIND.parameter("speed_ti_s").default == ctl.ti_s
+    run = KIND.protocol(parse("p7sp86n600"), KIND.values(parse("p7sp86n600"), {}))
+    assert (run.kp, run.ti_s, run.tolerance, run.rig) == (ctl.kp, ctl.ti_s, 0.02, "motor-2v")
+
+
+@pytest.mark.timeout(120)
+def test_pamrig_run_holds_600_rpm_on_the_simulated_two_valve_motor(tmp_path):
+    import json
+
+    from pamrig.runfile import RunFile
+    from tests.conftest import run_pamrig
+
+    res = run_pamrig(["run", "p7sp86n600", "--hold-s", "1.5", "--runout-s", "2"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "runs/p7sp86n600v1.h5  (complete)" in res.stdout and "set 600 rpm: error" in res.stdout
+    with RunFile(tmp_path / "runs" / "p7sp86n600v1.h5") as run:
+        assert (run.rig, run.protocol, run.status) == ("motor-2v", "speed", "complete")
+        assert "encoder_counts" in run.signal_names
+    out = json.loads(run_pamrig(["analyze", "runs/p7sp86n600v1.h5", "--json"], tmp_path).stdout)
+    assert out["speed_setpoint_rpm"] == 600
+    assert out["speed_error_rpm"] <= 10.0 and abs(out["omega0_rpm"] - 600.0) <= 12.0
+    assert 0.0 < out["settling_time_s"] < 3.0
+    assert out["non_uniformity"] > 0 and out["runout_frequency_hz"] > 0
+    sim = json.loads(run_pamrig(["analyze", "runs/p7sp86n600v1.h5", "--json", "--source", "sim"],
+                                tmp_path).stdout)
+    assert sim["speed_error_rpm"] <= 10.0 and abs(sim["omega0_rpm"] - 600.0) <= 12.0
+
+
+@pytest.mark.timeout(120)
+def test_an_unreachable_set_speed_fails_in_one_line_with_the_run_out_recorded(tmp_path):
+    import json
+
+    from tests.conftest import run_pamrig
+
+    res = run_pamrig(["run", "p7sp86n2000", "--runout-s", "2"], tmp_path)
+    assert res.returncode == 1
+    line = [ln for ln in res.stderr.splitlines() if "out of reach" in ln]
+    assert len(line) == 1 and "Traceback" not in res.stderr
+    assert "p7sp86n2000: 2000 rpm is out of reach at 7 bar and 86 %: the highest speed reached was " in line[0]
+    highest = float(line[0].rsplit("was ", 1)[1].split()[0])
+    assert 1600 < highest < 2000
+    out = json.loads(run_pamrig(["analyze", "runs/p7sp86n2000v1.h5", "--json"], tmp_path).stdout)
+    assert out["status"] == "failed" and out["runout_frequency_hz"] > 0
+    assert out["speed_error_rpm"] is None and out["settling_time_s"] is None
+
+
+def test_an_absurd_set_speed_is_refused_before_anything_runs(tmp_path):
+    from tests.conftest import run_pamrig
+
+    res = run_pamrig(["run", "p7sp86n9000"], tmp_path, timeout=60)
+    assert res.returncode == 2 and not (tmp_path / "runs").exists()
+    assert res.stderr.strip().splitlines()[-1].endswith("set speed n9000 rpm is not one the motor can be held at; "
+                                                        "allowed: n100 to n2000 rpm")

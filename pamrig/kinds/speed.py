@@ -23,7 +23,7 @@ from .running import NUM, PRESSURE, check_pressure
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.speed_control import SpeedControlledRun
     from pamrig.analyze import FileAnalysis, Figures, SpeedSource
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording, RunFile
 
     from .base import Formatter
 
@@ -120,7 +120,7 @@ class SpeedKind(Kind):
                                   kp=values["speed_kp"], ti_s=values["speed_ti_s"])
 
     # -- analysis
-    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+    def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig.analyze import tacho_source
 
         from .running import _runout, _steady
@@ -165,19 +165,23 @@ HELD_KEYS = ("speed_error_rpm", "settling_time_s")
 ENCODER = motor2v.SIGNAL_NAMES["encoder"]
 
 
-def hold_instants(run: "RunFile", src: "SpeedSource"):
+def hold_instants(run: "Recording", src: "SpeedSource"):
     """Start, hold (the steady window) and switch-off from the file's events; what is
     missing is found in the signal as for a running test."""
     from pamrig.instants import RunningInstants, running_instants
 
-    starts, offs = run.event_times("start"), run.event_times("switch_off")
-    holds = [e.t_s for e in run.events if e.kind == "phase" and e.detail == "hold"]
-    if starts and offs and holds and offs[0] > holds[0]:
-        return RunningInstants(starts[0], holds[0], offs[0], offs[0])
+    starts, offs, hold = run.event_times("start"), run.event_times("switch_off"), _hold_phase(run)
+    if starts and offs and hold is not None and offs[0] > hold:
+        return RunningInstants(starts[0], hold, offs[0], offs[0])
     return running_instants(run, src)
 
 
-def held_revolutions(run: "RunFile", src: "SpeedSource", source: str, t_from: float, t_to: float):
+def _hold_phase(run: "Recording") -> float | None:
+    holds = [e.t_s for e in run.events if e.kind == "phase" and e.detail == "hold"]
+    return holds[0] if holds else None
+
+
+def held_revolutions(run: "Recording", src: "SpeedSource", source: str, t_from: float, t_to: float):
     """The whole revolutions from ``t_from`` to ``t_to``: counted by the encoder when the file
     has its count and the source is the measurement (it is what the controller held, and
     exact), else from the speed (the tacho, or ``--source sim``: the simulated true speed)."""
@@ -194,7 +198,7 @@ def held_revolutions(run: "RunFile", src: "SpeedSource", source: str, t_from: fl
     return revolutions_of_turns(np.arange(a, b) / fs, np.asarray(ds[a:b], dtype=float) / per_rev)
 
 
-def _held(run: "RunFile", src: "SpeedSource", source: str, ins, setpoint: float, tolerance: float,
+def _held(run: "Recording", src: "SpeedSource", source: str, ins, setpoint: float, tolerance: float,
           fig: "Figures") -> None:
     """The speed error over the hold and the settling time, from whole revolutions."""
     from pamrig.analysis.speed import settling_time_s, speed_error_rpm
@@ -203,14 +207,18 @@ def _held(run: "RunFile", src: "SpeedSource", source: str, ins, setpoint: float,
         fig.why(HELD_KEYS, "no start or no switch_off: not in the file's events, nor found in the signal")
         return
 
+    # a file of pamrig's has the hold in its events (none: the run never held the set speed);
+    # a file without events (imported) has the steady window found in the signal
+    hold_from = _hold_phase(run) if run.event_times("start") else ins.steady_from_s
+
     def held() -> None:
         revs = held_revolutions(run, src, source, ins.start_s, ins.switch_off_s)
-        if ins.steady_from_s is not None:
-            fig.metrics["speed_error_rpm"] = speed_error_rpm(revs, setpoint, ins.steady_from_s, ins.switch_off_s)
+        if hold_from is not None:
+            fig.metrics["speed_error_rpm"] = speed_error_rpm(revs, setpoint, hold_from, ins.switch_off_s)
         fig.metrics["settling_time_s"] = settling_time_s(revs, setpoint, tolerance)
         fig.details["revolutions"] = revs
         failures = [e.detail for e in run.events if e.kind == "error"]
-        fig.why(("speed_error_rpm",), "no hold: " + failures[0] if failures else "no whole revolution in the hold")
+        fig.why(("speed_error_rpm",), ("no hold: " + failures[0]) if failures else "no whole revolution in the hold")
         fig.why(("settling_time_s",), f"the speed was not within {100 * tolerance:g} % of {setpoint:g} rpm "
                                       f"at the switch-off")
     fig.attempt(HELD_KEYS, held)
