@@ -18,7 +18,8 @@ from drivers.rigs import motor2v
 from drivers.rigs.motor2v import COUNTS_PER_REV
 
 from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
-from .running import NUM, PRESSURE, check_pressure
+from .running import KIND as RUNNING
+from .running import NUM, PRESSURE, RO_KEYS, SS_KEYS, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.speed_control import SpeedControlledRun
@@ -34,9 +35,8 @@ _NAME = re.compile(rf"^p(?P<p>{NUM})sp(?P<sp>\d+)n(?P<n>\d+)(?:v(?P<v>\d+))?$", 
 #: turns the motor at 2000 rpm
 MIN_RPM, MAX_RPM = 100, 2000
 SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MAX_RPM, type="int", option=False)
-SPINDLE = Parameter("spindle_pct", "%", None, "throttle spindle opening", 0, 100, type="int", option=False,
-                    prompt="Set the throttle spindle to {spindle_pct:g} % = {spindle_turns:.1f} turns open "
-                           f"({facts.SPINDLE_TURNS:g} turns = 100 %).")
+#: the running test's own declarations, shared
+SPINDLE, REST, RUNOUT = (RUNNING.parameter(k) for k in ("spindle_pct", "rest_s", "runout_s"))
 
 
 @dataclass(frozen=True)
@@ -70,10 +70,10 @@ class SpeedKind(Kind):
     setup_prompts = ("Mount both muscles and the flywheel; both valves de-energised.",)
     parameters = (
         PRESSURE, SPINDLE, SETPOINT,
-        Parameter("rest_s", "s", 0.2, "rest before the start", 0.0, 60.0),
+        REST,
         Parameter("max_reach_s", "s", 10.0, "longest time to reach the set speed", 0.5, 120.0),
         Parameter("hold_s", "s", 3.0, "time at the set speed", 0.1, 600.0),
-        Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
+        RUNOUT,
         Parameter("speed_tolerance_pct", "%", 2.0, "band around the set speed that counts as reached",
                   0.1, 20.0),
         Parameter("speed_kp", "1", 1.4, "speed controller's gain at 600 rpm (in proportion to the set speed): "
@@ -83,9 +83,7 @@ class SpeedKind(Kind):
     figures = {
         "speed_setpoint_rpm": "set speed [rpm]", "speed_error_rpm": "speed error (mean abs) [rpm]",
         "settling_time_s": "settling time (+-2 %) [s]",
-        "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
-        "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
-        "runout_frequency_hz": "run-out f [Hz]",
+        **{k: RUNNING.figures[k] for k in (*SS_KEYS, *RO_KEYS)},
     }
 
     # -- names
@@ -148,7 +146,6 @@ class SpeedKind(Kind):
 
     # -- report: the running test's plots (speed, steady state, run-out)
     def report_sections(self, run: "RunFile", fa: "FileAnalysis") -> list[str]:
-        from .running import KIND as RUNNING
         return RUNNING.report_sections(run, fa)
 
     def campaign_plot(self, rows: list) -> str | None:
