@@ -301,36 +301,15 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
     """
     import os
 
-    from .config import ConfigError, load_config
-    from .resume import REDO_CHOICES, plan_runs
-    from .sweep import PatternError, campaign_wanted, estimate, names_of, sequential
+    from .sweep import estimate, sequential
 
-    redo_set = tuple(r.strip() for r in redo.split(",") if r.strip() and r.strip() != "none")
-    bad = [r for r in redo_set if r not in REDO_CHOICES]
-    if bad:
-        raise click.BadParameter(f"{bad[0]!r}; allowed: failed, aborted, failed,aborted or none", param_hint="--redo")
+    redo_set = _redo_choices(redo)
     given = {k: v for k, v in durations.items() if v is not None}
-    try:
-        cfg = load_config(config)
-        chosen = backend or cfg.backend
-        names = names_of(list(patterns))
-        campaign = plan_runs(names, out_dir, campaign_wanted(cfg, chosen, seed, parameters, given), redo_set)
-    except (PatternError, ConfigError) as exc:
-        raise click.UsageError(one_line(exc)) from None
+    campaign, chosen = _plan_sweep(patterns, out_dir, config, backend, seed, parameters, given, redo_set)
     if scheduler is not None and chosen != "sim":
         raise click.UsageError(f"--scheduler runs simulated runs only; the backend is {chosen}")
     todo = campaign.todo
-    if not todo:
-        _echo_out(f"nothing to run: {len(campaign.done)} runs done, {len(campaign.kept)} kept as they are, "
-                  f"in {out_dir}")
-    else:
-        counts = {k: len(campaign.redone(k)) for k in ("new", "failed", "aborted", "changed", "damaged")}
-        detail = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
-        _echo_out(f"{len(todo)} runs to do ({detail}), {len(campaign.done)} done -> {out_dir}")
-        redone = " and ".join(redo_set) if redo_set else "no failed or aborted"
-        _echo_out(f"redoing {redone} runs (--redo to choose); a run made another way is always redone")
-    for n, why in campaign.kept.items():
-        _echo_err(f"kept: {n}: {why}")
+    _echo_sweep_plan(campaign, redo_set, out_dir)
     if len(todo) > LARGE_CAMPAIGN and not yes:
         disk, seconds = estimate(todo, given, chosen, jobs or os.cpu_count() or 1)
         click.echo(f"{len(todo)} runs: about {disk / 1e9:.1f} GB of run files and {seconds / 60:.0f} min "
@@ -358,6 +337,50 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
         _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
     if failed:
         sys.exit(1)
+
+
+def _redo_choices(redo: str) -> tuple[str, ...]:
+    """The states of --redo, or one line saying which are allowed."""
+    from .resume import REDO_CHOICES
+
+    redo_set = tuple(r.strip() for r in redo.split(",") if r.strip() and r.strip() != "none")
+    bad = [r for r in redo_set if r not in REDO_CHOICES]
+    if bad:
+        raise click.BadParameter(f"{bad[0]!r}; allowed: failed, aborted, failed,aborted or none", param_hint="--redo")
+    return redo_set
+
+
+def _plan_sweep(patterns, out_dir: Path, config, backend, seed, parameters, given: dict, redo_set: tuple):
+    """The campaign (runs done, to do and kept) and the backend it runs on, or one line."""
+    from .config import ConfigError, load_config
+    from .resume import plan_runs
+    from .sweep import PatternError, campaign_wanted, names_of
+
+    try:
+        cfg = load_config(config)
+        chosen = backend or cfg.backend
+        names = names_of(list(patterns))
+        campaign = plan_runs(names, out_dir, campaign_wanted(cfg, chosen, seed, parameters, given), redo_set)
+    except (PatternError, ConfigError) as exc:
+        raise click.UsageError(one_line(str(exc))) from None
+    return campaign, chosen
+
+
+def _echo_sweep_plan(campaign, redo_set: tuple, out_dir: Path) -> None:
+    """What the sweep will do: the runs to do and why, those done, those kept as they are."""
+    todo = campaign.todo
+    if not todo:
+        _echo_out(f"nothing to run: {len(campaign.done)} runs done, {len(campaign.kept)} kept as they are, "
+                  f"in {out_dir}")
+    else:
+        counts = {k: len(campaign.redone(k)) for k in ("new", "failed", "aborted", "changed", "damaged")}
+        detail = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+        _echo_out(f"{len(todo)} runs to do ({detail}), {len(campaign.done)} done -> {out_dir}")
+        redone = " and ".join(redo_set) if redo_set else "no failed or aborted"
+        _echo_out(f"redoing {redone} runs (--redo to choose); a run made another way is always redone")
+    for n, why in campaign.kept.items():
+        _echo_err(f"kept: {n}: {why}")
+
 
 
 class _SweepProgress:
@@ -688,8 +711,6 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
     file usable wherever --params is. Exit status: 0 converged, 1 not converged (the
     file is written and says so), 2 bad input (nothing written).
     """
-    import json
-    import os
     import shlex
     from datetime import datetime, timezone
 
@@ -704,16 +725,8 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
         free_specs = cal.free_specs(keys, type(base.values))
     except cal.CalibrationInput as exc:
         raise click.UsageError(str(exc)) from None
-    from .executors import ExecutorError, check_scheduler
-
-    jobs = jobs or os.cpu_count() or 1
     say = lambda line: click.echo(line, err=True)  # noqa: E731
-    try:
-        if scheduler is not None:
-            check_scheduler(scheduler)
-        executor = cal.make_executor(jobs, scheduler, say)
-    except ExecutorError as exc:
-        raise _SetupError(str(exc)) from None
+    executor = _calibration_executor(jobs, scheduler, say)
     n_exp = len({t.setup for t in target_list})
     say(f"calibrate: {len(target_list)} figures of {n_exp} experiments, {len(free_specs)} free "
         f"parameters, from the {base.name} set, on {executor.description}")
@@ -732,16 +745,40 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
         import matplotlib
         matplotlib.use("Agg")
         report_path.write_text(cal.report_html(result, out, command), encoding="utf-8")
+    _echo_calibration(result, out, report_path, as_json)
+    sys.exit(0 if result.converged else 1)
+
+
+def _calibration_executor(jobs: int | None, scheduler: str | None, say):
+    """Where the fit's simulations run (-j, --scheduler), or one line saying why they cannot."""
+    import os
+
+    from .calibrate import make_executor
+    from .executors import ExecutorError, check_scheduler
+
+    try:
+        if scheduler is not None:
+            check_scheduler(scheduler)
+        return make_executor(jobs or os.cpu_count() or 1, scheduler, say)
+    except ExecutorError as exc:
+        raise _SetupError(str(exc)) from None
+
+
+def _echo_calibration(result, out: Path, report_path: Path | None, as_json: bool) -> None:
+    """The calibration's result on stdout: one JSON object, or the before/after table."""
+    import json
+
+    from .calibrate import table_lines
+
     if as_json:
         click.echo(json.dumps(result.as_json()))
-    else:
-        for line in cal.table_lines(result):
-            click.echo(line)
-        state = "converged" if result.converged else f"NOT CONVERGED: {result.message}"
-        click.echo(f"\n{state}; cost {result.cost_before:.4g} -> {result.cost_after:.4g}; "
-                   f"{result.simulations} simulations in {result.wall_s:.1f} s")
-        click.echo(f"wrote {out}" + (f"\nwrote {report_path}" if report_path else ""))
-    sys.exit(0 if result.converged else 1)
+        return
+    for line in table_lines(result):
+        click.echo(line)
+    state = "converged" if result.converged else f"NOT CONVERGED: {result.message}"
+    click.echo(f"\n{state}; cost {result.cost_before:.4g} -> {result.cost_after:.4g}; "
+               f"{result.simulations} simulations in {result.wall_s:.1f} s")
+    click.echo(f"wrote {out}" + (f"\nwrote {report_path}" if report_path else ""))
 
 
 @main.command()

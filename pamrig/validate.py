@@ -455,6 +455,30 @@ def check_structure(f, path) -> Checked:
         keys = set(a.keys())
     except Exception as exc:
         raise damaged(path, f"root attributes unreadable: {exc}") from None
+    attrs: dict = {"format_version": _check_format(a, keys, path)}
+    for key in ("name", "protocol", "rig", "backend", "status"):
+        attrs[key] = _text_attr(a, key, path)
+    for key in ("started_utc", "finished_utc", "pamrig_version", "parameters", "config"):
+        attrs[key] = _text_attr(a, key, path, required=False)
+    if attrs["status"] not in STATUSES:
+        raise damaged(path, f"status {attrs['status']!r}; allowed: {', '.join(STATUSES)}")
+    parameters = _json_attr(attrs["parameters"], "parameters", path)
+    provenance = None
+    if "provenance" in keys:
+        provenance = _json_attr(_text_attr(a, "provenance", path), "provenance", path)
+    config = _json_attr(attrs["config"], "config", path)
+    try:
+        has = {k: k in f for k in ("signals", "sim", "events")}
+    except Exception as exc:
+        raise damaged(path, f"root group unreadable: {exc}") from None
+    signals = _check_signals(f, has["signals"], attrs["rig"], path, file_size)
+    sim, model_parameters = _check_sim(f, path, file_size) if has["sim"] else ({}, {})
+    n_events = check_events(f, path, file_size)
+    return Checked(attrs, parameters, config, signals, sim, model_parameters, n_events, provenance)
+
+
+def _check_format(a, keys: set, path: Path) -> int:
+    """The file's format_version, once its format attribute says it is a pamrig run file."""
     if "format" not in keys:
         raise RunFileError(f"{path}: not a pamrig run file (no format attribute; an HDF5 file of another tool)")
     try:
@@ -475,45 +499,35 @@ def check_structure(f, path) -> Checked:
     if int(v) != FORMAT_VERSION:
         raise RunFileError(f"{path}: run-file format_version {int(v)} is not supported; "
                            f"this pamrig reads format_version {FORMAT_VERSION}")
-    attrs: dict = {"format_version": int(v)}
-    for key in ("name", "protocol", "rig", "backend", "status"):
-        attrs[key] = _text_attr(a, key, path)
-    for key in ("started_utc", "finished_utc", "pamrig_version", "parameters", "config"):
-        attrs[key] = _text_attr(a, key, path, required=False)
-    if attrs["status"] not in STATUSES:
-        raise damaged(path, f"status {attrs['status']!r}; allowed: {', '.join(STATUSES)}")
-    parameters = _json_attr(attrs["parameters"], "parameters", path)
-    provenance = None
-    if "provenance" in keys:
-        provenance = _json_attr(_text_attr(a, "provenance", path), "provenance", path)
-    config = _json_attr(attrs["config"], "config", path)
-    signals: dict[str, SignalInfo] = {}
-    try:
-        has = {k: k in f for k in ("signals", "sim", "events")}
-    except Exception as exc:
-        raise damaged(path, f"root group unreadable: {exc}") from None
-    if not has["signals"]:
+    return int(v)
+
+
+def _check_signals(f, present: bool, rig: str, path: Path, file_size: int) -> dict[str, SignalInfo]:
+    """Every dataset of /signals (the tacho's constant and units too)."""
+    if not present:
         raise damaged(path, "no /signals group: nothing was recorded")
+    signals: dict[str, SignalInfo] = {}
     g = _group(f, "signals", path)
     for name in _keys(g, "/signals", path):
         info = _check_dataset(g, name, f"/signals/{name}", path, file_size)
         if name == "tacho_v":
             info = _check_tacho(g, info, path)
         signals[name] = info
-    if attrs["rig"] == "motor" and "tacho_v" not in signals:
+    if rig == "motor" and "tacho_v" not in signals:
         raise damaged(path, "a motor run without /signals/tacho_v")
-    sim: dict[str, SignalInfo] = {}
+    return signals
+
+
+def _check_sim(f, path: Path, file_size: int) -> tuple[dict[str, SignalInfo], dict]:
+    """Every dataset of /sim, and the model parameters it was simulated with."""
+    s = _group(f, "sim", path)
+    sim = {name: _check_dataset(s, name, f"/sim/{name}", path, file_size) for name in _keys(s, "/sim", path)}
     model_parameters: dict = {}
-    if has["sim"]:
-        s = _group(f, "sim", path)
-        for name in _keys(s, "/sim", path):
-            sim[name] = _check_dataset(s, name, f"/sim/{name}", path, file_size)
-        if "model_parameters" in s.attrs:
-            mp = s.attrs["model_parameters"]
-            if isinstance(mp, bytes):
-                mp = mp.decode("utf-8", "replace")
-            if not isinstance(mp, str):
-                raise damaged(path, f"/sim attribute model_parameters is {_type_name(mp)}, expected JSON text")
-            model_parameters = _json_attr(mp, "model_parameters", path)
-    n_events = check_events(f, path, file_size)
-    return Checked(attrs, parameters, config, signals, sim, model_parameters, n_events, provenance)
+    if "model_parameters" in s.attrs:
+        mp = s.attrs["model_parameters"]
+        if isinstance(mp, bytes):
+            mp = mp.decode("utf-8", "replace")
+        if not isinstance(mp, str):
+            raise damaged(path, f"/sim attribute model_parameters is {_type_name(mp)}, expected JSON text")
+        model_parameters = _json_attr(mp, "model_parameters", path)
+    return sim, model_parameters

@@ -168,7 +168,16 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     above = np.flatnonzero(np.abs(y) > threshold)
     stick = float(t[above[-1]]) if above.size and above[-1] < len(y) - int(0.5 * fs / f_est) else None
     peaks_t, peaks_v = t[idx], y[idx]
-    used = np.ones(len(idx), bool)
+    used = _usable_peaks(peaks_t, peaks_v, stick)
+    if used.sum() < min_peaks:
+        return RingDown(None, None, None, None, 0, peaks_t, peaks_v, used, baseline, stick)
+    return _fit_peaks(peaks_t, peaks_v, used, baseline, stick, threshold)
+
+
+def _usable_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, stick: float | None) -> np.ndarray:
+    """Which peaks the figures use: none after the stick, none after the Coulomb friction's
+    faster than geometric drop."""
+    used = np.ones(len(peaks_t), bool)
     if stick is not None:
         used &= peaks_t <= stick
     # with Coulomb friction the last peaks drop faster than geometric: stop where the
@@ -181,8 +190,12 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
         if bad.size:
             cut = np.flatnonzero(used)[bad[0] + 1]
             used[cut:] = False
-    if used.sum() < min_peaks:
-        return RingDown(None, None, None, None, 0, peaks_t, peaks_v, used, baseline, stick)
+    return used
+
+
+def _fit_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, used: np.ndarray, baseline: float,
+               stick: float | None, threshold: float) -> RingDown:
+    """The figures from the used peaks: the decrement fitted over all and the lab's two-point one."""
     ut, uv = peaks_t[used], peaks_v[used]
     # period numbers from the times (robust to a missed peak)
     period = np.median(np.diff(ut))
