@@ -255,34 +255,58 @@ class PredictiveController:
     # -- one block
     def update(self, dt_s, angle_deg, p1_bar, p2_bar, target_deg):
         m = self.model
-        now, prev = self._t, self._t - dt_s
-        measured = (p1_bar, p2_bar)
+        now = self._t
+        p = self._observe(dt_s, (p1_bar, p2_bar), now)
+        self._track_bias(dt_s, angle_deg, p)
+        aim, rate = self._aim(dt_s, target_deg)
+        # the pressures when the command sent now starts to act, and one block later
+        p_act = self._propagate(p, now, now + m.dead_time_s)
+        costs = self._costs(p_act, aim, dt_s)
+        best = self._choose(costs, p_act, aim, rate, now)
+        best = self._keep_young_pulses(best, now)
+        self._send(best, now)
+        self._t = now + dt_s
+        return _valves(best)
+
+    def _observe(self, dt_s: float, measured: tuple[float, float], now: float) -> list[float]:
+        """The muscles' pressures: the model's prediction over the block pulled toward the measurement."""
         if self._p is None:
             self._p = list(measured)
-        else:
-            predicted = self._propagate(self._p, prev, now)
-            flowing = self._acting_modes(prev, now)
-            for k in (0, 1):
-                gain = self.observer_gain_flowing if flowing[k] else self.observer_gain_closed
-                gain = 1.0 - (1.0 - gain) ** (dt_s / OBSERVER_BLOCK_S)   # the same per second at any block
-                self._p[k] = predicted[k] + gain * (measured[k] - predicted[k])
-        # output bias: measured angle against the model's lagged angle
-        settle_now = m.angle_deg(self._p[0] - self._p[1])
+            return self._p
+        p = self._p
+        prev = now - dt_s
+        predicted = self._propagate(p, prev, now)
+        flowing = self._acting_modes(prev, now)
+        for k in (0, 1):
+            gain = self.observer_gain_flowing if flowing[k] else self.observer_gain_closed
+            gain = 1.0 - (1.0 - gain) ** (dt_s / OBSERVER_BLOCK_S)   # the same per second at any block
+            p[k] = predicted[k] + gain * (measured[k] - predicted[k])
+        return p
+
+    def _track_bias(self, dt_s: float, angle_deg: float, p: list[float]) -> None:
+        """The output bias: the measured angle against the model's lagged angle."""
+        m = self.model
+        settle_now = m.angle_deg(p[0] - p[1])
         if self._model_angle is None:
             self._model_angle = angle_deg
         self._model_angle = settle_now + (self._model_angle - settle_now) * math.exp(-dt_s / m.tau_arm_s)
         self._bias += dt_s / self.bias_time_s * ((angle_deg - self._model_angle) - self._bias)
         self._bias = max(-self.bias_limit_deg, min(self.bias_limit_deg, self._bias))
-        # the target and how fast it moves
+
+    def _aim(self, dt_s: float, target_deg: float) -> tuple[float, float]:
+        """Where to aim (the target, led by how fast it moves, over the loop's lags) and that rate."""
+        m = self.model
         target = max(-MAX_ANGLE_DEG + 1.0, min(MAX_ANGLE_DEG - 1.0, target_deg))
         rate = 0.0 if self._last_target is None else (target - self._last_target) / dt_s
         if abs(rate) > self.step_rate_deg_s:
             rate = 0.0
         self._last_target = target
-        aim = target + rate * (m.dead_time_s + dt_s + m.tau_arm_s)
-        # the pressures when the command sent now starts to act, and one block later
-        p_act = self._propagate(self._p, now, now + m.dead_time_s)
-        costs = {}
+        return target + rate * (m.dead_time_s + dt_s + m.tau_arm_s), rate
+
+    def _costs(self, p_act, aim: float, dt_s: float) -> dict[tuple[int, int], float]:
+        """Each valve state's cost one block after it acts: angle error, mean pressure, valves opened."""
+        m = self.model
+        costs: dict[tuple[int, int], float] = {}
         pulse = max(dt_s, self.min_open_s)    # a valve opened now stays open this long
         for state in STATES:
             q1, q2 = (m.advance(p_act[k], state[k], pulse if state[k] not in (CLOSED, self._state[k]) else dt_s)
@@ -292,12 +316,17 @@ class PredictiveController:
             opened = sum(1 for v, is_open in _valves(state).items() if is_open and not self._is_open(v))
             costs[state] = (err * err + self.mean_weight_deg2_per_bar2 * mean_off * mean_off
                             + 2.0 * self.switch_cost_deg2 * opened)
+        return costs
+
+    def _choose(self, costs: dict[tuple[int, int], float], p_act, aim: float, rate: float, now: float) -> tuple[int, int]:
+        """The cheapest allowed state, or holding (all closed) near a still target."""
+        m = self.model
         closed = (CLOSED, CLOSED)
         hold_err = abs(aim - (m.angle_deg(p_act[0] - p_act[1]) + self._bias))
         mean_off_now = abs(0.5 * (p_act[0] + p_act[1]) - self.mean_bar) - self.mean_band_bar
         # the best state regardless of the dwell time: closed means nothing would help
-        unconstrained = min(costs, key=costs.get)
-        best = min((s for s in costs if self._allowed(s, now)), key=costs.get)
+        unconstrained = min(costs, key=lambda s: costs[s])
+        best = min((s for s in costs if self._allowed(s, now)), key=lambda s: costs[s])
         if rate == 0.0:
             if self._holding and hold_err < self.hold_leave_deg and mean_off_now < 0.1:
                 best = closed
@@ -307,10 +336,7 @@ class PredictiveController:
                 self._holding = False
         else:
             self._holding = False
-        best = self._keep_young_pulses(best, now)
-        self._send(best, now)
-        self._t = now + dt_s
-        return _valves(best)
+        return best
 
     def _is_open(self, valve: str) -> bool:
         return _valves(self._state)[valve]

@@ -175,34 +175,46 @@ def detect_running(x, fs: float, scale: float = 1.0, *, tolerance: float = 0.01,
     rev_s = 60.0 / level if level > MIN_STEADY_RPM else 0.1
     k_rev = max(1, math.ceil(0.1 / rev_s), 2)
     per = max(1, int(round(k_rev * rev_s / fdt)))
-    nb = (i_stop - i_start) // per
-    steady_from = steady_to = steady_rpm = None
-    if nb >= 2:
-        coarse = fine[i_start:i_start + nb * per].reshape(nb, per).mean(axis=1)
-        span = longest_steady_span(coarse, tolerance)
-        if span is not None:
-            i, j = span
-            steady_from = (i_start + i * per) * fdt
-            steady_to = (i_start + j * per) * fdt
-            steady_rpm = float(coarse[i:j].mean())
-    # switch-off: the last decay to the run-out
+    steady_from, steady_to, steady_rpm = _steady_window(fine, i_start, i_stop, per, fdt, tolerance)
     if switch_off_s is None and rest_level is not None:
-        if steady_to is not None:
-            i_run, run_level = int(round(steady_to / fdt)), steady_rpm
-        else:
-            smooth = np.convolve(fine[i_start:], np.ones(per) / per, mode="same") if per > 1 else fine[i_start:]
-            i_peak = int(np.argmax(smooth)) if smooth.size else 0
-            i_run, run_level = i_start + i_peak, float(smooth[i_peak]) if smooth.size else None
-        after = np.flatnonzero(fine[i_run:] < rest_level + START_RPM)
-        if after.size and run_level is not None and run_level > MIN_STEADY_RPM:
-            i_back = i_run + int(after[0])
-            above = np.flatnonzero(fine[:i_back] >= run_level)
-            if above.size and above[-1] >= i_start:
-                switch_off_s = (int(above[-1]) + 1) * fdt
+        switch_off_s = _switch_off(fine, i_start, per, fdt, rest_level, steady_to, steady_rpm)
     if steady_to is not None and switch_off_s is not None:
         steady_to = min(steady_to, switch_off_s)
     return RunningEvents(start_s, steady_from, steady_to, switch_off_s, rest_level, steady_rpm,
                          k_rev * rev_s)
+
+
+def _steady_window(fine: np.ndarray, i_start: int, i_stop: int, per: int, fdt: float,
+                   tolerance: float) -> tuple[float | None, float | None, float | None]:
+    """The longest steady span of the means of ``per`` fine blocks between start and stop:
+    from, to [s] and its mean speed [rpm], or None each."""
+    nb = (i_stop - i_start) // per
+    if nb < 2:
+        return None, None, None
+    coarse = fine[i_start:i_start + nb * per].reshape(nb, per).mean(axis=1)
+    span = longest_steady_span(coarse, tolerance)
+    if span is None:
+        return None, None, None
+    i, j = span
+    return (i_start + i * per) * fdt, (i_start + j * per) * fdt, float(coarse[i:j].mean())
+
+
+def _switch_off(fine: np.ndarray, i_start: int, per: int, fdt: float, rest_level: float,
+                steady_to: float | None, steady_rpm: float | None) -> float | None:
+    """The switch-off: where the last decay to the run-out leaves the running level [s]."""
+    if steady_to is not None:
+        i_run, run_level = int(round(steady_to / fdt)), steady_rpm
+    else:
+        smooth = np.convolve(fine[i_start:], np.ones(per) / per, mode="same") if per > 1 else fine[i_start:]
+        i_peak = int(np.argmax(smooth)) if smooth.size else 0
+        i_run, run_level = i_start + i_peak, float(smooth[i_peak]) if smooth.size else None
+    after = np.flatnonzero(fine[i_run:] < rest_level + START_RPM)
+    if after.size and run_level is not None and run_level > MIN_STEADY_RPM:
+        i_back = i_run + int(after[0])
+        above = np.flatnonzero(fine[:i_back] >= run_level)
+        if above.size and above[-1] >= i_start:
+            return (int(above[-1]) + 1) * fdt
+    return None
 
 
 @dataclass(frozen=True)

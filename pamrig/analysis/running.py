@@ -62,42 +62,14 @@ def steady_state(speed_rpm, fs: float, t0_s: float = 0.0, cutoff_hz: float = 200
     ``speed_rpm`` (times ``scale``, e.g. the tacho volts times k_n) starts at
     ``t0_s``; it is processed in chunks, so a recording of any length fits in memory.
     """
-    turns_carry = 0.0
-    last_value = None
-    rev_max: list[float] = []
-    rev_min: list[float] = []
-    rev_sum: list[float] = []
-    rev_n: list[int] = []
-    cur = None  # [rev index, max, min, sum, n]
+    revs = _Revolutions(fs)
     for y in _filtered_chunks(speed_rpm, fs, cutoff_hz, scale):
-        # angle in turns, continued across chunks (trapezoid)
-        prev = y[0] if last_value is None else last_value
-        incr = np.empty_like(y)
-        incr[0] = 0.5 * (prev + y[0]) / fs if last_value is not None else 0.0
-        incr[1:] = 0.5 * (y[1:] + y[:-1]) / fs
-        turns = turns_carry + np.cumsum(incr) * RPM_TO_RAD_S / (2 * math.pi)
-        turns_carry, last_value = float(turns[-1]), float(y[-1])
-        rev = np.floor(turns).astype(np.int64)
-        bounds = np.flatnonzero(np.diff(rev)) + 1
-        starts = np.concatenate([[0], bounds])
-        mx = np.maximum.reduceat(y, starts)
-        mn = np.minimum.reduceat(y, starts)
-        sm = np.add.reduceat(y, starts)
-        cnt = np.diff(np.concatenate([starts, [len(y)]]))
-        for k, i in enumerate(starts):
-            r = int(rev[i])
-            if cur is not None and cur[0] == r:
-                cur[1] = max(cur[1], mx[k]); cur[2] = min(cur[2], mn[k])
-                cur[3] += sm[k]; cur[4] += cnt[k]
-                continue
-            if cur is not None:
-                rev_max.append(cur[1]); rev_min.append(cur[2]); rev_sum.append(cur[3]); rev_n.append(cur[4])
-            cur = [r, mx[k], mn[k], sm[k], cnt[k]]
+        revs.add(y)
     # revolutions count from the window's start; the last, unfinished one is left out
-    if not rev_n:
+    if not revs.n:
         return SteadyState(None, None, None, 0)
-    mx_a, mn_a = np.array(rev_max), np.array(rev_min)
-    sums, counts = np.array(rev_sum), np.array(rev_n)
+    mx_a, mn_a = np.array(revs.max), np.array(revs.min)
+    sums, counts = np.array(revs.sum), np.array(revs.n)
     if np.sum(sums) <= 0:
         return SteadyState(None, None, None, 0)
     omega0 = float(np.sum(sums) / np.sum(counts))
@@ -106,6 +78,50 @@ def steady_state(speed_rpm, fs: float, t0_s: float = 0.0, cutoff_hz: float = 200
     t_to = t0_s + float(np.sum(counts)) / fs
     return SteadyState(omega0, ripple, ripple / omega0 if omega0 > 0 else None, len(counts),
                        t_from, t_to)
+
+
+class _Revolutions:
+    """The speed's maximum, minimum, sum and count over each finished revolution, fed chunk
+    by chunk (the revolution in progress is held until it ends)."""
+
+    def __init__(self, fs: float):
+        self.fs = fs
+        self.turns_carry = 0.0
+        self.last_value: float | None = None
+        self.max: list[float] = []
+        self.min: list[float] = []
+        self.sum: list[float] = []
+        self.n: list[int] = []
+        self.cur: list | None = None  # [rev index, max, min, sum, n]
+
+    def turns(self, y: np.ndarray) -> np.ndarray:
+        """The angle in turns at each sample, continued across chunks (trapezoid)."""
+        prev = y[0] if self.last_value is None else self.last_value
+        incr = np.empty_like(y)
+        incr[0] = 0.5 * (prev + y[0]) / self.fs if self.last_value is not None else 0.0
+        incr[1:] = 0.5 * (y[1:] + y[:-1]) / self.fs
+        turns = self.turns_carry + np.cumsum(incr) * RPM_TO_RAD_S / (2 * math.pi)
+        self.turns_carry, self.last_value = float(turns[-1]), float(y[-1])
+        return turns
+
+    def add(self, y: np.ndarray) -> None:
+        rev = np.floor(self.turns(y)).astype(np.int64)
+        bounds = np.flatnonzero(np.diff(rev)) + 1
+        starts = np.concatenate([[0], bounds])
+        mx = np.maximum.reduceat(y, starts)
+        mn = np.minimum.reduceat(y, starts)
+        sm = np.add.reduceat(y, starts)
+        cnt = np.diff(np.concatenate([starts, [len(y)]]))
+        for k, i in enumerate(starts):
+            r = int(rev[i])
+            cur = self.cur
+            if cur is not None and cur[0] == r:
+                cur[1] = max(cur[1], mx[k]); cur[2] = min(cur[2], mn[k])
+                cur[3] += sm[k]; cur[4] += cnt[k]
+                continue
+            if cur is not None:
+                self.max.append(cur[1]); self.min.append(cur[2]); self.sum.append(cur[3]); self.n.append(cur[4])
+            self.cur = [r, mx[k], mn[k], sm[k], cnt[k]]
 
 
 @dataclass(frozen=True)
