@@ -13,14 +13,18 @@ that moves the windows to hold a set speed:
 2. **One knob for the windows** (:class:`WindowSchedule`): ``u`` from 0 (the weakest
    windows) to 1 (the strongest) moves each muscle's fill window along a path of
    (advance, length) points: the advance is the half-disc's pre-shift ``beta`` (a fill
-   that starts earlier has its pressure up by the dead point, and the motor runs faster),
-   the length is the fill's duration in crank angle (a shorter fill vents the muscle
-   earlier in its stroke: less torque and less air, like a steam engine's cut-off).
+   that starts earlier has its pressure up by the dead point), the length the fill's
+   duration in crank angle. On this plant a *shorter* fill is faster and uses less air:
+   the muscle is vented before the other one stretches it again, so it no longer pulls
+   against the stroke. The default path (:data:`SHORT_FILL`) follows the least air per
+   turn from short fills after the dead point (slow) to the fastest windows found;
+   :data:`HALF_DISC` is what the 5/2 valve and the half-disc can do, for comparison.
 3. **A PI law on the relative speed error with conditional integration**
    (:class:`SpeedController`): ``u = I + K e`` with ``e = (n_set - n) / n_set``,
    ``I' = K e / T_i`` and the gain ``K = k_p n_set / 600 rpm`` (the loop's dead time is
-   a fraction of a turn, so its gain may grow with the speed); the integrator starts at the feed-forward ``u_ff`` (the ``u``
-   that held the set speed on the simulated rig, :data:`STEADY_MAP`) and is held
+   a fraction of a turn, so the gain may grow with the speed). The integrator starts at
+   the feed-forward ``u_ff`` (the ``u`` that held the set speed on the simulated rig: the
+   schedule's steady map) and is held
    (not integrated) whenever the output is at a limit and the error pushes it further,
    and it never leaves [0, 1]. Saturated at the strongest windows, the integrator waits
    where it was, so the controller never winds up: when the speed comes within reach,
@@ -46,7 +50,7 @@ from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 from .base import Session, SteadyDetector
 
 __all__ = ["TurnSpeed", "WindowSchedule", "SpeedController", "SpeedControlledRun", "DEFAULT_SCHEDULE",
-           "STEADY_MAP", "feed_forward", "windows_of"]
+           "SCHEDULES", "SHORT_FILL", "HALF_DISC", "windows_of"]
 
 
 class TurnSpeed:
@@ -86,9 +90,12 @@ class WindowSchedule:
     between them both are interpolated linearly. At advance ``a`` and length ``L``,
     muscle 2 is filled on ``[-a, L - a)`` and muscle 1 half a turn later; ``a = beta``,
     ``L = 180`` is the half-disc at pre-shift ``beta`` (:meth:`Commutation.half_disc`).
+    ``steady_map``: (steady speed [rpm], ``u``) pairs of the simulated rig at 7 bar and
+    86 %, rising in speed: the feed-forward (:meth:`feed_forward`).
     """
 
     path: tuple[tuple[float, float], ...]
+    steady_map: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.path) < 2:
@@ -97,6 +104,16 @@ class WindowSchedule:
             if not (math.isfinite(a) and -180.0 < a < 180.0 and 1.0 <= length <= 359.0):
                 raise ValueError(f"window schedule: point ({a:g}, {length:g}); allowed: advance -180 to 180 deg, "
                                  f"length 1 to 359 deg")
+        speeds = [n for n, _ in self.steady_map]
+        if speeds != sorted(speeds):
+            raise ValueError("window schedule: the steady map's speeds must rise")
+
+    def feed_forward(self, setpoint_rpm: float) -> float:
+        """``u`` that held ``setpoint_rpm`` on the map (linear between its points, 0 or 1
+        beyond; the middle of the range without a map)."""
+        if not self.steady_map:
+            return 0.5
+        return float(np.interp(setpoint_rpm, [n for n, _ in self.steady_map], [u for _, u in self.steady_map]))
 
     def point(self, u: float) -> tuple[float, float]:
         """(advance, length) [deg] at ``u`` (clipped to [0, 1])."""
@@ -123,22 +140,25 @@ def windows_of(advance_deg: float, length_deg: float) -> Commutation:
 #: weakest windows are short fills well after the dead point (a pulse in mid-stroke); the
 #: fill then moves ahead of the dead point and lengthens to the fastest windows found
 #: (advance 50 deg, 105 deg long: the muscle vents well before the other one pulls
-#: against it). The steady speed rises with ``u`` all along at 7 bar and 86 %.
-DEFAULT_SCHEDULE = WindowSchedule(((-90.0, 30.0), (-60.0, 30.0), (-40.0, 30.0), (-20.0, 40.0), (0.0, 45.0),
-                                   (20.0, 50.0), (35.0, 70.0), (50.0, 105.0)))
-
-#: the steady speed [rpm] at each ``u`` of :data:`DEFAULT_SCHEDULE` (measured on the
-#: simulated rig, lab set, 7 bar and 86 %, 4 s at each ``u``): the feed-forward's map. At
-#: another pressure or throttle it is only where the integrator starts.
-STEADY_MAP: tuple[tuple[float, float], ...] = (
-    (272.0, 0.0), (312.0, 0.0714), (366.0, 0.1429), (413.0, 0.2143), (473.0, 0.2857), (612.0, 0.3571),
-    (816.0, 0.4286), (991.0, 0.5), (1144.0, 0.5714), (1267.0, 0.6429), (1352.0, 0.7143), (1548.0, 0.7857),
-    (1695.0, 0.8571), (1856.0, 0.9286), (1907.0, 1.0))
-
-
-def feed_forward(setpoint_rpm: float, steady_map: tuple[tuple[float, float], ...] = STEADY_MAP) -> float:
-    """``u`` that holds ``setpoint_rpm`` on the map (linear between its points, 0 or 1 beyond)."""
-    return float(np.interp(setpoint_rpm, [n for n, _ in steady_map], [u for _, u in steady_map]))
+#: against it). The steady speed rises with ``u`` all along at 7 bar and 86 %. Its map:
+#: the steady speed at each ``u`` (measured on the simulated rig, lab set, 7 bar and
+#: 86 %, 4 s at each ``u``); at another pressure or throttle only where the integrator starts.
+SHORT_FILL = WindowSchedule(
+    ((-90.0, 30.0), (-60.0, 30.0), (-40.0, 30.0), (-20.0, 40.0), (0.0, 45.0), (20.0, 50.0), (35.0, 70.0),
+     (50.0, 105.0)),
+    ((272.0, 0.0), (312.0, 0.0714), (366.0, 0.1429), (413.0, 0.2143), (473.0, 0.2857), (612.0, 0.3571),
+     (816.0, 0.4286), (991.0, 0.5), (1144.0, 0.5714), (1267.0, 0.6429), (1352.0, 0.7143), (1548.0, 0.7857),
+     (1695.0, 0.8571), (1856.0, 0.9286), (1907.0, 1.0)))
+#: what the 5/2 valve and the half-disc can do, for comparison: half-turn fills, ``u`` the
+#: pre-shift beta from 0 to 80 deg (the half-disc's range, a0 to a25); its map measured as
+#: :data:`SHORT_FILL`'s (5 s at each ``u``)
+HALF_DISC = WindowSchedule(
+    ((0.0, 180.0), (80.0, 180.0)),
+    ((508.0, 0.0), (576.0, 0.125), (657.0, 0.25), (759.0, 0.375), (879.0, 0.5), (1003.0, 0.625),
+     (1113.0, 0.75), (1192.0, 0.875), (1224.0, 1.0)))
+#: the window paths by name (``--windows``); the first is the default
+SCHEDULES = {"short-fill": SHORT_FILL, "half-disc": HALF_DISC}
+DEFAULT_SCHEDULE = SHORT_FILL
 
 
 #: the set speed at which the gain is ``kp``; it grows in proportion to the set speed
@@ -169,13 +189,13 @@ class SpeedController:
     #: chosen with ``kp``: the integral time [s]
     ti_s: float = 0.35
     schedule: WindowSchedule = DEFAULT_SCHEDULE
-    #: the integrator's start (feed-forward); None: from :data:`STEADY_MAP`
+    #: the integrator's start (feed-forward); None: from the schedule's steady map
     u_ff: float | None = None
 
     def __post_init__(self) -> None:
         if not (self.setpoint_rpm > 0 and self.kp > 0 and self.ti_s > 0):
             raise ValueError("speed controller: set speed, k_p and T_i must be positive")
-        u_ff = feed_forward(self.setpoint_rpm) if self.u_ff is None else self.u_ff
+        u_ff = self.schedule.feed_forward(self.setpoint_rpm) if self.u_ff is None else self.u_ff
         self.integral = min(max(u_ff, 0.0), 1.0)
         self.gain = self.kp * self.setpoint_rpm / GAIN_REF_RPM
         self.u = self.integral

@@ -12,8 +12,8 @@ import pytest
 from drivers import default_wiring
 from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 from experiments.base import MemorySink, Session
-from experiments.speed_control import (DEFAULT_SCHEDULE, SpeedControlledRun, SpeedController, TurnSpeed,
-                                       WindowSchedule, windows_of)
+from experiments.speed_control import (DEFAULT_SCHEDULE, HALF_DISC, SCHEDULES, SpeedControlledRun,
+                                       SpeedController, TurnSpeed, WindowSchedule, windows_of)
 from pamrig.analysis.speed import revolutions, settling_time_s, speed_error_rpm
 from pamrig.kinds import NameError_, parse
 
@@ -233,6 +233,9 @@ def test_the_kind_declares_the_controllers_defaults():
     assert KIND.parameter("speed_kp").default == ctl.kp and KIND.parameter("speed_ti_s").default == ctl.ti_s
     run = KIND.protocol(parse("p7sp86n600"), KIND.values(parse("p7sp86n600"), {}))
     assert (run.kp, run.ti_s, run.tolerance, run.rig) == (ctl.kp, ctl.ti_s, 0.02, "motor-2v")
+    assert KIND.parameter("windows").choices == tuple(SCHEDULES) and run.schedule is DEFAULT_SCHEDULE
+    half = KIND.protocol(parse("p7sp86n600"), KIND.values(parse("p7sp86n600"), {"windows": "half-disc"}))
+    assert half.schedule is HALF_DISC and half.controller().integral == pytest.approx(0.162, abs=0.001)
 
 
 @pytest.mark.timeout(120)

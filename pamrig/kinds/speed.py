@@ -39,6 +39,12 @@ SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MA
 SPINDLE, REST, RUNOUT = (RUNNING.parameter(k) for k in ("spindle_pct", "rest_s", "runout_s"))
 
 
+#: the names of ``experiments.speed_control.SCHEDULES`` (a test keeps them equal; this module stays light)
+WINDOWS = Parameter("windows", "", "short-fill", "the fill windows' path (docs/control.md): short fills along the "
+                    "least air per turn, or the half-disc's half-turn fills for comparison", type="choice",
+                    choices=("short-fill", "half-disc"))
+
+
 @dataclass(frozen=True)
 class SpeedName(VersionedName):
     """``p<bar>sp<percent>n<rpm>[v<n>]``."""
@@ -79,6 +85,7 @@ class SpeedKind(Kind):
         Parameter("speed_kp", "1", 1.4, "speed controller's gain at 600 rpm (in proportion to the set speed): "
                   "windows (0 to 1) per relative speed error", 0.0, 50.0, exclusive_minimum=True),
         Parameter("speed_ti_s", "s", 0.35, "speed controller's integral time", 0.01, 60.0),
+        WINDOWS,
     )
     figures = {
         "speed_setpoint_rpm": "set speed [rpm]", "speed_error_rpm": "speed error (mean abs) [rpm]",
@@ -110,12 +117,13 @@ class SpeedKind(Kind):
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "SpeedControlledRun":
-        from experiments.speed_control import SpeedControlledRun
+        from experiments.speed_control import SCHEDULES, SpeedControlledRun
         return SpeedControlledRun(name.format(), values["pressure_bar"], values["spindle_pct"],
                                   values["speed_setpoint_rpm"], rest_s=values["rest_s"],
                                   max_reach_s=values["max_reach_s"], hold_s=values["hold_s"],
                                   runout_s=values["runout_s"], tolerance=values["speed_tolerance_pct"] / 100.0,
-                                  kp=values["speed_kp"], ti_s=values["speed_ti_s"])
+                                  kp=values["speed_kp"], ti_s=values["speed_ti_s"],
+                                  schedule=SCHEDULES[values["windows"]])
 
     # -- analysis
     def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
