@@ -3,11 +3,11 @@
 Prints one table: run, figure, measured, the ``report`` set (the published model),
 the ``lab`` set (calibrated), each with its relative error, and the mean |relative
 error| per set, over the targets in ``sim_backend/data/lab_targets.csv`` (the lab's
-vibration, run-out and throttle tables, MODEL.md). Each figure is what
+vibration, run-out and throttle tables, docs/model.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
-Then the behaviour the lab set was *not* fitted to (MODEL.md's qualitative findings
+Then the behaviour the lab set was *not* fitted to (docs/model.md "What the lab observed"
 and the report's first-switch observation), and, with ``--calibrate``, the wall
 time of the documented calibration that produces the lab set (``-j 2``) and how far
 its result is from the shipped values.
@@ -92,12 +92,12 @@ def throttle_optimum(rows) -> None:
 
 
 def not_fitted(sets=("report", "lab")) -> None:
-    """MODEL.md's qualitative behaviour and the report's first switch, neither fitted to."""
+    """The lab's observed behaviour (docs/model.md) and the report's first switch, neither fitted to."""
     from pamrig.twin import setup_from_name, twin_figures
     from sim_backend.motor import simulate
     from sim_backend.params import load_motor_parameters
 
-    print("\nnot fitted to (MODEL.md's qualitative findings; the report's observations):")
+    print("\nnot fitted to (the lab's qualitative findings; the report's observations):")
     for n in sets:
         p = load_motor_parameters(n)
         n016 = [twin_figures(setup_from_name(f"p8a05sp{sp}"), p)["speed_rpm_at_0p16s"] for sp in (57, 71, 86, 100)]

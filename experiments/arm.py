@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from drivers.rigs import arm
-from drivers.rigs.arm import MAX_ANGLE_DEG, VALVES, ArmManualSettings, characteristic_deg
+from drivers.rigs.arm import MAX_ANGLE_DEG, MUSCLE_VALVES, VALVES, ArmManualSettings, characteristic_deg
 
 from .base import Session
 
@@ -182,11 +182,12 @@ class ThreePositionController:
         targets = (self.mean_bar + dp / 2, self.mean_bar - dp / 2)
         # what the commands still in the lines will add before they show
         in_flight = [0.0, 0.0]
+        pressures = (p1_bar, p2_bar)
         for (d_t, cmd) in self._history:
-            in_flight[0] += self._rate(p1_bar, cmd["SV_i1"], cmd["SV_o1"]) * d_t
-            in_flight[1] += self._rate(p2_bar, cmd["SV_i2"], cmd["SV_o2"]) * d_t
+            for k, (inlet, outlet) in enumerate(MUSCLE_VALVES):
+                in_flight[k] += self._rate(pressures[k], cmd[inlet], cmd[outlet]) * d_t
         new = {}
-        for k, (p, inlet, outlet) in enumerate(((p1_bar, "SV_i1", "SV_o1"), (p2_bar, "SV_i2", "SV_o2"))):
+        for k, ((inlet, outlet), p) in enumerate(zip(MUSCLE_VALVES, pressures)):
             e = targets[k] - (p + in_flight[k])
             if e > self.deadband_bar:
                 new[inlet], new[outlet] = True, False

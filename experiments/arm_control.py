@@ -43,6 +43,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drivers.rigs import MAX_PRESSURE_BAR
+from drivers.rigs.arm import MUSCLE_VALVES
+
 from .arm import MAX_ANGLE_DEG, VALVES, ThreePositionController, characteristic_deg
 from .base import MemorySink, Session
 
@@ -55,7 +58,7 @@ STATES = tuple((m1, m2) for m1 in (FILL, CLOSED, VENT) for m2 in (FILL, CLOSED, 
 
 #: the controller's model of the arm: name -> (unit, lower bound, upper bound, provenance)
 MODEL_PARAMETERS: dict[str, tuple[str, float, float, str]] = {
-    "supply_bar": ("bar (relative)", 0.5, 8.0, "chosen: the arm's supply regulator setting"),
+    "supply_bar": ("bar (relative)", 0.5, MAX_PRESSURE_BAR, "chosen: the arm's supply regulator setting"),
     "ambient_bar": ("bar (absolute)", 0.8, 1.1, "standard atmosphere"),
     "conductance_m3_per_s_sqrt_pa": ("m^3/s/sqrt(Pa)", 1e-8, 1e-4,
                                      "datasheet class: C_a A_v of a 2/2 solenoid valve with a 2 mm "
@@ -159,8 +162,11 @@ _OPPOSITE = {"SV_i1": ("SV_o1", "SV_i2"), "SV_o2": ("SV_o1", "SV_i2"),
 
 
 def _valves(state: tuple[int, int]) -> dict[str, bool]:
-    m1, m2 = state
-    return {"SV_i1": m1 == FILL, "SV_o1": m1 == VENT, "SV_i2": m2 == FILL, "SV_o2": m2 == VENT}
+    """Which valves a state opens: each muscle's inlet to fill it, its outlet to vent it."""
+    out = {}
+    for (inlet, outlet), mode in zip(MUSCLE_VALVES, state):
+        out[inlet], out[outlet] = mode == FILL, mode == VENT
+    return out
 
 
 @dataclass

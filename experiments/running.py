@@ -24,15 +24,16 @@ __all__ = ["RunningTest", "BETA_DEG_PER_SETTING"]
 
 @dataclass
 class RunningTest:
-    """The running test's protocol; its parameters are declared by ``pamrig.kinds.running``."""
+    """The running test's protocol; its parameters, their defaults and bounds are declared
+    once, by ``pamrig.kinds.running``."""
 
     pressure_bar: float
     setting: float
     spindle_pct: float
-    rest_s: float = 0.2
-    max_accel_s: float = 5.0
-    steady_s: float = 2.0
-    runout_s: float = 3.0
+    rest_s: float
+    max_accel_s: float
+    steady_s: float
+    runout_s: float
     #: steady when the means of the last two windows of ``steady_window_s`` (at least three
     #: turns each) agree within this fraction (:class:`SteadyDetector`)
     steady_tolerance: float = 0.01

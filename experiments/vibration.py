@@ -20,17 +20,18 @@ from .base import Block, Session
 
 @dataclass
 class VibrationTest:
-    """The vibration test's protocol; its parameters are declared by ``pamrig.kinds.vibration``."""
+    """The vibration test's protocol; its parameters, their defaults and bounds are declared
+    once, by ``pamrig.kinds.vibration``."""
 
     pressure_bar: float
     displacement_deg: float
-    pre_trigger_s: float = 0.1
-    ringdown_s: float = 1.5
+    pre_trigger_s: float
+    ringdown_s: float
     #: how long to wait for the operator to let go
-    wait_s: float = 120.0
-    trigger_rpm: float = 20.0
+    wait_s: float
+    trigger_rpm: float
     #: the simulated operator lets go this long after the trigger is armed
-    release_after_s: float = 0.5
+    release_after_s: float
 
     protocol = "vibration"
     rig = "motor"

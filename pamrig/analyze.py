@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from drivers import usb6009
+
 from . import analysis as an
 from .kinds import Kind, get, metric_keys
 from .runfile import Recording, RunFile, RunFileError
@@ -106,8 +108,8 @@ class SpeedSource:
         return SignalView(self, self.index(t_from), self.index(t_to))
 
 
-#: the widest analog input range of the supported devices (USB-6009: +-20 V) [V]
-MAX_INPUT_V = 20.0
+#: the widest analog input range of the supported devices (the USB-6009's) [V]
+MAX_INPUT_V = max(usb6009.DIFF_RANGES_V)
 #: a simulated speed beyond this is damage [rad/s] (about 100 000 rpm)
 MAX_SPEED_RAD_S = 1.0e4
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from drivers.rigs.motor import RPM_PER_VOLT
+
 from . import __version__
 
 
@@ -515,7 +517,7 @@ def analyze(files, as_json, source, peaks):
 @click.option("--rate", "rate_hz", type=float, default=None, help="Sample rate [Hz], when the file does not say it.")
 @click.option("--units", type=click.Choice(["V", "rpm"]), default=None,
               help="What the samples are, when the file does not say it (default V).")
-@click.option("--rpm-per-volt", type=float, default=None, help="The tacho's constant [rpm/V] (default 713).")
+@click.option("--rpm-per-volt", type=float, default=None, help=f"The tacho's constant [rpm/V] (default {RPM_PER_VOLT:g}).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs"),
               show_default=True, help="Folder for the run file.")
 def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):

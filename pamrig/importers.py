@@ -23,10 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.rigs.motor import RPM_PER_VOLT
+
 #: samples per chunk read from a source and appended to the run file
 CHUNK = 1 << 20
-#: the lab's tacho generator [rpm/V] (MODEL.md), when neither the file nor --rpm-per-volt says
-DEFAULT_RPM_PER_VOLT = 713.0
+#: the lab's tacho generator [rpm/V] (drivers.rigs.motor), when neither the file nor --rpm-per-volt says
+DEFAULT_RPM_PER_VOLT = RPM_PER_VOLT
 #: a channel shorter than this is a setting, not a signal
 MIN_SAMPLES = 16
 LEGACY_HINT = 'reading TDMS files needs npTDMS: pip install "pamrig[legacy]"'
@@ -333,6 +335,35 @@ def _delimiter(lines: list[str]) -> str | None:
 
 def open_csv(path: Path) -> Source:
     """A delimited text file: a time column and signal columns, or signal columns only."""
+    csv = _csv_layout(path)
+    time_col, rate, rate_file = _csv_time_column(path, csv)
+    channels = []
+    for i, name in enumerate(csv.names):
+        if i == time_col:
+            continue
+        m = re.search(r"\[(.*?)\]|\((.*?)\)", name)
+        units = (m.group(1) or m.group(2)) if m else None
+        chunks = _text_chunks(path, csv.offset, csv.delimiter, csv.decimal, i, time_col, rate_file)
+        channels.append(Channel(name, chunks, None, rate, "time column" if rate else "", units))
+    return Source(path, "csv", channels)
+
+
+@dataclass
+class _CsvLayout:
+    """How a delimited text file is laid out, from its first 64 kB."""
+
+    delimiter: str | None      # None: runs of blanks
+    decimal: str
+    has_header: bool
+    names: list[str]           # of the columns (``column N`` without a header)
+    body: list[str]            # the data rows read
+    offset: int                # the bytes before the first data row
+
+    def split(self, line: str) -> list[str]:
+        return line.split(self.delimiter) if self.delimiter else line.split()
+
+
+def _csv_layout(path: Path) -> _CsvLayout:
     with open(path, "r", encoding="latin-1", newline="") as fh:
         sample = fh.read(65536)
     lines = [ln for ln in sample.splitlines() if ln.strip()]
@@ -342,17 +373,15 @@ def open_csv(path: Path) -> Source:
         raise ImportProblem(f"{path}: not a text file (CSV expected)")
     delimiter = _delimiter(lines)
     decimal = "," if delimiter in (";", "\t", None) and re.search(r"\d,\d", lines[-1]) else "."
-
-    def split(line: str) -> list[str]:
-        return line.split(delimiter) if delimiter else line.split()
-    header = [c.strip().strip('"') for c in split(lines[0])]
+    csv = _CsvLayout(delimiter, decimal, False, [], [], 0)
+    header = [c.strip().strip('"') for c in csv.split(lines[0])]
     has_header = not all(_is_number(c, decimal) for c in header if c)
-    if has_header and len(header) > 1 and len(lines) > 1 and len(split(lines[1])) == 1:
+    if has_header and len(header) > 1 and len(lines) > 1 and len(csv.split(lines[1])) == 1:
         header = [lines[0].strip().strip('"')]   # one column whose name has blanks
     body = lines[1:] if has_header else lines
     if not body:
         raise ImportProblem(f"{path}: no data rows")
-    first = split(body[0])
+    first = csv.split(body[0])
     if not all(_is_number(c, decimal) for c in first if c.strip()):
         raise ImportProblem(f"{path}: row {2 if has_header else 1} is not numbers: {body[0][:60]!r}")
     n_cols = len(first)
@@ -360,39 +389,37 @@ def open_csv(path: Path) -> Source:
     # skip the header line exactly, in bytes
     with open(path, "rb") as raw:
         offset = len(raw.readline()) if has_header else 0
-    # a time column: named so, or (no header) a first column rising evenly
-    head_rows = [[float(c.replace(decimal, ".")) for c in split(r)] for r in body[:200] if len(split(r)) == n_cols]
+    return _CsvLayout(delimiter, decimal, has_header, names, body, offset)
+
+
+def _csv_time_column(path: Path, csv: _CsvLayout) -> tuple[int | None, float | None, float | None]:
+    """The time column (named so, or without a header a first column rising evenly), the
+    sample rate [Hz] and the rate in the column's own unit; None each if there is none."""
+    n_cols = len(csv.names)
+    head_rows = [[float(c.replace(csv.decimal, ".")) for c in csv.split(r)] for r in csv.body[:200]
+                 if len(csv.split(r)) == n_cols]
     arr = np.array(head_rows)
     time_col = None
-    for i, name in enumerate(names):
+    for i, name in enumerate(csv.names):
         key = _ident(re.sub(r"\[.*?\]|\(.*?\)", "", name))
         if key in _TIME_KEYS:
             time_col = i
             break
-    if time_col is None and not has_header and n_cols >= 2 and len(arr) >= 3:
+    if time_col is None and not csv.has_header and n_cols >= 2 and len(arr) >= 3:
         d = np.diff(arr[:, 0])
         if np.all(d > 0) and np.ptp(d) <= 0.01 * np.mean(d) + 1e-12:
             time_col = 0
-    rate = rate_file = None
-    if time_col is not None:
-        if len(arr) < 2:
-            raise ImportProblem(f"{path}: too few rows to tell the sample rate from the time column")
-        steps = np.diff(arr[:, time_col])
-        if not np.all(steps > 0):
-            raise ImportProblem(f"{path}: the time column {names[time_col]!r} does not rise")
-        rate_file = float((len(arr) - 1) / (arr[-1, time_col] - arr[0, time_col]))
-        # the time column in seconds, unless its header says ms
-        t_scale = 1e-3 if re.search(r"\bms\b|\[ms\]|\(ms\)", names[time_col]) else 1.0
-        rate = rate_file / t_scale
-    channels = []
-    for i, name in enumerate(names):
-        if i == time_col:
-            continue
-        m = re.search(r"\[(.*?)\]|\((.*?)\)", name)
-        units = (m.group(1) or m.group(2)) if m else None
-        chunks = _text_chunks(path, offset, delimiter, decimal, i, time_col, rate_file)
-        channels.append(Channel(name, chunks, None, rate, "time column" if rate else "", units))
-    return Source(path, "csv", channels)
+    if time_col is None:
+        return None, None, None
+    if len(arr) < 2:
+        raise ImportProblem(f"{path}: too few rows to tell the sample rate from the time column")
+    steps = np.diff(arr[:, time_col])
+    if not np.all(steps > 0):
+        raise ImportProblem(f"{path}: the time column {csv.names[time_col]!r} does not rise")
+    rate_file = float((len(arr) - 1) / (arr[-1, time_col] - arr[0, time_col]))
+    # the time column in seconds, unless its header says ms
+    t_scale = 1e-3 if re.search(r"\bms\b|\[ms\]|\(ms\)", csv.names[time_col]) else 1.0
+    return time_col, rate_file / t_scale, rate_file
 
 
 # ------------------------------------------------------------------ MAT
@@ -608,17 +635,10 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
     channel and units come from the file where it says them, the options win. The run
     file is never overwritten; a failed import leaves no file behind.
     """
-    from .names import NameError_, parse, run_file_path
     from .provenance import collect, sha256_file
     from .runfile import RunWriter, SignalSpec
 
-    try:
-        name = parse(name_text)
-    except NameError_ as exc:
-        raise ImportProblem(str(exc)) from None
-    if getattr(name, "rig", None) != "motor":
-        raise ImportProblem(f"{name_text}: pamrig import brings in the motor's tacho recordings "
-                            f"(running and vibration tests); {name.protocol} is an arm experiment")
+    name = _motor_name(name_text)
     _positive(rate_hz, "--rate")
     _positive(rpm_per_volt, "--rpm-per-volt")
     src = open_source(Path(src_path))
@@ -637,15 +657,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
             raise ImportProblem(f"{src.path}: channel {ch.name!r} is in {ch.units!r}; "
                                 f"say what it is with --units V or --units rpm")
         factor, canonical = conv
-        out_dir = Path(out_dir)
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ImportProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
-        try:
-            name, path = run_file_path(out_dir, name)
-        except FileExistsError as exc:
-            raise ImportProblem(str(exc)) from None
+        name, path = _new_run_path(Path(out_dir), name)
         source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
                   "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
         parameters = {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
@@ -659,27 +671,62 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
                            parameters=parameters, config=config,
                            signals=[SignalSpec("tacho_v", "V", rate, attrs=(("rpm_per_volt", k_n),))],
                            pamrig_version=_version(), provenance=collect(source=source))
-        n = 0
-        try:
-            for chunk in ch.chunks():
-                writer.append_block((chunk * factor).astype(np.float32)[None, :])
-                n += len(chunk)
-            if n < MIN_SAMPLES:
-                raise ImportProblem(f"{src.path}: channel {ch.name!r} holds {n} samples; nothing to analyze")
-            writer.close("complete")
-        except BaseException as exc:
-            try:
-                writer.close("failed")
-            finally:
-                path.unlink(missing_ok=True)
-            if isinstance(exc, (ImportProblem, KeyboardInterrupt)):
-                raise
-            raise ImportProblem(f"{src.path}: reading {ch.name!r} failed after {n} samples "
-                                f"({_short(exc)}); nothing imported") from None
+        n = _write_samples(writer, path, src, ch, factor)
     finally:
         src.close()
     return Imported(path, name.format(), src.format, ch.name, rate, rate_from,
                     canonical, k_n, n)
+
+
+def _motor_name(name_text: str):
+    """The parsed name of a motor experiment (what pamrig import brings in), or one line."""
+    from .names import NameError_, parse
+
+    try:
+        name = parse(name_text)
+    except NameError_ as exc:
+        raise ImportProblem(str(exc)) from None
+    if getattr(name, "rig", None) != "motor":
+        raise ImportProblem(f"{name_text}: pamrig import brings in the motor's tacho recordings "
+                            f"(running and vibration tests); {name.protocol} is an arm experiment")
+    return name
+
+
+def _new_run_path(out_dir: Path, name):
+    """The name with its version and the new run file's path in ``out_dir`` (created if need be)."""
+    from .names import run_file_path
+
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ImportProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
+    try:
+        return run_file_path(out_dir, name)
+    except FileExistsError as exc:
+        raise ImportProblem(str(exc)) from None
+
+
+def _write_samples(writer, path: Path, src: Source, ch: Channel, factor: float) -> int:
+    """Every sample of the channel into the run file, in volts; on any failure the file is
+    closed as failed and removed (one line says why)."""
+    n = 0
+    try:
+        for chunk in ch.chunks():
+            writer.append_block((chunk * factor).astype(np.float32)[None, :])
+            n += len(chunk)
+        if n < MIN_SAMPLES:
+            raise ImportProblem(f"{src.path}: channel {ch.name!r} holds {n} samples; nothing to analyze")
+        writer.close("complete")
+    except BaseException as exc:
+        try:
+            writer.close("failed")
+        finally:
+            path.unlink(missing_ok=True)
+        if isinstance(exc, (ImportProblem, KeyboardInterrupt)):
+            raise
+        raise ImportProblem(f"{src.path}: reading {ch.name!r} failed after {n} samples "
+                            f"({_short(exc)}); nothing imported") from None
+    return n
 
 
 def _version() -> str:

@@ -21,6 +21,8 @@ from drivers.errors import DeviceTimeoutError, SamplesLostError, WiringError
 from drivers import usb6009
 from drivers.describe import DataDescriptor, describe_channels
 from drivers.rigs import SAFE_OUTPUTS
+from drivers.rigs import arm as arm_facts
+from drivers.rigs import motor as motor_facts
 from drivers.rigs.arm import ArmManualSettings
 from drivers.rigs.motor import MotorManualSettings
 from drivers.rigs.motor2v import Commutation
@@ -142,7 +144,7 @@ class _SimStream:
 class SimAnalogStream(_SimStream):
     """The tacho (and the optocoupler, when wired to an analog input) of the simulated motor."""
 
-    allowed_roles = ("tacho", "optocoupler")
+    allowed_roles = tuple(r for r, kinds in motor_facts.ROLES.items() if "ai" in kinds)
 
     def _fill(self, buffer: np.ndarray, n: int) -> None:
         rig = self._rig
@@ -202,7 +204,7 @@ class _SimOutputs:
 
 
 class SimOutputs(_SimOutputs):
-    allowed = ("optocoupler_supply", "valve")
+    allowed = tuple(r for r, kinds in motor_facts.ROLES.items() if "do" in kinds)
 
     def _apply(self, plant, role: str, value: bool) -> None:
         if role == "optocoupler_supply":
@@ -444,7 +446,7 @@ ARM_SIM_UNITS = {"p1_pa": "Pa", "p2_pa": "Pa", "angle_rad": "rad", "q1_m3_s": "m
 class SimArmStream(_SimStream):
     """The arm's angle and pressure transducers: volts = (physical - offset) / scale."""
 
-    allowed_roles = ("angle", "p1", "p2")
+    allowed_roles = tuple(r for r, kinds in arm_facts.ROLES.items() if "ai" in kinds)
 
     def _fill(self, buffer: np.ndarray, n: int) -> None:
         rig = self._rig

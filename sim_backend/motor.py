@@ -210,7 +210,7 @@ def motor_derivatives(alpha, omega, p1, p2, spool, held, P):
     """``(alpha', omega', p1', p2')`` of the crank motor.
 
     ``I alpha'' = F1 ds1/dalpha + F2 ds2/dalpha - T_loss(alpha')`` (virtual work,
-    MODEL.md) and the polytropic pressure equation for each muscle with
+    docs/model.md) and the polytropic pressure equation for each muscle with
     ``V' = dV/dl * dl/dt``, ``l = l0 - s``, ``dl/dt = -ds/dalpha * omega``.
     While the operator holds the shaft (``held``) it does not move.
     """

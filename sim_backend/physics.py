@@ -7,7 +7,7 @@ tests against hand calculations) and compiled into the fast stepper in
 function as it is and lets jitted code inline it).
 
 Units are SI throughout: Pa (absolute unless the name says ``rel``), m, m^3, kg/s,
-rad, s. Equations and sources are those of the project's MODEL.md ("Rig A").
+rad, s. The equations and their sources: docs/model.md ("State and equations").
 
 Sign convention (written down here, tested by an energy balance in the tests):
 the crank angle ``alpha`` grows in the direction the motor is meant to run. The
@@ -33,7 +33,7 @@ T0_K = 293.15
 def crank_strokes(alpha, r, cos_e, sin_e):
     """Strokes of both muscles and their slopes against the crank angle.
 
-    ``s1 = r + r cos(alpha - e)``, ``s2 = r + r cos(alpha - pi)`` (MODEL.md, with
+    ``s1 = r + r cos(alpha - e)``, ``s2 = r + r cos(alpha - pi)`` (docs/model.md, with
     the phase error ``e`` of crank 1 as the documented start asymmetry, passed as
     ``cos e`` and ``sin e``). Returns ``(s1, ds1/dalpha, s2, ds2/dalpha)`` in m and m/rad.
     """
@@ -70,7 +70,7 @@ def muscle_force(s, p_rel, c12, c11, c22, c21, c32, c31, c4):
     """Pull of a MAS-10 muscle [N] at stroke ``s`` [m] and relative pressure ``p_rel`` [Pa].
 
     ``F = (c12 + c11 P) s^3 + (c22 + c21 P) s^2 + (c32 + c31 P) s + c4 P``
-    (MODEL.md; the coefficients are fitted to Festo's MuscleSim table by
+    (docs/model.md; the coefficients are fitted to Festo's MuscleSim table by
     :func:`sim_backend.muscle.fit_force`), clipped at 0 because a muscle cannot push.
     """
     f = ((c12 + c11 * p_rel) * s * s * s + (c22 + c21 * p_rel) * s * s
@@ -168,7 +168,7 @@ def spindle_conductance(opening, c_max, dead_opening, exponent):
     clears its seat only after the first turns (``o_d``, the dead opening), then the
     free annulus grows as a power ``n`` of the lift up to ``C_max`` at 100 %. Unlike
     :func:`needle_conductance` it keeps rising over the whole range, as the rig's
-    early acceleration does (MODEL.md: "the position of the spindle is not
+    early acceleration does (docs/model.md, the report: "the position of the spindle is not
     proportional to the factor of reduction, it is a nonlinear relationship").
     """
     if opening <= dead_opening:

@@ -89,8 +89,8 @@ def test_braid_friction_damps_most_at_the_lowest_pressure():
 
 
 def test_spindle_throttle_speeds_up_the_first_half_turn_over_the_whole_range(full):
-    """MODEL.md: "the acceleration [is] faster with a more open flow-control valve. Caused by
-    a quicker pressure evolution in the actuator": the first switch comes sooner at every
+    """docs/model.md, "What the lab observed": "the acceleration [is] faster with a more
+    open flow-control valve. Caused by a quicker pressure evolution in the actuator": the first switch comes sooner at every
     step from 57 to 100 % (the needle model saturates above 57 % and shows no difference)."""
     first = []
     for sp in (57, 71, 86, 100):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from . import arm, motor, motor2v
 
-#: the muscles are rated 0 to 8 bar relative (MODEL.md "Rig A"; datasheet): no supply
+#: the muscles are rated 0 to 8 bar relative (datasheet; docs/model.md "The rig as built"): no supply
 #: pressure above this is accepted anywhere, configured, named or simulated [bar]
 MAX_PRESSURE_BAR = 8.0
 

@@ -8,14 +8,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+#: each muscle's on/off valves: (inlet, outlet) of muscle 1, of muscle 2
+MUSCLE_VALVES = (("SV_i1", "SV_o1"), ("SV_i2", "SV_o2"))
 #: the four on/off valves: inlet and outlet of muscle 1, inlet and outlet of muscle 2
-VALVES = ("SV_i1", "SV_o1", "SV_i2", "SV_o2")
+VALVES = tuple(v for pair in MUSCLE_VALVES for v in pair)
 #: roles, with the kinds of channel each may be wired to
 ROLES: dict[str, tuple[str, ...]] = {
     "angle": ("ai",),
     "p1": ("ai",),
     "p2": ("ai",),
-    **{v: ("do",) for v in ("SV_i1", "SV_i2", "SV_o1", "SV_o2")},
+    **{v: ("do",) for v in sorted(VALVES)},   # the inlets, then the outlets
 }
 #: safe state: both inlets closed (the outlets keep their state)
 SAFE_OUTPUTS = {"SV_i1": False, "SV_i2": False}
