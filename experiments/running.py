@@ -14,7 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.errors import WiringError
+from drivers.protocols import SupportsCommutation
 from drivers.rigs.motor import BETA_DEG_PER_SETTING, MotorManualSettings
+from drivers.rigs.motor2v import Commutation
 
 from .base import Session, SteadyDetector
 
@@ -40,9 +43,14 @@ class RunningTest:
     #: the motor has started when it turns faster than ``moving_rpm`` this long after the start
     start_check_s: float = 1.5
     moving_rpm: float = 30.0
+    #: the two-valve motor's fill windows (None: the 5/2 motor, its half-disc commutates)
+    commutation: Commutation | None = None
 
     protocol = "running"
-    rig = "motor"
+
+    @property
+    def rig(self) -> str:
+        return "motor" if self.commutation is None else "motor-2v"
 
     @property
     def beta_deg(self) -> float:
@@ -56,9 +64,11 @@ class RunningTest:
     def run(self, s: Session) -> None:
         s.start()
         s.enter("rest")
+        if self.commutation is not None:   # as the de-energised 5/2 valve: muscle 1 holds the shaft
+            s.set_output("valve_1", True, detail="valve 1 on: muscle 1 holds the shaft")
         s.read_for(self.rest_s, until=lambda: s.stop_requested)
         if not s.stop_requested:
-            s.set_output("optocoupler_supply", True, kind="start", detail="optocoupler supply on")
+            self._start(s)
             s.enter("acceleration")
             detector = SteadyDetector(s.block_samples / s.rate, self.steady_tolerance, self.steady_window_s,
                                       min_rpm=self.moving_rpm)
@@ -88,11 +98,42 @@ class RunningTest:
                 s.read_for(self.steady_s, until=lambda: s.stop_requested)
         if s.stop_requested:
             s.event("stop", "stop requested by the operator")
-        s.set_output("optocoupler_supply", False, kind="switch_off", detail="optocoupler supply off")
+        self._switch_off(s)
         s.enter("run-out")
         # a stop requested during the run-out cuts it short; one requested before is the
         # reason of the switch-off, and the run-out is still recorded in full
         s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
+        if self.commutation is not None:
+            s.rig.outputs.safe_state()
+            s.event("output", "safe state: both valves off")
+
+    def _commutating_rig(self, s: Session) -> SupportsCommutation:
+        rig = s.rig
+        if not isinstance(rig, SupportsCommutation):
+            raise WiringError(f"the {rig.backend} backend's {rig.rig} does not commutate from an encoder; "
+                              f"the fill windows need the two-valve motor (motor-2v)")
+        return rig
+
+    def _start(self, s: Session) -> None:
+        """The 5/2 motor: optocoupler supply on; motor-2v: the windows loaded, commutation on."""
+        if self.commutation is None:
+            s.set_output("optocoupler_supply", True, kind="start", detail="optocoupler supply on")
+            return
+        rig = self._commutating_rig(s)
+        rig.set_commutation(self.commutation)
+        rig.commutate(True)
+        c = self.commutation
+        s.event("start", f"commutation on: muscle 1 {c.on_1_deg:g}-{c.off_1_deg:g} deg, "
+                         f"muscle 2 {c.on_2_deg:g}-{c.off_2_deg:g} deg")
+
+    def _switch_off(self, s: Session) -> None:
+        """The 5/2 motor: supply off (the valve falls back, muscle 1 on supply); motor-2v:
+        commutation off and valve 1 on, so muscle 1 pulls the shaft back as on the 5/2 motor."""
+        if self.commutation is None:
+            s.set_output("optocoupler_supply", False, kind="switch_off", detail="optocoupler supply off")
+            return
+        self._commutating_rig(s).commutate(False)
+        s.set_output("valve_1", True, kind="switch_off", detail="commutation off, valve 1 on")
 
     def _not_started(self, speed_rpm: float, elapsed_s: float) -> str:
         if speed_rpm < -self.moving_rpm:

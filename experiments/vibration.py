@@ -31,9 +31,14 @@ class VibrationTest:
     trigger_rpm: float = 20.0
     #: the simulated operator lets go this long after the trigger is armed
     release_after_s: float = 0.5
+    #: the two-valve motor (motor-2v): valve 1 energised puts muscle 1 on supply
+    two_valves: bool = False
 
     protocol = "vibration"
-    rig = "motor"
+
+    @property
+    def rig(self) -> str:
+        return "motor-2v" if self.two_valves else "motor"
 
     def manual_settings(self) -> MotorManualSettings:
         return MotorManualSettings(configuration="vibration", pressure_bar=self.pressure_bar, spindle_pct=100.0,
@@ -42,6 +47,8 @@ class VibrationTest:
 
     def run(self, s: Session) -> None:
         s.start()
+        if self.two_valves:
+            s.set_output("valve_1", True, detail="valve 1 on: muscle 1 on supply")
         s.phase = "armed"
         keep = max(1, int(np.ceil(self.pre_trigger_s * s.rate / s.block_samples)) + 1)
         pre: deque[Block] = deque(maxlen=keep)

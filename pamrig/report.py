@@ -175,8 +175,9 @@ def internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
     span = 60.0 / omega0_rpm if omega0_rpm else 0.2   # two cycles (half-turns) = one revolution
     a, b = int(t_from * fs), int((t_from + max(span, 0.02)) * fs)
     t = np.arange(a, b) / fs
+    valves = [v for v in ("valve", "valve_1", "valve_2") if v in run.sim_names]   # 5/2 valve, or two 3/2
     g = {k: run.dataset(k, "sim")[a:b] for k in ("p1_pa", "p2_pa", "mdot1_kg_s", "mdot2_kg_s",
-                                                 "force1_n", "force2_n", "valve")}
+                                                 "force1_n", "force2_n", *valves)}
     amb = run.model_parameters.get("parameters", {}).get("ambient_pa", 101325.0)
     fig = Figure(figsize=(10, 7))
     axs = fig.subplots(4, 1, sharex=True)
@@ -189,8 +190,11 @@ def internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
     axs[2].plot(t, g["force1_n"], label="F1")
     axs[2].plot(t, g["force2_n"], label="F2")
     axs[2].set_ylabel("force [N]")
-    axs[3].step(t, g["valve"], where="post", color="k")
-    axs[3].set_ylabel("valve")
+    for v in valves:
+        axs[3].step(t, g[v], where="post", label=v.replace("_", " "), **({"color": "k"} if v == "valve" else {}))
+    axs[3].set_ylabel("valve" if valves == ["valve"] else "valves")
+    if len(valves) > 1:
+        axs[3].legend(fontsize=8, loc="upper right")
     axs[3].set_xlabel("t [s]")
     for ax in axs[:3]:
         ax.legend(fontsize=8, loc="upper right")

@@ -10,14 +10,17 @@ baseline the compiled stepper is measured and checked against (tests and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from drivers.rigs.motor import TACHO_RATE_HZ
+from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 
 from .motor import (BETA, STATE_COLUMNS, TD, MotorRun, MotorSettings, initial_state,
                     motor_derivatives, pack_parameters)
+from .motor2v import COUNTS_PER_RAD, Motor2VRun, derivatives_2v, initial_state_2v
 from .params import MotorParameters, load_motor_parameters
 
 DEFAULT_ATOL = np.array([1e-9, 1e-7, 1e-3, 1e-3])
@@ -132,3 +135,161 @@ def simulate_reference(configuration: str = "running", *, parameters: MotorParam
                    states[:, 3], states[:, 4], np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan),
                    np.full(n, np.nan), edge_times_s=np.asarray(edges))
     return run
+
+
+# ---------------------------------------------------------------- the two-valve motor
+class _Boundary:
+    """A ``solve_ivp`` event: the crank angle crossing ``angle`` in ``direction`` (a window's
+    boundary count of the two-valve motor's encoder, which ends the step)."""
+
+    terminal = True
+
+    def __init__(self, angle: float, direction: float):
+        self.angle, self.direction = angle, direction
+
+    def __call__(self, _t: float, y: np.ndarray) -> float:
+        return y[0] - self.angle
+
+
+class TwoValveReference:
+    """The two-valve motor (:mod:`sim_backend.motor2v`) integrated by ``solve_ivp``: the
+    same equations (:func:`sim_backend.motor2v.derivatives_2v`, interpreted), the windows'
+    boundary counts found by event location, the windows themselves from the pure-Python
+    :meth:`drivers.rigs.motor2v.Commutation.energised`. Protocol as
+    :func:`sim_backend.motor2v.simulate_2v`."""
+
+    def __init__(self, commutation: Commutation, parameters: MotorParameters | str, settings: MotorSettings,
+                 sample_rate_hz: float, rtol: float, atol: np.ndarray):
+        if isinstance(parameters, str):
+            parameters = load_motor_parameters(parameters)
+        self.c = commutation
+        self.P = pack_parameters(parameters, settings)
+        self.x, _ = initial_state_2v(self.P, settings)
+        self.fs, self.rtol, self.atol = sample_rate_hz, rtol, atol
+        self.t = 0.0
+        self.coil, self.spool = [0.0, 0.0], [0.0, 0.0]
+        self.pending: list[tuple[float, float] | None] = [None, None]
+        self.commutating = False
+        self.bounds = sorted(set(commutation.counts()))
+        self.seg = 0
+        self.edges: list[tuple[float, int, int, int]] = []
+
+    def _bound(self, i: int) -> int:
+        """The ``i``-th boundary count on the unwrapped count axis."""
+        nb = len(self.bounds)
+        return self.bounds[i % nb] + COUNTS_PER_REV * (i // nb)
+
+    def set_coils(self, new: tuple[float, float], count: int | None = None) -> None:
+        """The coils change now; each spool follows after the delay (a newer change replaces a pending one)."""
+        for k in range(2):
+            if new[k] == self.coil[k]:
+                continue
+            self.coil[k] = new[k]
+            if count is not None:
+                self.edges.append((self.t, k + 1, int(new[k]), count))
+            if self.coil[k] != self.spool[k] or self.pending[k] is not None:
+                self.pending[k] = (self.t + self.P[TD], self.coil[k])
+
+    def commutate(self, on: bool) -> None:
+        self.commutating = on
+        if on:
+            count = math.floor(self.x[0] * COUNTS_PER_RAD)
+            self.seg = self._segment_of(count)
+            e1, e2 = self.c.energised(count)
+            self.set_coils((float(e1), float(e2)))
+        else:
+            self.set_coils((0.0, 0.0))
+
+    def _segment_of(self, count: int) -> int:
+        """The index ``i`` with ``bound(i) <= count < bound(i + 1)``."""
+        i = len(self.bounds) * (count // COUNTS_PER_REV) - 1
+        while self._bound(i + 1) <= count:
+            i += 1
+        while self._bound(i) > count:
+            i -= 1
+        return i
+
+    def set_valve(self, k: int, on: bool) -> None:
+        """Energise valve ``k`` (1 or 2) directly (not while commutating)."""
+        new = list(self.coil)
+        new[k - 1] = 1.0 if on else 0.0
+        self.set_coils((new[0], new[1]))
+
+    def _events(self) -> list[_Boundary]:
+        if not self.commutating:
+            return []
+        return [_Boundary(self._bound(self.seg + 1) / COUNTS_PER_RAD, 1.0),
+                _Boundary(self._bound(self.seg) / COUNTS_PER_RAD, -1.0)]
+
+    def _crossed(self, up: bool) -> None:
+        """A boundary count was crossed (at ``self.t``): the coils follow the windows there."""
+        if up:
+            self.seg += 1
+            count = self._bound(self.seg)
+        else:
+            count = self._bound(self.seg) - 1
+            self.seg -= 1
+        e1, e2 = self.c.energised(count)
+        self.set_coils((float(e1), float(e2)), count)
+
+    def _spools_due(self) -> None:
+        for k in range(2):
+            due = self.pending[k]
+            if due is not None and due[0] <= self.t + 1e-15:
+                self.spool[k] = due[1]
+                self.pending[k] = None
+
+    def advance_to(self, t_stop: float, t_samples: np.ndarray, states: np.ndarray) -> None:
+        """Integrate to ``t_stop``, writing the samples on the way; stop at every spool switch and crossing."""
+        while self.t < t_stop:
+            t_next = min([t_stop] + [max(p[0], self.t) for p in self.pending if p is not None])
+            first = int(np.searchsorted(t_samples, self.t, "left"))
+            last = int(np.searchsorted(t_samples, t_next, "left"))
+            v1, v2 = self.spool
+            P = self.P
+            sol = solve_ivp(lambda _t, y: derivatives_2v(y[0], y[1], y[2], y[3], v1, v2, 0.0, P),
+                            (self.t, t_next), self.x, method="RK45", rtol=self.rtol, atol=self.atol,
+                            t_eval=np.append(t_samples[first:last], t_next), events=self._events() or None,
+                            max_step=1e-3)
+            if not sol.success:
+                raise RuntimeError(f"reference integration failed at t = {self.t}: {sol.message}")
+            m = min(sol.t.shape[0], last - first)
+            states[first:first + m, :4] = sol.y[:, :m].T
+            states[first:first + m, 4:6] = (v1, v2)
+            if sol.status == 1:
+                up = bool(sol.t_events[0].size)
+                which = 0 if up else 1
+                self.t, self.x = float(sol.t_events[which][0]), sol.y_events[which][0]
+                self._crossed(up)
+                continue
+            self.t, self.x = t_next, sol.y[:, -1]
+            self._spools_due()
+
+
+def simulate_reference_2v(commutation: Commutation | None = None, *,
+                          parameters: MotorParameters | str = "default", supply_pressure_bar: float = 7.0,
+                          spindle_pct: float = 100.0, rest_s: float = 0.0, on_s: float = 0.1,
+                          off_s: float | None = None, duration_s: float = 2.0,
+                          sample_rate_hz: float = TACHO_RATE_HZ, rtol: float = 1e-9,
+                          atol: np.ndarray = DEFAULT_ATOL) -> Motor2VRun:
+    """Like :func:`sim_backend.motor2v.simulate_2v` (same arguments), integrated by ``solve_ivp``."""
+    settings = MotorSettings(configuration="running", supply_pressure_bar=supply_pressure_bar,
+                             spindle_pct=spindle_pct)
+    ref = TwoValveReference(commutation or Commutation.half_disc(0.0), parameters, settings, sample_rate_hz,
+                            rtol, atol)
+    n = int(round(duration_s * sample_rate_hz))
+    t_samples = np.arange(n) / sample_rate_hz
+    states = np.empty((n, 6))
+    acts: list[tuple[float, int, Callable[[], None]]] = [
+        (rest_s, 0, lambda: ref.set_valve(1, True)), (on_s, 1, lambda: ref.commutate(True))]
+    if off_s is not None:
+        acts += [(off_s, 2, lambda: ref.commutate(False)), (off_s, 3, lambda: ref.set_valve(1, True))]
+    for t_act, _, act in sorted(acts, key=lambda a: (a[0], a[1])):
+        ref.advance_to(round(t_act * sample_rate_hz) / sample_rate_hz, t_samples, states)
+        act()
+    ref.advance_to(duration_s, t_samples, states)
+    nan = np.full(n, np.nan)
+    return Motor2VRun(sample_rate_hz, t_samples, alpha_rad=states[:, 0], omega_rad_s=states[:, 1],
+                      p1_pa=states[:, 2], p2_pa=states[:, 3], valve_1=states[:, 4], valve_2=states[:, 5],
+                      mdot1_kg_s=nan, mdot2_kg_s=nan, force1_n=nan, force2_n=nan,
+                      edges=np.array(ref.edges, dtype=float).reshape(-1, 4))

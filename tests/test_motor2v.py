@@ -151,3 +151,41 @@ def test_overlapping_windows_fill_both_muscles_at_once_and_a_gap_neither(odd_win
     # 20 of 360 degrees overlap, 30 degrees are a gap (the windows above)
     assert both.sum() / steady.sum() == pytest.approx(20 / 360, abs=0.01)
     assert neither.sum() / steady.sum() == pytest.approx(30 / 360, abs=0.01)
+
+
+def test_the_two_valve_plant_agrees_with_the_reference_integration():
+    from sim_backend.reference import simulate_reference_2v
+
+    c = Commutation(on_1_deg=150.0, off_1_deg=340.0, on_2_deg=320.0, off_2_deg=120.0)
+    kw = dict(supply_pressure_bar=7, spindle_pct=86, on_s=0.05, off_s=0.6, duration_s=0.8)
+    fast, ref = simulate_2v(c, **kw), simulate_reference_2v(c, **kw)
+    diff = fast.speed_rpm - ref.speed_rpm
+    assert np.sqrt(np.mean(diff**2)) < 1e-3 * np.mean(np.abs(ref.speed_rpm))   # measured: 7e-6
+    assert np.max(np.abs(fast.p1_pa - ref.p1_pa)) < 1e-3 * 8e5                  # measured: 135 Pa
+    assert np.max(np.abs(fast.p2_pa - ref.p2_pa)) < 1e-3 * 8e5
+    assert len(fast.edges) == len(ref.edges) > 15
+    assert np.array_equal(fast.edges[:, 1:], ref.edges[:, 1:])   # the same valves at the same counts
+    assert np.max(np.abs(fast.edges[:, 0] - ref.edges[:, 0])) < 0.5 / FS
+    assert np.array_equal(fast.valve_1, ref.valve_1) and np.array_equal(fast.valve_2, ref.valve_2)
+
+
+def test_new_windows_take_effect_at_the_next_count_while_commutating():
+    from sim_backend.motor import MotorSettings
+    from sim_backend.motor2v import Motor2VPlant
+
+    plant = Motor2VPlant("default", MotorSettings(supply_pressure_bar=7, spindle_pct=86),
+                         commutation=Commutation.half_disc(0.0))
+    plant.set_valve(1, True)
+    plant.advance(2350)
+    plant.commutate(True)
+    plant.advance(9400)
+    while plant.coils != (True, False):   # inside muscle 1's half-turn
+        plant.advance(47)
+    n0 = len(plant.edges)
+    # muscle 2 alone for all but one count of the turn: the coils follow at the next count, not before
+    plant.set_commutation(Commutation(on_1_deg=0.0, off_1_deg=0.09, on_2_deg=0.09, off_2_deg=0.0))
+    count = int(np.floor(plant.x[0] * COUNTS_PER_RAD))
+    assert plant.coils == (True, False)
+    plant.advance(200)
+    assert [(v, coil, c) for _, v, coil, c in plant.edges[n0:n0 + 2]] == [(1, 0, count + 1), (2, 1, count + 1)]
+    assert plant.coils == (False, True)

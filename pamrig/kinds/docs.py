@@ -28,7 +28,7 @@ def _cell(p: Parameter) -> tuple[str, ...]:
 
 def kind_table(kind: Kind) -> str:
     """The markdown section of one kind: its name grammar, parameters and figures."""
-    lines = [f"### {kind.title} (`{kind.name}`, {kind.rig})", "",
+    lines = [f"### {kind.title} (`{kind.name}`, {' or '.join(kind.runs_on)})", "",
              f"Name: `{kind.grammar}`, e.g. `{kind.example}`.", ""]
     if kind.parameters:
         lines += ["| parameter | set by | unit | default | allowed | what |", "|---|---|---|---|---|---|"]

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 from drivers.rigs import MAX_PRESSURE_BAR
 from drivers.rigs import motor as facts
 
-from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
+from .base import Kind, NameError_, Parameter, ParameterError, VersionedName, check_version, fmt_number
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.running import RunningTest
@@ -83,9 +83,19 @@ class RunningName(VersionedName):
 ACCEL_S, RUNOUT_S = 10.0, 30.0
 
 
+#: the two-valve motor's fill windows (``--on-1-deg`` ...): all four or none (the half-disc's)
+WINDOW_KEYS = ("on_1_deg", "off_1_deg", "on_2_deg", "off_2_deg")
+_WINDOW_HELP = {"on_1_deg": "muscle 1's fill window opens", "off_1_deg": "muscle 1's fill window closes",
+                "on_2_deg": "muscle 2's fill window opens", "off_2_deg": "muscle 2's fill window closes"}
+WINDOWS = tuple(Parameter(k, "deg", None, f"motor-2v: {_WINDOW_HELP[k]} at this crank angle "
+                          "(all four or none: the half-disc's at the name's beta)", 0.0, 360.0)
+                for k in WINDOW_KEYS)
+
+
 class RunningKind(Kind):
     name = "running"
     rig = "motor"
+    rigs = ("motor", "motor-2v")
     title = "Running test"
     family = "running-test"
     grammar = "p<bar>a<setting>sp<percent>[v<n>]"
@@ -103,12 +113,14 @@ class RunningKind(Kind):
         Parameter("max_accel_s", "s", 5.0, "longest acceleration before steady", 0.1, 120.0),
         Parameter("steady_s", "s", 2.0, "steady recording window", 0.1, 600.0),
         Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
+        *WINDOWS,
     )
     figures = {
         "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
         "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
         "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
         "runout_frequency_hz": "run-out f [Hz]",
+        "air_per_rev_nl": "air per revolution [NL], --source sim",
     }
 
     # -- names
@@ -138,10 +150,22 @@ class RunningKind(Kind):
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "RunningTest":
+        return self.protocol_on(self.rig, name, values)
+
+    def protocol_on(self, rig: str, name, values: dict) -> "RunningTest":
+        """On the 5/2 motor the half-disc commutates; on motor-2v the windows (all four
+        options, or none: the half-disc's at the name's beta) go to the rig."""
         from experiments.running import RunningTest
         return RunningTest(values["pressure_bar"], values["setting"], values["spindle_pct"],
                            rest_s=values["rest_s"], max_accel_s=values["max_accel_s"],
-                           steady_s=values["steady_s"], runout_s=values["runout_s"])
+                           steady_s=values["steady_s"], runout_s=values["runout_s"],
+                           commutation=commutation_of(rig, values))
+
+    def recorded(self, values: dict, experiment) -> dict:
+        """The run file's parameters: on motor-2v the windows used, on the 5/2 motor none."""
+        out = {k: v for k, v in super().recorded(values, experiment).items() if k not in WINDOW_KEYS}
+        windows = getattr(experiment, "commutation", None)
+        return {**out, **windows.as_dict()} if windows is not None else out
 
     # -- analysis
     def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
@@ -155,6 +179,7 @@ class RunningKind(Kind):
         fig.detected = ins.detected
         _acceleration(run, src, ins, fig)
         _steady(run, src, ins, fig)
+        _air(run, source, ins, fig)
         _runout(src, ins.switch_off_s, fig)
 
     def headline(self, f: "Formatter") -> str:
@@ -190,6 +215,29 @@ class RunningKind(Kind):
 
 
 KIND = RunningKind()
+
+
+def commutation_of(rig: str, values: dict):
+    """The fill windows of a run on ``rig`` (None on the 5/2 motor), or a one-line ParameterError."""
+    from drivers.rigs.motor2v import Commutation
+
+    given = [k for k in WINDOW_KEYS if values.get(k) is not None]
+    flags = ", ".join("--" + k.replace("_", "-") for k in WINDOW_KEYS)
+    if rig != "motor-2v":
+        if given:
+            raise ParameterError(f"--{given[0].replace('_', '-')}: the fill windows apply to the two-valve "
+                                 f"motor (motor-2v) only; this run is on the {rig} (its half-disc sets them)")
+        return None
+    if not given:
+        return Commutation.half_disc(facts.beta_deg(values["setting"]))
+    if len(given) != len(WINDOW_KEYS):
+        missing = [k for k in WINDOW_KEYS if k not in given]
+        raise ParameterError(f"--{missing[0].replace('_', '-')} missing: give all four of {flags}, or none "
+                             f"(the half-disc's windows)")
+    try:
+        return Commutation(*(float(values[k]) for k in WINDOW_KEYS))
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
 
 
 # ---------------------------------------------------------------- the analysis, section by section
@@ -237,6 +285,36 @@ def _steady(run, src, ins, fig) -> None:
         fig.details["steady"] = ss
         fig.why(SS_KEYS, f"no whole revolution in the steady window ({ss.revolutions} found)")
     fig.attempt(SS_KEYS, steady)
+
+
+AIR_KEYS = ("air_per_rev_nl",)
+
+
+def _air(run, source: str, ins, fig) -> None:
+    """Normal litres drawn from the supply per crank revolution over the steady window
+    (the simulated supply mass flow and crank angle; pamrig.analysis.air)."""
+    from pamrig.analysis.air import air_per_revolution
+
+    if source != "sim":
+        fig.why(AIR_KEYS, "the air use comes from the simulated supply mass flow: analyze with --source sim")
+        return
+    if "mdot_supply_kg_s" not in getattr(run, "sim_names", ()):
+        fig.why(AIR_KEYS, "no simulated supply mass flow (/sim/mdot_supply_kg_s) in this recording")
+        return
+    s_from, s_to = ins.steady_from_s, ins.steady_to_s
+    if s_from is None or s_to is None or s_to <= s_from:
+        fig.why(AIR_KEYS, "no steady window to take the air use over")
+        return
+
+    def air():
+        fs = run.sample_rate("mdot_supply_kg_s", "sim")
+        a, b = int(round(s_from * fs)), int(round(s_to * fs))
+        use = air_per_revolution(run.dataset("mdot_supply_kg_s", "sim")[a:b],
+                                 run.dataset("crank_angle_rad", "sim")[a:b], fs)
+        fig.metrics["air_per_rev_nl"] = use.air_per_rev_nl
+        fig.details["air"] = use
+        fig.why(AIR_KEYS, f"less than one revolution in the steady window ({use.revolutions:.2f})")
+    fig.attempt(AIR_KEYS, air)
 
 
 def _runout(src, t_off, fig) -> None:

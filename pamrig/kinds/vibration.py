@@ -51,6 +51,7 @@ class VibrationName(VersionedName):
 class VibrationKind(Kind):
     name = "vibration"
     rig = "motor"
+    rigs = ("motor", "motor-2v")
     title = "Vibration test"
     grammar = "p<bar>a<degrees>[v<n>]"
     example = "p8a40"
@@ -85,11 +86,15 @@ class VibrationKind(Kind):
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "VibrationTest":
+        return self.protocol_on(self.rig, name, values)
+
+    def protocol_on(self, rig: str, name, values: dict) -> "VibrationTest":
+        """On motor-2v valve 1 puts muscle 1 on supply (the 5/2 valve does it de-energised)."""
         from experiments.vibration import VibrationTest
         return VibrationTest(values["pressure_bar"], values["displacement_deg"],
                              pre_trigger_s=values["pre_trigger_s"], ringdown_s=values["ringdown_s"],
                              wait_s=values["wait_s"], trigger_rpm=values["trigger_rpm"],
-                             release_after_s=values["release_after_s"])
+                             release_after_s=values["release_after_s"], two_valves=rig == "motor-2v")
 
     # -- analysis
     def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
