@@ -33,10 +33,10 @@ def _figures_of(protocol: str) -> tuple[str, ...]:
     kind = get_kind(protocol)
     if kind is None:  # pragma: no cover - the motor's kinds are built in
         raise RuntimeError(f"no experiment kind {protocol!r} is registered")
-    return tuple(kind.figures)
+    return tuple(k for k in kind.figures if k not in kind.sim_figures)
 
 
-#: the figures ``pamrig analyze`` gives for each motor protocol (the kinds' declarations)
+#: the figures ``pamrig analyze`` gives for each motor protocol from a measurement (the kinds' declarations)
 FIGURE_KEYS = {k: _figures_of(k) for k in ("vibration", "running")}
 #: the tacho input's range on the lab's wiring [V] (its ADC steps are part of the signal)
 TACHO_RANGE_V = float(facts.DEFAULT_CHANNELS["tacho"]["range_v"])

@@ -216,6 +216,9 @@ class Kind(ABC):
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     #: the figures it computes, in the order they are shown: key -> label
     figures: ClassVar[dict[str, str]] = {}
+    #: those of ``figures`` only a simulated run's true states give (``--source sim``): no
+    #: measurement has them, so a twin does not compare them (e.g. the air use)
+    sim_figures: ClassVar[tuple[str, ...]] = ()
     #: lines for the operator before any parameter-specific prompt
     setup_prompts: ClassVar[tuple[str, ...]] = ()
 

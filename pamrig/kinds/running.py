@@ -122,6 +122,7 @@ class RunningKind(Kind):
         "runout_frequency_hz": "run-out f [Hz]",
         "air_per_rev_nl": "air per revolution [NL], --source sim",
     }
+    sim_figures = ("air_per_rev_nl",)
 
     # -- names
     def claims(self, text: str) -> bool:
