@@ -7,8 +7,8 @@ vibration, run-out and throttle tables, MODEL.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
-Then the behaviour the lab set was *not* fitted to (MODEL.md's qualitative findings
-and the report's first-switch observation), and, with ``--calibrate``, the wall
+Then a second table: the behaviour the lab set was *not* fitted to (MODEL.md's
+qualitative findings and the report's first-switch observation), each with pass/fail, and, with ``--calibrate``, the wall
 time of the documented calibration that produces the lab set (``-j 2``) and how far
 its result is from the shipped values.
 
@@ -91,31 +91,71 @@ def throttle_optimum(rows) -> None:
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
-def not_fitted(sets=("report", "lab")) -> None:
-    """MODEL.md's qualitative behaviour and the report's first switch, neither fitted to."""
-    from pamrig.twin import setup_from_name, twin_figures
+#: the report's first switch after the start (MODEL.md: at t = 0.155 s, alpha 129.9 deg); its tolerance here
+FIRST_SWITCH_S, FIRST_SWITCH_TOL = 0.155, 0.10
+
+
+def _increasing(values) -> bool:
+    return all(v is not None for v in values) and all(b > a for a, b in zip(values, values[1:]))
+
+
+def _slash(values, fmt="{:.0f}") -> str:
+    return "/".join("n/a" if v is None else fmt.format(v) for v in values)
+
+
+def first_switch_s(params, bar=8, spindle_pct=100, beta_deg=32.0) -> float:
+    """Time from the start to the first optocoupler edge (the first switch of the valve)."""
     from sim_backend.motor import simulate
+    run = simulate("running", parameters=params, supply_pressure_bar=bar, spindle_pct=spindle_pct,
+                   beta_deg=beta_deg, on_s=0.0, duration_s=0.4, derived=False)
+    return float(run.edge_times_s[0]) if len(run.edge_times_s) else math.nan
+
+
+def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
+    """MODEL.md's qualitative behaviour and the report's first switch, none of them fitted to:
+    ``(check, what the rig does, what this set gives, pass)``."""
+    from pamrig.twin import setup_from_name, twin_figures
+
+    fig = lambda name: twin_figures(setup_from_name(name), params)  # noqa: E731
+    throttle = {sp: fig(f"p8a05sp{sp}") for sp in (43, 57, 71, 86, 100)}
+    pressure = {bar: fig(f"p{bar}a1sp100") for bar in (5, 6, 7, 8)}
+    n016_thr = [throttle[sp]["speed_rpm_at_0p16s"] for sp in (57, 71, 86, 100)]
+    n016_bar = [pressure[b]["speed_rpm_at_0p16s"] for b in (5, 6, 7, 8)]
+    omega_bar = [pressure[b]["omega0_rpm"] for b in (5, 6, 7, 8)]
+    cycles = [pressure[b]["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
+    lam = {sp: throttle[sp]["non_uniformity"] for sp in throttle}
+    smoothest = min((sp for sp in lam if lam[sp] is not None), key=lambda sp: lam[sp], default=None)
+    t1 = first_switch_s(params)
+    cycles_ok = None not in cycles and min(cycles[:2]) >= max(cycles[2:]) + 1
+    return [
+        ("n(0.16 s) at p8a05, sp57/71/86/100 [rpm]", "rises with the opening", _slash(n016_thr),
+         _increasing(n016_thr)),
+        ("n(0.16 s) at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(n016_bar), _increasing(n016_bar)),
+        ("omega0 at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(omega_bar), _increasing(omega_bar)),
+        ("cycles to 500 rpm at p5/6/7/8 a1sp100", "one more at 5-6 than at 7-8 bar",
+         _slash(cycles, "{:.0f}"), cycles_ok),
+        ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
+         "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
+        ("first switch after the start, p8a1sp100 [s]", f"{FIRST_SWITCH_S:.3f} (+-{FIRST_SWITCH_TOL:.0%})",
+         f"{t1:.3f}", math.isfinite(t1) and abs(t1 / FIRST_SWITCH_S - 1) <= FIRST_SWITCH_TOL),
+    ]
+
+
+def not_fitted(sets=("report", "lab")) -> dict:
+    """The second table: the behaviour no set was fitted to, with pass/fail for the last set."""
     from sim_backend.params import load_motor_parameters
 
-    print("\nnot fitted to (MODEL.md's qualitative findings; the report's observations):")
-    for n in sets:
-        p = load_motor_parameters(n)
-        n016 = [twin_figures(setup_from_name(f"p8a05sp{sp}"), p)["speed_rpm_at_0p16s"] for sp in (57, 71, 86, 100)]
-        cyc = {bar: twin_figures(setup_from_name(f"p{bar}a1sp100"), p)["cycles_to_500rpm"] for bar in (5, 6, 7, 8)}
-        acc = [twin_figures(setup_from_name(f"p{bar}a1sp100"), p)["speed_rpm_at_0p16s"] for bar in (5, 6, 7, 8)]
-        run = simulate("running", parameters=p, supply_pressure_bar=8, spindle_pct=100, beta_deg=32, on_s=0.05,
-                       duration_s=0.4, sample_rate_hz=47000.0, derived=False)
-        t1 = run.edge_times_s[0] if len(run.edge_times_s) else math.nan
-        a1 = math.degrees(np.interp(t1, run.t_s, run.alpha_rad)) if math.isfinite(t1) else math.nan
-        rising = all(b > a for a, b in zip(n016, n016[1:]))
-        print(f"  {n:>6}: speed 0.16 s after the start at p8a05, 57/71/86/100 %: "
-              f"{'/'.join(f'{v:.0f}' for v in n016)} rpm (rises with the opening: {'yes' if rising else 'NO'})")
-        print(f"  {'':>6}  speed 0.16 s after the start at p5/6/7/8 a1sp100: {'/'.join(f'{v:.0f}' for v in acc)} rpm "
-              f"(rises with the pressure: {'yes' if all(b > a for a, b in zip(acc, acc[1:])) else 'NO'})")
-        print(f"  {'':>6}  cycles to 500 rpm at p5/6/7/8 a1sp100: {'/'.join(str(cyc[b]) for b in (5, 6, 7, 8))} "
-              f"(lab: a cycle more at 5-6 bar than at 7-8 bar)")
-        print(f"  {'':>6}  first switch at p8a1sp100: {t1 - 0.05:.3f} s after the start at alpha {a1:.0f} deg "
-              f"(report: 0.155 s at 129.9 deg)")
+    checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
+    head = f"{'not fitted to (MODEL.md, the report)':<46}{'the rig':<34}" + "".join(f"{n:<22}" for n in sets) + "pass"
+    print("\n" + head)
+    print("-" * len(head))
+    last = checks[sets[-1]]
+    for i, (label, rig, _v, ok) in enumerate(last):
+        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<22}" for n in sets) + ("yes" if ok else "NO"))
+    print("-" * len(head))
+    passed = sum(ok for *_r, ok in last)
+    print(f"{sets[-1]} set: {passed} of {len(last)} qualitative checks pass")
+    return checks
 
 
 def calibration() -> None:
