@@ -91,8 +91,10 @@ def throttle_optimum(rows) -> None:
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
-#: the report's first switch after the start (MODEL.md: at t = 0.155 s, alpha 129.9 deg); its tolerance here
-FIRST_SWITCH_S, FIRST_SWITCH_TOL = 0.155, 0.10
+#: the report's switch points after the start (MODEL.md): its analysed example switches first at t = 0.155 s
+#: (alpha 129.9 deg; its settings are not given, compared here at p8a1sp100), p8a1sp100v1 switches the
+#: second time at t = 0.163 s (counted as in the example: the start itself is not a switch point); tolerance here
+FIRST_SWITCH_S, SECOND_SWITCH_S, SWITCH_TOL = 0.155, 0.163, 0.10
 
 
 def _increasing(values) -> bool:
@@ -103,12 +105,26 @@ def _slash(values, fmt="{:.0f}") -> str:
     return "/".join("n/a" if v is None else fmt.format(v) for v in values)
 
 
-def first_switch_s(params, bar=8, spindle_pct=100, beta_deg=32.0) -> float:
-    """Time from the start to the first optocoupler edge (the first switch of the valve)."""
+def start_run(params, bar=8, spindle_pct=100, beta_deg=32.0):
+    """The first 0.6 s after the start (true states, the start at t = 0)."""
     from sim_backend.motor import simulate
-    run = simulate("running", parameters=params, supply_pressure_bar=bar, spindle_pct=spindle_pct,
-                   beta_deg=beta_deg, on_s=0.0, duration_s=0.4, derived=False)
-    return float(run.edge_times_s[0]) if len(run.edge_times_s) else math.nan
+    return simulate("running", parameters=params, supply_pressure_bar=bar, spindle_pct=spindle_pct,
+                    beta_deg=beta_deg, on_s=0.0, duration_s=0.6, derived=False)
+
+
+def switch_s(run, k: int) -> float:
+    """Time from the start to the ``k``-th optocoupler edge (1: the first switch of the valve)."""
+    return float(run.edge_times_s[k - 1]) if len(run.edge_times_s) >= k else math.nan
+
+
+def time_to_rpm(run, rpm: float = 500.0) -> float | None:
+    """Time from the start until the true speed first reaches ``rpm``."""
+    reach = np.flatnonzero(run.speed_rpm >= rpm)
+    return float(run.t_s[reach[0]]) if reach.size else None
+
+
+def _near(value: float, target: float) -> bool:
+    return math.isfinite(value) and abs(value / target - 1) <= SWITCH_TOL
 
 
 def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
@@ -125,19 +141,25 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
     cycles = [pressure[b]["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
     lam = {sp: throttle[sp]["non_uniformity"] for sp in throttle}
     smoothest = min((sp for sp in lam if lam[sp] is not None), key=lambda sp: lam[sp], default=None)
-    t1 = first_switch_s(params)
+    start = start_run(params)
+    t1, t2 = switch_s(start, 1), switch_s(start, 2)
+    t500 = [time_to_rpm(start_run(params, 8, sp, 16.0)) for sp in (57, 71, 86, 100)]
     cycles_ok = None not in cycles and min(cycles[:2]) >= max(cycles[2:]) + 1
     return [
         ("n(0.16 s) at p8a05, sp57/71/86/100 [rpm]", "rises with the opening", _slash(n016_thr),
          _increasing(n016_thr)),
+        ("time to 500 rpm at p8a05, sp57/71/86/100 [s]", "falls with the opening", _slash(t500, "{:.3f}"),
+         all(t is not None for t in t500) and all(b < a for a, b in zip(t500, t500[1:]))),
         ("n(0.16 s) at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(n016_bar), _increasing(n016_bar)),
         ("omega0 at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(omega_bar), _increasing(omega_bar)),
         ("cycles to 500 rpm at p5/6/7/8 a1sp100", "one more at 5-6 than at 7-8 bar",
          _slash(cycles, "{:.0f}"), cycles_ok),
         ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
          "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
-        ("first switch after the start, p8a1sp100 [s]", f"{FIRST_SWITCH_S:.3f} (+-{FIRST_SWITCH_TOL:.0%})",
-         f"{t1:.3f}", math.isfinite(t1) and abs(t1 / FIRST_SWITCH_S - 1) <= FIRST_SWITCH_TOL),
+        ("first switch after the start, p8a1sp100 [s]", f"{FIRST_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%}; example)",
+         f"{t1:.3f}", _near(t1, FIRST_SWITCH_S)),
+        ("second switch after the start, p8a1sp100 [s]", f"{SECOND_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%}; v1)",
+         f"{t2:.3f}", _near(t2, SECOND_SWITCH_S)),
     ]
 
 
@@ -146,12 +168,12 @@ def not_fitted(sets=("report", "lab")) -> dict:
     from sim_backend.params import load_motor_parameters
 
     checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
-    head = f"{'not fitted to (MODEL.md, the report)':<46}{'the rig':<34}" + "".join(f"{n:<22}" for n in sets) + "pass"
+    head = f"{'not fitted to (MODEL.md, the report)':<46}{'the rig':<34}" + "".join(f"{n:<26}" for n in sets) + "pass"
     print("\n" + head)
     print("-" * len(head))
     last = checks[sets[-1]]
     for i, (label, rig, _v, ok) in enumerate(last):
-        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<22}" for n in sets) + ("yes" if ok else "NO"))
+        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<26}" for n in sets) + ("yes" if ok else "NO"))
     print("-" * len(head))
     passed = sum(ok for *_r, ok in last)
     print(f"{sets[-1]} set: {passed} of {len(last)} qualitative checks pass")

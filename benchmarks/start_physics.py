@@ -1,0 +1,146 @@
+"""What shapes the motor's start in the model, and whether the supply line would change it.
+
+Prints, for the ``lab`` set (or ``--params``):
+
+1. the pressures, flows and forces of both muscles in the first 0.2 s at p8a05sp57 and
+   p8a05sp100 (the start at t = 0);
+2. the first and second switch after the start at p8a1sp100 and the speed 0.16 s after
+   the start, with one parameter changed at a time (compiled plant);
+3. a what-if: the same plant with a supply line between the regulator and the throttle
+   (a volume ``V_L`` filled by the regulator through a sonic conductance ``C_reg``), on a
+   plain fixed-step RK4 in Python (slow; it is not part of the model). Its equations are
+   physics.py's own: the line's pressure is ``pressure_rate`` with ``V' = 0``, the
+   regulator's flow ``iso6358_mass_flow`` from the set pressure. It prints the first
+   switch and the steady speed at sp57 and sp100 (no refit of the other parameters).
+
+    nice -n 5 python benchmarks/start_physics.py [--params NAME|FILE] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+
+def first_0p2s(params) -> None:
+    from sim_backend.motor import simulate
+    print("1. the first 0.2 s at p8a05 (relative pressures; m = mass flow into the muscle)")
+    for sp in (57, 100):
+        r = simulate("running", parameters=params, supply_pressure_bar=8, spindle_pct=sp, beta_deg=16,
+                     on_s=0.0, duration_s=0.21)
+        print(f"  sp{sp}: switches at {', '.join(f'{t:.3f}' for t in r.edge_times_s[:3])} s")
+        print(f"  {'t [s]':>7}{'alpha':>8}{'n [rpm]':>9}{'p1 [bar]':>10}{'p2 [bar]':>10}{'m1 [g/s]':>10}"
+              f"{'m2 [g/s]':>10}{'F1 [N]':>8}{'F2 [N]':>8}")
+        for t in (0.005, 0.01, 0.02, 0.04, 0.06, 0.08, 0.1, 0.12, 0.14, 0.16, 0.2):
+            i = int(round(t * r.sample_rate_hz))
+            pa = params.ambient_pa
+            print(f"  {t:>7.3f}{math.degrees(r.alpha_rad[i]):>8.1f}{r.speed_rpm[i]:>9.0f}"
+                  f"{(r.p1_pa[i] - pa) / 1e5:>10.2f}{(r.p2_pa[i] - pa) / 1e5:>10.2f}{r.mdot1_kg_s[i] * 1e3:>10.2f}"
+                  f"{r.mdot2_kg_s[i] * 1e3:>10.2f}{r.force1_n[i]:>8.0f}{r.force2_n[i]:>8.0f}")
+
+
+def sensitivity(params) -> None:
+    from sim_backend.motor import simulate
+    print("\n2. one change at a time: p8a1sp100 first / second switch [s]; p8a05 n(0.16 s) at sp57 / sp100 [rpm]")
+    cases = {"as set": {}}
+    for key, factor in (("outlet_conductance_m3_per_s_pa", 0.5), ("outlet_conductance_m3_per_s_pa", 2.0),
+                        ("inlet_conductance_m3_per_s_pa", 0.5), ("needle_conductance_max_m3_per_s_pa", 0.5),
+                        ("hose_volume_m3", 3.0), ("coulomb_n_m", 3.0), ("switching_delay_s", 5.0)):
+        cases[f"{key} x{factor:g}"] = {key: getattr(params, key) * factor}
+    for e in (1.5, 1.0, 0.5):
+        cases[f"crank_phase_error_deg = {e:g}"] = {"crank_phase_error_deg": e}
+    for label, change in cases.items():
+        p = params.replace(**change)
+        a = simulate("running", parameters=p, supply_pressure_bar=8, spindle_pct=100, beta_deg=32, on_s=0.0,
+                     duration_s=0.3, derived=False)
+        n = []
+        for sp in (57, 100):
+            b = simulate("running", parameters=p, supply_pressure_bar=8, spindle_pct=sp, beta_deg=16, on_s=0.0,
+                         duration_s=0.2, derived=False)
+            n.append(np.interp(0.16, b.t_s, b.speed_rpm))
+        e = a.edge_times_s
+        print(f"  {label:<46}{e[0]:>7.3f} /{e[1]:>6.3f}{n[0]:>9.0f} /{n[1]:>5.0f}")
+
+
+def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, line_volume_m3: float,
+                     regulator_conductance: float, duration_s: float, h: float = 4e-5):
+    """The plant with a supply line (what-if, Python RK4): ``(edge times, t, speed_rpm, p_line)``."""
+    from sim_backend import motor as M
+    from sim_backend import physics as ph
+
+    s = M.MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg)
+    P = M.pack_parameters(params, s)
+    p_set = P[M.PSUP]
+    x, _d = M.initial_state(P, s)
+    y = np.array([*x, p_set])
+    P_line = P.copy()
+
+    def rhs(y, spool):
+        P_line[M.PSUP] = y[4]
+        da, dw, dp1, dp2 = M.motor_derivatives(y[0], y[1], y[2], y[3], spool, 0.0, P_line)
+        m1, m2 = M.muscle_flows(y[2], y[3], spool, P_line)
+        m_valve = m1 if spool < 0.5 else m2
+        m_reg = ph.iso6358_mass_flow(p_set, y[4], regulator_conductance, P[M.B_IN], P[M.TEMP], P[M.LAM])
+        dpl = ph.pressure_rate(y[4], line_volume_m3, 0.0, m_reg - m_valve, P[M.CHI], P[M.RGAS], P[M.TEMP])
+        return np.array([da, dw, dp1, dp2, dpl])
+
+    lit = lambda a: 1.0 if ph.optocoupler_lit(a, P[M.BETA]) else 0.0  # noqa: E731
+    spool, coil = 0.0, lit(y[0])
+    pending: tuple[float, float] | None = (P[M.TD], coil)
+    t, edges, rows = 0.0, [], []
+    while t < duration_s:
+        if pending is not None and pending[0] <= t + 1e-12:
+            spool, pending = pending[1], None
+        k1 = rhs(y, spool)
+        k2 = rhs(y + h / 2 * k1, spool)
+        k3 = rhs(y + h / 2 * k2, spool)
+        k4 = rhs(y + h * k3, spool)
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += h
+        c = lit(y[0])
+        if c != coil:
+            coil, pending = c, (t + P[M.TD], c)
+            edges.append(t)
+        rows.append((t, y[1] * 30 / math.pi, y[4]))
+    out = np.array(rows)
+    return np.array(edges), out[:, 0], out[:, 1], out[:, 2]
+
+
+def supply_line(params, quick: bool) -> None:
+    print("\n3. what-if supply line (V_L, C_reg), no refit: p8a1sp100 first switch [s]; p8a05 n(0.16 s), "
+          "steady mean speed (1.1-1.4 s) and the line's mean pressure there, at sp57 / sp100")
+    cases = [(0.0, 0.0), (3e-5, 1e-8), (3e-5, 4e-9), (3e-5, 2e-9)] if not quick else [(0.0, 0.0), (3e-5, 4e-9)]
+    pa = params.ambient_pa
+    for vl, creg in cases:
+        label = "ideal supply" if vl == 0 else f"V_L {vl * 1e6:.0f} cm^3, C_reg {creg * 1e8:.1f} l/(s bar)"
+        if vl == 0:
+            vl, creg = 1.0, 1e-6   # a line so large and a regulator so wide that the supply stays ideal
+        e, *_ = with_supply_line(params, 8, 100, 32, vl, creg, 0.2)
+        cols = []
+        for sp in (57, 100):
+            _e, t, n, pl = with_supply_line(params, 8, sp, 16, vl, creg, 1.4)
+            late = t > 1.1
+            cols.append(f"{np.interp(0.16, t, n):.0f} rpm, {n[late].mean():.0f} rpm, {(pl[late].mean() - pa) / 1e5:.1f} bar")
+        print(f"  {label:<38}{e[0]:>7.3f}   {' / '.join(cols)}", flush=True)
+
+
+def main() -> None:
+    from sim_backend.params import load_motor_parameters
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--params", default="lab")
+    ap.add_argument("--quick", action="store_true", help="two supply-line cases instead of four")
+    args = ap.parse_args()
+    params = load_motor_parameters(args.params)
+    t0 = time.perf_counter()
+    first_0p2s(params)
+    sensitivity(params)
+    supply_line(params, args.quick)
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
