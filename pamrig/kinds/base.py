@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.base import Experiment
     from pamrig.analyze import FileAnalysis, Figures
-    from pamrig.runfile import RunFile
+    from pamrig.runfile import Recording, RunFile
 
 #: how a headline formats a figure: ``f("omega0_rpm", ".1f")`` -> ``"853.9"`` or ``"n/a"``
 Formatter = Callable[[str, str], str]
@@ -200,8 +200,11 @@ class Kind(ABC):
 
     #: the protocol's name, recorded as the run file's ``protocol`` (e.g. ``"running"``)
     name: ClassVar[str]
-    #: which rig it runs on (``drivers.rigs``: ``"motor"``, ``"arm"``)
+    #: which rig it runs on (``drivers.rigs``: ``"motor"``, ``"motor-2v"``, ``"arm"``)
     rig: ClassVar[str]
+    #: every rig it can run on, ``rig`` first (e.g. the running test: ``("motor", "motor-2v")``);
+    #: the runner picks the one the configuration mounts (:meth:`pamrig.config.Config.rig_for`)
+    rigs: ClassVar[tuple[str, ...]] = ()
     #: how the CLI help and the docs call it (``"Running test"``)
     title: ClassVar[str]
     #: its name grammar in words, e.g. ``p<bar>a<setting>sp<percent>[v<n>]``
@@ -271,8 +274,18 @@ class Kind(ABC):
     def protocol(self, name: ExperimentName, values: dict) -> "Experiment":
         """The protocol object (``experiments/``) that runs this experiment."""
 
+    @property
+    def runs_on(self) -> tuple[str, ...]:
+        """The rigs it can run on, its own ``rig`` first."""
+        return self.rigs or (self.rig,)
+
+    def protocol_on(self, rig: str, name: ExperimentName, values: dict) -> "Experiment":
+        """The protocol object for ``rig`` (one of :attr:`runs_on`); a kind that runs on
+        several rigs overrides this. By default, :meth:`protocol`."""
+        return self.protocol(name, values)
+
     # -- analysis and report
-    def analyze(self, run: "RunFile", source: str, fig: "Figures") -> None:
+    def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         """Compute this kind's figures of a run file into ``fig`` (``fig.metrics`` by the
         keys of ``figures``, ``fig.details``, ``fig.detected``); ``fig.why(keys, reason)``
         for each figure that cannot be found, ``fig.attempt(keys, fn)`` around a step that
