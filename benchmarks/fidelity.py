@@ -7,18 +7,20 @@ vibration, run-out and throttle tables, MODEL.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
-Then a second table: the behaviour the lab set was *not* fitted to (MODEL.md's
-qualitative findings and the report's first-switch observation), each with pass/fail, and, with ``--calibrate``, the wall
-time of the documented calibration that produces the lab set (``-j 2``) and how far
-its result is from the shipped values.
+Then a second table: the behaviour no set was fitted to (MODEL.md's qualitative
+findings and the report's switch points), each with pass/fail for the lab set, and,
+with ``--calibrate``, the wall time of the documented calibration that produces the lab set (``-j 2``, or each of
+``--jobs 2,1``), with the machine's load average, and how far its result is from the
+shipped values.
 
-    nice -n 5 python benchmarks/fidelity.py [--calibrate]
+    nice -n 5 python benchmarks/fidelity.py [--calibrate [--jobs 2,1]]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -180,19 +182,28 @@ def not_fitted(sets=("report", "lab")) -> dict:
     return checks
 
 
-def calibration() -> None:
+def _load() -> str:
+    """The machine's load average over 1, 5 and 15 minutes (what else was running)."""
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def calibration(jobs: int = 2) -> None:
     from sim_backend.params import load_motor_parameters
     from sim_backend.params import load_set
 
+    command = [*CALIBRATION]
+    command[command.index("-j") + 1] = str(jobs)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "lab.toml"
+        load_before = _load()
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "pamrig", *CALIBRATION, "--out", str(out)], cwd=ROOT,
+        proc = subprocess.run([sys.executable, "-m", "pamrig", *command, "--out", str(out)], cwd=ROOT,
                               capture_output=True, text=True)
         wall = time.perf_counter() - t0
-        print(f"\nlab calibration: pamrig {' '.join(CALIBRATION[:-2])} --free (the {len(LAB_FREE.split(','))} keys "
+        print(f"\nlab calibration: pamrig {' '.join(command[:-2])} --free (the {len(LAB_FREE.split(','))} keys "
               f"of docs/model.md) --out lab.toml")
-        print(f"  wall time {wall:.0f} s on this machine (exit {proc.returncode})")
+        print(f"  wall time {wall:.0f} s on this machine with -j {jobs} (exit {proc.returncode}); load average "
+              f"{load_before} before, {_load()} after, on {os.cpu_count()} cores")
         if proc.returncode not in (0, 1):
             print("  " + (proc.stderr.strip().splitlines() or ["(no message)"])[-1])
             return
@@ -209,6 +220,7 @@ def calibration() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calibrate", action="store_true", help="also run the lab calibration and time it")
+    ap.add_argument("--jobs", default="2", help="with --calibrate: the -j values to time it with, e.g. 2,1")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rows = fidelity_table()
@@ -217,7 +229,8 @@ def main() -> None:
     not_fitted()
     print(f"\n(table and checks: {time.perf_counter() - t0:.0f} s)")
     if args.calibrate:
-        calibration()
+        for jobs in (int(j) for j in args.jobs.split(",")):
+            calibration(jobs)
 
 
 if __name__ == "__main__":
