@@ -3,15 +3,15 @@
 Prints one table: run, figure, measured, the ``report`` set (the published model),
 the ``lab`` set (calibrated), each with its relative error, and the mean |relative
 error| per set, over the targets in ``sim_backend/data/lab_targets.csv`` (the lab's
-vibration, run-out and throttle tables, MODEL.md). Each figure is what
+vibration, run-out and throttle tables, docs/model.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
-Then a second table: the behaviour no set was fitted to (MODEL.md's qualitative
-findings and the report's switch points), each with pass/fail for the lab set, and,
-with ``--calibrate``, the wall time of the documented calibration that produces the lab set (``-j 2``, or each of
-``--jobs 2,1``), with the machine's load average, and how far its result is from the
-shipped values.
+Then a second table: the behaviour no set was fitted to (docs/model.md "What the lab
+observed on the rig": the qualitative findings and the report's switch points), each
+with pass/fail for the lab set, and, with ``--calibrate``, the wall time of the
+documented calibration that produces the lab set (``-j 2``, or each of ``--jobs 2,1``),
+with the machine's load average, and how far its result is from the shipped values.
 
     nice -n 5 python benchmarks/fidelity.py [--calibrate [--jobs 2,1]]
 """
@@ -93,7 +93,7 @@ def throttle_optimum(rows) -> None:
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
-#: the report's switch points after the start (MODEL.md): its analysed example switches first at t = 0.155 s
+#: the report's switch points after the start (docs/model.md "What the lab observed"): its analysed example switches first at t = 0.155 s
 #: (alpha 129.9 deg; its settings are not given, compared here at p8a1sp100), p8a1sp100v1 switches the
 #: second time at t = 0.163 s (counted as in the example: the start itself is not a switch point); tolerance here
 FIRST_SWITCH_S, SECOND_SWITCH_S, SWITCH_TOL = 0.155, 0.163, 0.10
@@ -130,7 +130,7 @@ def _near(value: float, target: float) -> bool:
 
 
 def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
-    """MODEL.md's qualitative behaviour and the report's first switch, none of them fitted to:
+    """The lab's qualitative findings and the report's switch points (docs/model.md), none fitted to:
     ``(check, what the rig does, what this set gives, pass)``."""
     from pamrig.twin import setup_from_name, twin_figures
 
@@ -170,7 +170,7 @@ def not_fitted(sets=("report", "lab")) -> dict:
     from sim_backend.params import load_motor_parameters
 
     checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
-    head = f"{'not fitted to (MODEL.md, the report)':<46}{'the rig':<34}" + "".join(f"{n:<26}" for n in sets) + "pass"
+    head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{n:<26}" for n in sets) + "pass"
     print("\n" + head)
     print("-" * len(head))
     last = checks[sets[-1]]
