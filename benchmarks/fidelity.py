@@ -7,18 +7,20 @@ vibration, run-out and throttle tables, docs/model.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
-Then the behaviour the lab set was *not* fitted to (docs/model.md "What the lab observed"
-and the report's first-switch observation), and, with ``--calibrate``, the wall
-time of the documented calibration that produces the lab set (``-j 2``) and how far
-its result is from the shipped values.
+Then a second table: the behaviour no set was fitted to (docs/model.md "What the lab
+observed on the rig": the qualitative findings and the report's switch points), each
+with pass/fail for the lab set, and, with ``--calibrate``, the wall time of the
+documented calibration that produces the lab set (``-j 2``, or each of ``--jobs 2,1``),
+with the machine's load average, and how far its result is from the shipped values.
 
-    nice -n 5 python benchmarks/fidelity.py [--calibrate]
+    nice -n 5 python benchmarks/fidelity.py [--calibrate [--jobs 2,1]]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -91,46 +93,117 @@ def throttle_optimum(rows) -> None:
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
-def not_fitted(sets=("report", "lab")) -> None:
-    """The lab's observed behaviour (docs/model.md) and the report's first switch, neither fitted to."""
-    from pamrig.twin import setup_from_name, twin_figures
+#: the report's switch points after the start (docs/model.md "What the lab observed"): its analysed example switches first at t = 0.155 s
+#: (alpha 129.9 deg; its settings are not given, compared here at p8a1sp100), p8a1sp100v1 switches the
+#: second time at t = 0.163 s (counted as in the example: the start itself is not a switch point); tolerance here
+FIRST_SWITCH_S, SECOND_SWITCH_S, SWITCH_TOL = 0.155, 0.163, 0.10
+
+
+def _increasing(values) -> bool:
+    return all(v is not None for v in values) and all(b > a for a, b in zip(values, values[1:]))
+
+
+def _slash(values, fmt="{:.0f}") -> str:
+    return "/".join("n/a" if v is None else fmt.format(v) for v in values)
+
+
+def start_run(params, bar=8, spindle_pct=100, beta_deg=32.0):
+    """The first 0.6 s after the start (true states, the start at t = 0)."""
     from sim_backend.motor import simulate
+    return simulate("running", parameters=params, supply_pressure_bar=bar, spindle_pct=spindle_pct,
+                    beta_deg=beta_deg, on_s=0.0, duration_s=0.6, derived=False)
+
+
+def switch_s(run, k: int) -> float:
+    """Time from the start to the ``k``-th optocoupler edge (1: the first switch of the valve)."""
+    return float(run.edge_times_s[k - 1]) if len(run.edge_times_s) >= k else math.nan
+
+
+def time_to_rpm(run, rpm: float = 500.0) -> float | None:
+    """Time from the start until the true speed first reaches ``rpm``."""
+    reach = np.flatnonzero(run.speed_rpm >= rpm)
+    return float(run.t_s[reach[0]]) if reach.size else None
+
+
+def _near(value: float, target: float) -> bool:
+    return math.isfinite(value) and abs(value / target - 1) <= SWITCH_TOL
+
+
+def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
+    """The lab's qualitative findings and the report's switch points (docs/model.md), none fitted to:
+    ``(check, what the rig does, what this set gives, pass)``."""
+    from pamrig.twin import setup_from_name, twin_figures
+
+    fig = lambda name: twin_figures(setup_from_name(name), params)  # noqa: E731
+    throttle = {sp: fig(f"p8a05sp{sp}") for sp in (43, 57, 71, 86, 100)}
+    pressure = {bar: fig(f"p{bar}a1sp100") for bar in (5, 6, 7, 8)}
+    n016_thr = [throttle[sp]["speed_rpm_at_0p16s"] for sp in (57, 71, 86, 100)]
+    n016_bar = [pressure[b]["speed_rpm_at_0p16s"] for b in (5, 6, 7, 8)]
+    omega_bar = [pressure[b]["omega0_rpm"] for b in (5, 6, 7, 8)]
+    cycles = [pressure[b]["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
+    lam = {sp: throttle[sp]["non_uniformity"] for sp in throttle}
+    smoothest = min((sp for sp in lam if lam[sp] is not None), key=lambda sp: lam[sp], default=None)
+    start = start_run(params)
+    t1, t2 = switch_s(start, 1), switch_s(start, 2)
+    t500 = [time_to_rpm(start_run(params, 8, sp, 16.0)) for sp in (57, 71, 86, 100)]
+    cycles_ok = None not in cycles and min(cycles[:2]) >= max(cycles[2:]) + 1
+    return [
+        ("n(0.16 s) at p8a05, sp57/71/86/100 [rpm]", "rises with the opening", _slash(n016_thr),
+         _increasing(n016_thr)),
+        ("time to 500 rpm at p8a05, sp57/71/86/100 [s]", "falls with the opening", _slash(t500, "{:.3f}"),
+         all(t is not None for t in t500) and all(b < a for a, b in zip(t500, t500[1:]))),
+        ("n(0.16 s) at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(n016_bar), _increasing(n016_bar)),
+        ("omega0 at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(omega_bar), _increasing(omega_bar)),
+        ("cycles to 500 rpm at p5/6/7/8 a1sp100", "one more at 5-6 than at 7-8 bar",
+         _slash(cycles, "{:.0f}"), cycles_ok),
+        ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
+         "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
+        ("first switch after the start, p8a1sp100 [s]", f"{FIRST_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%}; example)",
+         f"{t1:.3f}", _near(t1, FIRST_SWITCH_S)),
+        ("second switch after the start, p8a1sp100 [s]", f"{SECOND_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%}; v1)",
+         f"{t2:.3f}", _near(t2, SECOND_SWITCH_S)),
+    ]
+
+
+def not_fitted(sets=("report", "lab")) -> dict:
+    """The second table: the behaviour no set was fitted to, with pass/fail for the last set."""
     from sim_backend.params import load_motor_parameters
 
-    print("\nnot fitted to (the lab's qualitative findings; the report's observations):")
-    for n in sets:
-        p = load_motor_parameters(n)
-        n016 = [twin_figures(setup_from_name(f"p8a05sp{sp}"), p)["speed_rpm_at_0p16s"] for sp in (57, 71, 86, 100)]
-        cyc = {bar: twin_figures(setup_from_name(f"p{bar}a1sp100"), p)["cycles_to_500rpm"] for bar in (5, 6, 7, 8)}
-        acc = [twin_figures(setup_from_name(f"p{bar}a1sp100"), p)["speed_rpm_at_0p16s"] for bar in (5, 6, 7, 8)]
-        run = simulate("running", parameters=p, supply_pressure_bar=8, spindle_pct=100, beta_deg=32, on_s=0.05,
-                       duration_s=0.4, sample_rate_hz=47000.0, derived=False)
-        t1 = run.edge_times_s[0] if len(run.edge_times_s) else math.nan
-        a1 = math.degrees(np.interp(t1, run.t_s, run.alpha_rad)) if math.isfinite(t1) else math.nan
-        rising = all(b > a for a, b in zip(n016, n016[1:]))
-        print(f"  {n:>6}: speed 0.16 s after the start at p8a05, 57/71/86/100 %: "
-              f"{'/'.join(f'{v:.0f}' for v in n016)} rpm (rises with the opening: {'yes' if rising else 'NO'})")
-        print(f"  {'':>6}  speed 0.16 s after the start at p5/6/7/8 a1sp100: {'/'.join(f'{v:.0f}' for v in acc)} rpm "
-              f"(rises with the pressure: {'yes' if all(b > a for a, b in zip(acc, acc[1:])) else 'NO'})")
-        print(f"  {'':>6}  cycles to 500 rpm at p5/6/7/8 a1sp100: {'/'.join(str(cyc[b]) for b in (5, 6, 7, 8))} "
-              f"(lab: a cycle more at 5-6 bar than at 7-8 bar)")
-        print(f"  {'':>6}  first switch at p8a1sp100: {t1 - 0.05:.3f} s after the start at alpha {a1:.0f} deg "
-              f"(report: 0.155 s at 129.9 deg)")
+    checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
+    head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{n:<26}" for n in sets) + "pass"
+    print("\n" + head)
+    print("-" * len(head))
+    last = checks[sets[-1]]
+    for i, (label, rig, _v, ok) in enumerate(last):
+        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<26}" for n in sets) + ("yes" if ok else "NO"))
+    print("-" * len(head))
+    passed = sum(ok for *_r, ok in last)
+    print(f"{sets[-1]} set: {passed} of {len(last)} qualitative checks pass")
+    return checks
 
 
-def calibration() -> None:
+def _load() -> str:
+    """The machine's load average over 1, 5 and 15 minutes (what else was running)."""
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def calibration(jobs: int = 2) -> None:
     from sim_backend.params import load_motor_parameters
     from sim_backend.params import load_set
 
+    command = [*CALIBRATION]
+    command[command.index("-j") + 1] = str(jobs)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "lab.toml"
+        load_before = _load()
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "pamrig", *CALIBRATION, "--out", str(out)], cwd=ROOT,
+        proc = subprocess.run([sys.executable, "-m", "pamrig", *command, "--out", str(out)], cwd=ROOT,
                               capture_output=True, text=True)
         wall = time.perf_counter() - t0
-        print(f"\nlab calibration: pamrig {' '.join(CALIBRATION[:-2])} --free (the {len(LAB_FREE.split(','))} keys "
+        print(f"\nlab calibration: pamrig {' '.join(command[:-2])} --free (the {len(LAB_FREE.split(','))} keys "
               f"of docs/model.md) --out lab.toml")
-        print(f"  wall time {wall:.0f} s on this machine (exit {proc.returncode})")
+        print(f"  wall time {wall:.0f} s on this machine with -j {jobs} (exit {proc.returncode}); load average "
+              f"{load_before} before, {_load()} after, on {os.cpu_count()} cores")
         if proc.returncode not in (0, 1):
             print("  " + (proc.stderr.strip().splitlines() or ["(no message)"])[-1])
             return
@@ -147,6 +220,7 @@ def calibration() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calibrate", action="store_true", help="also run the lab calibration and time it")
+    ap.add_argument("--jobs", default="2", help="with --calibrate: the -j values to time it with, e.g. 2,1")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rows = fidelity_table()
@@ -155,7 +229,8 @@ def main() -> None:
     not_fitted()
     print(f"\n(table and checks: {time.perf_counter() - t0:.0f} s)")
     if args.calibrate:
-        calibration()
+        for jobs in (int(j) for j in args.jobs.split(",")):
+            calibration(jobs)
 
 
 if __name__ == "__main__":
