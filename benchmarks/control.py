@@ -115,13 +115,11 @@ def arm_main() -> None:
 # ================================================================ the two-valve motor
 P_BAR, SP_PCT = 7.0, 86
 MOTOR_BAND, MOTOR_ERROR_TARGET = 0.02, 10.0
-#: normal litres (DIN 1343: 0 C, 1.01325 bar; dry air 1.293 kg/m^3) per kg
-NL_PER_KG = 1000.0 / 1.293
 
 
 def motor_run(name: str, out: Path, params: Path | None = None, **options) -> dict:
     """``pamrig run NAME`` in-process (the runner, a run file), then its figures (``pamrig
-    analyze``: the encoder's revolutions) and, from the simulated true states, the air."""
+    analyze``: the encoder's revolutions; ``--source sim``: the air per turn over the hold)."""
     from pamrig.analyze import analyze_run
     from pamrig.kinds.speed import _hold_phase
     from pamrig.runfile import RunFile
@@ -133,7 +131,7 @@ def motor_run(name: str, out: Path, params: Path | None = None, **options) -> di
         fa = analyze_run(f, "tacho")
         hold, off = _hold_phase(f), (f.event_times("switch_off") or [None])[0]
         row = {"status": res.status, "message": res.message, **fa.metrics, "hold_max_rpm": None,
-               "air_nl": hold_air(f, hold, off) if hold is not None else None}
+               "air_nl": analyze_run(f, "sim").metrics["air_per_rev_nl"]}
         revs = fa.details.get("revolutions")
         if revs is not None and hold is not None:
             set_rpm = fa.metrics["speed_setpoint_rpm"]
@@ -144,21 +142,12 @@ def motor_run(name: str, out: Path, params: Path | None = None, **options) -> di
     return row
 
 
-def hold_air(f, t_from: float, t_to: float) -> float | None:
-    """Normal litres drawn from the supply per crank turn over the hold (simulated states)."""
-    fs = f.sample_rate("mdot_supply_kg_s", "sim")
-    a, b = int(round(t_from * fs)), int(round(t_to * fs))
-    mass = float(np.sum(f.dataset("mdot_supply_kg_s", "sim")[a:b])) / fs
-    angle = f.dataset("crank_angle_rad", "sim")
-    turns = (float(angle[b - 1]) - float(angle[a])) / (2 * math.pi)
-    return mass * NL_PER_KG / turns if turns >= 1 else None
-
-
 def steady_windows(windows, parameters=None, spin_s: float = 1.5, each_s: float = 4.0, mean_s: float = 1.5):
     """Steady speed [rpm] and air per turn [NL] of fixed fill windows on the simulated plant,
     after ``each_s`` on a motor first spun up with the strongest short fills (so windows
     that would not start it from rest are measured too)."""
     from experiments.speed_control import SHORT_FILL
+    from pamrig.analysis.air import air_per_revolution
     from sim_backend.motor import MotorSettings
     from sim_backend.motor2v import STATE_COLUMNS, Motor2VPlant, supply_mass_flow
 
@@ -173,9 +162,8 @@ def steady_windows(windows, parameters=None, spin_s: float = 1.5, each_s: float 
     s, d = np.empty((n, len(STATE_COLUMNS))), np.empty((n, 4))
     plant.advance(n, out=s, derived=d)
     k = n - int(mean_s * fs)
-    turns = (s[-1, 0] - s[k, 0]) / (2 * math.pi)
-    mass = float(np.sum(supply_mass_flow(s[k:], d[k:]))) / fs
-    return float(np.mean(s[k:, 1])) * 30 / math.pi, (mass * NL_PER_KG / turns if turns >= 1 else None)
+    air = air_per_revolution(supply_mass_flow(s[k:], d[k:]), s[k:, 0], fs).air_per_rev_nl
+    return float(np.mean(s[k:, 1])) * 30 / math.pi, air
 
 
 def motor_sweep(quick: bool) -> tuple[tuple, tuple]:
@@ -315,7 +303,7 @@ def motor_main(quick: bool = False) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         print(f"\nmotor-2v, {P_BAR:g} bar, {SP_PCT} %: speed-controlled running test (pamrig run; figures of "
-              f"pamrig analyze; air from the simulated supply flow over the hold)")
+              f"pamrig analyze; air: its air_per_rev_nl with --source sim, over the hold)")
         lines, ok = motor_targets(out, top)
         print("\n".join(lines))
         print(f"targets met: {'yes' if ok else 'NO'}")

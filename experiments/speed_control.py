@@ -285,6 +285,8 @@ class SpeedControlledRun:
         s.enter("run-out")
         # as in the running test: a stop during the run-out cuts it short, one before does not
         s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
+        s.rig.outputs.safe_state()
+        s.event("output", "safe state: both valves off")
 
 
 def switch_off(s: Session, rig: SupportsCommutation) -> None:

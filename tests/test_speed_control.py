@@ -259,6 +259,7 @@ def test_pamrig_run_holds_600_rpm_on_the_simulated_two_valve_motor(tmp_path):
     sim = json.loads(run_pamrig(["analyze", "runs/p7sp86n600v1.h5", "--json", "--source", "sim"],
                                 tmp_path).stdout)
     assert sim["speed_error_rpm"] <= 10.0 and abs(sim["omega0_rpm"] - 600.0) <= 12.0
+    assert 0.05 < sim["air_per_rev_nl"] < 0.5 and out["air_per_rev_nl"] is None   # the air: simulated only
 
 
 @pytest.mark.timeout(120)

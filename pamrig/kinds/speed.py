@@ -19,7 +19,7 @@ from drivers.rigs.motor2v import COUNTS_PER_REV
 
 from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 from .running import KIND as RUNNING
-from .running import NUM, PRESSURE, RO_KEYS, SS_KEYS, check_pressure
+from .running import AIR_KEYS, NUM, PRESSURE, RO_KEYS, SS_KEYS, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.speed_control import SpeedControlledRun
@@ -90,8 +90,9 @@ class SpeedKind(Kind):
     figures = {
         "speed_setpoint_rpm": "set speed [rpm]", "speed_error_rpm": "speed error (mean abs) [rpm]",
         "settling_time_s": "settling time (+-2 %) [s]",
-        **{k: RUNNING.figures[k] for k in (*SS_KEYS, *RO_KEYS)},
+        **{k: RUNNING.figures[k] for k in (*SS_KEYS, *AIR_KEYS, *RO_KEYS)},
     }
+    sim_figures = AIR_KEYS
 
     # -- names
     def claims(self, text: str) -> bool:
@@ -129,7 +130,7 @@ class SpeedKind(Kind):
     def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig.analyze import tacho_source
 
-        from .running import _runout, _steady
+        from .running import _air, _runout, _steady
 
         src = tacho_source(run, source, fig)
         if src is None:
@@ -144,6 +145,7 @@ class SpeedKind(Kind):
             tolerance = float(run.parameters.get("speed_tolerance_pct", 2.0)) / 100.0
             _held(run, src, source, ins, float(setpoint), tolerance, fig)
         _steady(run, src, ins, fig)
+        _air(run, source, ins, fig)
         _runout(src, ins.switch_off_s, fig)
 
     def headline(self, f: "Formatter") -> str:
