@@ -189,3 +189,25 @@ def test_new_windows_take_effect_at_the_next_count_while_commutating():
     plant.advance(200)
     assert [(v, coil, c) for _, v, coil, c in plant.edges[n0:n0 + 2]] == [(1, 0, count + 1), (2, 1, count + 1)]
     assert plant.coils == (False, True)
+
+
+def test_the_half_disc_windows_make_the_two_valves_the_5_2_valve():
+    """Both valves switched at the same count are the 5/2 valve's one spool: the plant is the
+    5/2 motor's with the switch points where the counts put them (count 1466 starts at 131.94
+    deg, not 132: beta 48.06 instead of 48 deg), the same to rounding."""
+    from sim_backend.motor import simulate
+
+    c = Commutation.half_disc(48.0)
+    beta_at_counts = 180.0 - c.counts()[0] * 360.0 / COUNTS_PER_REV
+    assert beta_at_counts == pytest.approx(48.06)
+    kw = dict(supply_pressure_bar=7, spindle_pct=86, on_s=0.2, off_s=2.0, duration_s=3.0)
+    five, two = simulate("running", beta_deg=beta_at_counts, **kw), simulate_2v(c, **kw)
+    after = two.t_s >= 0.2   # before, valve 1 fills muscle 1 (the 5/2 motor's starts full)
+    assert np.max(np.abs(five.speed_rpm - two.speed_rpm)[after]) < 1e-6
+    assert np.max(np.abs(five.p1_pa - two.p1_pa)[after]) < 1e-3   # muscle 1 is full by then
+    assert np.max(np.abs(five.p2_pa - two.p2_pa)[after]) < 1e-3
+    assert np.array_equal(five.valve[after], two.valve_2[after])
+    on = after & (two.t_s < 2.0)
+    assert np.all(two.valve_1[on] + two.valve_2[on] == 1)
+    supply = np.where(five.valve < 0.5, five.mdot1_kg_s, five.mdot2_kg_s)
+    assert np.max(np.abs(supply - two.mdot_supply_kg_s)[after]) < 1e-9

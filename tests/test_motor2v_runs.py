@@ -54,7 +54,9 @@ def test_the_half_disc_windows_reproduce_the_5_2_motors_running_test(runs):
     d, two, five = runs
     a, b = _figures(two, d), _figures(five, d)
     assert a["reasons"] == {} and b["reasons"] == {}
-    # measured: omega0 979.6 / 978.8 rpm, ripple 83.3 / 83.4 rpm, air 0.1866 / 0.1876 NL per turn
+    # measured (motor-2v / 5/2): omega0 978.5 / 977.8 rpm, ripple 83.29 / 83.33 rpm, air 0.1866 / 0.1876 NL
+    # per turn. The plants differ only by the switch points on count boundaries (0.06 deg, test_motor2v.py);
+    # the steady windows the protocol finds differ by one block (2.15 / 2.20 s), which moves the air use most
     for key, rel in (("omega0_rpm", 0.005), ("ripple_rpm", 0.03), ("non_uniformity", 0.03),
                      ("speed_rpm_at_0p16s", 0.01), ("runout_frequency_hz", 0.02), ("air_per_rev_nl", 0.02)):
         assert a[key] == pytest.approx(b[key], rel=rel), key
