@@ -111,3 +111,24 @@ def test_fast_path_agrees_with_the_reference_with_every_addition(full):
     vib = dict(parameters=full, supply_pressure_bar=5, displacement_deg=20, release_at_s=0.01, duration_s=0.3)
     fast, ref = simulate("vibration", **vib), simulate_reference("vibration", **vib)
     assert np.max(np.abs(fast.speed_rpm - ref.speed_rpm)) < 1e-3 * np.abs(ref.speed_rpm).max()
+
+
+def _first_switch_s(params):
+    run = simulate("running", parameters=params, supply_pressure_bar=8, spindle_pct=100, beta_deg=32, on_s=0.0,
+                   duration_s=0.25, sample_rate_hz=10000.0, derived=False)
+    return run.edge_times_s[0]
+
+
+def test_the_first_switch_is_set_by_the_escape_from_the_dead_point():
+    """docs/model.md "The start": the shaft leaves the dead point exponentially from the torque
+    arm r sin(e), so each halving of the crank phase error e adds about the same time to the
+    first switch (t ~ ln(1/e) / lambda); halving the inlet's or the exhaust's conductance moves it
+    less than one halving of e."""
+    lab = load_motor_parameters("lab")
+    t = [_first_switch_s(lab.replace(crank_phase_error_deg=e)) for e in (3.0, 1.5, 0.75)]
+    assert t[0] < t[1] < t[2]
+    assert (t[2] - t[1]) == pytest.approx(t[1] - t[0], rel=0.3)
+    assert t[1] - t[0] > 0.01
+    for key in ("inlet_conductance_m3_per_s_pa", "outlet_conductance_m3_per_s_pa"):
+        halved = lab.replace(**{key: getattr(lab, key) / 2})
+        assert abs(_first_switch_s(halved) - t[0]) < t[1] - t[0], key
