@@ -21,7 +21,7 @@ import numpy as np
 from drivers.describe import DataDescriptor, describe_stream
 from drivers.errors import DriverError, WiringError
 from drivers.protocols import Rig, SupportsManualSettings, SupportsTrueStates
-from drivers.registry import open_backend
+from drivers.registry import BUILTIN, open_backend
 from experiments import Abort, Experiment, Progress, Session
 
 from . import __version__, provenance
@@ -124,7 +124,8 @@ def _out_dir(request: RunRequest, cfg: Config) -> Path:
 
 #: options that only the simulated rig takes (the serial board alone takes --port)
 SIM_ONLY = (("seed", "--seed"), ("parameters", "--params"), ("realtime", "--realtime"))
-HARDWARE = ("daqmx", "serial")
+#: the built-in backends that drive real hardware: every one but the simulated rig's
+HARDWARE = tuple(name for name in BUILTIN if name != "sim")
 
 
 def check_backend_options(backend: str, request: RunRequest) -> None:
