@@ -314,7 +314,7 @@ def _set_up(rig: Rig, plan: Plan, yes: bool, confirm: Callable[[str], None] | No
     if isinstance(rig, SupportsManualSettings):
         rig.apply_manual_settings(plan.experiment.manual_settings())
     elif not yes and confirm is not None:
-        for line in plan.kind.prompts(plan.values):
+        for line in plan.kind.prompts(plan.values, plan.rig):
             confirm(line)
 
 

@@ -221,6 +221,11 @@ class Kind(ABC):
     sim_figures: ClassVar[tuple[str, ...]] = ()
     #: lines for the operator before any parameter-specific prompt
     setup_prompts: ClassVar[tuple[str, ...]] = ()
+    #: per rig of :attr:`rigs`, the lines that replace ``setup_prompts`` there (e.g. motor-2v
+    #: has no optocoupler)
+    rig_setup_prompts: ClassVar[dict[str, tuple[str, ...]]] = {}
+    #: per rig, the parameters whose prompt does not apply there (e.g. the half-disc on motor-2v)
+    unprompted: ClassVar[dict[str, tuple[str, ...]]] = {}
 
     # -- names
     @abstractmethod
@@ -264,9 +269,13 @@ class Kind(ABC):
                 values[p.name] = p.default
         return values
 
-    def prompts(self, values: dict) -> list[str]:
-        """What the operator sets by hand on real hardware, from the declarations."""
-        return [*self.setup_prompts, *(p.prompt.format(**values) for p in self.parameters if p.prompt)]
+    def prompts(self, values: dict, rig: str = "") -> list[str]:
+        """What the operator sets by hand on real hardware for a run on ``rig`` (by default
+        the kind's own), from the declarations."""
+        rig = rig or self.rig
+        skip = self.unprompted.get(rig, ())
+        return [*self.rig_setup_prompts.get(rig, self.setup_prompts),
+                *(p.prompt.format(**values) for p in self.parameters if p.prompt and p.name not in skip)]
 
     def recorded(self, values: dict, experiment: "Experiment") -> dict:
         """The run file's ``parameters``: every declared value (files as their content)."""

@@ -101,6 +101,9 @@ class RunningKind(Kind):
     grammar = "p<bar>a<setting>sp<percent>[v<n>]"
     example = "p7a15sp86"
     setup_prompts = ("Mount both muscles and the flywheel; optocoupler supply off.",)
+    #: motor-2v: no optocoupler, no half-disc (the fill windows are software, set by the run)
+    rig_setup_prompts = {"motor-2v": ("Mount both muscles and the flywheel; both valves de-energised.",)}
+    unprompted = {"motor-2v": ("setting",)}
     parameters = (
         PRESSURE,
         Parameter("spindle_pct", "%", None, "throttle spindle opening", 0, 100, type="int", option=False,

@@ -56,6 +56,9 @@ class VibrationKind(Kind):
     grammar = "p<bar>a<degrees>[v<n>]"
     example = "p8a40"
     setup_prompts = ("Remove muscle 2 and the flywheel; optocoupler supply off (muscle 1 on supply).",)
+    #: motor-2v: no optocoupler; the run energises valve 1 to put muscle 1 on supply
+    rig_setup_prompts = {"motor-2v": ("Remove muscle 2 and the flywheel; both valves de-energised "
+                                      "(the run puts muscle 1 on supply through valve 1).",)}
     parameters = (
         PRESSURE,
         Parameter("displacement_deg", "deg", None, "initial displacement of the shaft", 1, 179, type="int",
