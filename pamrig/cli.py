@@ -362,10 +362,23 @@ def _plan_sweep(patterns, out_dir: Path, config, backend, seed, parameters, give
         cfg = load_config(config)
         chosen = backend or cfg.backend
         names = names_of(list(patterns))
+        _check_rigs(cfg, names)
         campaign = plan_runs(names, out_dir, campaign_wanted(cfg, chosen, seed, parameters, given), redo_set)
     except (PatternError, ConfigError) as exc:
         raise click.UsageError(one_line(str(exc))) from None
     return campaign, chosen
+
+
+def _check_rigs(cfg, names: list[str]) -> None:
+    """Every run of a campaign fits the rig the configuration mounts, or one line before any run."""
+    from .kinds import kind_of, parse
+    from .runner import UsageProblem, mounted_rig
+
+    for name in names:
+        try:
+            mounted_rig(cfg, kind_of(parse(name)), name)
+        except UsageProblem as exc:
+            raise click.UsageError(str(exc)) from None
 
 
 def _echo_sweep_plan(campaign, redo_set: tuple, out_dir: Path) -> None:

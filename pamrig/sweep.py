@@ -78,13 +78,15 @@ def plan(patterns: list[str], out_dir: Path, wanted_of=None, redo=REDO_CHOICES) 
     return result.todo, result.done + list(result.kept)
 
 
-def _options_of(name: str, given: dict) -> tuple[dict, dict]:
-    """``(the given options this run's kind takes, every option value of the run)``."""
+def _options_of(name: str, given: dict, cfg=None) -> tuple[dict, dict]:
+    """``(the given options this run's kind takes, every option value of the run)``, checked
+    on the rig ``cfg`` mounts for it (without ``cfg``, the kind's own)."""
     from .runner import build_experiment
-    kind, _, _ = build_experiment(parse(name), {})
+    rig = cfg.rig_for(kind_of(parse(name)).runs_on) if cfg is not None else None
+    kind, _, _ = build_experiment(parse(name), {}, rig)
     own = {p.name for p in kind.options if p.option}
     applicable = {k: v for k, v in given.items() if k in own}
-    _, values, _ = build_experiment(parse(name), applicable)
+    _, values, _ = build_experiment(parse(name), applicable, rig)
     return applicable, {k: values[k] for k in own if not isinstance(values.get(k), Path)}
 
 
@@ -111,7 +113,7 @@ def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None,
 
     def wanted_of(name: str) -> Wanted:
         try:
-            _, options = _options_of(name, given)
+            _, options = _options_of(name, given, cfg)
         except UsageProblem as exc:
             raise PatternError(str(exc)) from None
         return Wanted(seed=seed if seed is not None else cfg.sim_seed, durations=options,

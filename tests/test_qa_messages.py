@@ -24,3 +24,25 @@ def test_compare_refuses_a_two_valve_run_saying_what_it_twins(two_valve_run, tmp
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and "a motor-2v run" in lines[0] and "allowed: runs on the rig 'motor'" in lines[0]
     assert not out.exists()
+
+
+def test_sweep_refuses_a_run_the_mounted_motor_cannot_do_before_any_run(tmp_path):
+    (tmp_path / "motor.toml").write_text("[motor]\n")
+    out = tmp_path / "campaign"
+    res = CliRunner().invoke(main, ["sweep", "p7sp86n{400,600}", "--config", str(tmp_path / "motor.toml"),
+                                    "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "runs on the motor-2v rig" in lines[0] and "wires the motor" in lines[0]
+    assert not out.exists()                              # no report of nothing, no folder
+
+
+def test_sweep_checks_the_fill_windows_on_the_rig_the_configuration_mounts(tmp_path):
+    (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
+    out = tmp_path / "campaign"
+    res = CliRunner().invoke(main, ["sweep", "p7a15sp86", "--config", str(tmp_path / "m2v.toml"),
+                                    "--out", str(out), "--on-1-deg", "10"])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "--off-1-deg missing: give all four" in lines[0], lines
+    assert not out.exists()
