@@ -46,3 +46,20 @@ def test_sweep_checks_the_fill_windows_on_the_rig_the_configuration_mounts(tmp_p
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and "--off-1-deg missing: give all four" in lines[0], lines
     assert not out.exists()
+
+
+def test_the_docs_parameter_example_gives_a_file_its_motor_run_accepts(tmp_path):
+    """docs/cli.md: ``pamrig params show X > mine.toml`` then ``pamrig run p7a20 --params mine.toml``."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    from sim_backend.params import load_set
+
+    text = (Path(__file__).parents[1] / "docs" / "cli.md").read_text()
+    show = re.search(r"^    pamrig (params show \S+) > mine\.toml", text, re.M)
+    assert show and re.search(r"^    pamrig run p7a20 --params mine\.toml", text, re.M)
+    res = CliRunner().invoke(main, shlex.split(show[1]))
+    assert res.exit_code == 0, res.output
+    (tmp_path / "mine.toml").write_text(res.output)
+    load_set(str(tmp_path / "mine.toml"), "motor")       # raises on an arm set or a bad file
