@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -556,8 +557,8 @@ def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--to", "to", type=click.Choice(["mat", "csv"]), required=True, help="MATLAB .mat or CSV.")
-@click.option("--out", "out", type=click.Path(path_type=Path), default=None,
-              help="File (or folder) to write (default: beside the run file).")
+@click.option("--out", "out", type=click.Path(), default=None,
+              help="File (or folder, e.g. tables/) to write (default: beside the run file).")
 @click.option("--mat-version", type=click.Choice(["5", "7.3"]), default=None,
               help="MATLAB file format (default: 5 up to 32 MB of signals, else 7.3).")
 @click.option("--with-sim", is_flag=True, help="CSV: add a simulated run's true states as columns.")
@@ -566,8 +567,13 @@ def export(file, to, out, mat_version, with_sim):
     from .export import ExportProblem, export_run
     from .runfile import RunFileError
 
+    if out is not None and out.endswith(("/", os.sep)):   # a folder, as the trailing slash says
+        try:
+            Path(out).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise click.UsageError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
     try:
-        written, what = export_run(file, to, out, mat_version, with_sim)
+        written, what = export_run(file, to, Path(out) if out is not None else None, mat_version, with_sim)
     except (ExportProblem, RunFileError) as exc:
         raise click.UsageError(str(exc)) from None
     for p in written:

@@ -63,3 +63,11 @@ def test_the_docs_parameter_example_gives_a_file_its_motor_run_accepts(tmp_path)
     assert res.exit_code == 0, res.output
     (tmp_path / "mine.toml").write_text(res.output)
     load_set(str(tmp_path / "mine.toml"), "motor")       # raises on an arm set or a bad file
+
+
+def test_export_to_a_folder_named_with_a_trailing_slash(two_valve_run, tmp_path):
+    """docs/cli.md: ``pamrig export RUN.h5 --to csv --out tables/`` writes into the folder tables/."""
+    res = CliRunner().invoke(main, ["export", str(two_valve_run), "--to", "csv", "--out", f"{tmp_path}/tables/"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "tables").is_dir()
+    assert sorted(p.name for p in (tmp_path / "tables").iterdir()) == ["p7a15sp86v1.csv", "p7a15sp86v1_events.csv"]
