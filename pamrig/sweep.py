@@ -14,6 +14,8 @@ import re
 from collections.abc import Callable
 from pathlib import Path
 
+from drivers.rigs import MOTOR_RIGS
+
 from .kinds import kind_of
 from .names import NameError_, parse
 from .resume import REDO_CHOICES, Wanted, plan_runs
@@ -97,7 +99,7 @@ def default_wanted(name: str) -> Wanted:
 def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None, given: dict):
     """How the campaign asks each run to be made (``name -> Wanted``): the seed, every
     option value (those given that apply to the run's kind, else the defaults) and, on
-    the simulated motor, the SHA-256 of the parameter set."""
+    the simulated motor (either variant), the SHA-256 of the parameter set."""
     from .runner import UsageProblem
     sha = None
     if backend == "sim":
@@ -117,7 +119,7 @@ def campaign_wanted(cfg, backend: str, seed: int | None, parameters: str | None,
         except UsageProblem as exc:
             raise PatternError(str(exc)) from None
         return Wanted(seed=seed if seed is not None else cfg.sim_seed, durations=options,
-                      parameter_set_sha256=sha if kind_of(parse(name)).rig == "motor" else None)
+                      parameter_set_sha256=sha if kind_of(parse(name)).rig in MOTOR_RIGS else None)
     return wanted_of
 
 

@@ -71,3 +71,17 @@ def test_export_to_a_folder_named_with_a_trailing_slash(two_valve_run, tmp_path)
     assert res.exit_code == 0, res.output
     assert (tmp_path / "tables").is_dir()
     assert sorted(p.name for p in (tmp_path / "tables").iterdir()) == ["p7a15sp86v1.csv", "p7a15sp86v1_events.csv"]
+
+
+def test_a_campaign_of_speed_controlled_runs_is_redone_under_another_parameter_set(in_tmp):
+    """The two-valve motor's runs use the motor's parameter set too: a campaign wants it."""
+    from pamrig.config import load_config
+    from pamrig.sweep import campaign_wanted
+
+    cfg = load_config(None)
+    lab = campaign_wanted(cfg, "sim", None, "lab", {})
+    report = campaign_wanted(cfg, "sim", None, "report", {})
+    for name in ("p7sp86n600", "p7a15sp86"):
+        assert lab(name).parameter_set_sha256 is not None
+        assert lab(name).parameter_set_sha256 != report(name).parameter_set_sha256
+    assert lab("arm-step20").parameter_set_sha256 is None
