@@ -317,5 +317,12 @@ class DaqmxRig:
         self.close()
 
 
+#: why the two-valve motor does not run on the USB-6009 (docs/wiring.md)
+NO_MOTOR_2V = ("the USB-6009 cannot count a fast encoder and its software-timed lines are too slow to "
+               "commutate: wire the two-valve motor to a serial board (docs/wiring.md)")
+
+
 def open_rig(wiring: Wiring, **_options) -> DaqmxRig:
+    if wiring.rig == "motor-2v":
+        raise WiringError(NO_MOTOR_2V)
     return DaqmxRig(wiring)

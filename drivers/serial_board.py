@@ -8,6 +8,11 @@ arrives (pyserial's ``readline`` would not: it never times out while bytes keep 
 Opening a port pulses DTR on most USB-serial chips, which resets an Arduino-style
 board into its bootloader for a second or two: pamrig opens the port with DTR and RTS
 low and repeats its HELLO until the board answers or the deadline passes.
+
+The host speaks versions 1 and 2 and says 2 in its HELLO; the board answers with the one
+both use. A version 1 board drives the 5/2 motor and the arm; the two-valve motor
+(``motor-2v``: an encoder in the stream, firmware commutation) needs version 2
+(:class:`SerialMotor2VRig`).
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ from . import serial_protocol as sp
 from ._stream import HardwareStream
 from .errors import (DeviceLostError, DeviceNotFoundError, DeviceTimeoutError, DriverError,
                      SamplesLostError, WiringError)
-from .rigs import BOARD_PINS, SAFE_OUTPUTS
+from .rigs import BOARD_PINS, SAFE_OUTPUTS, motor2v
+from .rigs.motor2v import Commutation
 from .wiring import Wiring
 
 log = logging.getLogger(__name__)
@@ -36,16 +42,28 @@ WATCHDOG_MS = 500
 KEEPALIVE_S = 0.15
 #: board pins of each role when the wiring names USB-6009 channels instead of board pins
 DEFAULT_PINS = BOARD_PINS
-_PIN = re.compile(r"^(adc|out|in)(\d+)$")
+_PIN = re.compile(r"^(adc|out|in|enc)(\d+)$")
 
 
 def board_pin(rig: str, role: str, channel: str, kind: str) -> int:
-    """The pin number of a role: from ``adcN``/``outN``/``inN``, or the board's default."""
+    """The pin number of a role: from ``adcN``/``outN``/``inN``/``encN``, or the board's default."""
     m = _PIN.match(channel) or _PIN.match(DEFAULT_PINS.get(rig, {}).get(role, ""))
-    want = {"ai": "adc", "do": "out", "di": "in"}[kind]
+    want = {"ai": "adc", "do": "out", "di": "in", "ci": "enc"}[kind]
     if not m or m[1] != want:
         raise WiringError(f"{rig}.{role}: channel {channel!r} is not a board pin; use {want}0, {want}1, ...")
     return int(m[2])
+
+
+def _board_info(payload: bytes) -> sp.BoardInfo:
+    """The board's HELLO_ACK, in a version this host speaks, or one line."""
+    try:
+        info = sp.BoardInfo.unpack(payload)
+    except ValueError as exc:
+        raise DriverError(f"the board's HELLO_ACK is malformed: {exc}") from None
+    if info.version not in sp.VERSIONS:
+        raise DriverError(f"the board speaks protocol version {info.version}; "
+                          f"pamrig speaks {' and '.join(map(str, sp.VERSIONS))}")
+    return info
 
 
 class SerialBoard:
@@ -156,10 +174,7 @@ class SerialBoard:
             while time.monotonic() < wait:
                 for f in self._receive():   # boot messages and garbage are allowed here
                     if f.type == sp.HELLO_ACK:
-                        info = sp.BoardInfo.unpack(f.payload)
-                        if info.version != sp.VERSION:
-                            raise DriverError(f"the board speaks protocol version {info.version}; "
-                                              f"pamrig speaks {sp.VERSION}")
+                        info = _board_info(f.payload)
                         self._decoder = sp.Decoder()   # from here on, every byte must be a frame
                         self._seq_in = f.seq
                         log.info("board %s on %s: %s", info.name, self.port_name, info)
@@ -180,13 +195,19 @@ class SerialBoard:
 
 
 class SerialAnalogStream(HardwareStream):
+    """The board's sample stream: the ADC channels in volts, then (version 2) the
+    encoders as continuous counts, unwrapped from the i16 values the frames carry."""
+
     def __init__(self, rig: "SerialRig"):
         super().__init__(rig)
         self._next_index = 0
+        self._n_adc = len(rig.adc_roles)
         self._pending = np.empty((0, len(rig.ai_roles)))
         self._lsb = rig.board.info.adc_range_v / (1 << (rig.board.info.adc_bits - 1))
+        self._last: list[tuple[int, int] | None] = [None] * len(rig.enc_roles)
 
     def start(self) -> None:
+        self._last = [None] * len(self._last)
         self._rig.board.request(sp.START)
         self._rig.board.streaming = True
 
@@ -198,6 +219,14 @@ class SerialAnalogStream(HardwareStream):
                 board._send(sp.STOP)
             except DriverError as exc:
                 log.debug("stop: %s", exc)
+
+    def _values(self, codes: np.ndarray) -> np.ndarray:
+        """One frame's codes as values: volts of the ADC channels, counts of the encoders."""
+        out = np.empty(codes.shape)
+        out[:, :self._n_adc] = codes[:, :self._n_adc] * self._lsb
+        for j in range(len(self._last)):
+            out[:, self._n_adc + j], self._last[j] = sp.unwrap_counts(codes[:, self._n_adc + j], self._last[j])
+        return out
 
     def read_into(self, buffer: np.ndarray, timeout_s: float = 10.0) -> int:
         if buffer.ndim != 2 or buffer.shape[0] != len(self.roles):
@@ -221,7 +250,7 @@ class SerialAnalogStream(HardwareStream):
                     raise SamplesLostError(f"samples lost on the serial link: expected sample {self._next_index}, "
                                            f"the board sent {first}")
                 self._next_index += codes.shape[0]
-                chunks.append(codes * self._lsb)
+                chunks.append(self._values(codes))
                 have += codes.shape[0]
         data = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
         buffer[:] = data[:n].T
@@ -242,18 +271,35 @@ class SerialOutputs:
     def _write(self, strict: bool = True) -> None:
         self._rig.board.request(sp.SET_OUTPUTS, self._mask.to_bytes(2, "little"), strict=strict)
 
+    def clear(self, roles: tuple[str, ...]) -> None:
+        """Forget that ``roles`` were on (the board switched them off itself)."""
+        for role in roles:
+            self._mask &= ~(1 << self._rig.out_pins[role])
+
     def write(self, role: str, value: bool) -> None:
         if role not in self._rig.out_pins:
             raise WiringError(f"role {role!r} is not wired to an output; wired: {', '.join(self.roles) or 'none'}")
+        if role in self._rig.commutated():
+            raise WiringError(f"{role} follows the encoder while the board commutates; "
+                              f"commutate(False) hands it back")
         bit = 1 << self._rig.out_pins[role]
         self._mask = (self._mask | bit) if value else (self._mask & ~bit)
         self._write()
 
     def safe_state(self) -> None:
+        """Commutation off (a rig that commutates), then every output to its safe value; the
+        outputs are sent even when stopping the commutation failed (the first error is raised)."""
+        failed: DriverError | None = None
+        try:
+            self._rig.stop_commutating()
+        except DriverError as exc:
+            failed = exc
         for role, pin in self._rig.out_pins.items():
             if role in SAFE_OUTPUTS and not SAFE_OUTPUTS[role]:
                 self._mask &= ~(1 << pin)
         self._write(strict=False)
+        if failed is not None:
+            raise failed
 
 
 class SerialInputs:
@@ -279,31 +325,27 @@ class SerialRig:
         i = self.board.info
         return {"board": i.name, "protocol_version": i.version, "port": self.board.port_name,
                 "n_adc": i.n_adc, "n_out": i.n_out, "n_in": i.n_in, "max_rate_hz": i.max_rate_hz,
-                "adc_bits": i.adc_bits, "adc_range_v": i.adc_range_v}
+                "adc_bits": i.adc_bits, "adc_range_v": i.adc_range_v,
+                "n_enc": i.n_enc, "encoder_lines": i.encoder_lines}
 
     def __init__(self, wiring: Wiring, port: str | None, baud: int = 115200):
         if not port:
             raise WiringError("the serial backend needs a port: --port /dev/ttyACM0 (or [serial] port in pamrig.toml)")
         self.wiring = wiring
         self.rig = wiring.rig
-        ai = wiring.of_kind("ai")
-        self.ai_roles = tuple(c.role for c in ai)
-        adc_pins = tuple(board_pin(self.rig, c.role, c.channel, "ai") for c in ai)
+        ai, ci = wiring.of_kind("ai"), wiring.of_kind("ci")
+        self.adc_roles = tuple(c.role for c in ai)
+        self.enc_roles = tuple(c.role for c in ci)
+        #: the stream's roles: the ADC channels, then the encoders (as a SAMPLES frame holds them)
+        self.ai_roles = self.adc_roles + self.enc_roles
+        self.adc_pins = tuple(board_pin(self.rig, c.role, c.channel, "ai") for c in ai)
+        self.enc_pins = tuple(board_pin(self.rig, c.role, c.channel, "ci") for c in ci)
         self.out_pins = {c.role: board_pin(self.rig, c.role, c.channel, "do") for c in wiring.of_kind("do")}
         self.in_pins = {c.role: board_pin(self.rig, c.role, c.channel, "di") for c in wiring.of_kind("di")}
         self.board = SerialBoard(port, baud)
         try:
-            info = self.board.info
-            if wiring.sample_rate_hz > info.max_rate_hz:
-                raise WiringError(f"{wiring.sample_rate_hz:g} S/s is more than the board {info.name!r} "
-                                  f"streams ({info.max_rate_hz} S/s at most)")
-            if adc_pins and max(adc_pins) >= info.n_adc:
-                raise WiringError(f"the board has {info.n_adc} analog inputs; the wiring uses adc{max(adc_pins)}")
-            if self.out_pins and max(self.out_pins.values()) >= info.n_out:
-                raise WiringError(f"the board has {info.n_out} outputs; the wiring uses out{max(self.out_pins.values())}")
-            per_frame = max(1, min(int(wiring.sample_rate_hz // 100), (sp.MAX_PAYLOAD - 6) // (2 * max(1, len(adc_pins)))))
-            self.board.request(sp.CONFIGURE, sp.Config(int(wiring.sample_rate_hz), adc_pins, per_frame,
-                                                       WATCHDOG_MS).pack(), timeout_s=CONFIGURE_S)
+            self._check_board(self.board.info)
+            self._configure()
             self.analog = SerialAnalogStream(self)
             self.outputs = SerialOutputs(self)
             self.inputs = SerialInputs(self)
@@ -311,6 +353,34 @@ class SerialRig:
         except BaseException:
             self.board.close()
             raise
+
+    def _check_board(self, info: sp.BoardInfo) -> None:
+        """Refuse, in one line, a board that cannot serve this wiring."""
+        if self.wiring.sample_rate_hz > info.max_rate_hz:
+            raise WiringError(f"{self.wiring.sample_rate_hz:g} S/s is more than the board {info.name!r} "
+                              f"streams ({info.max_rate_hz} S/s at most)")
+        if self.adc_pins and max(self.adc_pins) >= info.n_adc:
+            raise WiringError(f"the board has {info.n_adc} analog inputs; the wiring uses adc{max(self.adc_pins)}")
+        if self.out_pins and max(self.out_pins.values()) >= info.n_out:
+            raise WiringError(f"the board has {info.n_out} outputs; the wiring uses out{max(self.out_pins.values())}")
+        if self.enc_pins and info.version < 2:
+            raise WiringError(f"the wiring streams an encoder ({', '.join(self.enc_roles)}), which needs a "
+                              f"version-2 board; this board speaks version {info.version}")
+        if self.enc_pins and max(self.enc_pins) >= info.n_enc:
+            raise WiringError(f"the board has {info.n_enc} encoder inputs; the wiring uses enc{max(self.enc_pins)}")
+
+    def _configure(self) -> None:
+        n = max(1, len(self.ai_roles))
+        per_frame = max(1, min(int(self.wiring.sample_rate_hz // 100), (sp.MAX_PAYLOAD - 6) // (2 * n)))
+        cfg = sp.Config(int(self.wiring.sample_rate_hz), self.adc_pins, per_frame, WATCHDOG_MS, self.enc_pins)
+        self.board.request(sp.CONFIGURE, cfg.pack(), timeout_s=CONFIGURE_S)
+
+    def commutated(self) -> tuple[str, ...]:
+        """The output roles the board drives from the encoder now (none: it does not commutate)."""
+        return ()
+
+    def stop_commutating(self) -> None:
+        """Part of the safe state: a rig that commutates stops (this one never does)."""
 
     def close(self) -> None:
         """Safe state, stop the stream, close the port; if the board cannot be reached,
@@ -330,5 +400,61 @@ class SerialRig:
         self.close()
 
 
+#: the valves the two-valve motor's board commutates, in the order of a Commutation's windows
+VALVES_2V = ("valve_1", "valve_2")
+
+
+class SerialMotor2VRig(SerialRig):
+    """The two-valve motor on a version-2 board: the encoder in the stream, and the board
+    commutating the valves from it (:class:`drivers.protocols.SupportsCommutation`)."""
+
+    def __init__(self, wiring: Wiring, port: str | None, baud: int = 115200):
+        for role in ("encoder", *VALVES_2V):
+            if role not in wiring.channels:
+                raise WiringError(f"motor-2v.{role} is not wired; the board commutates the valves "
+                                  f"from the encoder (docs/wiring.md)")
+        self._windows: Commutation | None = None
+        self._commutating = False
+        super().__init__(wiring, port, baud)
+
+    def _check_board(self, info: sp.BoardInfo) -> None:
+        if info.version < 2:
+            raise WiringError(f"the two-valve motor needs a version-2 board; this board speaks version {info.version}")
+        if info.encoder_lines != motor2v.ENCODER_LINES:
+            raise WiringError(f"the board's encoder has {info.encoder_lines} lines; the two-valve motor's has "
+                              f"{motor2v.ENCODER_LINES} (drivers/rigs/motor2v.py)")
+        super()._check_board(info)
+
+    def commutated(self) -> tuple[str, ...]:
+        return VALVES_2V if self._commutating else ()
+
+    def set_commutation(self, commutation: Commutation) -> None:
+        """Load the fill windows; the board applies them from the next encoder count."""
+        if not isinstance(commutation, Commutation):
+            raise TypeError(f"set_commutation takes a Commutation, not {type(commutation).__name__}")
+        on1, off1, on2, off2 = commutation.counts()
+        pins = [self.out_pins[v] for v in VALVES_2V]
+        windows = sp.Windows(self.enc_pins[self.enc_roles.index("encoder")],
+                             ((pins[0], on1, off1), (pins[1], on2, off2)))
+        self.board.request(sp.SET_COMMUTATION, windows.pack())
+        self._windows = commutation
+
+    def commutate(self, on: bool) -> None:
+        """True: the valves follow the encoder windows; False: back to ``outputs.write``, both off."""
+        if on and self._windows is None:
+            raise WiringError("commutate(True) before set_commutation: the board has no fill windows")
+        self.board.request(sp.COMMUTATE, bytes([1 if on else 0]))
+        self._commutating = bool(on)
+        self.outputs.clear(VALVES_2V)
+
+    def stop_commutating(self) -> None:
+        """The safe state's first step, tolerant of a faulty link as the safe state is."""
+        self._commutating = False
+        self.board.request(sp.COMMUTATE, b"\x00", strict=False)
+        self.outputs.clear(VALVES_2V)
+
+
 def open_rig(wiring: Wiring, *, port: str | None = None, baud: int = 115200, **_options) -> SerialRig:
+    if wiring.rig == "motor-2v":
+        return SerialMotor2VRig(wiring, port, baud)
     return SerialRig(wiring, port, baud)

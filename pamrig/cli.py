@@ -792,6 +792,26 @@ def compare(measured, parameters, output, as_json):
             click.echo(f"wrote {output}")
 
 
+def _emulated_rig(name: str, config: str | None):
+    """The rig NAME runs on under the configuration (the motor it mounts), and its protocol."""
+    from .config import ConfigError, load_config
+    from .runner import UsageProblem, build_experiment, prepare_name
+
+    try:
+        parsed = prepare_name(name)
+        cfg = load_config(config)
+        from .kinds import kind_of
+        kind = kind_of(parsed)
+        rig = cfg.rig_for(kind.runs_on)
+        if rig is None:
+            raise UsageProblem(f"{name}: the {kind.title.lower()} runs on the {' or '.join(kind.runs_on)} rig; "
+                               f"{cfg.source} wires the {cfg.mounted_motor}")
+        _, _, exp = build_experiment(parsed, {}, rig)
+    except (UsageProblem, ConfigError) as exc:
+        raise click.UsageError(str(exc)) from None
+    return rig, exp
+
+
 @main.command()
 @click.argument("name", required=False, default="p7a15sp86")
 @click.option("--seed", type=SEED, default=None, help="Seed of the simulated sensor noise (0 or more).")
@@ -800,11 +820,16 @@ def compare(measured, parameters, output, as_json):
               help="Misbehave once, for testing the link: garbage, truncate, stall, vanish or gap.")
 @click.option("--emulator", default="sim", show_default=True,
               help="The emulator (built-in: sim; plug-ins register under pamrig.emulators).")
-def emulate(name, seed, parameters, fault, emulator):
+@click.option("--config", type=click.Path(dir_okay=False), default=None,
+              help="pamrig.toml whose motor ([motor] or [motor-2v]) the board drives (default: as pamrig run finds it).")
+@click.option("--board-version", type=click.IntRange(1, 2), default=2, show_default=True,
+              help="The protocol version the board speaks (1: a board without encoder and commutation).")
+def emulate(name, seed, parameters, fault, emulator, config, board_version):
     """Emulate a pamrig serial board on a pseudo-terminal, driving the simulated rig.
 
     NAME sets up the emulated rig as the operator would for that experiment (pressure,
-    throttle, half-disc; default p7a15sp86). Then, in another terminal:
+    throttle, half-disc; default p7a15sp86), on the motor the configuration mounts.
+    Then, in another terminal:
     pamrig run NAME --backend serial --port PORT --yes
     """
     import time
@@ -812,25 +837,21 @@ def emulate(name, seed, parameters, fault, emulator):
     from drivers.errors import DriverError
     from drivers.registry import open_emulator
 
-    from .runner import UsageProblem, build_experiment, prepare_name
-
-    try:
-        kind, _, exp = build_experiment(prepare_name(name), {})
-    except UsageProblem as exc:
-        raise click.UsageError(str(exc)) from None
+    rig, exp = _emulated_rig(name, config)
     if parameters is not None:   # refused now, not at the first client
         from sim_backend.params import ParameterError, load_set
         try:
-            load_set(parameters, kind.rig)
+            load_set(parameters, "arm" if rig == "arm" else "motor")   # both motors take the motor's sets
         except ParameterError as exc:
             raise click.BadParameter(str(exc), param_hint="--params") from None
+    extra = {"version": board_version} if board_version != 2 else {}
     try:
-        emu = open_emulator(emulator, kind.rig, settings=exp.manual_settings(), parameters=parameters,
-                            seed=seed, fault=fault)
-    except (UsageProblem, DriverError, ValueError) as exc:
+        emu = open_emulator(emulator, rig, settings=exp.manual_settings(), parameters=parameters,
+                            seed=seed, fault=fault, **extra)
+    except (DriverError, ValueError) as exc:
         raise click.UsageError(str(exc)) from None
     emu.start()
-    click.echo(f"emulated pamrig board ({kind.rig}, set up for {name}) on {emu.port}")
+    click.echo(f"emulated pamrig board ({rig}, protocol version {board_version}, set up for {name}) on {emu.port}")
     click.echo(f"run: pamrig run {name} --backend serial --port {emu.port} --yes    (Ctrl-C here to stop)")
     try:
         while True:
@@ -862,14 +883,16 @@ def devices():
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("pamrig.toml"),
               show_default=True)
 @click.option("--force", is_flag=True, help="Replace an existing file.")
-def init(output, force):
+@click.option("--rig", type=click.Choice(["motor", "motor-2v", "arm"]), default="motor", show_default=True,
+              help="The rig it wires: the 5/2 motor, the two-valve motor (serial board), or the arm.")
+def init(output, force, rig):
     """Write a commented pamrig.toml for the rig PC."""
-    from .config import TEMPLATE
+    from .config import template
     _output_path(output)
     if output.exists() and not force:
         raise click.UsageError(f"{output} exists; use --force to replace it")
-    _write(output, TEMPLATE)
-    click.echo(f"wrote {output}")
+    _write(output, template(rig))
+    click.echo(f"wrote {output} ({rig})")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 
 from drivers import registry, usb6009
-from drivers.rigs import MAX_PRESSURE_BAR, MOTOR_RIGS, motor
+from drivers.rigs import MAX_PRESSURE_BAR, MOTOR_RIGS, arm, motor, motor2v
 from drivers.wiring import KINDS, RIG_ROLES, TERMINALS, Channel, Wiring, default_wiring
 
 if sys.version_info >= (3, 11):
@@ -201,22 +201,25 @@ def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str
     terminal = _get(doc, "terminal", str, where, "diff")
     if terminal not in TERMINALS:
         raise ConfigError(f"{source}: {where}terminal = {terminal!r}; allowed: {', '.join(TERMINALS)}")
-    units = _get(doc, "units", str, where, "V")
+    units = _get(doc, "units", str, where, "count" if kind == "ci" else "V")
     if role in ("tacho", "optocoupler") and units != "V":
         raise ConfigError(f"{source}: {where}units = {units!r}; the {role} is recorded in volts (allowed: \"V\")")
+    if kind == "ci" and units != "count":
+        raise ConfigError(f"{source}: {where}units = {units!r}; a counter input is recorded in counts "
+                          f"(allowed: \"count\")")
     return Channel(role, kind, channel, float(range_v) if range_v is not None else None, terminal,
                    float(_get(doc, "scale", (int, float), where, 1.0)),
                    float(_get(doc, "offset", (int, float), where, 0.0)), units)
 
 
-_TEMPLATE = '''\
-# pamrig.toml: the rig PC's configuration (pamrig init wrote this file).
+_HEAD = '''\
+# pamrig.toml: the rig PC's configuration (pamrig init --rig {rig} wrote this file).
 # pamrig looks for it via --config, then in the working directory, then in the
 # user's config directory. Without one, pamrig runs the simulated rig.
 
 # Which backend drives the rig: "sim" (simulated), "daqmx" (NI USB-6009), "serial"
 # (or a plug-in backend registered under the entry-point group "pamrig.backends").
-backend = "sim"
+{backend_note}backend = "sim"
 
 # Where run files go (runs/<name>.h5).
 out_dir = "runs"
@@ -233,7 +236,9 @@ parameters = "default"
 [serial]
 # port = "/dev/ttyACM0"
 baud = 115200
+'''
 
+_MOTOR = '''
 [motor]
 sample_rate_hz = {rate:.0f}      # the lab sampled the tacho at {rate_k:g} kHz (USB-6009: {max_k:g} kS/s at most)
 block_s = {block_s:g}               # read about ten blocks a second (NI's advice)
@@ -253,6 +258,91 @@ channel = "Dev1/port0/line0"   # drives the optocoupler's 5 V supply: on = motor
 # kind = "ai"
 # range_v = 10.0
 '''
-TEMPLATE = _TEMPLATE.format(max_bar=MAX_PRESSURE_BAR, rate=motor.TACHO_RATE_HZ, rate_k=motor.TACHO_RATE_HZ / 1000,
-                            max_k=usb6009.MAX_AGGREGATE_RATE_HZ / 1000, block_s=motor.BLOCK_S,
-                            kn=motor.RPM_PER_VOLT)
+
+_MOTOR_2V_NOTE = '''\
+# The two-valve motor runs on a serial board only (the USB-6009 cannot count its
+# encoder nor commutate): on the rig PC write backend = "serial" and the board's port
+# under [serial] (docs/wiring.md); "sim" runs the simulated two-valve motor.
+'''
+
+_MOTOR_2V = '''
+# The crank motor with two 3/2 valves and a {lines}-line encoder (docs/wiring.md): this
+# table mounts it ([motor] and [motor-2v] are never both in one file).
+[motor-2v]
+sample_rate_hz = {rate:.0f}      # the tacho and the encoder count, sampled together by the board
+block_s = {block_2v:g}              # {blocks_2v:.0f} blocks a second: the speed controller's update rate
+rpm_per_volt = {kn:.1f}        # tachogenerator constant k_n
+
+[motor-2v.tacho]
+channel = "adc0"            # the board's analog input 0
+terminal = "diff"
+range_v = 5.0               # +-5 V: 3500 rpm at {kn:g} rpm/V
+
+[motor-2v.encoder]
+channel = "enc0"            # the board's encoder input 0: channels A, B and the index
+kind = "ci"                 # a counter input, recorded in counts ({cpr} a turn, 0 at alpha = 0)
+
+[motor-2v.valve_1]
+channel = "out0"            # muscle 1's 3/2 valve: energised = on supply, off = vented
+
+[motor-2v.valve_2]
+channel = "out1"            # muscle 2's 3/2 valve
+'''
+
+_ARM = '''
+# The antagonistic arm (docs/arm.md, docs/wiring.md): angle and both pressures on
+# single-ended inputs, the four on/off valves on P0.0 to P0.3.
+[arm]
+sample_rate_hz = {arm_rate:.0f}      # 1 kS/s
+block_s = {arm_block:g}             # 5 ms blocks: the controller's update rate
+
+[arm.angle]
+channel = "Dev1/ai0"        # the angle potentiometer, 0 to 10 V
+terminal = "rse"
+range_v = 10.0
+scale = 10.0                # deg per volt (calibrate: physical = scale * volts + offset)
+offset = 0.0
+units = "deg"
+
+[arm.p1]
+channel = "Dev1/ai1"        # pressure transducer of muscle 1: 0 to 10 V = 0 to 10 bar
+terminal = "rse"
+range_v = 10.0
+scale = 1.0
+units = "bar"
+
+[arm.p2]
+channel = "Dev1/ai2"        # pressure transducer of muscle 2
+terminal = "rse"
+range_v = 10.0
+scale = 1.0
+units = "bar"
+
+[arm.SV_i1]
+channel = "Dev1/port0/line0"   # inlet valve of muscle 1
+[arm.SV_i2]
+channel = "Dev1/port0/line1"   # inlet valve of muscle 2
+[arm.SV_o1]
+channel = "Dev1/port0/line2"   # outlet valve of muscle 1
+[arm.SV_o2]
+channel = "Dev1/port0/line3"   # outlet valve of muscle 2
+'''
+
+_VALUES = dict(max_bar=MAX_PRESSURE_BAR, rate=motor.TACHO_RATE_HZ, rate_k=motor.TACHO_RATE_HZ / 1000,
+               max_k=usb6009.MAX_AGGREGATE_RATE_HZ / 1000, block_s=motor.BLOCK_S, kn=motor.RPM_PER_VOLT,
+               lines=motor2v.ENCODER_LINES, cpr=motor2v.COUNTS_PER_REV, block_2v=motor2v.BLOCK_S,
+               blocks_2v=1.0 / motor2v.BLOCK_S, arm_rate=arm.SAMPLE_RATE_HZ, arm_block=arm.BLOCK_S)
+
+
+def template(rig: str = "motor") -> str:
+    """The commented pamrig.toml ``pamrig init --rig RIG`` writes (one of :data:`TEMPLATE_RIGS`)."""
+    if rig not in TEMPLATE_RIGS:
+        raise ValueError(f"no configuration template for rig {rig!r}; allowed: {', '.join(TEMPLATE_RIGS)}")
+    body = {"motor": _MOTOR, "motor-2v": _MOTOR_2V, "arm": _ARM}[rig]
+    note = _MOTOR_2V_NOTE if rig == "motor-2v" else ""
+    return (_HEAD + body).format(rig=rig, backend_note=note, **_VALUES)
+
+
+#: the rigs ``pamrig init --rig`` writes a configuration for
+TEMPLATE_RIGS = ("motor", "motor-2v", "arm")
+TEMPLATE = template("motor")

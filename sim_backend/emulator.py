@@ -9,6 +9,11 @@ sensors, paced by the wall clock. Point the serial backend at ``emulator.port``.
 Like real firmware it has a watchdog: when the host is silent for the configured time
 while streaming, the outputs go to the safe state and an ERROR frame says so.
 For tests it can misbehave on purpose (``fault=...``, after ``fault_after`` frames).
+
+It speaks protocol version 2 (``version=1`` emulates a version 1 board): for the
+two-valve motor (``motor-2v``) it streams the encoder count and forwards the
+commutation commands to the simulated rig, which commutates inside its plant at
+encoder resolution, as the board's firmware does.
 """
 
 from __future__ import annotations
@@ -19,16 +24,21 @@ import select
 import threading
 import time
 import tty
+import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from drivers import serial_protocol as sp
-from drivers.rigs import RIGS
+from drivers.protocols import SupportsCommutation
+from drivers.rigs import RIGS, motor2v
 from drivers.rigs.arm import ArmManualSettings
 from drivers.rigs.motor import MotorManualSettings
+from drivers.rigs.motor2v import Commutation
 from drivers.wiring import Channel, Wiring
 
+from . import backend
 from .backend import SimArmRig, SimMotorRig
 
 log = logging.getLogger(__name__)
@@ -39,9 +49,13 @@ ADC_RANGE_V = 10.0
 MAX_RATE = 50_000
 OUTBOX_LIMIT = 256 * 1024
 
-#: the board's ADC channels and outputs of each rig, in pin order
-PINS = {name: {"adc": facts.BOARD_ADC, "out": facts.BOARD_OUT} for name, facts in RIGS.items()}
+#: the board's ADC channels, outputs and encoder inputs of each rig, in pin order
+PINS = {name: {"adc": facts.BOARD_ADC, "out": facts.BOARD_OUT,
+               "enc": tuple(r for r, pin in sorted(facts.BOARD_PINS.items(), key=lambda rp: rp[1])
+                            if pin.startswith("enc"))}
+        for name, facts in RIGS.items()}
 MOTOR_PINS, ARM_PINS = PINS["motor"], PINS["arm"]
+VERSIONS = sp.VERSIONS
 
 
 @dataclass
@@ -51,11 +65,17 @@ class _Session:
     decoder: sp.Decoder
     last_heard: float
     cfg: sp.Config | None = None
-    rig: SimMotorRig | SimArmRig | None = None
+    rig: Any = None
     buf: np.ndarray | None = None
     streaming: bool = False
     t0: float = 0.0
     sent: int = 0
+    #: the protocol version agreed in the last HELLO
+    version: int = 1
+    #: rows of the rig's stream that feed the configured ADC pins, then the encoder pins
+    rows: tuple[int, ...] = ()
+    #: whole turns taken off the encoder count at START (the stream begins within the first turn)
+    enc_offset: int | None = None
 
 
 class BoardEmulator:
@@ -63,9 +83,13 @@ class BoardEmulator:
 
     def __init__(self, rig: str = "motor", settings: MotorManualSettings | ArmManualSettings | None = None,
                  parameters=None, seed: int | None = None,
-                 fault: str | None = None, fault_after: int = 20):
+                 fault: str | None = None, fault_after: int = 20, version: int = sp.VERSION):
         if fault is not None and fault not in FAULTS:
             raise ValueError(f"fault {fault!r}; allowed: {', '.join(FAULTS)}")
+        if version not in VERSIONS:
+            raise ValueError(f"board protocol version {version}; allowed: {', '.join(map(str, VERSIONS))}")
+        #: the highest protocol version the emulated board speaks
+        self.version = version
         self.rig_name = rig
         #: the operator's settings (None: the simulated plant's own defaults)
         self.settings = settings
@@ -90,8 +114,17 @@ class BoardEmulator:
         self.watchdog_tripped = False
         self.safe_states = 0
         self.received: list[sp.Frame] = []
-        self.info = sp.BoardInfo(sp.VERSION, len(self.pins["adc"]), len(self.pins["out"]), 1, MAX_RATE, ADC_BITS,
-                                 ADC_RANGE_V, f"pamrig-emulator ({self.rig_name})")
+        #: the firmware's commutation: the windows loaded, and whether the valves follow them
+        self.windows: Commutation | None = None
+        self.commutating = False
+        self.info = self.info_for(version)
+
+    def info_for(self, version: int) -> sp.BoardInfo:
+        """The HELLO_ACK of the board answering in ``version`` (encoders exist from version 2)."""
+        n_enc = len(self.pins["enc"]) if version >= 2 else 0
+        return sp.BoardInfo(version, len(self.pins["adc"]), len(self.pins["out"]), 1, MAX_RATE, ADC_BITS,
+                            ADC_RANGE_V, f"pamrig-emulator ({self.rig_name})", n_enc,
+                            motor2v.ENCODER_LINES if n_enc else 0)
 
     # -- lifetime
     def start(self) -> "BoardEmulator":
@@ -148,21 +181,28 @@ class BoardEmulator:
         adc_roles = [self.pins["adc"][p] for p in cfg.adc_pins]
         channels = {r: Channel(r, "ai", f"adc{self.pins['adc'].index(r)}", range_v=ADC_RANGE_V, terminal="rse")
                     for r in adc_roles}
+        for p in cfg.enc_pins:
+            channels[self.pins["enc"][p]] = Channel(self.pins["enc"][p], "ci", f"enc{p}", units="count")
         for k, r in enumerate(self.pins["out"]):
             channels[r] = Channel(r, "do", f"out{k}")
         wiring = Wiring(self.rig_name, channels, sample_rate_hz=float(cfg.rate_hz))
-        rig: SimMotorRig | SimArmRig
+        rig: Any
         if self.rig_name == "motor":
             rig = SimMotorRig(wiring, parameters=self.parameters or "default", seed=self.seed)
-        else:
+        elif self.rig_name == "arm":
             rig = SimArmRig(wiring, seed=self.seed)
+        else:
+            rig = backend.open_rig(wiring, parameters=self.parameters, seed=self.seed)
         if self.settings is not None:
-            rig.apply_manual_settings(self.settings)  # type: ignore[arg-type]  # checked by the rig
+            rig.apply_manual_settings(self.settings)  # checked by the rig
         return rig
+
+    def _commutated(self) -> tuple[str, ...]:
+        return motor2v.BOARD_OUT if self.commutating else ()
 
     def _apply_outputs(self, rig) -> None:
         for k, role in enumerate(self.pins["out"]):
-            if role in rig.outputs.roles:
+            if role in rig.outputs.roles and role not in self._commutated():
                 rig.outputs.write(role, bool(self.outputs_mask >> k & 1))
 
     def _serve(self) -> None:
@@ -198,17 +238,13 @@ class BoardEmulator:
 
     def _answer(self, f: sp.Frame, state: "_Session") -> None:
         if f.type == sp.HELLO:
+            state.version = min(f.payload[0] if f.payload else 1, self.version)
+            self.info = self.info_for(state.version)
             self._send(sp.HELLO_ACK, self.info.pack())
         elif f.type == sp.CONFIGURE:
             self._configure(f, state)
         elif f.type == sp.START:
-            if state.rig is None:
-                self._send(sp.ERROR, sp.pack_error(sp.ERR_NOT_CONFIGURED))
-                return
-            state.rig.analog.start()
-            self._apply_outputs(state.rig)
-            state.streaming, state.t0, state.sent = True, time.monotonic(), 0
-            self._send(sp.ACK, bytes([sp.START]))
+            self._start(state)
         elif f.type == sp.STOP:
             state.streaming = False
             self._send(sp.ACK, bytes([sp.STOP]))
@@ -221,20 +257,81 @@ class BoardEmulator:
             self._send(sp.INPUTS, (0).to_bytes(2, "little"))
         elif f.type == sp.PING:
             self._send(sp.ACK, bytes([sp.PING]))
+        elif f.type in (sp.SET_COMMUTATION, sp.COMMUTATE) and state.version >= 2:
+            self._commutation_frame(f, state)
         else:
             self._send(sp.ERROR, sp.pack_error(sp.ERR_UNKNOWN_TYPE, f"type 0x{f.type:02X}"))
+
+    def _start(self, state: "_Session") -> None:
+        if state.rig is None:
+            self._send(sp.ERROR, sp.pack_error(sp.ERR_NOT_CONFIGURED))
+            return
+        state.rig.analog.start()
+        self._apply_outputs(state.rig)
+        state.streaming, state.t0, state.sent, state.enc_offset = True, time.monotonic(), 0, None
+        self._send(sp.ACK, bytes([sp.START]))
 
     def _configure(self, f: sp.Frame, state: "_Session") -> None:
         try:
             cfg = sp.Config.unpack(f.payload)
             if not 0 < cfg.rate_hz <= MAX_RATE or any(p >= self.info.n_adc for p in cfg.adc_pins):
                 raise ValueError("rate or pins out of range")
+            if any(p >= self.info.n_enc for p in cfg.enc_pins):
+                raise ValueError(f"encoder pins out of range (the board has {self.info.n_enc})")
+            self.commutating, self.windows = False, None
             state.rig = self._make_rig(cfg)
             state.cfg = cfg
-            state.buf = np.empty((len(cfg.adc_pins), cfg.samples_per_frame))
+            roles = tuple(state.rig.analog.roles)
+            state.rows = tuple(roles.index(r) for r in [*(self.pins["adc"][p] for p in cfg.adc_pins),
+                                                        *(self.pins["enc"][p] for p in cfg.enc_pins)])
+            state.buf = np.empty((len(roles), cfg.samples_per_frame))
             self._send(sp.ACK, bytes([sp.CONFIGURE]))
-        except (ValueError, IndexError) as exc:
+        except (ValueError, IndexError, struct.error) as exc:
             self._send(sp.ERROR, sp.pack_error(sp.ERR_BAD_CONFIG, str(exc)))
+
+    def _commutation_frame(self, f: sp.Frame, state: "_Session") -> None:
+        """SET_COMMUTATION and COMMUTATE (version 2), forwarded to the simulated rig."""
+        rig = state.rig
+        if not isinstance(rig, SupportsCommutation):
+            self._send(sp.ERROR, sp.pack_error(sp.ERR_NOT_CONFIGURED, f"the emulated {self.rig_name} "
+                                               f"does not commutate" if rig is not None else ""))
+            return
+        if f.type == sp.SET_COMMUTATION:
+            try:
+                windows = self._commutation_of(sp.Windows.unpack(f.payload))
+            except ValueError as exc:
+                self._send(sp.ERROR, sp.pack_error(sp.ERR_BAD_CONFIG, str(exc)))
+                return
+            rig.set_commutation(windows)
+            self.windows = windows
+        else:
+            on = bool(f.payload[:1] and f.payload[0])
+            if on and self.windows is None:
+                self._send(sp.ERROR, sp.pack_error(sp.ERR_NO_WINDOWS))
+                return
+            rig.commutate(on)
+            self.commutating = on
+            for k, role in enumerate(self.pins["out"]):
+                if role in motor2v.BOARD_OUT:
+                    self.outputs_mask &= ~(1 << k)   # handed back de-energised
+        self._send(sp.ACK, bytes([f.type]))
+
+    def _commutation_of(self, windows: sp.Windows) -> Commutation:
+        """The firmware's windows (output pins, counts) as the rig's Commutation (degrees: the
+        middle of each count, so that every window falls on the same counts)."""
+        if windows.encoder >= self.info.n_enc:
+            raise ValueError(f"encoder {windows.encoder}: the board has {self.info.n_enc}")
+        by_role: dict[str, tuple[int, int]] = {}
+        for pin, on, off in windows.outputs:
+            if pin >= len(self.pins["out"]) or max(on, off) >= motor2v.COUNTS_PER_REV:
+                raise ValueError(f"window of out{pin} [{on}, {off}): pins 0 to {len(self.pins['out']) - 1}, "
+                                 f"counts 0 to {motor2v.COUNTS_PER_REV - 1}")
+            by_role[self.pins["out"][pin]] = (on, off)
+        if set(by_role) != set(motor2v.BOARD_OUT):
+            raise ValueError(f"windows for {', '.join(sorted(by_role)) or 'no output'}; "
+                             f"the board commutates {' and '.join(motor2v.BOARD_OUT)}")
+        deg = [(c + 0.5) * 360.0 / motor2v.COUNTS_PER_REV for role in motor2v.BOARD_OUT for c in by_role[role]]
+        return Commutation(*deg)
 
     def _watchdog_expired(self, state: "_Session") -> bool:
         """Like firmware: a silent host while streaming puts the outputs in the safe state."""
@@ -255,7 +352,7 @@ class BoardEmulator:
         due = int((time.monotonic() - state.t0) * cfg.rate_hz)
         while state.sent + cfg.samples_per_frame <= due:
             rig.analog.read_into(buf)
-            codes = np.clip(np.rint(buf.T / ADC_RANGE_V * (1 << (ADC_BITS - 1))), -32768, 32767).astype("<i2")
+            codes = self._codes(state, buf)
             if self._misbehave(state.sent, codes):
                 if self.fault in ("stall", "vanish"):
                     return False
@@ -264,8 +361,25 @@ class BoardEmulator:
             state.sent += cfg.samples_per_frame
         return True
 
+    def _codes(self, state: "_Session", buf: np.ndarray) -> np.ndarray:
+        """One frame's values as the board sends them: ADC codes, then encoder counts
+        (i16, wrapping; whole turns before START taken off, so the stream begins in the first)."""
+        assert state.cfg is not None
+        n_adc = len(state.cfg.adc_pins)
+        codes = np.empty((buf.shape[1], len(state.rows)), dtype="<i2")
+        adc = buf[list(state.rows[:n_adc])].T
+        codes[:, :n_adc] = np.clip(np.rint(adc / ADC_RANGE_V * (1 << (ADC_BITS - 1))), -32768, 32767)
+        if len(state.rows) > n_adc:
+            counts = np.rint(buf[list(state.rows[n_adc:])].T).astype(np.int64)
+            if state.enc_offset is None:
+                state.enc_offset = int(counts[0, 0]) // motor2v.COUNTS_PER_REV * motor2v.COUNTS_PER_REV
+            codes[:, n_adc:] = sp.wrap_counts(counts - state.enc_offset)
+        return codes
+
     def _go_safe(self, rig) -> None:
+        """Every output off and (the two-valve motor) commutation off, as the firmware's watchdog does."""
         self.outputs_mask = 0
+        self.commutating = False
         self.safe_states += 1
         if rig is not None:
             rig.outputs.safe_state()

@@ -136,3 +136,11 @@ def test_driver_missing_is_one_line():
         daqmx.open_rig(default_wiring("motor"))
     with pytest.raises(DeviceNotFoundError, match="--backend sim"):
         daqmx.list_devices()
+
+
+def test_the_two_valve_motor_is_refused_in_one_line_before_the_driver_is_touched():
+    with mock.patch.object(daqmx, "_import", side_effect=AssertionError("nidaqmx touched")), \
+            pytest.raises(WiringError) as e:
+        daqmx.open_rig(default_wiring("motor-2v"))
+    assert str(e.value) == ("the USB-6009 cannot count a fast encoder and its software-timed lines are too slow "
+                            "to commutate: wire the two-valve motor to a serial board (docs/wiring.md)")

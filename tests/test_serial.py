@@ -114,14 +114,15 @@ def expected_protocol(pairs):
     assert ScriptedPort.script == [], "not every expected frame was sent"
 
 
+#: a version 1 board: the host says version 2 in its HELLO, the board answers with its own
 INFO = sp.BoardInfo(1, 4, 4, 1, 50000, 16, 10.0, "scripted")
 
 
-def test_handshake_configure_and_outputs_as_scripted():
+def test_handshake_configure_and_outputs_as_scripted_with_a_version_1_board():
     w = default_wiring("motor")
     cfg = sp.Config(47000, (0,), 470, 500).pack()
     pairs = [
-        (sp.encode(sp.HELLO, 0, b"\x01"), b"boot message\r\n" + sp.encode(sp.HELLO_ACK, 0, INFO.pack())),
+        (sp.encode(sp.HELLO, 0, b"\x02"), b"boot message\r\n" + sp.encode(sp.HELLO_ACK, 0, INFO.pack())),
         (sp.encode(sp.CONFIGURE, 1, cfg), sp.encode(sp.ACK, 1, bytes([sp.CONFIGURE]))),
         (sp.encode(sp.SET_OUTPUTS, 2, b"\x00\x00"), sp.encode(sp.ACK, 2, bytes([sp.SET_OUTPUTS]))),
         (sp.encode(sp.SET_OUTPUTS, 3, b"\x01\x00"), sp.encode(sp.ACK, 3, bytes([sp.SET_OUTPUTS]))),
@@ -130,14 +131,14 @@ def test_handshake_configure_and_outputs_as_scripted():
     with expected_protocol(pairs):
         rig = SerialRig(w, "/dev/scripted")
         assert rig.board._ser.dtr_at_open is False      # opened without the reset pulse
-        assert rig.board.info.name == "scripted"
+        assert rig.board.info.name == "scripted" and rig.board.info.version == 1
         rig.outputs.write("optocoupler_supply", True)
         rig.close()                                       # the safe state is sent on close
 
 
 def test_board_error_reply_is_one_line():
     pairs = [
-        (sp.encode(sp.HELLO, 0, b"\x01"), sp.encode(sp.HELLO_ACK, 0, INFO.pack())),
+        (sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, INFO.pack())),
         (sp.encode(sp.CONFIGURE, 1, sp.Config(47000, (0,), 470, 500).pack()),
          sp.encode(sp.ERROR, 1, sp.pack_error(sp.ERR_BAD_CONFIG, "rate too high"))),
     ]

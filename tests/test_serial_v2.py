@@ -1,0 +1,378 @@
+"""Serial protocol version 2: the encoder in the stream, firmware commutation, and the
+version a board and the host agree on (a version 1 board still drives the 5/2 motor and
+the arm, and is refused for the two-valve motor)."""
+
+import queue
+import signal
+import subprocess
+import threading
+import time
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drivers import serial_protocol as sp
+from drivers.errors import DriverError, WiringError
+from drivers.protocols import SupportsCommutation
+from drivers.rigs import motor2v
+from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
+from drivers.serial_board import SerialMotor2VRig, SerialRig, open_rig
+from drivers.wiring import default_wiring
+from pamrig.cli import main
+from pamrig.runfile import RunFile
+from sim_backend import emulator as emulator_module
+from sim_backend.emulator import BoardEmulator
+
+from .conftest import pamrig_process, run_pamrig
+from .test_serial import SETTINGS, expected_protocol
+
+INFO_V2 = sp.BoardInfo(2, 4, 4, 1, 50000, 16, 10.0, "scripted v2", n_enc=1, encoder_lines=1000)
+INFO_V1 = sp.BoardInfo(1, 4, 4, 1, 50000, 16, 10.0, "scripted v1")
+
+
+# ---------------------------------------------------------------- the codec
+def test_hello_ack_layouts_of_both_versions():
+    v2 = INFO_V2.pack()
+    assert v2[:13] == INFO_V1.pack()[:13].replace(b"\x01", b"\x02", 1)   # the version 1 fields first
+    assert v2[13:16] == b"\x01\xe8\x03"                                   # u8 encoders, u16 lines
+    assert sp.BoardInfo.unpack(v2) == INFO_V2
+    assert sp.BoardInfo.unpack(INFO_V1.pack()) == INFO_V1 and INFO_V1.n_enc == 0
+    with pytest.raises(ValueError, match="expected at least 16"):
+        sp.BoardInfo.unpack(v2[:14])
+
+
+def test_configure_payload_is_version_1s_without_encoders():
+    v1 = sp.Config(47000, (0, 1), 470, 500)
+    assert v1.pack() == b"\x98\xb7\x00\x00\x02\x00\x01\xd6\x01\xf4\x01"
+    v2 = sp.Config(47000, (0,), 470, 500, enc_pins=(0,))
+    assert v2.pack() == b"\x98\xb7\x00\x00\x01\x00\xd6\x01\xf4\x01\x01\x00"
+    assert sp.Config.unpack(v2.pack()) == v2 and v2.n_channels == 2
+    assert sp.Config.unpack(v1.pack()) == v1
+    with pytest.raises(ValueError, match="names 2 encoder pins but holds 1"):
+        sp.Config.unpack(v1.pack() + b"\x02\x00")
+
+
+def test_windows_payload():
+    w = sp.Windows(0, ((0, 3467, 1467), (1, 1467, 3467)))
+    assert w.pack() == b"\x00\x02" + b"\x00\x8b\x0d\xbb\x05" + b"\x01\xbb\x05\x8b\x0d"
+    assert sp.Windows.unpack(w.pack()) == w
+    with pytest.raises(ValueError, match="does not hold its windows"):
+        sp.Windows.unpack(w.pack()[:-1])
+
+
+@given(st.integers(0, COUNTS_PER_REV - 1),
+       st.lists(st.integers(-32767, 32767), max_size=200),
+       st.lists(st.integers(1, 40), min_size=1, max_size=10))
+def test_counts_survive_wrapping_and_any_framing(start, steps, cuts):
+    """Any count sequence that moves by less than half the i16 range per sample comes back
+    whole, however the samples are cut into frames."""
+    counts = start + np.cumsum([0, *steps])
+    wire = sp.wrap_counts(counts)
+    back, last, pos, i = [], None, 0, 0
+    while pos < len(wire):
+        got, last = sp.unwrap_counts(wire[pos:pos + cuts[i % len(cuts)]], last)
+        back.append(got)
+        pos, i = pos + cuts[i % len(cuts)], i + 1
+    assert np.array_equal(np.concatenate(back), counts)
+
+
+def test_count_steps_of_half_the_range_or_more_are_taken_the_short_way():
+    # the rule's limit: a step of 2**15 or more cannot be told from one the other way round
+    counts, _ = sp.unwrap_counts(sp.wrap_counts(np.array([0, 40000])), None)
+    assert counts.tolist() == [0, 40000 - 65536]
+
+
+# ---------------------------------------------------------------- scripted exchanges
+def _ack(seq, ftype):
+    return sp.encode(sp.ACK, seq, bytes([ftype]))
+
+
+def _samples(seq, first, tacho_codes, counts):
+    codes = np.column_stack([np.asarray(tacho_codes, dtype=np.int16), sp.wrap_counts(np.asarray(counts))])
+    return sp.encode(sp.SAMPLES, seq, sp.pack_samples(first, codes))
+
+
+def test_motor_2v_exchange_as_scripted():
+    """Handshake in version 2, the encoder configured, commutation set and switched, the
+    encoder's count unwrapped across the i16 boundaries, and commutation off in the safe state."""
+    c = Commutation.half_disc(48.0)
+    on1, off1, on2, off2 = c.counts()
+    windows = sp.Windows(0, ((0, on1, off1), (1, on2, off2))).pack()
+    cfg = sp.Config(47000, (0,), 470, 500, enc_pins=(0,)).pack()
+    counts = 1000 + 9000 * np.arange(8)          # through 32767 and 65535 (fast, to test the arithmetic)
+    counts[-1] = counts[-2] - 5                  # and a step back
+    pairs = [
+        (sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, INFO_V2.pack())),
+        (sp.encode(sp.CONFIGURE, 1, cfg), _ack(1, sp.CONFIGURE)),
+        (sp.encode(sp.COMMUTATE, 2, b"\x00"), _ack(2, sp.COMMUTATE)),       # the safe state at open
+        (sp.encode(sp.SET_OUTPUTS, 3, b"\x00\x00"), _ack(3, sp.SET_OUTPUTS)),
+        (sp.encode(sp.SET_COMMUTATION, 4, windows), _ack(4, sp.SET_COMMUTATION)),
+        (sp.encode(sp.COMMUTATE, 5, b"\x01"), _ack(5, sp.COMMUTATE)),
+        (sp.encode(sp.START, 6), _ack(6, sp.START) + _samples(7, 0, [100, 200, 300, 400], counts[:4])
+         + _samples(8, 4, [500, 600, 700, 800], counts[4:])),
+        (sp.encode(sp.COMMUTATE, 7, b"\x00"), _ack(9, sp.COMMUTATE)),       # close: the safe state
+        (sp.encode(sp.SET_OUTPUTS, 8, b"\x00\x00"), _ack(10, sp.SET_OUTPUTS)),
+        (sp.encode(sp.STOP, 9), b""),
+    ]
+    with expected_protocol(pairs):
+        rig = open_rig(default_wiring("motor-2v"), port="/dev/scripted")
+        assert isinstance(rig, SerialMotor2VRig) and isinstance(rig, SupportsCommutation)
+        assert rig.analog.roles == ("tacho", "encoder")
+        rig.set_commutation(c)
+        rig.commutate(True)
+        with pytest.raises(WiringError, match="valve_1 follows the encoder while the board commutates"):
+            rig.outputs.write("valve_1", True)
+        rig.analog.start()
+        buf = np.empty((2, 8))
+        assert rig.analog.read_into(buf, timeout_s=2.0) == 8
+        assert np.array_equal(buf[1], counts.astype(float))
+        assert np.allclose(buf[0], np.arange(1, 9) * 100 * 10.0 / 32768)
+        assert rig.device_info()["encoder_lines"] == 1000
+        rig.close()
+
+
+def test_the_5_2_motor_on_a_version_2_board_speaks_version_1s_frames():
+    pairs = [
+        (sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, INFO_V2.pack())),
+        (sp.encode(sp.CONFIGURE, 1, sp.Config(47000, (0,), 470, 500).pack()), _ack(1, sp.CONFIGURE)),
+        (sp.encode(sp.SET_OUTPUTS, 2, b"\x00\x00"), _ack(2, sp.SET_OUTPUTS)),
+        (sp.encode(sp.SET_OUTPUTS, 3, b"\x00\x00"), _ack(3, sp.SET_OUTPUTS)),
+    ]
+    with expected_protocol(pairs):
+        rig = open_rig(default_wiring("motor"), port="/dev/scripted")
+        assert type(rig) is SerialRig and not isinstance(rig, SupportsCommutation)
+        rig.close()
+
+
+def test_a_version_1_board_is_refused_for_the_two_valve_motor_in_one_line():
+    pairs = [(sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, INFO_V1.pack()))]
+    with expected_protocol(pairs), pytest.raises(WiringError) as e:
+        open_rig(default_wiring("motor-2v"), port="/dev/scripted")
+    assert str(e.value) == "the two-valve motor needs a version-2 board; this board speaks version 1"
+
+
+@pytest.mark.parametrize("info, says", [
+    (sp.BoardInfo(3, 4, 4, 1, 50000, 16, 10.0, "future", 1, 1000), "speaks protocol version 3; pamrig speaks 1 and 2"),
+    (sp.BoardInfo(2, 4, 4, 1, 50000, 16, 10.0, "no encoder", 0, 0), "encoder has 0 lines"),
+    (sp.BoardInfo(2, 4, 4, 1, 50000, 16, 10.0, "coarse", 1, 500), "encoder has 500 lines; the two-valve motor's has 1000"),
+])
+def test_boards_that_cannot_serve_the_two_valve_motor_are_refused(info, says):
+    pairs = [(sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, info.pack()))]
+    with expected_protocol(pairs), pytest.raises(DriverError, match=says):
+        open_rig(default_wiring("motor-2v"), port="/dev/scripted")
+
+
+def test_commutate_before_windows_is_refused_without_a_frame():
+    pairs = [
+        (sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, INFO_V2.pack())),
+        (sp.encode(sp.CONFIGURE, 1, sp.Config(47000, (0,), 470, 500, (0,)).pack()), _ack(1, sp.CONFIGURE)),
+        (sp.encode(sp.COMMUTATE, 2, b"\x00"), _ack(2, sp.COMMUTATE)),
+        (sp.encode(sp.SET_OUTPUTS, 3, b"\x00\x00"), _ack(3, sp.SET_OUTPUTS)),
+    ]
+    with expected_protocol(pairs):
+        rig = open_rig(default_wiring("motor-2v"), port="/dev/scripted")
+        with pytest.raises(WiringError, match="before set_commutation"):
+            rig.commutate(True)
+        rig.board.close()
+
+
+# ---------------------------------------------------------------- the emulated board on a pty
+class _Stream:
+    def __init__(self, rig):
+        self.rig, self.roles, self.sample_rate_hz = rig, ("tacho", "encoder"), rig.wiring.sample_rate_hz
+        self.samples_read = 0
+
+    def start(self):
+        pass
+
+    def stop(self):
+        pass
+
+    def read_into(self, buffer, timeout_s=10.0):
+        n = buffer.shape[1]
+        counts = self.rig.start + self.rig.speed * (self.samples_read + np.arange(n))
+        buffer[0], buffer[1] = 1.25, counts
+        self.samples_read += n
+        return n
+
+
+class _Outputs:
+    def __init__(self, rig):
+        self.rig, self.roles, self.written = rig, ("valve_1", "valve_2"), {}
+
+    def write(self, role, value):
+        if self.rig.commutating:
+            raise WiringError(f"{role} follows the encoder")
+        self.written[role] = value
+
+    def safe_state(self):
+        self.rig.commutating = False
+        self.written = {"valve_1": False, "valve_2": False}
+
+
+class FakeMotor2V:
+    """A stand-in for the simulated two-valve motor: the crank turns at a constant
+    ``speed`` [counts per sample] from ``start`` counts (many turns in), and records what
+    the board forwards to it."""
+
+    def __init__(self, wiring, speed=5, start=7 * COUNTS_PER_REV + 123):
+        self.wiring, self.rig, self.speed, self.start = wiring, "motor-2v", speed, start
+        self.analog, self.outputs = _Stream(self), _Outputs(self)
+        self.windows, self.commutating = None, False
+
+    def apply_manual_settings(self, settings):
+        self.settings = settings
+
+    def set_commutation(self, commutation):
+        self.windows = commutation
+
+    def commutate(self, on):
+        self.commutating = on
+
+
+@pytest.fixture
+def fake_plant(monkeypatch):
+    made = []
+
+    def open_fake(wiring, **_):
+        made.append(FakeMotor2V(wiring))
+        return made[-1]
+
+    monkeypatch.setattr(emulator_module.backend, "open_rig", open_fake)
+    return made
+
+
+@pytest.mark.timeout(60)
+def test_the_emulated_board_streams_the_encoder_and_forwards_commutation(fake_plant):
+    c = Commutation(on_1_deg=350.0, off_1_deg=170.0, on_2_deg=100.0, off_2_deg=280.0)   # overlapping windows
+    with BoardEmulator("motor-2v", SETTINGS, seed=1) as emu:
+        rig = open_rig(default_wiring("motor-2v"), port=emu.port)
+        assert rig.board.info.version == 2 and rig.board.info.n_enc == 1
+        rig.set_commutation(c)
+        plant = fake_plant[-1]
+        assert plant.windows.counts() == c.counts()          # the windows arrive count for count
+        rig.commutate(True)
+        rig.analog.start()
+        buf = np.empty((2, 47000 // 2))                       # 0.5 s: 117500 counts, the i16 wraps
+        rig.analog.read_into(buf, timeout_s=5.0)
+        expected = 123 + 5 * np.arange(buf.shape[1])          # whole turns before START taken off
+        assert np.array_equal(buf[1], expected) and np.allclose(buf[0], 1.25, atol=1e-3)
+        assert plant.commutating and emu.commutating
+        rig.outputs.safe_state()
+        assert not plant.commutating and not emu.commutating and emu.outputs_mask == 0
+        rig.outputs.write("valve_1", True)                    # handed back to the host
+        assert plant.outputs.written["valve_1"] is True
+        rig.close()
+
+
+@pytest.mark.timeout(60)
+def test_the_watchdog_stops_commutating(fake_plant):
+    with BoardEmulator("motor-2v", SETTINGS, seed=1) as emu:
+        rig = open_rig(default_wiring("motor-2v"), port=emu.port)
+        rig.set_commutation(Commutation.half_disc(16.0))
+        rig.commutate(True)
+        rig.analog.start()
+        assert emu.commutating
+        time.sleep(1.0)                                        # the host says nothing
+        assert emu.watchdog_tripped and not emu.commutating and not fake_plant[-1].commutating
+        assert emu.outputs_mask == 0
+        rig.board.close()
+
+
+@pytest.mark.timeout(60)
+def test_an_emulated_version_1_board_is_refused_for_motor_2v_and_knows_no_version_2_frames(fake_plant):
+    with BoardEmulator("motor-2v", SETTINGS, seed=1, version=1) as emu:
+        with pytest.raises(WiringError, match="^the two-valve motor needs a version-2 board; "
+                                              "this board speaks version 1$"):
+            open_rig(default_wiring("motor-2v"), port=emu.port)
+        assert emu.info.version == 1 and emu.info.pack()[0] == 1
+        assert all(f.type not in (sp.CONFIGURE, sp.COMMUTATE) for f in emu.received)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("rig_name, name, extra", [
+    ("motor", "p7a15sp86", ["--rest-s", "0.1", "--steady-s", "0.3", "--runout-s", "0.3", "--max-accel-s", "4"]),
+    ("arm", "arm-step10", []),
+])
+def test_a_version_1_board_still_runs_the_5_2_motor_and_the_arm(in_tmp, rig_name, name, extra):
+    from drivers.rigs.arm import ArmManualSettings
+    settings = SETTINGS if rig_name == "motor" else ArmManualSettings(pressure_bar=None)
+    with BoardEmulator(rig_name, settings, seed=1, version=1) as emu:
+        res = CliRunner().invoke(main, ["run", name, "--backend", "serial", "--port", emu.port, "--yes", *extra])
+        assert res.exit_code == 0, res.output
+        assert emu.info.version == 1 and emu.outputs_mask == 0
+    path = next((in_tmp / "runs").glob("*.h5"))
+    with RunFile(path) as r:
+        assert r.status == "complete" and r.backend == "serial"
+
+
+def test_the_emulator_refuses_an_unknown_version():
+    with pytest.raises(ValueError, match="board protocol version 3; allowed: 1, 2"):
+        BoardEmulator("motor", version=3)
+
+
+def test_the_emulators_windows_are_the_hosts_count_for_count():
+    """Every count's window edge survives the trip counts -> degrees -> counts."""
+    emu = BoardEmulator("motor-2v")
+    try:
+        for count in range(COUNTS_PER_REV):
+            w = sp.Windows(0, ((0, count, (count + 1) % COUNTS_PER_REV), (1, (count + 2) % COUNTS_PER_REV, count)))
+            c = emu._commutation_of(w)
+            assert c.counts() == (count, (count + 1) % COUNTS_PER_REV, (count + 2) % COUNTS_PER_REV, count)
+        with pytest.raises(ValueError, match="the board commutates valve_1 and valve_2"):
+            emu._commutation_of(sp.Windows(0, ((0, 1, 2),)))
+        with pytest.raises(ValueError, match="counts 0 to 3999"):
+            emu._commutation_of(sp.Windows(0, ((0, 1, 4000), (1, 1, 2))))
+    finally:
+        emu.stop()
+
+
+def test_motor2v_facts_used_by_the_board():
+    assert motor2v.BOARD_PINS["encoder"] == "enc0" and emulator_module.PINS["motor-2v"]["enc"] == ("encoder",)
+
+
+# ---------------------------------------------------------------- `pamrig emulate` as a process
+@contextmanager
+def emulate_process(args, cwd, timeout=90):
+    """``pamrig emulate ARGS`` as a real process: yields the port it prints; Ctrl-C at the end."""
+    proc = pamrig_process(["emulate", *args], cwd)
+    lines: queue.Queue = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in proc.stdout], daemon=True)
+    reader.start()
+    try:
+        try:
+            first = lines.get(timeout=timeout)
+        except queue.Empty:
+            pytest.fail(f"pamrig emulate printed no port within {timeout} s")
+        assert " on /dev/" in first, first
+        yield first.rsplit(" on ", 1)[1].strip(), first
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        reader.join(timeout=5)
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+SHORT_RUN = ["--rest-s", "0.1", "--steady-s", "0.3", "--runout-s", "0.3", "--max-accel-s", "4"]
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("version", [1, 2])
+def test_pamrig_emulate_serves_pamrig_run_over_a_pty(tmp_path, version):
+    with emulate_process(["p7a15sp86", "--seed", "1", "--board-version", str(version)], tmp_path) as (port, said):
+        assert f"(motor, protocol version {version}, set up for p7a15sp86)" in said
+        res = run_pamrig(["run", "p7a15sp86", "--backend", "serial", "--port", port, "--yes", *SHORT_RUN],
+                         tmp_path, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
+    with RunFile(tmp_path / "runs" / "p7a15sp86v1.h5") as r:
+        assert r.status == "complete" and r.backend == "serial"
+        assert r.provenance["device"]["protocol_version"] == version
