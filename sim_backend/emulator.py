@@ -117,6 +117,8 @@ class BoardEmulator:
         #: the firmware's commutation: the windows loaded, and whether the valves follow them
         self.windows: Commutation | None = None
         self.commutating = False
+        #: the simulated rig behind the board (made at each CONFIGURE)
+        self.sim_rig: Any = None
         self.info = self.info_for(version)
 
     def info_for(self, version: int) -> sp.BoardInfo:
@@ -279,7 +281,7 @@ class BoardEmulator:
             if any(p >= self.info.n_enc for p in cfg.enc_pins):
                 raise ValueError(f"encoder pins out of range (the board has {self.info.n_enc})")
             self.commutating, self.windows = False, None
-            state.rig = self._make_rig(cfg)
+            state.rig = self.sim_rig = self._make_rig(cfg)
             state.cfg = cfg
             roles = tuple(state.rig.analog.roles)
             state.rows = tuple(roles.index(r) for r in [*(self.pins["adc"][p] for p in cfg.adc_pins),

@@ -376,3 +376,28 @@ def test_pamrig_emulate_serves_pamrig_run_over_a_pty(tmp_path, version):
     with RunFile(tmp_path / "runs" / "p7a15sp86v1.h5") as r:
         assert r.status == "complete" and r.backend == "serial"
         assert r.provenance["device"]["protocol_version"] == version
+
+
+@pytest.mark.timeout(90)
+def test_the_simulated_two_valve_motor_runs_behind_the_emulated_board():
+    """The real simulated plant: the host's windows reach it count for count, the motor
+    runs on the board's commutation, and the encoder's speed is the tacho's."""
+    c = Commutation.half_disc(48.0)
+    with BoardEmulator("motor-2v", SETTINGS, seed=1) as emu:
+        rig = open_rig(default_wiring("motor-2v"), port=emu.port)
+        try:
+            rig.set_commutation(c)
+            assert emu.sim_rig.commutation.counts() == c.counts()
+            rig.commutate(True)
+            rig.analog.start()
+            buf = np.empty((2, 47000 * 3 // 2))
+            rig.analog.read_into(buf, timeout_s=10.0)
+            last = buf[:, -47000 // 2:]                          # the last 0.5 s
+            rpm_encoder = (last[1, -1] - last[1, 0]) / COUNTS_PER_REV / (last.shape[1] - 1) * 47000 * 60
+            rpm_tacho = last[0].mean() * motor2v.RPM_PER_VOLT
+            assert rpm_encoder > 300, rpm_encoder
+            assert abs(rpm_encoder - rpm_tacho) < 0.05 * rpm_encoder, (rpm_encoder, rpm_tacho)
+            assert np.all(np.diff(buf[1]) == np.rint(np.diff(buf[1])))   # whole counts
+        finally:
+            rig.close()
+        assert not emu.commutating and emu.outputs_mask == 0
