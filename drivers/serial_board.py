@@ -159,9 +159,10 @@ class SerialBoard:
             self._pump(strict)
             while self.replies:
                 f = self.replies.popleft()
-                if f.type == reply:
+                # an ACK answers the command it names: a late ACK of a PING is not this command's
+                if f.type == reply and (reply != sp.ACK or f.payload[:1] == bytes([ftype])):
                     return f
-                log.debug("unexpected %s while waiting for %s", f.name, sp.NAMES.get(reply))
+                log.debug("%s while waiting for the %s of %s", f.name, sp.NAMES.get(reply), sp.NAMES.get(ftype))
         raise DeviceTimeoutError(f"the board did not answer {sp.NAMES.get(ftype)} within {timeout_s:g} s "
                                  f"(port {self.port_name})")
 

@@ -228,3 +228,23 @@ def test_watchdog_puts_the_board_in_the_safe_state():
         time.sleep(1.0)                                   # the host says nothing
         assert emu.watchdog_tripped and emu.outputs_mask == 0
         rig.board.close()
+
+
+def test_a_late_ack_of_a_ping_does_not_answer_the_next_command():
+    """The keepalive's PING is not waited for: its ACK may arrive while the host waits for
+    another command's, and must not be taken for it."""
+    pairs = [
+        (sp.encode(sp.HELLO, 0, b"\x02"), sp.encode(sp.HELLO_ACK, 0, INFO.pack())),
+        (sp.encode(sp.CONFIGURE, 1, sp.Config(47000, (0,), 470, 500).pack()),
+         sp.encode(sp.ACK, 1, bytes([sp.CONFIGURE]))),
+        (sp.encode(sp.SET_OUTPUTS, 2, b"\x00\x00"), sp.encode(sp.ACK, 2, bytes([sp.SET_OUTPUTS]))),
+        (sp.encode(sp.PING, 3), b""),
+        (sp.encode(sp.SET_OUTPUTS, 4, b"\x01\x00"), sp.encode(sp.ACK, 3, bytes([sp.PING]))),
+    ]
+    with expected_protocol(pairs), mock.patch("drivers.serial_board.REPLY_S", 0.2):
+        rig = SerialRig(default_wiring("motor"), "/dev/scripted")
+        rig.board.last_sent = 0.0
+        rig.board.keepalive()
+        with pytest.raises(DeviceTimeoutError, match="did not answer SET_OUTPUTS"):
+            rig.outputs.write("optocoupler_supply", True)
+        rig.board.close()

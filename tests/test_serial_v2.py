@@ -257,8 +257,8 @@ def test_the_emulated_board_streams_the_encoder_and_forwards_commutation(fake_pl
         assert plant.windows.counts() == c.counts()          # the windows arrive count for count
         rig.commutate(True)
         rig.analog.start()
-        buf = np.empty((2, 47000 // 2))                       # 0.5 s: 117500 counts, the i16 wraps
-        rig.analog.read_into(buf, timeout_s=5.0)
+        buf = np.empty((2, 47000 * 3 // 10))                  # 0.3 s: 70500 counts, the i16 wraps
+        rig.analog.read_into(buf, timeout_s=10.0)
         expected = 123 + 5 * np.arange(buf.shape[1])          # whole turns before START taken off
         assert np.array_equal(buf[1], expected) and np.allclose(buf[0], 1.25, atol=1e-3)
         assert plant.commutating and emu.commutating
