@@ -844,7 +844,8 @@ def _emulated_rig(name: str, config: str | None):
         rig = cfg.rig_for(kind.runs_on)
         if rig is None:
             raise UsageProblem(f"{name}: the {kind.title.lower()} runs on the {' or '.join(kind.runs_on)} rig; "
-                               f"{cfg.source} wires the {cfg.mounted_motor}")
+                               f"{cfg.source} wires the {cfg.mounted_motor} (pamrig init --rig {kind.runs_on[0]} "
+                               f"writes a configuration for it)")
         _, _, exp = build_experiment(parsed, {}, rig)
     except (UsageProblem, ConfigError) as exc:
         raise click.UsageError(str(exc)) from None

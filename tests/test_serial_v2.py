@@ -2,6 +2,7 @@
 version a board and the host agree on (a version 1 board still drives the 5/2 motor and
 the arm, and is refused for the two-valve motor)."""
 
+import json
 import queue
 import signal
 import subprocess
@@ -401,3 +402,64 @@ def test_the_simulated_two_valve_motor_runs_behind_the_emulated_board():
         finally:
             rig.close()
         assert not emu.commutating and emu.outputs_mask == 0
+
+
+@pytest.mark.timeout(240)
+def test_pamrig_emulate_runs_the_two_valve_motor_a_configuration_mounts(tmp_path):
+    """`pamrig init --rig motor-2v`, then `pamrig emulate p7a15sp86` and `pamrig run` through it
+    over the pty: the running test on the board's commutation, the encoder recorded."""
+    assert run_pamrig(["init", "--rig", "motor-2v"], tmp_path, timeout=60).returncode == 0
+    with emulate_process(["p7a15sp86", "--seed", "1"], tmp_path) as (port, said):
+        assert "(motor-2v, protocol version 2, set up for p7a15sp86)" in said
+        res = run_pamrig(["run", "p7a15sp86", "--backend", "serial", "--port", port, "--yes", *SHORT_RUN],
+                         tmp_path, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
+    with RunFile(tmp_path / "runs" / "p7a15sp86v1.h5") as r:
+        assert r.status == "complete" and r.backend == "serial" and r.rig == "motor-2v" and not r.has_sim
+        counts = r.signal("encoder_counts")
+        assert counts.dtype == np.float64 and counts[-1] > 65536      # the i16 count wrapped, and was unwrapped
+        assert np.all(np.abs(np.diff(counts)) < 10)                    # continuous: under 10 counts a sample
+        rpm = r.signal("tacho_v") * 713.0
+        t_off = r.event_times("switch_off")[0]
+        steady = rpm[int((t_off - 0.3) * 47000):int(t_off * 47000)]
+        assert 850 < steady.mean() < 1100                               # the half-disc windows of beta = 48 deg
+
+
+@pytest.mark.timeout(240)
+def test_pamrig_run_p7sp86n600_through_pamrig_emulate(tmp_path):
+    """The issue's "done when": the speed-controlled running test through the emulated board."""
+    with emulate_process(["p7sp86n600", "--seed", "1"], tmp_path) as (port, said):
+        assert "(motor-2v, protocol version 2, set up for p7sp86n600)" in said
+        res = run_pamrig(["run", "p7sp86n600", "--backend", "serial", "--port", port, "--yes", "--hold-s", "1.5",
+                          "--runout-s", "0.5"], tmp_path, timeout=150)
+        assert res.returncode == 0, res.stdout + res.stderr
+    out = run_pamrig(["analyze", "runs/p7sp86n600v1.h5", "--json"], tmp_path, timeout=60)
+    assert out.returncode == 0, out.stderr
+    found = json.loads(out.stdout.strip().splitlines()[-1])
+    assert found["status"] == "complete" and found["protocol"] == "speed"
+    assert found["speed_setpoint_rpm"] == 600 and found["speed_error_rpm"] <= 10, found
+    assert abs(found["omega0_rpm"] - 600) <= 12, found                   # within 2 % over the hold
+
+
+def test_a_version_1_board_is_refused_for_motor_2v_by_pamrig_run(in_tmp, fake_plant):
+    (in_tmp / "pamrig.toml").write_text("[motor-2v]\n")
+    with BoardEmulator("motor-2v", SETTINGS, seed=1, version=1) as emu:
+        res = CliRunner().invoke(main, ["run", "p7a15sp86", "--backend", "serial", "--port", emu.port, "--yes"])
+    assert res.exit_code == 2, res.output
+    assert "the two-valve motor needs a version-2 board; this board speaks version 1" in res.output
+    assert not (in_tmp / "runs").exists()
+
+
+def test_pamrig_run_on_daqmx_refuses_the_two_valve_motor_in_one_line(in_tmp):
+    res = CliRunner().invoke(main, ["run", "p7sp86n600", "--backend", "daqmx", "--yes"])
+    assert res.exit_code == 2, res.output
+    errors = [ln for ln in res.output.splitlines() if "Error" in ln]
+    assert len(errors) == 1 and "the USB-6009 cannot count a fast encoder" in errors[0], res.output
+    assert not (in_tmp / "runs").exists()
+
+
+def test_pamrig_emulate_refuses_a_kind_the_mounted_motor_cannot_run(in_tmp):
+    (in_tmp / "pamrig.toml").write_text("[motor]\n")
+    res = CliRunner().invoke(main, ["emulate", "p7sp86n600"])
+    assert res.exit_code == 2
+    assert "runs on the motor-2v rig; " in res.output and "wires the motor (pamrig init --rig motor-2v" in res.output
