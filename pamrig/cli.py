@@ -834,18 +834,12 @@ def compare(measured, parameters, output, as_json):
 def _emulated_rig(name: str, config: str | None):
     """The rig NAME runs on under the configuration (the motor it mounts), and its protocol."""
     from .config import ConfigError, load_config
-    from .runner import UsageProblem, build_experiment, prepare_name
+    from .kinds import kind_of
+    from .runner import UsageProblem, build_experiment, mounted_rig, prepare_name
 
     try:
         parsed = prepare_name(name)
-        cfg = load_config(config)
-        from .kinds import kind_of
-        kind = kind_of(parsed)
-        rig = cfg.rig_for(kind.runs_on)
-        if rig is None:
-            raise UsageProblem(f"{name}: the {kind.title.lower()} runs on the {' or '.join(kind.runs_on)} rig; "
-                               f"{cfg.source} wires the {cfg.mounted_motor} (pamrig init --rig {kind.runs_on[0]} "
-                               f"writes a configuration for it)")
+        rig = mounted_rig(load_config(config), kind_of(parsed), name)
         _, _, exp = build_experiment(parsed, {}, rig)
     except (UsageProblem, ConfigError) as exc:
         raise click.UsageError(str(exc)) from None

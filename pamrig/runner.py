@@ -139,6 +139,16 @@ def check_backend_options(backend: str, request: RunRequest) -> None:
                                f"the backend is {backend}")
 
 
+def mounted_rig(cfg: Config, kind: Kind, text: str) -> str:
+    """The rig ``kind`` runs on under ``cfg`` (the motor it mounts), or :class:`UsageProblem`."""
+    rig = cfg.rig_for(kind.runs_on)
+    if rig is None:
+        raise UsageProblem(f"{text}: the {kind.title.lower()} runs on the {' or '.join(kind.runs_on)} rig; "
+                           f"{cfg.source} wires the {cfg.mounted_motor} (pamrig init --rig {kind.runs_on[0]} "
+                           f"writes a configuration for it)")
+    return rig
+
+
 def prepare(request: RunRequest) -> Plan:
     """Check everything that can be checked before the rig is touched."""
     name = prepare_name(request.name)
@@ -153,11 +163,7 @@ def prepare(request: RunRequest) -> Plan:
         cfg.backend = request.backend
     check_backend_options(cfg.backend, request)
     kind = kind_of(name)
-    rig = cfg.rig_for(kind.runs_on)
-    if rig is None:
-        raise UsageProblem(f"{request.name}: the {kind.title.lower()} runs on the {' or '.join(kind.runs_on)} rig; "
-                           f"{cfg.source} wires the {cfg.mounted_motor} (pamrig init --rig {kind.runs_on[0]} "
-                           f"writes a configuration for it)")
+    rig = mounted_rig(cfg, kind, request.name)
     if rig not in cfg.wiring:
         raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {rig!r} that is not "
                            f"configured; rigs: {', '.join(cfg.wiring)}")
