@@ -19,7 +19,7 @@ from drivers.rigs.motor2v import COUNTS_PER_REV
 
 from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 from .running import KIND as RUNNING
-from .running import NUM, PRESSURE, RO_KEYS, SS_KEYS, check_pressure
+from .running import AIR_KEYS, NUM, PRESSURE, RO_KEYS, SS_KEYS, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.speed_control import SpeedControlledRun
@@ -37,6 +37,12 @@ MIN_RPM, MAX_RPM = 100, 2000
 SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MAX_RPM, type="int", option=False)
 #: the running test's own declarations, shared
 SPINDLE, REST, RUNOUT = (RUNNING.parameter(k) for k in ("spindle_pct", "rest_s", "runout_s"))
+
+
+#: the names of ``experiments.speed_control.SCHEDULES`` (a test keeps them equal; this module stays light)
+WINDOWS = Parameter("windows", "", "short-fill", "the fill windows' path (docs/control.md): short fills along the "
+                    "least air per turn, or the half-disc's half-turn fills for comparison", type="choice",
+                    choices=("short-fill", "half-disc"))
 
 
 @dataclass(frozen=True)
@@ -79,12 +85,14 @@ class SpeedKind(Kind):
         Parameter("speed_kp", "1", 1.4, "speed controller's gain at 600 rpm (in proportion to the set speed): "
                   "windows (0 to 1) per relative speed error", 0.0, 50.0, exclusive_minimum=True),
         Parameter("speed_ti_s", "s", 0.35, "speed controller's integral time", 0.01, 60.0),
+        WINDOWS,
     )
     figures = {
         "speed_setpoint_rpm": "set speed [rpm]", "speed_error_rpm": "speed error (mean abs) [rpm]",
         "settling_time_s": "settling time (+-2 %) [s]",
-        **{k: RUNNING.figures[k] for k in (*SS_KEYS, *RO_KEYS)},
+        **{k: RUNNING.figures[k] for k in (*SS_KEYS, *AIR_KEYS, *RO_KEYS)},
     }
+    sim_figures = AIR_KEYS
 
     # -- names
     def claims(self, text: str) -> bool:
@@ -110,18 +118,19 @@ class SpeedKind(Kind):
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "SpeedControlledRun":
-        from experiments.speed_control import SpeedControlledRun
+        from experiments.speed_control import SCHEDULES, SpeedControlledRun
         return SpeedControlledRun(name.format(), values["pressure_bar"], values["spindle_pct"],
                                   values["speed_setpoint_rpm"], rest_s=values["rest_s"],
                                   max_reach_s=values["max_reach_s"], hold_s=values["hold_s"],
                                   runout_s=values["runout_s"], tolerance=values["speed_tolerance_pct"] / 100.0,
-                                  kp=values["speed_kp"], ti_s=values["speed_ti_s"])
+                                  kp=values["speed_kp"], ti_s=values["speed_ti_s"],
+                                  schedule=SCHEDULES[values["windows"]])
 
     # -- analysis
     def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig.analyze import tacho_source
 
-        from .running import _runout, _steady
+        from .running import _air, _runout, _steady
 
         src = tacho_source(run, source, fig)
         if src is None:
@@ -136,6 +145,7 @@ class SpeedKind(Kind):
             tolerance = float(run.parameters.get("speed_tolerance_pct", 2.0)) / 100.0
             _held(run, src, source, ins, float(setpoint), tolerance, fig)
         _steady(run, src, ins, fig)
+        _air(run, source, ins, fig)
         _runout(src, ins.switch_off_s, fig)
 
     def headline(self, f: "Formatter") -> str:
