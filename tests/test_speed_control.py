@@ -287,3 +287,24 @@ def test_an_absurd_set_speed_is_refused_before_anything_runs(tmp_path):
     assert res.returncode == 2 and not (tmp_path / "runs").exists()
     assert res.stderr.strip().splitlines()[-1].endswith("set speed n9000 rpm is not one the motor can be held at; "
                                                         "allowed: n100 to n2000 rpm")
+
+
+def test_a_stop_request_in_the_hold_still_switches_off_and_records_the_run_out():
+    rig = StandInMotor()
+    sink = MemorySink()
+    s = Session(rig, sink)  # type: ignore[arg-type]
+    read = rig.read_into
+
+    def read_and_stop(buffer, timeout_s=10.0):   # the operator's first Ctrl-C 0.3 s into the hold
+        holds = [t for t, k, d in sink.events if k == "phase" and d == "hold"]
+        if holds and s.t_s >= holds[0] + 0.3:
+            s.request_stop()
+        return read(buffer, timeout_s)
+    rig.read_into = read_and_stop  # type: ignore[method-assign]
+    SpeedControlledRun("p7sp86n600", 7.0, 86, 600.0, hold_s=5.0, runout_s=0.5).run(s)
+    phases = [d for _, k, d in sink.events if k == "phase"]
+    t_off = next(t for t, k, _ in sink.events if k == "switch_off")
+    hold = next(t for t, k, d in sink.events if k == "phase" and d == "hold")
+    assert s.failure is None and s.stop_phase == "hold" and phases[-1] == "run-out"
+    assert t_off < hold + 0.5 and sink.events[-1][2] == "safe state: both valves off"
+    assert s.t_s == pytest.approx(t_off + 0.5, abs=0.06)      # the whole run-out, though stopped before
