@@ -1,6 +1,8 @@
 """The operator prompts on real hardware fit the rig the run uses: the two-valve motor has
 no optocoupler and no half-disc, so its prompts do not mention them."""
 
+import pytest
+
 from pamrig.kinds import get, parse
 from pamrig.runner import RunRequest, _set_up, prepare
 
@@ -47,3 +49,23 @@ def test_prompts_default_to_the_kinds_own_rig():
     values = running.values(parse("p7a15sp86"), {})
     assert running.prompts(values) == running.prompts(values, "motor")
     assert len(running.prompts(values, "motor-2v")) == len(running.prompts(values)) - 1
+
+
+@pytest.mark.timeout(90)
+def test_the_operator_is_prompted_for_the_two_valve_motor_over_the_serial_board(in_tmp):
+    """Real hardware (an emulated motor-2v board on a pty), no --yes: the prompts the operator sees."""
+    from click.testing import CliRunner
+
+    from pamrig.cli import main
+    from sim_backend.emulator import BoardEmulator
+
+    from .test_serial import SETTINGS
+
+    (in_tmp / "pamrig.toml").write_text("[motor-2v]\n")
+    with BoardEmulator("motor-2v", SETTINGS, seed=1) as emu:
+        res = CliRunner().invoke(main, ["run", "p7a15sp86", "--backend", "serial", "--port", emu.port,
+                                        "--rest-s", "0.1", "--steady-s", "0.3", "--runout-s", "0.3"], input="\n" * 5)
+    assert res.exit_code == 0, res.output
+    assert "Mount both muscles and the flywheel; both valves de-energised." in res.output
+    assert "Set the throttle spindle to 86 %" in res.output
+    assert "optocoupler" not in res.output and "half-disc" not in res.output
