@@ -421,6 +421,9 @@ class SerialMotor2VRig(SerialRig):
     def _check_board(self, info: sp.BoardInfo) -> None:
         if info.version < 2:
             raise WiringError(f"the two-valve motor needs a version-2 board; this board speaks version {info.version}")
+        if info.n_enc == 0:
+            raise WiringError(f"the board {info.name!r} has no encoder input; the two-valve motor's encoder "
+                              f"needs one (enc0, docs/wiring.md)")
         if info.encoder_lines != motor2v.ENCODER_LINES:
             raise WiringError(f"the board's encoder has {info.encoder_lines} lines; the two-valve motor's has "
                               f"{motor2v.ENCODER_LINES} (drivers/rigs/motor2v.py)")

@@ -158,7 +158,7 @@ def test_a_version_1_board_is_refused_for_the_two_valve_motor_in_one_line():
 
 @pytest.mark.parametrize("info, says", [
     (sp.BoardInfo(3, 4, 4, 1, 50000, 16, 10.0, "future", 1, 1000), "speaks protocol version 3; pamrig speaks 1 and 2"),
-    (sp.BoardInfo(2, 4, 4, 1, 50000, 16, 10.0, "no encoder", 0, 0), "encoder has 0 lines"),
+    (sp.BoardInfo(2, 4, 4, 1, 50000, 16, 10.0, "no encoder", 0, 0), "'no encoder' has no encoder input"),
     (sp.BoardInfo(2, 4, 4, 1, 50000, 16, 10.0, "coarse", 1, 500), "encoder has 500 lines; the two-valve motor's has 1000"),
 ])
 def test_boards_that_cannot_serve_the_two_valve_motor_are_refused(info, says):
@@ -463,3 +463,34 @@ def test_pamrig_emulate_refuses_a_kind_the_mounted_motor_cannot_run(in_tmp):
     res = CliRunner().invoke(main, ["emulate", "p7sp86n600"])
     assert res.exit_code == 2
     assert "runs on the motor-2v rig; " in res.output and "wires the motor (pamrig init --rig motor-2v" in res.output
+
+
+@pytest.mark.parametrize("fault, says", [
+    ("garbage", "garbage on the serial link"),
+    ("stall", "sent no samples"),
+    ("vanish", "went away"),
+])
+@pytest.mark.timeout(60)
+def test_link_faults_stop_the_two_valve_motors_commutation(in_tmp, fault, says):
+    """A fault mid-run ends it in one line, and the board (the host's safe state over the link,
+    or the firmware itself where the link is gone) leaves both valves off and commutation off."""
+    (in_tmp / "pamrig.toml").write_text("[motor-2v]\n")
+    with BoardEmulator("motor-2v", SETTINGS, seed=1, fault=fault, fault_after=60) as emu:
+        result: list = []
+        worker = threading.Thread(target=lambda: result.append(CliRunner().invoke(
+            main, ["run", "p7a15sp86", "--backend", "serial", "--port", emu.port, "--yes", *SHORT_RUN])), daemon=True)
+        worker.start()
+        worker.join(timeout=30)
+        assert not worker.is_alive(), f"pamrig run still running 30 s after a {fault} fault"
+        res = result[0]
+        assert res.exit_code == 1, res.output
+        errors = [ln for ln in res.output.splitlines() if ln.startswith("Error")]
+        assert len(errors) == 1 and says in errors[0], res.output
+        plant = emu.sim_rig.plant
+        deadline = time.monotonic() + 2.0
+        while (emu.commutating or plant.commutating) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not emu.commutating and not plant.commutating and emu.outputs_mask == 0
+    with RunFile(in_tmp / "runs" / "p7a15sp86v1.h5") as r:
+        assert r.status == "failed" and r.rig == "motor-2v"
+        assert r.event_times("start") and not r.event_times("switch_off")   # it failed while commutating
