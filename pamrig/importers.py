@@ -254,19 +254,6 @@ def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, c
     A file whose last line is cut (no line end) or that holds fewer rows than its header's
     ``expected_rows`` (LVM: the segments' ``Samples``) is refused as truncated.
     """
-    def parse(lines: list[str], first_row: int) -> tuple[np.ndarray, np.ndarray | None]:
-        text = "".join(ln for ln in lines if _NUMERIC_START.match(ln))
-        if decimal != ".":
-            text = text.replace(decimal, ".")
-        cols = (col,) if time_col is None else (time_col, col)
-        try:
-            arr = np.loadtxt(io.StringIO(text), delimiter=delimiter, usecols=cols, ndmin=2, dtype=float)
-        except ValueError as exc:
-            raise ImportProblem(f"{path}: row {first_row + 1} and after: not numbers ({_short(exc)})") from None
-        if time_col is None:
-            return arr[:, 0], None
-        return arr[:, 1], arr[:, 0]
-
     def gen():
         t_prev = None
         row = 0
@@ -288,7 +275,7 @@ def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, c
                             expected += int(ln.split("\t")[1])
                         except (ValueError, IndexError):
                             pass
-                y, t = parse(lines, row)
+                y, t = _parse_rows(path, lines, row, delimiter, decimal, col, time_col)
                 row += len(lines)
                 if t is not None and len(t):
                     _check_spacing(path, t, t_prev, rate_hz, row - len(lines))
@@ -300,6 +287,22 @@ def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, c
             raise ImportProblem(f"{path}: truncated: {n_values} of the {expected} samples its header "
                                 f"announces are in the file")
     return gen
+
+
+def _parse_rows(path: Path, lines: list[str], first_row: int, delimiter: str | None, decimal: str, col: int,
+                time_col: int | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Column ``col`` of the numeric lines (and the time column's values, if there is one)."""
+    text = "".join(ln for ln in lines if _NUMERIC_START.match(ln))
+    if decimal != ".":
+        text = text.replace(decimal, ".")
+    cols = (col,) if time_col is None else (time_col, col)
+    try:
+        arr = np.loadtxt(io.StringIO(text), delimiter=delimiter, usecols=cols, ndmin=2, dtype=float)
+    except ValueError as exc:
+        raise ImportProblem(f"{path}: row {first_row + 1} and after: not numbers ({_short(exc)})") from None
+    if time_col is None:
+        return arr[:, 0], None
+    return arr[:, 1], arr[:, 0]
 
 
 def _check_spacing(path: Path, t: np.ndarray, t_prev: float | None, rate_hz: float, row: int) -> None:
