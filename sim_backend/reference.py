@@ -39,6 +39,90 @@ class _Crossing:
         return y[0] + self.beta - self.k * math.pi
 
 
+class HalfDiscReference:
+    """The 5/2-valve motor integrated by ``solve_ivp``: the same equations
+    (:func:`sim_backend.motor.motor_derivatives`, interpreted), the optocoupler edges found
+    by event location, the coil following the half-disc while the supply is on and the
+    spool following the coil after the switching delay."""
+
+    def __init__(self, P: np.ndarray, x0: np.ndarray, held: float, rtol: float, atol: np.ndarray):
+        self.P, self.x, self.held = P, np.array(x0, dtype=float), held
+        self.rtol, self.atol = rtol, atol
+        self.beta = P[BETA]
+        self.t = 0.0
+        self.spool = self.coil = 0.0
+        self.supply = False
+        self.pending: tuple[float, float] | None = None
+        self.half_turn = self._half_turn()
+        self.edges: list[float] = []
+
+    def _half_turn(self) -> int:
+        return math.floor((self.x[0] + self.beta) / math.pi)
+
+    def _change_coil(self, new: float) -> None:
+        """The coil changes now; the spool follows after the delay (a newer change replaces a pending one)."""
+        if new == self.coil:
+            return
+        self.coil = new
+        if self.coil != self.spool or self.pending is not None:
+            self.pending = (self.t + self.P[TD], self.coil)
+
+    def set_supply(self, on: bool) -> None:
+        """The optocoupler supply on (the coil follows the half-disc) or off (the coil drops)."""
+        self.supply = on
+        if on:
+            self.half_turn = self._half_turn()
+        self._change_coil(_lit(self.half_turn) if on else 0.0)
+
+    def release(self) -> None:
+        """The operator lets go of the shaft (vibration test)."""
+        self.held = 0.0
+
+    def _events(self) -> list[_Crossing] | None:
+        if not self.supply:
+            return None
+        return [_Crossing(self.beta, self.half_turn + 1, 1.0), _Crossing(self.beta, self.half_turn, -1.0)]
+
+    def advance_to(self, t_stop: float, t_samples: np.ndarray, states: np.ndarray) -> None:
+        """Integrate to ``t_stop``, writing the samples on the way; stop at every spool switch and edge."""
+        while self.t < t_stop:
+            t_next = min(t_stop, max(self.pending[0], self.t)) if self.pending is not None else t_stop
+            if t_next > self.t and self._segment(t_next, t_samples, states):
+                continue
+            self.t = t_next
+            if self.pending is not None and self.pending[0] <= self.t + 1e-15:
+                self.spool, self.pending = self.pending[1], None
+
+    def _segment(self, t_next: float, t_samples: np.ndarray, states: np.ndarray) -> bool:
+        """Integrate from ``self.t`` towards ``t_next``; True when an optocoupler edge ended it."""
+        first = int(np.searchsorted(t_samples, self.t, "left"))
+        last = int(np.searchsorted(t_samples, t_next, "left"))
+        sp, hd, P = self.spool, self.held, self.P
+        sol = solve_ivp(lambda _t, y: motor_derivatives(y[0], y[1], y[2], y[3], sp, hd, P),
+                        (self.t, t_next), self.x, method="RK45", rtol=self.rtol, atol=self.atol,
+                        t_eval=np.append(t_samples[first:last], t_next), events=self._events(), max_step=1e-3)
+        if not sol.success:
+            raise RuntimeError(f"reference integration failed at t = {self.t}: {sol.message}")
+        m = min(sol.t.shape[0], last - first)
+        states[first:first + m, :4] = sol.y[:, :m].T
+        states[first:first + m, 4] = sp
+        if sol.status != 1:
+            self.x = sol.y[:, -1]
+            return False
+        up = bool(sol.t_events[0].size)
+        which = 0 if up else 1
+        self.t, self.x = float(sol.t_events[which][0]), sol.y_events[which][0]
+        self.half_turn += 1 if up else -1
+        self.edges.append(self.t)
+        self._change_coil(_lit(self.half_turn))
+        return True
+
+
+def _lit(half_turn: int) -> float:
+    """The coil on the even half-turns (:func:`sim_backend.physics.optocoupler_lit`)."""
+    return 1.0 if half_turn % 2 == 0 else 0.0
+
+
 def simulate_reference(configuration: str = "running", *, parameters: MotorParameters | str = "default",
                        supply_pressure_bar: float = 7.0, spindle_pct: float = 100.0,
                        beta_deg: float = 0.0, displacement_deg: float = 20.0, on_s: float = 0.1,
@@ -55,86 +139,26 @@ def simulate_reference(configuration: str = "running", *, parameters: MotorParam
                              release_at_s=release_at_s if vib else math.inf)
     P = pack_parameters(parameters, settings)
     x0, _ = initial_state(P, settings)
-    beta = P[BETA]
+    ref = HalfDiscReference(P, x0, 1.0 if vib else 0.0, rtol, atol)
     n = int(round(duration_s * sample_rate_hz))
     t_samples = np.arange(n) / sample_rate_hz
     states = np.empty((n, len(STATE_COLUMNS)))
     # the protocol's switch instants fall on samples, as on the rig
-    on_t = round(on_s * sample_rate_hz) / sample_rate_hz
-    off_t = round(off_s * sample_rate_hz) / sample_rate_hz if off_s is not None else math.inf
-
-    t, x = 0.0, np.array(x0, dtype=float)
-    spool = coil = 0.0
-    supply = False
-    held = 1.0 if vib else 0.0
-    t_release = release_at_s if vib else math.inf
-    pending: tuple[float, float] | None = None
-    half_turn = math.floor((x[0] + beta) / math.pi)
-    edges: list[float] = []
-
-    def lit(k: int) -> float:
-        return 1.0 if k % 2 == 0 else 0.0
-
-    def change_coil(new: float, at: float):
-        nonlocal coil, pending
-        if new == coil:
-            return
-        coil = new
-        if coil != spool or pending is not None:
-            pending = (at + P[TD], coil)
-
-    while t < duration_s:
-        boundaries = [duration_s]
-        for b in (on_t, off_t, t_release):
-            if (not vib or b == t_release) and b > t:
-                boundaries.append(b)
-        if pending is not None:
-            boundaries.append(max(pending[0], t))
-        t_next = min(boundaries)
-        events = []
-        if supply:
-            events = [_Crossing(beta, half_turn + 1, 1.0), _Crossing(beta, half_turn, -1.0)]
-        if t_next > t:
-            first = np.searchsorted(t_samples, t, "left")
-            last = np.searchsorted(t_samples, t_next, "left")
-            sp, hd = spool, held
-            t_eval = np.append(t_samples[first:last], t_next)
-            sol = solve_ivp(lambda _t, y, sp=sp, hd=hd: motor_derivatives(y[0], y[1], y[2], y[3], sp, hd, P),
-                            (t, t_next), x, method="RK45", rtol=rtol, atol=atol,
-                            t_eval=t_eval, events=events or None, max_step=1e-3)
-            if not sol.success:
-                raise RuntimeError(f"reference integration failed at t = {t}: {sol.message}")
-            m = min(sol.t.shape[0], last - first)
-            states[first:first + m, :4] = sol.y[:, :m].T
-            states[first:first + m, 4] = spool
-            if sol.status == 1:  # an optocoupler edge
-                if sol.t_events[0].size:
-                    t_hit, x, half_turn = sol.t_events[0][0], sol.y_events[0][0], half_turn + 1
-                else:
-                    t_hit, x, half_turn = sol.t_events[1][0], sol.y_events[1][0], half_turn - 1
-                edges.append(t_hit)
-                change_coil(lit(half_turn), t_hit)
-                t = t_hit
-                continue
-            x = sol.y[:, -1]
-        t = t_next
-        # discrete events at t
-        if pending is not None and pending[0] <= t + 1e-15:
-            spool = pending[1]
-            pending = None
-        if t >= t_release:
-            held, t_release = 0.0, math.inf
-        if not vib and abs(t - on_t) < 1e-15:
-            supply = True
-            half_turn = math.floor((x[0] + beta) / math.pi)
-            change_coil(lit(half_turn), t)
-        if not vib and abs(t - off_t) < 1e-15:
-            supply = False
-            change_coil(0.0, t)
-    run = MotorRun(sample_rate_hz, t_samples, states[:, 0], states[:, 1], states[:, 2],
-                   states[:, 3], states[:, 4], np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan),
-                   np.full(n, np.nan), edge_times_s=np.asarray(edges))
-    return run
+    acts: list[tuple[float, Callable[[], None]]] = []
+    if vib:
+        acts.append((release_at_s, ref.release))
+    else:
+        acts.append((round(on_s * sample_rate_hz) / sample_rate_hz, lambda: ref.set_supply(True)))
+        if off_s is not None:
+            acts.append((round(off_s * sample_rate_hz) / sample_rate_hz, lambda: ref.set_supply(False)))
+    for t_act, act in acts:
+        if t_act < duration_s:
+            ref.advance_to(t_act, t_samples, states)
+            act()
+    ref.advance_to(duration_s, t_samples, states)
+    nan = np.full(n, np.nan)
+    return MotorRun(sample_rate_hz, t_samples, states[:, 0], states[:, 1], states[:, 2],
+                    states[:, 3], states[:, 4], nan, nan, nan, nan, edge_times_s=np.asarray(ref.edges))
 
 
 # ---------------------------------------------------------------- the two-valve motor

@@ -7,11 +7,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("pamrig", "drivers", "experiments", "sim_backend")
-MAX_LINES = 60
+MAX_LINES = 50
 #: decorators that compile a function with numba
 NUMBA = {"njit", "jit", "register_jitable", "vectorize", "guvectorize", "cfunc"}
 #: longer today, each with the length it may not exceed (a guard that it does not grow)
-KNOWN_LONG = {"sim_backend/reference.py::simulate_reference": 96}
+KNOWN_LONG: dict[str, int] = {}
 
 
 def _compiled(node: ast.FunctionDef | ast.AsyncFunctionDef) -> bool:
