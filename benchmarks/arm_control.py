@@ -13,6 +13,8 @@ import numpy as np
 from drivers import default_wiring, open_backend
 from experiments.arm import ArmClosedLoop, ThreePositionController
 from experiments.base import MemorySink, Session
+from pamrig.kinds.arm_sine import PERIOD
+from pamrig.kinds.arm_step import PRE
 
 
 def run(kind: str, target: float, block_s: float, deadband_bar: float) -> tuple[float, float, float]:
@@ -20,8 +22,8 @@ def run(kind: str, target: float, block_s: float, deadband_bar: float) -> tuple[
     rig = open_backend("sim", wiring, seed=1)
     sink = MemorySink()
     session = Session(rig, sink)
-    exp = ArmClosedLoop(kind, target, hold_s=8.0 if kind == "sine" else 4.0,
-                        controller=ThreePositionController(deadband_bar=deadband_bar))
+    exp = ArmClosedLoop(kind, target, pre_s=float(PRE.default), hold_s=8.0 if kind == "sine" else 4.0,
+                        period_s=float(PERIOD.default), controller=ThreePositionController(deadband_bar=deadband_bar))
     exp.run(session)
     rig.close()
     scale = wiring.channels["angle"].scale

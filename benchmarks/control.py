@@ -40,6 +40,7 @@ from drivers import default_wiring, open_backend
 from experiments.arm import ArmClosedLoop
 from experiments.arm_control import CONTROLLERS, DEFAULT_CONTROLLER, make_controller, record_in_memory
 from pamrig.analysis.arm import sine_tracking, step_response
+from pamrig.kinds.arm_step import PRE
 from sim_backend import arm as sim_arm
 
 STEPS = (10.0, -10.0, 20.0, -20.0)
@@ -52,7 +53,7 @@ def run_one(controller: str, kind: str, target: float, parameters, seed: int = 1
     if block_s is not None:
         wiring = dataclasses.replace(wiring, block_s=block_s)
     rig = open_backend("sim", wiring, parameters=parameters, seed=seed)
-    exp = ArmClosedLoop(kind, target, hold_s=8.0 if kind == "sine" else 4.0, period_s=SINE_PERIOD_S,
+    exp = ArmClosedLoop(kind, target, pre_s=float(PRE.default), hold_s=8.0 if kind == "sine" else 4.0, period_s=SINE_PERIOD_S,
                         controller=make_controller(controller))
     try:
         t, angle, switches = record_in_memory(rig, exp)

@@ -100,8 +100,9 @@ def _measure(s: Session, block) -> tuple[float, float, float]:
 class ArmSequence:
     """Open-loop valve schedule (the published run by default); ends at ``duration_s``."""
 
+    #: declared with its default and bounds by ``pamrig.kinds.arm_sequence``
+    duration_s: float
     schedule: tuple[tuple[float, str, bool], ...] = PUBLISHED_SEQUENCE
-    duration_s: float = 10.0
     protocol = "arm-sequence"
     rig = "arm"
 
@@ -219,13 +220,19 @@ class ArmClosedLoop:
 
     kind: str
     target_deg: float
-    pre_s: float = 2.0
-    hold_s: float = 4.0
-    period_s: float = 4.0
+    #: the durations, declared once with their defaults and bounds by the kinds
+    #: (``pamrig.kinds.arm_step``, ``arm_sine``), which build this protocol; a step has no period
+    pre_s: float
+    hold_s: float
+    period_s: float | None = None
     #: the default is :class:`experiments.arm_control.PredictiveController`
     controller: Controller = field(default_factory=_default_controller)
 
     rig = "arm"
+
+    def __post_init__(self) -> None:
+        if self.kind == "sine" and not (self.period_s is not None and self.period_s > 0):
+            raise ValueError(f"a sine needs its period; got period_s = {self.period_s!r}")
 
     @property
     def protocol(self) -> str:
@@ -239,6 +246,7 @@ class ArmClosedLoop:
             return 0.0
         if self.kind == "step":
             return self.target_deg
+        assert self.period_s is not None   # checked in __post_init__
         return self.target_deg * math.sin(2 * math.pi * (t_s - self.pre_s) / self.period_s)
 
     def run(self, s: Session) -> None:

@@ -131,7 +131,7 @@ def test_dwell_times_hold_with_short_blocks():
     rig = open_backend("sim", dataclasses.replace(default_wiring("arm"), block_s=0.002), seed=1)
     sink = MemorySink()
     try:
-        ArmClosedLoop("sine", 15.0, pre_s=1.0, hold_s=2.0, controller=c).run(Session(rig, sink))
+        ArmClosedLoop("sine", 15.0, pre_s=1.0, hold_s=2.0, period_s=4.0, controller=c).run(Session(rig, sink))
     finally:
         rig.close()
     opened, closed, pulses = {}, {}, 0

@@ -466,11 +466,12 @@ class RunTracker:
         if t_s is None or protocol not in ("arm-step", "arm-sine"):
             return None
         from experiments.arm import ArmClosedLoop
+        from pamrig.kinds.arm_sine import PERIOD
         p = self.meta.get("parameters", {})
         try:
             exp = ArmClosedLoop(protocol.split("-", 1)[1], float(p["target_deg"]),
                                 pre_s=float(p["pre_s"]), hold_s=float(p["hold_s"]),
-                                period_s=float(p.get("period_s", 4.0)))
+                                period_s=float(p.get("period_s", PERIOD.default)))
         except (KeyError, TypeError, ValueError):
             return None
         return float(exp.target_at(t_s))
