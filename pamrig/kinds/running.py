@@ -182,9 +182,9 @@ class RunningKind(Kind):
         ins = running_instants(run, src)   # the file's events, or found in the signal
         fig.detected = ins.detected
         _acceleration(run, src, ins, fig)
-        _steady(run, src, ins, fig)
-        _air(run, source, ins, fig)
-        _runout(src, ins.switch_off_s, fig)
+        steady_figures(run, src, ins, fig)
+        air_figures(run, source, ins, fig)
+        runout_figures(src, ins.switch_off_s, fig)
 
     def headline(self, f: "Formatter") -> str:
         return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "
@@ -272,7 +272,7 @@ def _acceleration(run, src, ins, fig) -> None:
     fig.attempt(ACC_KEYS, accel)
 
 
-def _steady(run, src, ins, fig) -> None:
+def steady_figures(run, src, ins, fig) -> None:
     """Section II: omega0, the ripple and lambda over the steady window."""
     from pamrig import analysis as an
 
@@ -294,7 +294,7 @@ def _steady(run, src, ins, fig) -> None:
 AIR_KEYS = ("air_per_rev_nl",)
 
 
-def _air(run, source: str, ins, fig) -> None:
+def air_figures(run, source: str, ins, fig) -> None:
     """Normal litres drawn from the supply per crank revolution over the steady window
     (the simulated supply mass flow and crank angle; pamrig.analysis.air)."""
     from pamrig.analysis.air import air_per_revolution
@@ -321,7 +321,7 @@ def _air(run, source: str, ins, fig) -> None:
     fig.attempt(AIR_KEYS, air)
 
 
-def _runout(src, t_off, fig) -> None:
+def runout_figures(src, t_off, fig) -> None:
     """Section III: the run-out's damping and frequency after the switch-off."""
     from pamrig import analysis as an
     from pamrig.analyze import ring_figures, ring_reason

@@ -130,7 +130,7 @@ class SpeedKind(Kind):
     def analyze(self, run: "Recording", source: str, fig: "Figures") -> None:
         from pamrig.analyze import tacho_source
 
-        from .running import _air, _runout, _steady
+        from .running import air_figures, runout_figures, steady_figures
 
         src = tacho_source(run, source, fig)
         if src is None:
@@ -144,9 +144,9 @@ class SpeedKind(Kind):
             fig.metrics["speed_setpoint_rpm"] = float(setpoint)
             tolerance = float(run.parameters.get("speed_tolerance_pct", 2.0)) / 100.0
             _held(run, src, source, ins, float(setpoint), tolerance, fig)
-        _steady(run, src, ins, fig)
-        _air(run, source, ins, fig)
-        _runout(src, ins.switch_off_s, fig)
+        steady_figures(run, src, ins, fig)
+        air_figures(run, source, ins, fig)
+        runout_figures(src, ins.switch_off_s, fig)
 
     def headline(self, f: "Formatter") -> str:
         return (f"set {f('speed_setpoint_rpm', '.0f')} rpm: error {f('speed_error_rpm', '.1f')} rpm, "
