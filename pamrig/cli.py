@@ -50,7 +50,7 @@ def _run_help() -> str:
     from .kinds import grammar
     return (f"""Run the experiment NAME (e.g. p7a15sp86, p8a40) and record it.
 
-    NAME is one of the kinds': {grammar()} (m for minus: arm-stepm20). Without a version
+    NAME is one of the kinds' (m for minus: arm-stepm20): {grammar()}. Without a version
     the next free one is used; a run file is never overwritten. Each kind takes the
     options whose help names it. Exit status: 0 done, 1 failed, 2 bad name or option,
     130 interrupted.
@@ -682,14 +682,21 @@ def params_list():
 def params_show(name_or_file, rig):
     """The full TOML of a parameter set NAME or FILE, each value with its provenance and bounds.
 
-    Start your own set with: pamrig params show default > mine.toml (then --params mine.toml).
+    Start your own set with: pamrig params show lab > mine.toml (then --params mine.toml).
+    A NAME that more than one rig ships (default) is the motor's unless --rig says otherwise;
+    which one is shown is said on stderr.
     """
-    from sim_backend.params import ParameterError, load_set
+    from sim_backend.params import ParameterError, load_set, resolve_set_name, rigs_with_set
 
     try:
         ps = load_set(name_or_file, rig)
     except ParameterError as exc:
         raise click.UsageError(str(exc)) from None
+    others = [r for r in rigs_with_set(name_or_file) if r != ps.rig] if rig is None else []
+    if others and not Path(name_or_file).is_file():
+        elsewhere = ", ".join(f"the {r}'s {resolve_set_name(r, name_or_file)}: --rig {r}" for r in others)
+        click.echo(f"pamrig params show: {name_or_file} is the {ps.rig}'s {resolve_set_name(ps.rig, name_or_file)} "
+                   f"set ({elsewhere})", err=True)
     click.echo(ps.to_toml(), nl=False)
 
 

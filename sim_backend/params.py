@@ -455,6 +455,20 @@ def shipped_sets(rig: str | None = None) -> list[tuple[str, str]]:
     return sorted(out)
 
 
+def shipped_listing(rig: str | None = None) -> str:
+    """The shipped sets in words, by rig: ``motor lab (the default), prior, report; arm default``."""
+    by_rig: dict[str, list[str]] = {}
+    for r, n in shipped_sets(rig):
+        by_rig.setdefault(r, []).append(n + (" (the default)" if n == DEFAULT_SETS.get(r) != "default" else ""))
+    return "; ".join(f"{r} {', '.join(by_rig[r])}" for r in RIGS if r in by_rig)
+
+
+def rigs_with_set(name: str) -> list[str]:
+    """The rigs that ship a set called ``name`` (``default`` names one of every rig), motor first."""
+    have = set(shipped_sets())
+    return [r for r in RIGS if (r, resolve_set_name(r, name)) in have]
+
+
 def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, str]:
     """The parsed TOML of a shipped set (``prefix_name.toml``) or a path, and its source."""
     doc, source, _text = _read_text(name_or_path, prefix)
@@ -473,8 +487,8 @@ def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
         name_or_path = resolve_set_name(prefix, str(name_or_path))
         shipped = _shipped(prefix, name_or_path)
         if not shipped.is_file():
-            names = ", ".join(n for _r, n in shipped_sets(prefix))
-            raise ParameterError(f"no parameter set {str(name_or_path)!r}; shipped: {names} (or give a .toml path)")
+            raise ParameterError(f"no parameter set {str(name_or_path)!r} for the {prefix}; shipped: "
+                                 f"{shipped_listing(prefix)} (or give a .toml path)")
         text = shipped.read_text(encoding="utf-8")
         source = f"{prefix}_{name_or_path}.toml"
     try:
@@ -581,8 +595,11 @@ def load_set(name_or_path: str | Path = "default", rig: str | None = "motor") ->
             doc, _source, _text = _read_text(name_or_path, "motor")
             rig = rig_of_document(doc)
         else:
-            have = [r for r, n in shipped_sets() if n == resolve_set_name(r, str(name_or_path))]
-            rig = have[0] if have else "motor"
+            have = rigs_with_set(str(name_or_path))
+            if not have:
+                raise ParameterError(f"no parameter set {str(name_or_path)!r}; shipped: {shipped_listing()} "
+                                     "(or give a .toml path)")
+            rig = have[0]
     cls = _rig_class(rig)
     doc, source, text = _read_text(name_or_path, rig)
     values, given_notes, defaulted = _from_dict(doc, cls, source)

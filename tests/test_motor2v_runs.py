@@ -96,7 +96,7 @@ def test_fill_windows_are_refused_on_the_5_2_motor_and_must_come_in_fours():
     assert "\n" not in str(e.value)
     with pytest.raises(UsageProblem, match="--on-2-deg missing"):
         build_experiment(name, {"on_1_deg": 10.0, "off_1_deg": 20.0}, "motor-2v")
-    with pytest.raises(UsageProblem, match="360 excluded"):
+    with pytest.raises(UsageProblem, match="on-1-deg 360.0: allowed 0 to below 360"):
         build_experiment(name, {"on_1_deg": 360.0, "off_1_deg": 20.0, "on_2_deg": 0.0, "off_2_deg": 90.0},
                          "motor-2v")
     _, values, exp = build_experiment(name, {"on_1_deg": 150.0, "off_1_deg": 340.0, "on_2_deg": 320.0,

@@ -89,7 +89,7 @@ class Commutation:
         for field_name in ("on_1_deg", "off_1_deg", "on_2_deg", "off_2_deg"):
             v = getattr(self, field_name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v < 360.0):
-                raise ValueError(f"commutation {field_name} = {v!r}; allowed: 0 to 360 deg (360 excluded)")
+                raise ValueError(f"commutation {field_name} = {v!r}; allowed: 0 to below 360 deg")
         for k in (1, 2):
             if count_of(getattr(self, f"on_{k}_deg")) == count_of(getattr(self, f"off_{k}_deg")):
                 raise ValueError(f"commutation: muscle {k}'s fill window is empty at encoder resolution "

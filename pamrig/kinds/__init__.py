@@ -87,12 +87,21 @@ def kind_of(name: ExperimentName) -> Kind:
     return kind
 
 
-def grammar() -> str:
-    """Every kind's name grammar, in words (for messages and help)."""
+#: how a kind's grammar says that a name may carry a version
+VERSION = "[v<n>]"
+
+
+def grammar(of: list[Kind] | None = None, titles: bool = True) -> str:
+    """The name grammar of the kinds ``of`` (every kind by default), in words, each form
+    once (for messages and help); the optional version is said once when every form takes it."""
+    of = kinds() if of is None else of
+    versioned = all(k.grammar.endswith(VERSION) for k in of)
+
     def words(k: Kind) -> str:
-        title = "" if k.grammar.startswith(k.title) else f"{k.title[:1].lower()}{k.title[1:]} "
-        return title + k.grammar + (f" (e.g. {k.example})" if k.example != k.grammar else "")
-    return ", ".join(words(k) for k in kinds())
+        form = k.grammar[:-len(VERSION)] if versioned else k.grammar
+        title = "" if not titles or form.startswith(k.title) else f"{k.title[:1].lower()}{k.title[1:]} "
+        return title + form + (f" (e.g. {k.example})" if k.example != form else "")
+    return ", ".join(words(k) for k in of) + ("; each may end in a version v<n>" if versioned else "")
 
 
 def parse(text: str) -> ExperimentName:
@@ -111,8 +120,7 @@ def parse(text: str) -> ExperimentName:
     if alike:
         families = " or ".join(dict.fromkeys(k.family or k.title for k in alike))
         article = "an" if families[0] in "aeiou" else "a"
-        raise NameError_(f"not {article} {families} name: {name!r}; allowed: "
-                         f"{', '.join(k.grammar for k in alike)}, optional v<n>")
+        raise NameError_(f"not {article} {families} name: {name!r}; allowed: {grammar(alike, titles=len(alike) > 1)}")
     raise NameError_(f"not an experiment name: {name!r}; allowed: {grammar()}")
 
 

@@ -75,8 +75,8 @@ class ArmKind(Kind):
     def parse(self, text: str) -> ArmName:
         m = _NAME.match(text)
         if m is None or m["kind"] != self.short:
-            raise NameError_(f"not an {self.family} name: {text!r}; allowed: {self.grammar} "
-                             f"(m for minus, up to {MAX_ARM_DEG:g} deg), optional v<n>")
+            angle = f" (m for minus, up to {MAX_ARM_DEG:g} deg)" if self.takes_angle else ""
+            raise NameError_(f"not an {self.family} name: {text!r}; allowed: {self.grammar}{angle}")
         version = check_version(m["v"], text)
         if not self.takes_angle:
             if m["deg"] or m["m"]:

@@ -23,7 +23,7 @@ class ArmSequenceKind(ArmKind):
     short = "sequence"
     takes_angle = False
     title = "arm-sequence"
-    grammar = "arm-sequence"
+    grammar = "arm-sequence[v<n>]"
     example = "arm-sequence"
     parameters = (
         Parameter("duration_s", "s", 10.0, "length of the run", 0.1, 3600.0),

@@ -26,7 +26,7 @@ class ArmSineKind(ArmStepKind):
     name = "arm-sine"
     short = "sine"
     title = "arm-sine"
-    grammar = "arm-sine<deg>"
+    grammar = "arm-sine<deg>[v<n>]"
     example = "arm-sine15"
     parameters = (TARGET, PRE, HOLD, PERIOD, CONTROLLER)
     figures = {"tracking_rms_deg": "tracking error rms [deg]", "tracking_max_error_deg": "tracking error max [deg]",

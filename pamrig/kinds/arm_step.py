@@ -29,7 +29,7 @@ class ArmStepKind(ArmKind):
     name = "arm-step"
     short = "step"
     title = "arm-step"
-    grammar = "arm-step<deg>"
+    grammar = "arm-step<deg>[v<n>]"
     example = "arm-stepm20"
     parameters: ClassVar[tuple[Parameter, ...]] = (TARGET, PRE, HOLD, CONTROLLER)
     figures = {"rise_time_s": "rise time [s]", "overshoot_deg": "overshoot [deg]",

@@ -62,6 +62,8 @@ class Parameter:
     option: bool = True
     #: the minimum itself is not allowed (``above 0``)
     exclusive_minimum: bool = False
+    #: the maximum itself is not allowed (``0 to below 360``)
+    exclusive_maximum: bool = False
     prompt: str = ""
     #: the allowed values of a ``choice`` parameter (the default among them)
     choices: tuple[str, ...] = ()
@@ -80,18 +82,21 @@ class Parameter:
         return "--" + self.name.replace("_", "-")
 
     def allowed(self) -> str:
-        """The allowed values in words: ``0 to 60`` or ``above 0 up to 8``."""
+        """The allowed values in words: ``0 to 60``, ``above 0 up to 8`` or ``0 to below 360``."""
         if self.type == "path":
             return "a file"
         if self.type == "choice":
             return ", ".join(self.choices)
         lo, hi = self.minimum, self.maximum
+        top = None if hi is None else f"below {hi:g}" if self.exclusive_maximum else f"up to {hi:g}"
         if lo is not None and hi is not None:
-            return f"above {lo:g} up to {hi:g}" if self.exclusive_minimum else f"{lo:g} to {hi:g}"
+            if self.exclusive_minimum:
+                return f"above {lo:g} {top}"
+            return f"{lo:g} to below {hi:g}" if self.exclusive_maximum else f"{lo:g} to {hi:g}"
         if lo is not None:
             return f"above {lo:g}" if self.exclusive_minimum else f"{lo:g} or more"
         if hi is not None:
-            return f"up to {hi:g}"
+            return top
         return "any number"
 
     def check(self, value: Any) -> Any:
@@ -108,7 +113,7 @@ class Parameter:
         if ok and self.minimum is not None:
             ok = value > self.minimum if self.exclusive_minimum else value >= self.minimum
         if ok and self.maximum is not None:
-            ok = value <= self.maximum
+            ok = value < self.maximum if self.exclusive_maximum else value <= self.maximum
         if not ok:
             raise ParameterError(f"{self.flag} {value}: allowed {self.allowed()}"
                                  + (" (a whole number)" if self.type == "int" else ""))

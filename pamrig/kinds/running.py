@@ -88,7 +88,8 @@ WINDOW_KEYS = ("on_1_deg", "off_1_deg", "on_2_deg", "off_2_deg")
 _WINDOW_HELP = {"on_1_deg": "muscle 1's fill window opens", "off_1_deg": "muscle 1's fill window closes",
                 "on_2_deg": "muscle 2's fill window opens", "off_2_deg": "muscle 2's fill window closes"}
 WINDOWS = tuple(Parameter(k, "deg", None, f"motor-2v: {_WINDOW_HELP[k]} at this crank angle "
-                          "(all four or none: the half-disc's at the name's beta)", 0.0, 360.0)
+                          "(all four or none: the half-disc's at the name's beta)", 0.0, 360.0,
+                          exclusive_maximum=True)
                 for k in WINDOW_KEYS)
 
 

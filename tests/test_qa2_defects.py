@@ -1,0 +1,87 @@
+"""Small defects a user met at pamrig's edges: each message says what is accepted, once."""
+
+import pytest
+
+from tests.conftest import run_pamrig
+
+
+def _one_line(res):
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+# -- the two-valve motor's fill windows: the declared bound is what Commutation accepts
+def test_a_fill_window_at_360_deg_is_refused_by_the_option_saying_below_360(tmp_path):
+    (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
+    res = run_pamrig(["run", "p7a15sp86", "--config", "m2v.toml", "--on-1-deg", "360", "--off-1-deg", "90",
+                      "--on-2-deg", "180", "--off-2-deg", "270"], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert "--on-1-deg 360.0: allowed 0 to below 360" in line, line
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_window_options_declare_the_bounds_commutation_accepts():
+    from drivers.rigs.motor2v import Commutation
+    from pamrig.kinds.base import ParameterError
+    from pamrig.kinds.running import WINDOWS
+
+    for p in WINDOWS:
+        assert p.allowed() == "0 to below 360"
+        assert p.check(359.9) == 359.9 and p.check(0) == 0.0
+        with pytest.raises(ParameterError, match="allowed 0 to below 360"):
+            p.check(360.0)
+    Commutation(359.9, 90.0, 180.0, 270.0)
+    with pytest.raises(ValueError, match="allowed: 0 to below 360 deg"):
+        Commutation(360.0, 90.0, 180.0, 270.0)
+
+
+# -- experiment names: each kind's form once, the version said once
+@pytest.mark.parametrize("bad", ["BAD", "p7a15sp", "armx"])
+def test_a_bad_name_lists_each_form_once_and_the_version_once(tmp_path, bad):
+    res = run_pamrig(["run", bad], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert line.count("v<n>") == 1 and "optional v<n>" not in line, line
+    forms = line.split("allowed: ", 1)[1].split("; each may end in a version v<n>")[0].split(", ")
+    assert len(forms) == len(set(forms)) > 1, forms
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_bad_arm_sequence_name_is_not_offered_an_angle(tmp_path):
+    line = _one_line(run_pamrig(["run", "arm-sequencex"], tmp_path))
+    assert line.endswith("allowed: arm-sequence[v<n>]") and "deg" not in line, line
+
+
+def test_a_sweep_of_a_bad_name_says_it_the_same_way(tmp_path):
+    res = run_pamrig(["sweep", "p7a{1,2}sp"], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert line.count("v<n>") == 1 and "speed-controlled running test p<bar>sp<percent>n<rpm>" in line, line
+
+
+# -- parameter sets: every rig's sets in the refusal, and which rig's default is shown
+def test_an_unknown_set_is_refused_with_every_rigs_sets(tmp_path):
+    res = run_pamrig(["params", "show", "nope"], tmp_path)
+    assert res.returncode == 2 and res.stdout == ""
+    line = _one_line(res)
+    assert "no parameter set 'nope'; shipped: motor lab (the default), prior, report; arm default" in line, line
+
+
+def test_show_default_says_whose_default_it_prints(tmp_path):
+    res = run_pamrig(["params", "show", "default"], tmp_path)
+    assert res.returncode == 0
+    assert _one_line(res) == "pamrig params show: default is the motor's lab set (the arm's default: --rig arm)"
+    assert res.stdout == run_pamrig(["params", "show", "lab"], tmp_path).stdout
+    arm = run_pamrig(["params", "show", "default", "--rig", "arm"], tmp_path)
+    assert arm.returncode == 0 and arm.stderr == "" and "antagonistic arm" in arm.stdout.splitlines()[0]
+
+
+def test_show_lab_into_a_file_is_the_toml_alone(tmp_path):
+    from sim_backend.params import load_set
+
+    res = run_pamrig(["params", "show", "lab"], tmp_path)
+    assert res.returncode == 0 and res.stderr == ""
+    (tmp_path / "mine.toml").write_text(res.stdout)
+    assert load_set(str(tmp_path / "mine.toml"), "motor").values == load_set("lab", "motor").values
