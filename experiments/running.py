@@ -138,7 +138,7 @@ class RunningTest:
 
     def _not_started(self, speed_rpm: float, elapsed_s: float) -> str:
         if speed_rpm < -self.moving_rpm:
-            return (f"the motor turned the wrong way ({speed_rpm:.0f} rpm {elapsed_s:.1f} s after the start): "
-                    f"check the half-disc and the valve wiring")
+            return (f"the shaft turned backwards (negative speed: {speed_rpm:.0f} rpm {elapsed_s:.1f} s after the "
+                    f"start): check the half-disc and the valve wiring")
         why = " (the throttle is closed: sp0)" if self.spindle_pct == 0 else ""
         return f"the motor did not start: {speed_rpm:.0f} rpm {elapsed_s:.1f} s after the supply went on{why}"

@@ -85,3 +85,59 @@ def test_show_lab_into_a_file_is_the_toml_alone(tmp_path):
     assert res.returncode == 0 and res.stderr == ""
     (tmp_path / "mine.toml").write_text(res.stdout)
     assert load_set(str(tmp_path / "mine.toml"), "motor").values == load_set("lab", "motor").values
+
+
+# -- a running motor that starts backwards: every message says so
+@pytest.fixture(scope="module")
+def backwards_run(tmp_path_factory):
+    """p7a25sp86 with muscle 1 resting 10 deg before the switch point: the shaft starts backwards."""
+    import re
+
+    d = tmp_path_factory.mktemp("backwards")
+    lab = run_pamrig(["params", "show", "lab"], d).stdout
+    (d / "neg.toml").write_text(re.sub(r"(?m)^crank_phase_error_deg = \S+", "crank_phase_error_deg = -10.0", lab))
+    res = run_pamrig(["run", "p7a25sp86", "--params", "neg.toml", "--seed", "1", "--runout-s", "0.5"], d)
+    return d, res
+
+
+def test_a_motor_that_starts_backwards_fails_saying_backwards(backwards_run):
+    _d, res = backwards_run
+    assert res.returncode == 1, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert "the shaft turned backwards (negative speed: -" in last and "rpm 1.5 s after the start" in last, last
+
+
+def test_its_analysis_says_backwards_not_only_that_500_rpm_was_never_reached(backwards_run):
+    import json
+
+    d, _res = backwards_run
+    res = run_pamrig(["analyze", "runs/p7a25sp86v1.h5", "--json"], d)
+    out = json.loads(res.stdout)
+    assert out["cycles_to_500rpm"] is None and out["speed_rpm_at_0p16s"] < 0
+    assert "the shaft turned backwards (negative speed, down to -" in out["reasons"]["cycles_to_500rpm"]
+    assert "backwards" in out["reasons"]["omega0_rpm"]
+
+
+def test_a_recording_of_it_without_events_says_backwards_and_counts_no_cycles(backwards_run):
+    """Out to CSV and back in: no events, the instants come from the signal alone."""
+    import json
+
+    d, _res = backwards_run
+    assert run_pamrig(["export", "runs/p7a25sp86v1.h5", "--to", "csv", "--out", "csv/"], d).returncode == 0
+    imp = run_pamrig(["import", "csv/p7a25sp86v1.csv", "--name", "p7a25sp86v9", "--out", "imported"], d)
+    assert imp.returncode == 0, imp.stderr
+    out = json.loads(run_pamrig(["analyze", "imported/p7a25sp86v9.h5", "--json"], d).stdout)
+    assert out["cycles_to_500rpm"] is None       # half-turns the wrong way are not a start
+    assert "before it reached 500 rpm" in out["reasons"]["cycles_to_500rpm"]
+    for key in ("omega0_rpm", "cycles_to_500rpm"):
+        assert "the shaft turned backwards (negative speed, down to -" in out["reasons"][key], out["reasons"][key]
+
+
+def test_a_start_that_runs_forwards_is_not_called_backwards():
+    import numpy as np
+
+    from pamrig.analysis.direction import backwards
+
+    assert backwards(np.r_[np.linspace(0, -40, 50), np.linspace(-40, 480, 500)]) == ""
+    assert backwards(np.zeros(10)) == "" and backwards(np.array([])) == ""
+    assert backwards(np.linspace(0, -900, 100)) == ": the shaft turned backwards (negative speed, down to -900 rpm)"

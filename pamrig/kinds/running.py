@@ -253,7 +253,10 @@ RO_KEYS = ("runout_theta", "runout_damping_ratio", "runout_frequency_hz")
 
 def _acceleration(run, src, ins, fig) -> None:
     """Section I: cycles to 500 rpm and the speed 0.16 s after the start."""
+    from dataclasses import replace
+
     from pamrig import analysis as an
+    from pamrig.analysis.direction import backwards
     from pamrig.analyze import optocoupler_edges
 
     if ins.start_s is None:
@@ -266,9 +269,13 @@ def _acceleration(run, src, ins, fig) -> None:
         t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf, max(steady_from, t_start + 1.0))
         t, v = src.window(max(0.0, t_start - 0.05), t_end)
         acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end))
+        back = backwards(v if acc.t_to_500rpm_s is None else v[t <= t_start + acc.t_to_500rpm_s])
+        if back and acc.cycles_to_500rpm is not None:   # the half-turns counted ran the wrong way
+            acc = replace(acc, cycles_to_500rpm=None, t_to_500rpm_s=None)
+            fig.why(("cycles_to_500rpm",), "no forward start to count" + back + " before it reached 500 rpm")
         fig.metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s)
         fig.details["acceleration"] = acc
-        fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm")
+        fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm" + back)
         fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
     fig.attempt(ACC_KEYS, accel)
 
@@ -280,8 +287,13 @@ def steady_figures(run, src, ins, fig) -> None:
     s_from, s_to = ins.steady_from_s, ins.steady_to_s
     if s_from is None or s_to is None or s_to <= s_from:
         timeout = [e.detail for e in run.events if e.kind in ("steady_timeout", "error")]
-        fig.why(SS_KEYS, ("no steady state: " + timeout[0]) if timeout else
-                "no steady window: not in the file's events, and the speed is nowhere steady")
+        if timeout:
+            fig.why(SS_KEYS, "no steady state: " + timeout[0])
+        else:
+            from pamrig.analysis.direction import backwards
+            t0 = ins.start_s or 0.0
+            fig.why(SS_KEYS, "no steady window: not in the file's events, and the speed is nowhere steady"
+                    + backwards(src.window(t0, t0 + ACCEL_S)[1]))
         return
 
     def steady():
