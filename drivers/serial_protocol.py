@@ -28,6 +28,8 @@ SYNC = 0xA5
 VERSION = 2
 VERSIONS = (1, 2)
 MAX_PAYLOAD = 8192
+#: the highest sample rate a CONFIGURE frame can ask for (u32) [S/s]; a board's own maximum is its HELLO_ACK's
+MAX_RATE_HZ = 2**32 - 1
 HEADER = struct.Struct("<BBBH")   # sync, type, seq, length
 
 # host -> board

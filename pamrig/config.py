@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 
 from drivers import registry, usb6009
+from drivers import serial_protocol as sp
 from drivers.rigs import MAX_PRESSURE_BAR, MOTOR_RIGS, arm, motor, motor2v
 from drivers.wiring import KINDS, RIG_ROLES, TERMINALS, Channel, Wiring, default_wiring
 
@@ -80,15 +81,20 @@ def find_config(explicit: str | Path | None) -> Path | None:
     return None
 
 
-def load_config(explicit: str | Path | None = None) -> Config:
+def load_config(explicit: str | Path | None = None, backend: str | None = None) -> Config:
+    """The configuration; ``backend`` (``--backend``) in place of the file's, so the wiring is
+    checked against the device that will drive it."""
     path = find_config(explicit)
     if path is None:
-        return Config()
+        cfg = Config()
+        if backend is not None:
+            cfg.backend = backend
+        return cfg
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return config_from_dict(doc, str(path))
+    return config_from_dict(doc, str(path), backend)
 
 
 def _get(doc: dict, key: str, types, where: str, default=None):
@@ -111,7 +117,7 @@ def _type_names(types) -> str:
 TOP_KEYS = {"backend", "out_dir", "limits", "sim", "serial", *RIG_ROLES}
 
 
-def config_from_dict(doc: dict, source: str = "config") -> Config:
+def config_from_dict(doc: dict, source: str = "config", backend_override: str | None = None) -> Config:
     unknown = sorted(set(doc) - TOP_KEYS)
     if unknown:
         raise ConfigError(f"{source}: unknown key {unknown[0]!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
@@ -120,7 +126,7 @@ def config_from_dict(doc: dict, source: str = "config") -> Config:
     known = registry.available()
     if backend not in known:
         raise ConfigError(f"{source}: backend = {backend!r}; allowed: {', '.join(sorted(known))}")
-    cfg.backend = backend
+    cfg.backend = backend_override or backend
     cfg.out_dir = Path(_get(doc, "out_dir", str, "", "runs"))
     limits = _get(doc, "limits", dict, "", {})
     for k in limits:
@@ -150,11 +156,34 @@ def config_from_dict(doc: dict, source: str = "config") -> Config:
     cfg.mounted_motor = motors[0] if motors else None
     for rig in RIG_ROLES:
         if rig in doc:
-            cfg.wiring[rig] = _wiring(rig, _get(doc, rig, dict, ""), source)
+            cfg.wiring[rig] = _wiring(rig, _get(doc, rig, dict, ""), source, cfg.backend)
     return cfg
 
 
-def _wiring(rig: str, doc: dict, source: str) -> Wiring:
+def _check_rate(where: str, rate: float, backend: str) -> None:
+    """The sample rate against the device's limit: a serial board's own maximum is only known
+    from its HELLO_ACK (checked when it is opened), so here only what the protocol can carry."""
+    if backend == "serial":
+        if not (rate.is_integer() and 1 <= rate <= sp.MAX_RATE_HZ):
+            raise ConfigError(f"{where} = {rate:g}; allowed: a whole number 1 to {sp.MAX_RATE_HZ} S/s (the serial "
+                              f"protocol's CONFIGURE; the board's own maximum is checked against its HELLO_ACK "
+                              f"when it is opened)")
+    elif not 1 <= rate <= usb6009.MAX_AGGREGATE_RATE_HZ:
+        raise ConfigError(f"{where} = {rate:g}; allowed: 1 to {usb6009.MAX_AGGREGATE_RATE_HZ:g} (USB-6009)")
+
+
+def _check_range(where: str, range_v, backend: str) -> None:
+    """An analog input's range: one of the USB-6009's, or (a serial board, whose one ADC range is
+    its own, from its HELLO_ACK, and is not set by the host) any positive number of volts."""
+    if backend == "serial":
+        if not (isinstance(range_v, (int, float)) and range_v > 0):
+            raise ConfigError(f"{where} = {range_v}; allowed: above 0 V (a serial board reads with its own "
+                              f"ADC range, from its HELLO_ACK)")
+    elif float(range_v) not in DAQ_RANGES_V:
+        raise ConfigError(f"{where} = {range_v}; allowed: {', '.join(f'{r:g}' for r in DAQ_RANGES_V)} (USB-6009)")
+
+
+def _wiring(rig: str, doc: dict, source: str, backend: str = "sim") -> Wiring:
     base = default_wiring(rig)
     roles = RIG_ROLES[rig]
     allowed = {"sample_rate_hz", "block_s", "rpm_per_volt", *roles}
@@ -162,9 +191,7 @@ def _wiring(rig: str, doc: dict, source: str) -> Wiring:
     if unknown:
         raise ConfigError(f"{source}: {rig}.{unknown[0]} is unknown; allowed: {', '.join(sorted(allowed))}")
     rate = float(_get(doc, "sample_rate_hz", (int, float), f"{rig}.", base.sample_rate_hz))
-    if not 1 <= rate <= usb6009.MAX_AGGREGATE_RATE_HZ:
-        raise ConfigError(f"{source}: {rig}.sample_rate_hz = {rate:g}; "
-                          f"allowed: 1 to {usb6009.MAX_AGGREGATE_RATE_HZ:g} (USB-6009)")
+    _check_rate(f"{source}: {rig}.sample_rate_hz", rate, backend)
     block_s = float(_get(doc, "block_s", (int, float), f"{rig}.", base.block_s))
     if not 0.001 <= block_s <= 1.0:
         raise ConfigError(f"{source}: {rig}.block_s = {block_s:g}; allowed: 0.001 to 1 s (about 0.1 s is advised for the motor)")
@@ -175,14 +202,14 @@ def _wiring(rig: str, doc: dict, source: str) -> Wiring:
     for role in roles:
         if role not in doc:
             continue
-        channels[role] = _channel(rig, role, _get(doc, role, dict, f"{rig}."), roles[role], source)
+        channels[role] = _channel(rig, role, _get(doc, role, dict, f"{rig}."), roles[role], source, backend)
     return Wiring(rig, channels, sample_rate_hz=rate, block_s=block_s, rpm_per_volt=kn)
 
 
 CHANNEL_KEYS = {"channel", "kind", "range_v", "terminal", "scale", "offset", "units"}
 
 
-def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str) -> Channel:
+def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str, backend: str = "sim") -> Channel:
     where = f"{rig}.{role}."
     unknown = sorted(set(doc) - CHANNEL_KEYS)
     if unknown:
@@ -195,9 +222,8 @@ def _channel(rig: str, role: str, doc: dict, kinds: tuple[str, ...], source: str
         raise ConfigError(f"{source}: {where}kind = {kind!r}; allowed for {role}: {', '.join(kinds)}")
     assert kind in KINDS
     range_v = _get(doc, "range_v", (int, float), where, 10.0 if kind == "ai" else None)
-    if kind == "ai" and float(range_v) not in DAQ_RANGES_V:
-        raise ConfigError(f"{source}: {where}range_v = {range_v}; "
-                          f"allowed: {', '.join(f'{r:g}' for r in DAQ_RANGES_V)} (USB-6009)")
+    if kind == "ai":
+        _check_range(f"{source}: {where}range_v", range_v, backend)
     terminal = _get(doc, "terminal", str, where, "diff")
     if terminal not in TERMINALS:
         raise ConfigError(f"{source}: {where}terminal = {terminal!r}; allowed: {', '.join(TERMINALS)}")

@@ -340,6 +340,9 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
             w.writerow(["figure", *[fa.name for fa, _ in rows]])
             for k in keys:
                 w.writerow([k, *["" if fa.metrics[k] is None else fa.metrics[k] for fa, _ in rows]])
+                if any(fa.metrics[k] is None for fa, _ in rows):   # a blank figure says why, as the page does
+                    w.writerow([f"why {k} is n/a",
+                                *["" if fa.metrics[k] is not None else fa.reasons.get(k, "") for fa, _ in rows]])
             w.writerow(["status", *[fa.status for fa, _ in rows]])
         csvs.append(csv_path)
         parts.append(f"<p>Table as CSV: <code>{esc(csv_path.name)}</code></p>")

@@ -154,7 +154,7 @@ def prepare(request: RunRequest) -> Plan:
     """Check everything that can be checked before the rig is touched."""
     name = prepare_name(request.name)
     try:
-        cfg = load_config(request.config)
+        cfg = load_config(request.config, request.backend)
     except ConfigError as exc:
         raise UsageProblem(str(exc)) from None
     if name.pressure_bar is not None and name.pressure_bar > cfg.max_pressure_bar:

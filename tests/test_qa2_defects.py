@@ -141,3 +141,76 @@ def test_a_start_that_runs_forwards_is_not_called_backwards():
     assert backwards(np.r_[np.linspace(0, -40, 50), np.linspace(-40, 480, 500)]) == ""
     assert backwards(np.zeros(10)) == "" and backwards(np.array([])) == ""
     assert backwards(np.linspace(0, -900, 100)) == ": the shaft turned backwards (negative speed, down to -900 rpm)"
+
+
+# -- the campaign CSV: a blank figure carries its reason, as the page's n/a does
+def test_the_campaign_csv_gives_the_reason_of_each_blank_figure(tmp_path):
+    import csv
+
+    res = run_pamrig(["sweep", "p7a15sp86", "--seed", "1", "--out", "camp", "--rest-s", "0.1",
+                      "--steady-s", "0.5", "--runout-s", "1"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    rows = {r[0]: r[1:] for r in csv.reader((tmp_path / "camp" / "report_running.csv").read_text().splitlines())}
+    assert rows["air_per_rev_nl"] == [""]
+    assert rows["why air_per_rev_nl is n/a"] == ["the air use comes from the simulated supply mass flow: "
+                                                 "analyze with --source sim"]
+    assert float(rows["omega0_rpm"][0]) > 200 and "why omega0_rpm is n/a" not in rows
+    blank = [k for k, v in rows.items() if v == [""]]
+    assert blank and all(rows[f"why {k} is n/a"][0] for k in blank)
+
+
+# -- a serial board's wiring is checked against the board's limits, not the USB-6009's
+SERIAL_WIRING = ('[motor]\nsample_rate_hz = {rate}\n[motor.tacho]\nchannel = "adc0"\nrange_v = 3.3\n'
+                 '[motor.optocoupler_supply]\nkind = "do"\nchannel = "out0"\n')
+
+
+def test_the_usb6009s_limits_are_said_as_the_usb6009s(tmp_path):
+    (tmp_path / "daq.toml").write_text('backend = "daqmx"\n' + SERIAL_WIRING.format(rate=50000))
+    line = _one_line(run_pamrig(["run", "p7a15sp86", "--config", "daq.toml"], tmp_path))
+    assert line.endswith("motor.sample_rate_hz = 50000; allowed: 1 to 48000 (USB-6009)"), line
+
+
+def test_a_serial_boards_wiring_is_not_held_to_the_usb6009s_limits():
+    from pamrig.config import tomllib
+
+    from pamrig.config import ConfigError, config_from_dict
+
+    doc = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=50000))
+    cfg = config_from_dict(doc, "b.toml")
+    assert cfg.wiring["motor"].sample_rate_hz == 50000 and cfg.wiring["motor"].channels["tacho"].range_v == 3.3
+    with pytest.raises(ConfigError, match=r"\(USB-6009\)"):
+        config_from_dict(doc | {"backend": "daqmx"}, "b.toml")
+    with pytest.raises(ConfigError, match=r"\(USB-6009\)"):                 # the file's board, --backend daqmx
+        config_from_dict(doc, "b.toml", backend_override="daqmx")
+    config_from_dict(doc | {"backend": "sim"}, "b.toml", backend_override="serial")
+    bad = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=47000.5))
+    with pytest.raises(ConfigError) as e:
+        config_from_dict(bad, "b.toml")
+    assert "USB-6009" not in str(e.value) and "a whole number 1 to 4294967295 S/s (the serial protocol's" in str(e.value)
+    neg = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=47000).replace("3.3", "-1"))
+    with pytest.raises(ConfigError, match="range_v = -1; allowed: above 0 V .a serial board reads with its own"):
+        config_from_dict(neg, "b.toml")
+
+
+@pytest.mark.timeout(60)
+def test_a_serial_board_runs_at_its_own_rate_and_refuses_one_above_it(tmp_path):
+    """The emulated board streams 50 kS/s at most (its HELLO_ACK): 50 kS/s runs, 60 kS/s is refused by the board."""
+    from drivers.rigs.motor import MotorManualSettings
+    from pamrig.runfile import RunFile
+    from sim_backend.emulator import BoardEmulator
+
+    settings = MotorManualSettings(configuration="running", pressure_bar=7, spindle_pct=86, beta_deg=48,
+                                   displacement_deg=0.0, release_after_s=None)
+    short = ["--yes", "--rest-s", "0.1", "--steady-s", "0.3", "--runout-s", "0.3", "--max-accel-s", "4"]
+    for rate in (50000, 60000):
+        (tmp_path / "b.toml").write_text('backend = "serial"\n' + SERIAL_WIRING.format(rate=rate))
+        with BoardEmulator("motor", settings, seed=1) as emu:
+            res = run_pamrig(["run", "p7a15sp86", "--config", "b.toml", "--port", emu.port, *short], tmp_path)
+        if rate == 50000:
+            assert res.returncode == 0, res.stderr
+            with RunFile(tmp_path / "runs" / "p7a15sp86v1.h5") as r:
+                assert r.sample_rate("tacho_v") == 50000 and r.status == "complete"
+        else:
+            assert res.returncode == 2
+            assert _one_line(res).endswith("60000 S/s is more than the board 'pamrig-emulator (motor)' streams "
+                                           "(50000 S/s at most)")
