@@ -88,15 +88,15 @@ class Parameter:
         if self.type == "choice":
             return ", ".join(self.choices)
         lo, hi = self.minimum, self.maximum
-        top = None if hi is None else f"below {hi:g}" if self.exclusive_maximum else f"up to {hi:g}"
-        if lo is not None and hi is not None:
+        if hi is not None:
+            top = f"below {hi:g}" if self.exclusive_maximum else f"up to {hi:g}"
+            if lo is None:
+                return top
             if self.exclusive_minimum:
                 return f"above {lo:g} {top}"
             return f"{lo:g} to below {hi:g}" if self.exclusive_maximum else f"{lo:g} to {hi:g}"
         if lo is not None:
             return f"above {lo:g}" if self.exclusive_minimum else f"{lo:g} or more"
-        if hi is not None:
-            return top
         return "any number"
 
     def check(self, value: Any) -> Any:
