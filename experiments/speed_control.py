@@ -301,12 +301,15 @@ class _Loop:
     def __init__(self, run: SpeedControlledRun, s: Session, rig: SupportsCommutation):
         self.run, self.s, self.rig = run, s, rig
         self.ctl = run.controller()
-        self.ctl.update(0.0, 0.0)          # at rest: the strongest windows, to start
+        self.ctl.update(0.0, 0.0)
         self.speed = TurnSpeed(s.rate)
         self.dt_s = s.block_samples / s.rate
         self.highest_rpm = self.last_rpm = 0.0
         self.still_s = 0.0                 # how long the motor has not turned
-        self.windows = self.ctl.windows()
+        # at rest: the strongest windows, to start. A motor at rest keeps the windows it has
+        # (the board loads new ones at the next count), and a low set speed's first output
+        # (u = u_ff + K, K small) may be windows too weak to start it from its rest angle
+        self.windows = self.ctl.schedule.windows(1.0)
 
     def switch_on(self) -> None:
         self.rig.set_commutation(self.windows)
