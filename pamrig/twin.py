@@ -177,7 +177,8 @@ def setup_from_run(run) -> Setup:
     from .instants import describe_detected, running_instants, vibration_trigger
 
     if run.rig != "motor":
-        raise SetupError(f"{run.name}: a {run.rig} run; the simulated twin is the 5/2 crank motor's: "
+        article = "an" if str(run.rig)[:1] in "aeiou" else "a"
+        raise SetupError(f"{run.name}: {article} {run.rig} run; the simulated twin is the 5/2 crank motor's: "
                          f"allowed: runs on the rig 'motor'")
     if run.protocol not in FIGURE_KEYS:
         raise SetupError(f"{run.name}: protocol {run.protocol!r}; the twin runs: {', '.join(FIGURE_KEYS)}")

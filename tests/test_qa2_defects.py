@@ -227,3 +227,11 @@ def test_a_low_set_speed_starts_the_motor_and_is_held_or_refused_for_what_it_is(
     assert low.returncode == 1
     last = low.stderr.strip().splitlines()[-1]
     assert "200 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 2" in last, last
+
+
+def test_compare_refuses_an_arm_run_in_plain_english(tmp_path):
+    assert run_pamrig(["run", "arm-step20", "--seed", "1", "--pre-s", "0.2", "--hold-s", "0.3"], tmp_path).returncode == 0
+    res = run_pamrig(["compare", "runs/arm-step20v1.h5"], tmp_path)
+    assert res.returncode == 2
+    assert _one_line(res).endswith("arm-step20v1: an arm run; the simulated twin is the 5/2 crank motor's: "
+                                   "allowed: runs on the rig 'motor'")
