@@ -70,6 +70,10 @@ def text_lines(c: Comparison) -> list[str]:
              f"  {'figure':<22} {'measured':>11} {'simulated':>11} {'rel. error':>11}"]
     if c.setup.detected:
         lines.insert(1, f"  found in the signal (the file's events lack them): {c.setup.detected}")
+    if c.setup.rig == "motor-2v":
+        lines.insert(1, f"  twin: {_described(c.setup)}")
+    if c.setup.assumed:
+        lines.insert(1, f"  not in the file, so the twin assumes: {c.setup.assumed}")
     for r in c.rows():
         rel = "n/a" if r["rel_error"] is None else f"{r['rel_error']:+.1%}"
         lines.append(f"  {r['key']:<22} {f(r['measured']):>11} {f(r['simulated']):>11} {rel:>11}")
@@ -117,13 +121,11 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
     s = c.setup
     end = len(c.twin.tacho_v) / c.twin.sample_rate_hz
     events = [(e.t_s, e.kind if e.kind != "phase" else e.detail) for e in c.twin.events
-              if e.kind in ("start", "switch_off", "trigger") or (e.kind == "phase" and e.detail == "steady")]
+              if e.kind in ("start", "switch_off", "trigger") or (e.kind == "phase" and e.detail in ("steady", "hold"))]
     parts = [f"<h1>{esc(c.name)}: measured and simulated</h1>",
              f"<p>File <code>{esc(path.name)}</code>; twin: parameter set <code>{esc(c.parameter_set)}</code>, "
-             f"{esc(s.protocol)} test at {s.pressure_bar:g} bar"
-             + (f", throttle {s.spindle_pct:g} %, pre-shift {s.beta_deg:g} deg" if s.protocol == "running"
-                else f", displacement {s.displacement_deg:g} deg")
-             + (", lined up at the start" if s.protocol == "running" else ", lined up at the trigger") + ".</p>",
+             f"{esc(_described(s))}.</p>"
+             + (f"<p>Not in the file, so the twin assumes: {esc(s.assumed)}.</p>" if s.assumed else ""),
              "<h2>Figures</h2><table><tr><th class='l'>figure</th><th>measured</th><th>simulated</th>"
              "<th>relative error</th></tr>" + rows + "</table>",
              "<h2>Speed over the whole run</h2>" + _overlay(run, c.twin, 0.0, end, "whole run", events)]
@@ -138,8 +140,35 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
     return _page(f"{esc(c.name)} compared", parts)
 
 
+def _described(s: Setup) -> str:
+    """The experiment the twin ran, in words (the rig, the settings, where it is lined up)."""
+    rig = " on the two-valve motor" if s.rig == "motor-2v" else ""
+    if s.protocol == "vibration":
+        return f"vibration test{rig} at {s.pressure_bar:g} bar, displacement {s.displacement_deg:g} deg, lined up at the trigger"
+    if s.protocol == "speed":
+        v = dict(s.values)
+        return (f"speed-controlled test{rig} at {s.pressure_bar:g} bar, throttle {s.spindle_pct:g} %, set speed "
+                f"{v.get('speed_setpoint_rpm')} rpm, windows {v.get('windows')}, k_p {v.get('speed_kp')}, "
+                f"T_i {v.get('speed_ti_s')} s (the protocol and its controller run on the simulated rig), lined up at the start")
+    how = (f"fill windows {windows_text(s.windows)}" if s.windows is not None else f"pre-shift {s.beta_deg:g} deg")
+    return f"running test{rig} at {s.pressure_bar:g} bar, throttle {s.spindle_pct:g} %, {how}, lined up at the start"
+
+
+def windows_text(w) -> str:
+    """A motor-2v run's fill windows in words."""
+    return f"muscle 1 {w.on_1_deg:g}-{w.off_1_deg:g} deg, muscle 2 {w.on_2_deg:g}-{w.off_2_deg:g} deg"
+
+
 def _phases(s: Setup, events: list, end: float) -> list[tuple[str, float, float]]:
     """The windows plotted per phase (title, from, to) [s]."""
+    if s.protocol == "speed":
+        t = {k: t for t, k in events}
+        t_start, t_off = t.get("start", s.t_start), t.get("switch_off", s.t_off)
+        if t_start is None or t_off is None:
+            raise SetupError("the twin's run has no start or no switch-off to plot the phases from")
+        t_hold = t.get("hold", min(t_off, t_start + 1.0))
+        return [("reach", t_start - 0.05, t_hold), ("hold", t_hold, min(t_off, t_hold + 0.5)),
+                ("run-out", t_off, min(end, t_off + 3.0))]
     if s.protocol == "running":
         t_start, t_off = s.need("t_start", "t_off")
         t_steady = next((t for t, k in events if k == "steady"), t_start + 1.0)

@@ -12,6 +12,11 @@ trigger for a vibration test).
 rig would record (its offset, noise with a fixed seed and the ADC's 14 bits); it
 returns an in-memory run that :func:`pamrig.analyze.analyze_run` reads like a
 file, so the twin's figures are computed by the very code ``pamrig analyze`` uses.
+
+Runs of the two-valve motor (rig ``motor-2v``) are twinned too: their running and
+vibration tests on its plant with the fill windows the file recorded, its
+speed-controlled test by running the protocol and its controller on the simulated rig
+(:mod:`pamrig.twin2v`).
 """
 
 from __future__ import annotations
@@ -37,7 +42,9 @@ def _figures_of(protocol: str) -> tuple[str, ...]:
 
 
 #: the figures ``pamrig analyze`` gives for each motor protocol from a measurement (the kinds' declarations)
-FIGURE_KEYS = {k: _figures_of(k) for k in ("vibration", "running")}
+FIGURE_KEYS = {k: _figures_of(k) for k in ("vibration", "running", "speed")}
+#: the rigs the twin simulates: the 5/2 crank motor, and its two-valve variant (:mod:`pamrig.twin2v`)
+TWIN_RIGS = ("motor", "motor-2v")
 #: the tacho input's range on the lab's wiring [V] (its ADC steps are part of the signal)
 TACHO_RANGE_V = float(facts.DEFAULT_CHANNELS["tacho"]["range_v"])
 #: seed of the twin's tacho noise: the same noise for every parameter set, so a fit sees smooth figures
@@ -83,6 +90,14 @@ class Setup:
     #: their kinds: the twin's run leaves those events out, so analyze finds them the same way
     detected: str = ""
     found: tuple[str, ...] = ()
+    #: the rig: the 5/2 motor, or the two-valve motor (``motor-2v``), whose fill windows
+    #: (a :class:`drivers.rigs.motor2v.Commutation`) a running test's file recorded
+    rig: str = "motor"
+    windows: Any = None
+    #: the speed-controlled test: every parameter value of its kind, as sorted (key, value) pairs
+    values: tuple = ()
+    #: what the twin assumed because the run file did not say it (words; empty: nothing)
+    assumed: str = ""
 
     @property
     def figure_keys(self) -> tuple[str, ...]:
@@ -114,18 +129,22 @@ def protocol_durations(name) -> dict:
 
 
 def _parsed(text: str):
+    from .kinds.speed import SpeedName
     from .names import NameError_, RunningName, VibrationName, parse
     try:
         name = parse(text)
     except NameError_ as exc:
         raise SetupError(str(exc)) from None
-    if not isinstance(name, (RunningName, VibrationName)):
+    if not isinstance(name, (RunningName, VibrationName, SpeedName)):
         raise SetupError(f"{text}: not a motor experiment (running test p<bar>a<setting>sp<percent>, "
-                         f"vibration test p<bar>a<degrees>)")
+                         f"vibration test p<bar>a<degrees>, speed-controlled test p<bar>sp<percent>n<rpm>)")
     return name
 
 
 def _setup(name) -> Setup:
+    if name.protocol == "speed":
+        from .twin2v import speed_setup
+        return speed_setup(name)
     base = dict(name=name.base, protocol=name.protocol, pressure_bar=float(name.pressure_bar),
                 **protocol_durations(name))
     if name.protocol == "running":
@@ -168,6 +187,17 @@ class _Events:
         return [e.t_s for e in self.events if e.kind == kind]
 
 
+def _check_twinnable(run) -> None:
+    """:class:`SetupError` unless the twin runs this file's rig and protocol and it has a tacho."""
+    if run.rig not in TWIN_RIGS:
+        raise SetupError(f"{run.name}: a run on the rig {run.rig!r}; the simulated twin is the crank motor's: "
+                         f"allowed: runs on the rigs {' and '.join(repr(r) for r in TWIN_RIGS)}")
+    if run.protocol not in FIGURE_KEYS:
+        raise SetupError(f"{run.name}: protocol {run.protocol!r}; the twin runs: {', '.join(FIGURE_KEYS)}")
+    if "tacho_v" not in run.signal_names:
+        raise SetupError(f"{run.name}: no tacho_v signal to compare with")
+
+
 def setup_from_run(run) -> Setup:
     """The experiment of a motor run file: its settings (the file's parameters, else its
     name) and its timing (its events; where they are missing, the instants
@@ -176,13 +206,10 @@ def setup_from_run(run) -> Setup:
     from .analyze import speed_source
     from .instants import describe_detected, running_instants, vibration_trigger
 
-    if run.rig != "motor":
-        raise SetupError(f"{run.name}: a {run.rig} run; the simulated twin is the 5/2 crank motor's: "
-                         f"allowed: runs on the rig 'motor'")
-    if run.protocol not in FIGURE_KEYS:
-        raise SetupError(f"{run.name}: protocol {run.protocol!r}; the twin runs: {', '.join(FIGURE_KEYS)}")
-    if "tacho_v" not in run.signal_names:
-        raise SetupError(f"{run.name}: no tacho_v signal to compare with")
+    _check_twinnable(run)
+    if run.protocol == "speed":
+        from .twin2v import speed_setup_from_run
+        return speed_setup_from_run(run)
     try:
         s = setup_from_name(run.name)
     except SetupError:
@@ -212,6 +239,9 @@ def setup_from_run(run) -> Setup:
             raise SetupError(f"{run.name}: no trigger in the file's events nor in its signal (the shaft never "
                              f"moved?), so the twin cannot be lined up with it")
         changes.update(t_trigger=t_trig, ringdown_s=max(0.0, length - t_trig))
+    if run.rig == "motor-2v":
+        from .twin2v import two_valve_changes
+        changes.update(two_valve_changes(run, s))
     return replace(s, sample_rate_hz=src.fs, detected=describe_detected(detected) if detected else "",
                    found=tuple(detected), **changes)
 
@@ -298,15 +328,30 @@ def _tacho(omega: np.ndarray, params, rng) -> np.ndarray:
 
 
 def simulate_twin(setup: Setup, params, seed: int | None = TWIN_SEED) -> TwinRun:
-    """The twin's recording of ``setup`` with the motor parameters ``params``."""
+    """The twin's recording of ``setup`` with the motor parameters ``params`` (on the two-valve
+    motor: its plant, :mod:`pamrig.twin2v`)."""
+    if setup.rig == "motor-2v":
+        return _simulate_2v(setup, params, seed)
     rng = np.random.default_rng(seed)
     if setup.protocol == "vibration":
         return _simulate_vibration(setup, params, rng)
     return _simulate_running(setup, params, rng)
 
 
-def _simulate_vibration(setup: Setup, params, rng) -> TwinRun:
-    """Displace, release, and keep the ring-down from the pre-trigger on, as the protocol records it."""
+def _simulate_2v(setup: Setup, params, seed: int | None) -> TwinRun:
+    """The two-valve motor: the speed-controlled test runs its protocol on the simulated rig;
+    the running and the vibration tests run as on the 5/2 motor, on the two-valve plant."""
+    from . import twin2v
+    if setup.protocol == "speed":
+        return twin2v.simulate_speed(setup, params, seed)
+    rng = np.random.default_rng(seed)
+    simulate = _simulate_vibration if setup.protocol == "vibration" else _simulate_running
+    return twin2v.on_two_valves(simulate(setup, params, rng, twin2v.plant_maker(setup)), setup)
+
+
+def _simulate_vibration(setup: Setup, params, rng, make_plant=None) -> TwinRun:
+    """Displace, release, and keep the ring-down from the pre-trigger on, as the protocol records it
+    (``make_plant(params, settings, fs)``: the plant, the 5/2 motor's by default)."""
     from sim_backend.motor import MotorPlant, MotorSettings
 
     fs = setup.sample_rate_hz
@@ -315,7 +360,7 @@ def _simulate_vibration(setup: Setup, params, rng) -> TwinRun:
     release = max(release_after_s, t_trig + setup.block_s)
     settings = MotorSettings(configuration="vibration", supply_pressure_bar=setup.pressure_bar,
                              displacement_deg=setup.displacement_deg, release_at_s=release)
-    plant = MotorPlant(params, settings, fs)
+    plant = (make_plant or MotorPlant)(params, settings, fs)
     n = _samples(release + 1.0 + ringdown_s, fs)
     omega = plant.advance(n)[:, 1].copy()
     tacho = _tacho(omega, params, rng)
@@ -383,14 +428,15 @@ def _run_to_steady(shaft: _Shaft, setup: Setup, t_start: float) -> float:
     return shaft.t
 
 
-def _simulate_running(setup: Setup, params, rng) -> TwinRun:
-    """Rest, start, accelerate to the steady state, switch off and run out, at the setup's times."""
+def _simulate_running(setup: Setup, params, rng, make_plant=None) -> TwinRun:
+    """Rest, start, accelerate to the steady state, switch off and run out, at the setup's times
+    (``make_plant(params, settings, fs)``: the plant, the 5/2 motor's by default)."""
     from sim_backend.motor import MotorPlant, MotorSettings
 
     fs = setup.sample_rate_hz
     settings = MotorSettings(configuration="running", supply_pressure_bar=setup.pressure_bar,
                              spindle_pct=setup.spindle_pct, beta_deg=setup.beta_deg)
-    shaft = _Shaft(MotorPlant(params, settings, fs), fs)
+    shaft = _Shaft((make_plant or MotorPlant)(params, settings, fs), fs)
     (t_start,) = setup.need("t_start")
     shaft.advance_to(t_start)
     shaft.plant.set_optocoupler_supply(True)

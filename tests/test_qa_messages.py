@@ -17,12 +17,23 @@ def two_valve_run(tmp_path_factory):
     return d / "runs" / "p7a15sp86v1.h5"
 
 
-def test_compare_refuses_a_two_valve_run_saying_what_it_twins(two_valve_run, tmp_path):
+def test_compare_refuses_a_run_of_another_rig_saying_what_it_twins(two_valve_run, tmp_path):
+    """The twin is the crank motor's, 5/2 or two-valve (tests/test_twin_2v.py compares the
+    latter); a file of another rig is one line naming the rigs it twins."""
+    import shutil
+
+    import h5py
+
+    arm = tmp_path / "p7a15sp86v9.h5"
+    shutil.copy(two_valve_run, arm)
+    with h5py.File(arm, "r+") as f:
+        f.attrs["rig"] = "arm"
     out = tmp_path / "cmp.html"
-    res = CliRunner().invoke(main, ["compare", str(two_valve_run), "-o", str(out)])
+    res = CliRunner().invoke(main, ["compare", str(arm), "-o", str(out)])
     assert res.exit_code == 2
     lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and "a motor-2v run" in lines[0] and "allowed: runs on the rig 'motor'" in lines[0]
+    assert len(lines) == 1 and "a run on the rig 'arm'" in lines[0], lines
+    assert "allowed: runs on the rigs 'motor' and 'motor-2v'" in lines[0]
     assert not out.exists()
 
 
