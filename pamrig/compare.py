@@ -121,7 +121,8 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
     s = c.setup
     end = len(c.twin.tacho_v) / c.twin.sample_rate_hz
     events = [(e.t_s, e.kind if e.kind != "phase" else e.detail) for e in c.twin.events
-              if e.kind in ("start", "switch_off", "trigger") or (e.kind == "phase" and e.detail in ("steady", "hold"))]
+              if e.kind in ("start", "switch_off", "trigger")
+              or (e.kind == "phase" and e.detail in ("steady", "hold"))]
     parts = [f"<h1>{esc(c.name)}: measured and simulated</h1>",
              f"<p>File <code>{esc(path.name)}</code>; twin: parameter set <code>{esc(c.parameter_set)}</code>, "
              f"{esc(_described(s))}.</p>"
@@ -144,12 +145,14 @@ def _described(s: Setup) -> str:
     """The experiment the twin ran, in words (the rig, the settings, where it is lined up)."""
     rig = " on the two-valve motor" if s.rig == "motor-2v" else ""
     if s.protocol == "vibration":
-        return f"vibration test{rig} at {s.pressure_bar:g} bar, displacement {s.displacement_deg:g} deg, lined up at the trigger"
+        return (f"vibration test{rig} at {s.pressure_bar:g} bar, displacement {s.displacement_deg:g} deg, "
+                f"lined up at the trigger")
     if s.protocol == "speed":
         v = dict(s.values)
         return (f"speed-controlled test{rig} at {s.pressure_bar:g} bar, throttle {s.spindle_pct:g} %, set speed "
                 f"{v.get('speed_setpoint_rpm')} rpm, windows {v.get('windows')}, k_p {v.get('speed_kp')}, "
-                f"T_i {v.get('speed_ti_s')} s (the protocol and its controller run on the simulated rig), lined up at the start")
+                f"T_i {v.get('speed_ti_s')} s (the protocol and its controller run on the simulated rig), "
+                f"lined up at the start")
     how = (f"fill windows {windows_text(s.windows)}" if s.windows is not None else f"pre-shift {s.beta_deg:g} deg")
     return f"running test{rig} at {s.pressure_bar:g} bar, throttle {s.spindle_pct:g} %, {how}, lined up at the start"
 

@@ -60,7 +60,8 @@ def windows_of_run(run):
         return None
     if len(given) != len(WINDOW_KEYS):
         raise SetupError(f"{run.name}: the file records {', '.join(given)} but not "
-                         f"{', '.join(k for k in WINDOW_KEYS if k not in given)}: the fill windows are all four or none")
+                         f"{', '.join(k for k in WINDOW_KEYS if k not in given)}: "
+                         f"the fill windows are all four or none")
     try:
         return Commutation(*(float(p[k]) for k in WINDOW_KEYS))
     except ValueError as exc:
@@ -177,8 +178,8 @@ def speed_setup_from_run(run) -> Setup:
         block_s = s.block_s
         assumed = ", ".join(filter(None, (assumed, f"the controller's block of {block_s:g} s (the file's "
                                                     f"configuration does not say it)")))
-    return replace(s, assumed=assumed, block_s=block_s, t_start=ins.start_s, t_steady=ins.steady_from_s, t_off=ins.switch_off_s, t_end=length,
-                   values=_frozen(values), sample_rate_hz=src.fs,
+    return replace(s, assumed=assumed, block_s=block_s, t_start=ins.start_s, t_steady=ins.steady_from_s,
+                   t_off=ins.switch_off_s, t_end=length, values=_frozen(values), sample_rate_hz=src.fs,
                    detected=describe_detected(detected) if detected else "", found=tuple(detected))
 
 
