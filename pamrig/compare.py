@@ -70,6 +70,8 @@ def text_lines(c: Comparison) -> list[str]:
              f"  {'figure':<22} {'measured':>11} {'simulated':>11} {'rel. error':>11}"]
     if c.setup.detected:
         lines.insert(1, f"  found in the signal (the file's events lack them): {c.setup.detected}")
+    if twin_failure(c):
+        lines.insert(1, f"  {twin_failure(c)}")
     if c.setup.rig == "motor-2v":
         lines.insert(1, f"  twin: {_described(c.setup)}")
     if c.setup.assumed:
@@ -78,6 +80,14 @@ def text_lines(c: Comparison) -> list[str]:
         rel = "n/a" if r["rel_error"] is None else f"{r['rel_error']:+.1%}"
         lines.append(f"  {r['key']:<22} {f(r['measured']):>11} {f(r['simulated']):>11} {rel:>11}")
     return lines
+
+
+def twin_failure(c: Comparison) -> str:
+    """Why the twin's run failed (a speed-controlled twin may, as its recording may), or ""."""
+    if c.twin.status != "failed":
+        return ""
+    why = next((e.detail for e in c.twin.events if e.kind == "error"), "no reason recorded")
+    return f"the twin's run failed ({'as' if c.measured.status == 'failed' else 'unlike'} the recording): {why}"
 
 
 # ---------------------------------------------------------------- the page
@@ -126,7 +136,8 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
     parts = [f"<h1>{esc(c.name)}: measured and simulated</h1>",
              f"<p>File <code>{esc(path.name)}</code>; twin: parameter set <code>{esc(c.parameter_set)}</code>, "
              f"{esc(_described(s))}.</p>"
-             + (f"<p>Not in the file, so the twin assumes: {esc(s.assumed)}.</p>" if s.assumed else ""),
+             + (f"<p>Not in the file, so the twin assumes: {esc(s.assumed)}.</p>" if s.assumed else "")
+             + (f"<p>{esc(twin_failure(c))[:1].upper()}{esc(twin_failure(c))[1:]}.</p>" if twin_failure(c) else ""),
              "<h2>Figures</h2><table><tr><th class='l'>figure</th><th>measured</th><th>simulated</th>"
              "<th>relative error</th></tr>" + rows + "</table>",
              "<h2>Speed over the whole run</h2>" + _overlay(run, c.twin, 0.0, end, "whole run", events)]
