@@ -122,3 +122,25 @@ def test_two_valve_runs_are_calibration_targets(runs, tmp_path):
     table.write_text("p7sp86n600,theta,0.2\n")
     with pytest.raises(cal.CalibrationInput, match="not a figure of a speed test"):
         cal.read_targets([table])
+
+
+def test_calibrate_recovers_a_known_parameter_from_a_speed_controlled_run(runs, tmp_path):
+    """The fit runs the controller again for every parameter vector: a "measured" run with the
+    viscous loss doubled gives it back (its ripple at the set speed and its run-out; a run-out
+    of 3 s, as by default: a shorter one leaves the damping ratio jumping with its last peaks)."""
+    from sim_backend.params import load_set
+
+    base = load_set("default")
+    true_viscous = 2.0 * base.values.viscous_n_m_s_per_rad
+    (tmp_path / "perturbed.toml").write_text(
+        base.with_values({"losses.viscous_n_m_s_per_rad": true_viscous}, name="perturbed").to_toml())
+    res = CliRunner().invoke(main, ["run", "p7sp86n600", "--hold-s", "1.0", "--config", str(runs / "m2v.toml"),
+                                    "--out", str(tmp_path), "--seed", "3", "--params", str(tmp_path / "perturbed.toml")])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(main, ["calibrate", str(tmp_path / "p7sp86n600v1.h5"), "--free",
+                                    "losses.viscous_n_m_s_per_rad", "-j", "1", "--json",
+                                    "--out", str(tmp_path / "fitted.toml")])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output.splitlines()[-1])
+    assert doc["converged"] and doc["cost_after"] < 0.01 * doc["cost_before"]
+    assert doc["parameters"]["losses.viscous_n_m_s_per_rad"] == pytest.approx(true_viscous, rel=0.05)
