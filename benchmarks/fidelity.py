@@ -3,12 +3,12 @@
 Prints one table: run, figure, measured, the ``report`` set (the published model),
 the ``lab`` set (calibrated), each with its relative error, and the mean |relative
 error| per set, over the targets in ``sim_backend/data/lab_targets.csv`` (the lab's
-vibration, run-out and throttle tables, docs/model.md). Each figure is what
+vibration, run-out and throttle tables and the first switch of p8a1sp100v1, docs/model.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
 Then a second table: the behaviour no set was fitted to (docs/model.md "What the lab
-observed on the rig": the qualitative findings and the report's switch points), each
+observed on the rig": the qualitative findings and the report's analysed start), each
 with pass/fail for the lab set, and, with ``--calibrate``, the wall time of the
 documented calibration that produces the lab set (``-j 2``, or each of ``--jobs 2,1``),
 with the machine's load average, and how far its result is from the shipped values.
@@ -34,11 +34,12 @@ TARGETS = ROOT / "sim_backend" / "data" / "lab_targets.csv"
 #: the command that produces the shipped lab set (docs/model.md "The lab set"), run from the tree's root
 LAB_FREE = ("inertia.attached_kg_m2,losses.viscous_n_m_s_per_rad,losses.coulomb_n_m,muscle.braid_friction_n_per_pa,"
             "muscle.hose_volume_m3,valve.inlet_conductance_m3_per_s_pa,valve.outlet_conductance_m3_per_s_pa,"
-            "valve.switching_delay_s,throttle.needle_conductance_max_m3_per_s_pa,throttle.spindle_dead_opening")
+            "valve.switching_delay_s,throttle.needle_conductance_max_m3_per_s_pa,throttle.spindle_dead_opening,"
+            "geometry.crank_phase_error_deg")
 CALIBRATION = ["calibrate", "sim_backend/data/lab_targets.csv", "--params", "prior", "-j", "2", "--free", LAB_FREE]
 #: what each figure must meet (issue's targets): relative tolerance
 TOLERANCE = {"frequency_hz": 0.10, "runout_frequency_hz": 0.10, "damping_ratio": 0.25,
-             "runout_damping_ratio": 0.25, "omega0_rpm": 0.15}
+             "runout_damping_ratio": 0.25, "omega0_rpm": 0.15, "first_switch_s": 0.10}
 
 
 def fidelity_table(sets=("report", "lab")):
@@ -93,10 +94,14 @@ def throttle_optimum(rows) -> None:
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
-#: the report's switch points after the start (docs/model.md "What the lab observed"): its analysed example switches first at t = 0.155 s
-#: (alpha 129.9 deg; its settings are not given, compared here at p8a1sp100), p8a1sp100v1 switches the
-#: second time at t = 0.163 s (counted as in the example: the start itself is not a switch point); tolerance here
-FIRST_SWITCH_S, SECOND_SWITCH_S, SWITCH_TOL = 0.155, 0.163, 0.10
+#: the report's analysed example (docs/model.md "What the lab observed on the rig"): the valve first switches
+#: at t = 0.155 s after the start, at alpha = 129.9 deg (so the half-disc setting was about a15, beta 48 deg),
+#: and the shaft reaches 180 deg, decelerating, at t = 0.1795 s; its pressure and throttle are not given: it is
+#: compared here at p8a15sp100 (the report: "about 0.16 s at 8 bar"); tolerance on each time
+EXAMPLE_SWITCH_S, EXAMPLE_180_S, SWITCH_TOL = 0.155, 0.1795, 0.10
+#: the last 50 deg before 180 deg, between the two times (how fast the first stroke ends): a difference of two
+#: readings, so a wider tolerance
+STROKE_TOL = 0.25
 
 
 def _increasing(values) -> bool:
@@ -119,6 +124,12 @@ def switch_s(run, k: int) -> float:
     return float(run.edge_times_s[k - 1]) if len(run.edge_times_s) >= k else math.nan
 
 
+def time_to_angle_s(run, angle_rad: float) -> float:
+    """Time from the start until the shaft has turned ``angle_rad`` from its rest position."""
+    reach = np.flatnonzero(run.alpha_rad - run.alpha_rad[0] >= angle_rad)
+    return float(run.t_s[reach[0]]) if reach.size else math.nan
+
+
 def time_to_rpm(run, rpm: float = 500.0) -> float | None:
     """Time from the start until the true speed first reaches ``rpm``."""
     reach = np.flatnonzero(run.speed_rpm >= rpm)
@@ -130,7 +141,7 @@ def _near(value: float, target: float) -> bool:
 
 
 def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
-    """The lab's qualitative findings and the report's switch points (docs/model.md), none fitted to:
+    """The lab's qualitative findings and the report's analysed example (docs/model.md), none fitted to:
     ``(check, what the rig does, what this set gives, pass)``."""
     from pamrig.twin import setup_from_name, twin_figures
 
@@ -143,8 +154,8 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
     cycles = [pressure[b]["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
     lam = {sp: throttle[sp]["non_uniformity"] for sp in throttle}
     smoothest = min((sp for sp in lam if lam[sp] is not None), key=lambda sp: lam[sp], default=None)
-    start = start_run(params)
-    t1, t2 = switch_s(start, 1), switch_s(start, 2)
+    start = start_run(params, 8, 100, 48.0)
+    t1, t180 = switch_s(start, 1), time_to_angle_s(start, math.pi)
     t500 = [time_to_rpm(start_run(params, 8, sp, 16.0)) for sp in (57, 71, 86, 100)]
     cycles_ok = None not in cycles and min(cycles[:2]) >= max(cycles[2:]) + 1
     return [
@@ -158,10 +169,12 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
          _slash(cycles, "{:.0f}"), cycles_ok),
         ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
          "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
-        ("first switch after the start, p8a1sp100 [s]", f"{FIRST_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%}; example)",
-         f"{t1:.3f}", _near(t1, FIRST_SWITCH_S)),
-        ("second switch after the start, p8a1sp100 [s]", f"{SECOND_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%}; v1)",
-         f"{t2:.3f}", _near(t2, SECOND_SWITCH_S)),
+        ("example: first switch, at p8a15sp100 [s]", f"{EXAMPLE_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%})",
+         f"{t1:.3f}", _near(t1, EXAMPLE_SWITCH_S)),
+        ("example: 180 deg reached, at p8a15sp100 [s]", f"{EXAMPLE_180_S:.4f} (+-{SWITCH_TOL:.0%})",
+         f"{t180:.4f}", _near(t180, EXAMPLE_180_S)),
+        ("example: first switch to 180 deg [ms]", f"{(EXAMPLE_180_S - EXAMPLE_SWITCH_S) * 1e3:.1f} (+-{STROKE_TOL:.0%})",
+         f"{(t180 - t1) * 1e3:.1f}", abs((t180 - t1) / (EXAMPLE_180_S - EXAMPLE_SWITCH_S) - 1) <= STROKE_TOL),
     ]
 
 

@@ -40,7 +40,8 @@ if TYPE_CHECKING:
 #: theta and lambda repeat D and the ripple)
 RUN_TARGET_KEYS = {
     "vibration": ("damping_ratio", "frequency_hz"),
-    "running": ("omega0_rpm", "ripple_rpm", "speed_rpm_at_0p16s", "runout_damping_ratio", "runout_frequency_hz"),
+    "running": ("omega0_rpm", "ripple_rpm", "speed_rpm_at_0p16s", "first_switch_s", "runout_damping_ratio",
+                "runout_frequency_hz"),
 }
 #: robust loss of the fit and its scale (relative error)
 LOSS, F_SCALE = "soft_l1", 0.1

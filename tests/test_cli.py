@@ -12,7 +12,7 @@ from pamrig import __version__
 from pamrig.cli import main
 from pamrig.runfile import RunFile
 
-SHORT = ["--rest-s", "0.1", "--max-accel-s", "1.5", "--steady-s", "1", "--runout-s", "1.5"]
+SHORT = ["--rest-s", "0.1", "--max-accel-s", "3", "--steady-s", "1", "--runout-s", "1.5"]
 
 
 def invoke(*args):

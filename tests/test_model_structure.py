@@ -122,13 +122,15 @@ def _first_switch_s(params):
 def test_the_first_switch_is_set_by_the_escape_from_the_dead_point():
     """docs/model.md "The start": the shaft leaves the dead point exponentially from the torque
     arm r sin(e), so each halving of the crank phase error e adds about the same time to the
-    first switch (t ~ ln(1/e) / lambda); halving the inlet's or the exhaust's conductance moves it
-    less than one halving of e."""
+    first switch (t ~ ln(1/e) / lambda); halving the inlet's, the exhaust's or the throttle's
+    conductance moves it less than one halving of e (at the lab set's e)."""
     lab = load_motor_parameters("lab")
-    t = [_first_switch_s(lab.replace(crank_phase_error_deg=e)) for e in (3.0, 1.5, 0.75)]
+    e = lab.crank_phase_error_deg
+    t = [_first_switch_s(lab.replace(crank_phase_error_deg=x)) for x in (4 * e, 2 * e, e)]
     assert t[0] < t[1] < t[2]
     assert (t[2] - t[1]) == pytest.approx(t[1] - t[0], rel=0.3)
     assert t[1] - t[0] > 0.01
-    for key in ("inlet_conductance_m3_per_s_pa", "outlet_conductance_m3_per_s_pa"):
+    for key in ("inlet_conductance_m3_per_s_pa", "outlet_conductance_m3_per_s_pa",
+                "needle_conductance_max_m3_per_s_pa"):
         halved = lab.replace(**{key: getattr(lab, key) / 2})
-        assert abs(_first_switch_s(halved) - t[0]) < t[1] - t[0], key
+        assert abs(_first_switch_s(halved) - t[2]) < t[2] - t[1], key

@@ -6,9 +6,15 @@ Definitions (docs/cli.md "Analyzing"):
 - ``delta-omega`` (ripple): the mean, over those revolutions, of the peak-to-peak
   speed within each revolution, on the 200 Hz low-passed signal;
 - ``lambda = delta-omega / omega0`` (degree of non-uniformity);
-- cycles to 500 rpm: half-turns (one cycle = between two switch points) completed
-  after the start before the speed first reaches 500 rpm; 0 = within the first;
+- cycles to 500 rpm: half-turns (one cycle = between two switch points, the start being
+  the first) completed after the start before the speed first reaches 500 rpm; 0 = within
+  the first. The switch points are the optocoupler's edges when they were recorded, else
+  where the angle integrated from the speed passes the half-disc's (180 deg - beta from the
+  rest position, then every half-turn);
 - speed 0.16 s after the start;
+- first switch: the time from the start until the angle integrated from the speed reaches
+  the half-disc's first switch point, 180 deg - beta from the rest position (the lab's
+  way of finding it in a recording of the tacho alone);
 - run-out: the ring-down after the switch-off, from the first reversal of the shaft.
 """
 
@@ -129,12 +135,33 @@ class Acceleration:
     cycles_to_500rpm: int | None
     t_to_500rpm_s: float | None
     speed_rpm_at_0p16s: float | None
+    first_switch_s: float | None = None
+
+
+def first_switch_s(ts: np.ndarray, ys: np.ndarray, switch_angle_deg: float | None) -> float | None:
+    """Time from ``ts[0]`` (the start) until the angle integrated from the speed ``ys`` [rpm]
+    first reaches ``switch_angle_deg``; None if it never does or the angle is not known."""
+    if switch_angle_deg is None or len(ts) < 2:
+        return None
+    angle = cumulative_trapezoid(ys * RPM_TO_RAD_S, ts, initial=0.0)
+    reach = np.flatnonzero(angle >= math.radians(switch_angle_deg))
+    if not reach.size:
+        return None
+    j = int(reach[0])
+    if j == 0:
+        return 0.0
+    # linear between the two samples around the crossing
+    a0, a1 = angle[j - 1], angle[j]
+    frac = (math.radians(switch_angle_deg) - a0) / (a1 - a0) if a1 > a0 else 1.0
+    return float(ts[j - 1] + frac * (ts[j] - ts[j - 1]) - ts[0])
 
 
 def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float,
                  half_turn_times_s: np.ndarray | None = None, cutoff_hz: float = 200.0,
-                 target_rpm: float = 500.0, at_s: float = 0.16) -> Acceleration:
-    """Half-turns before ``target_rpm`` is first reached, and the speed ``at_s`` after the start.
+                 target_rpm: float = 500.0, at_s: float = 0.16,
+                 switch_angle_deg: float | None = None) -> Acceleration:
+    """Half-turns before ``target_rpm`` is first reached, the speed ``at_s`` after the start,
+    and (given the half-disc's first switch point ``switch_angle_deg``) the first switch.
 
     Half-turns come from the optocoupler's edges when they are given, else from
     the angle integrated from the speed.
@@ -144,17 +171,25 @@ def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float
     ts, ys = t[i0:], y[i0:]
     at = t_start + at_s
     speed_at = float(np.interp(at, ts, ys)) if len(ts) and ts[-1] >= at else None
+    t_switch = first_switch_s(ts, ys, switch_angle_deg)
     reach = np.flatnonzero(ys >= target_rpm)
     if not reach.size:
-        return Acceleration(None, None, speed_at)
+        return Acceleration(None, None, speed_at, t_switch)
     t_reach = float(ts[reach[0]])
     if half_turn_times_s is not None and len(half_turn_times_s):
         edges = np.asarray(half_turn_times_s)
         cycles = int(np.sum((edges > t_start) & (edges <= t_reach)))
     else:
-        angle = cumulative_trapezoid(ys * RPM_TO_RAD_S, ts, initial=0.0)
-        cycles = int(math.floor(abs(angle[reach[0]]) / math.pi))
-    return Acceleration(cycles, t_reach - t_start, speed_at)
+        angle = abs(float(cumulative_trapezoid(ys * RPM_TO_RAD_S, ts, initial=0.0)[reach[0]]))
+        cycles = switch_points_passed(angle, switch_angle_deg)
+    return Acceleration(cycles, t_reach - t_start, speed_at, t_switch)
+
+
+def switch_points_passed(angle_rad: float, switch_angle_deg: float | None) -> int:
+    """How many switch points an angle ``angle_rad`` from the rest position has passed: they
+    lie at ``switch_angle_deg`` and every half-turn after it (180 deg when it is not known)."""
+    first = math.radians(180.0 if switch_angle_deg is None else switch_angle_deg)
+    return 0 if angle_rad < first else 1 + int(math.floor((angle_rad - first) / math.pi))
 
 
 def runout(t: np.ndarray, speed_rpm: np.ndarray, t_off: float, fs: float,

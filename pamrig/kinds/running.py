@@ -121,6 +121,7 @@ class RunningKind(Kind):
     figures = {
         "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
         "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
+        "first_switch_s": "first switch after the start [s]",
         "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
         "runout_frequency_hz": "run-out f [Hz]",
         "air_per_rev_nl": "air per revolution [NL], --source sim",
@@ -245,7 +246,7 @@ def commutation_of(rig: str, values: dict):
 
 
 # ---------------------------------------------------------------- the analysis, section by section
-ACC_KEYS = ("cycles_to_500rpm", "speed_rpm_at_0p16s")
+ACC_KEYS = ("cycles_to_500rpm", "speed_rpm_at_0p16s", "first_switch_s")
 SS_KEYS = ("omega0_rpm", "ripple_rpm", "non_uniformity")
 RO_KEYS = ("runout_theta", "runout_damping_ratio", "runout_frequency_hz")
 
@@ -264,12 +265,38 @@ def _acceleration(run, src, ins, fig) -> None:
         steady_from = ins.steady_from_s if ins.steady_from_s is not None else math.inf
         t_end = min(t_start + ACCEL_S, t_off if t_off is not None else math.inf, max(steady_from, t_start + 1.0))
         t, v = src.window(max(0.0, t_start - 0.05), t_end)
-        acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end))
-        fig.metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s)
+        switch_deg, no_switch = first_switch_angle_deg(run)
+        acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end),
+                              switch_angle_deg=switch_deg)
+        fig.metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s,
+                           first_switch_s=acc.first_switch_s)
         fig.details["acceleration"] = acc
         fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm")
         fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
+        fig.why(("first_switch_s",), no_switch or f"the shaft never turned {switch_deg:g} deg "
+                                                  f"(180 - beta) within {t_end - t_start:.2g} s of the start")
     fig.attempt(ACC_KEYS, accel)
+
+
+def first_switch_angle_deg(run) -> tuple[float | None, str | None]:
+    """The angle from the rest position at which the valve first switches after the start:
+    180 deg - beta for the half-disc, the end of muscle 2's fill window on motor-2v (the
+    run's parameters, else its name); else None and why."""
+    p = run.parameters or {}
+    if all(p.get(k) is not None for k in WINDOW_KEYS):
+        on_2, off_2 = float(p["on_2_deg"]) % 360.0, float(p["off_2_deg"]) % 360.0
+        if not (on_2 == 0.0 or on_2 > off_2):   # muscle 2's window must hold the rest position
+            return None, f"muscle 2's fill window [{on_2:g}, {off_2:g}) deg does not hold the rest position"
+        return off_2, None
+    beta = p.get("beta_deg")
+    if beta is None and p.get("setting") is not None:
+        beta = facts.beta_deg(float(p["setting"]))
+    if beta is None:
+        try:
+            beta = facts.beta_deg(KIND.parse(run.name).setting)
+        except NameError_:
+            return None, "neither the run's parameters nor its name give the half-disc's beta"
+    return 180.0 - float(beta), None
 
 
 def steady_figures(run, src, ins, fig) -> None:
