@@ -50,7 +50,7 @@ def sensitivity(params) -> None:
                         ("inlet_conductance_m3_per_s_pa", 0.5), ("needle_conductance_max_m3_per_s_pa", 0.5),
                         ("hose_volume_m3", 3.0), ("coulomb_n_m", 3.0), ("switching_delay_s", 5.0)):
         cases[f"{key} x{factor:g}"] = {key: getattr(params, key) * factor}
-    for e in (1.5, 1.0, 0.5):
+    for e in (3.0, 1.0, 0.1):
         cases[f"crank_phase_error_deg = {e:g}"] = {"crank_phase_error_deg": e}
     for label, change in cases.items():
         p = params.replace(**change)

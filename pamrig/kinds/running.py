@@ -190,7 +190,8 @@ class RunningKind(Kind):
     def headline(self, f: "Formatter") -> str:
         return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "
                 f"lambda {f('non_uniformity', '.4f')}, cycles to 500 rpm {f('cycles_to_500rpm', 'd')}, "
-                f"n(0.16 s) {f('speed_rpm_at_0p16s', '.0f')} rpm, run-out theta {f('runout_theta', '.3f')} "
+                f"n(0.16 s) {f('speed_rpm_at_0p16s', '.0f')} rpm, first switch {f('first_switch_s', '.3f')} s, "
+                f"run-out theta {f('runout_theta', '.3f')} "
                 f"D {f('runout_damping_ratio', '.4f')} f {f('runout_frequency_hz', '.2f')} Hz")
 
     # -- report
