@@ -88,7 +88,8 @@ WINDOW_KEYS = ("on_1_deg", "off_1_deg", "on_2_deg", "off_2_deg")
 _WINDOW_HELP = {"on_1_deg": "muscle 1's fill window opens", "off_1_deg": "muscle 1's fill window closes",
                 "on_2_deg": "muscle 2's fill window opens", "off_2_deg": "muscle 2's fill window closes"}
 WINDOWS = tuple(Parameter(k, "deg", None, f"motor-2v: {_WINDOW_HELP[k]} at this crank angle "
-                          "(all four or none: the half-disc's at the name's beta)", 0.0, 360.0)
+                          "(all four or none: the half-disc's at the name's beta)", 0.0, 360.0,
+                          exclusive_maximum=True)
                 for k in WINDOW_KEYS)
 
 
@@ -253,8 +254,11 @@ RO_KEYS = ("runout_theta", "runout_damping_ratio", "runout_frequency_hz")
 
 
 def _acceleration(run, src, ins, fig) -> None:
-    """Section I: cycles to 500 rpm and the speed 0.16 s after the start."""
+    """Section I: cycles to 500 rpm, the speed 0.16 s after the start, the first switch."""
+    from dataclasses import replace
+
     from pamrig import analysis as an
+    from pamrig.analysis.direction import backwards
     from pamrig.analyze import optocoupler_edges
 
     if ins.start_s is None:
@@ -269,13 +273,17 @@ def _acceleration(run, src, ins, fig) -> None:
         switch_deg, no_switch = first_switch_angle_deg(run)
         acc = an.acceleration(t, v, t_start, src.fs, half_turn_times_s=optocoupler_edges(run, t[0], t_end),
                               switch_angle_deg=switch_deg)
+        back = backwards(v if acc.t_to_500rpm_s is None else v[t <= t_start + acc.t_to_500rpm_s])
+        if back and acc.cycles_to_500rpm is not None:   # the half-turns counted ran the wrong way
+            acc = replace(acc, cycles_to_500rpm=None, t_to_500rpm_s=None)
+            fig.why(("cycles_to_500rpm",), "no forward start to count" + back + " before it reached 500 rpm")
         fig.metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s,
                            first_switch_s=acc.first_switch_s)
         fig.details["acceleration"] = acc
-        fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm")
+        fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm" + back)
         fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
-        fig.why(("first_switch_s",), no_switch or f"the shaft never turned {switch_deg:g} deg "
-                                                  f"(180 - beta) within {t_end - t_start:.2g} s of the start")
+        fig.why(("first_switch_s",), no_switch or f"the shaft never turned {switch_deg:g} deg forwards "
+                                                  f"within {t_end - t_start:.2g} s of the start" + back)
     fig.attempt(ACC_KEYS, accel)
 
 
@@ -307,8 +315,13 @@ def steady_figures(run, src, ins, fig) -> None:
     s_from, s_to = ins.steady_from_s, ins.steady_to_s
     if s_from is None or s_to is None or s_to <= s_from:
         timeout = [e.detail for e in run.events if e.kind in ("steady_timeout", "error")]
-        fig.why(SS_KEYS, ("no steady state: " + timeout[0]) if timeout else
-                "no steady window: not in the file's events, and the speed is nowhere steady")
+        if timeout:
+            fig.why(SS_KEYS, "no steady state: " + timeout[0])
+        else:
+            from pamrig.analysis.direction import backwards
+            t0 = ins.start_s or 0.0
+            fig.why(SS_KEYS, "no steady window: not in the file's events, and the speed is nowhere steady"
+                    + backwards(src.window(t0, t0 + ACCEL_S)[1]))
         return
 
     def steady():

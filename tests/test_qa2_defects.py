@@ -1,0 +1,216 @@
+"""Small defects a user met at pamrig's edges: each message says what is accepted, once."""
+
+import pytest
+
+from tests.conftest import run_pamrig
+
+
+def _one_line(res):
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+# -- the two-valve motor's fill windows: the declared bound is what Commutation accepts
+def test_a_fill_window_at_360_deg_is_refused_by_the_option_saying_below_360(tmp_path):
+    (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
+    res = run_pamrig(["run", "p7a15sp86", "--config", "m2v.toml", "--on-1-deg", "360", "--off-1-deg", "90",
+                      "--on-2-deg", "180", "--off-2-deg", "270"], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert "--on-1-deg 360.0: allowed 0 to below 360" in line, line
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_window_options_declare_the_bounds_commutation_accepts():
+    from drivers.rigs.motor2v import Commutation
+    from pamrig.kinds.base import ParameterError
+    from pamrig.kinds.running import WINDOWS
+
+    for p in WINDOWS:
+        assert p.allowed() == "0 to below 360"
+        assert p.check(359.9) == 359.9 and p.check(0) == 0.0
+        with pytest.raises(ParameterError, match="allowed 0 to below 360"):
+            p.check(360.0)
+    Commutation(359.9, 90.0, 180.0, 270.0)
+    with pytest.raises(ValueError, match="allowed: 0 to below 360 deg"):
+        Commutation(360.0, 90.0, 180.0, 270.0)
+
+
+# -- experiment names: each kind's form once, the version said once
+@pytest.mark.parametrize("bad", ["BAD", "p7a15sp", "armx"])
+def test_a_bad_name_lists_each_form_once_and_the_version_once(tmp_path, bad):
+    res = run_pamrig(["run", bad], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert line.count("v<n>") == 1 and "optional v<n>" not in line, line
+    forms = line.split("allowed: ", 1)[1].split("; each may end in a version v<n>")[0].split(", ")
+    assert len(forms) == len(set(forms)) > 1, forms
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_bad_arm_sequence_name_is_not_offered_an_angle(tmp_path):
+    line = _one_line(run_pamrig(["run", "arm-sequencex"], tmp_path))
+    assert line.endswith("allowed: arm-sequence[v<n>]") and "deg" not in line, line
+
+
+def test_a_sweep_of_a_bad_name_says_it_the_same_way(tmp_path):
+    res = run_pamrig(["sweep", "p7a{1,2}sp"], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert line.count("v<n>") == 1 and "speed-controlled running test p<bar>sp<percent>n<rpm>" in line, line
+
+
+# -- parameter sets: every rig's sets in the refusal, and which rig's default is shown
+def test_an_unknown_set_is_refused_with_every_rigs_sets(tmp_path):
+    res = run_pamrig(["params", "show", "nope"], tmp_path)
+    assert res.returncode == 2 and res.stdout == ""
+    line = _one_line(res)
+    assert "no parameter set 'nope'; shipped: motor lab (the default), prior, report; arm default" in line, line
+
+
+def test_show_default_says_whose_default_it_prints(tmp_path):
+    res = run_pamrig(["params", "show", "default"], tmp_path)
+    assert res.returncode == 0
+    assert _one_line(res) == "pamrig params show: default is the motor's lab set (the arm's default: --rig arm)"
+    assert res.stdout == run_pamrig(["params", "show", "lab"], tmp_path).stdout
+    arm = run_pamrig(["params", "show", "default", "--rig", "arm"], tmp_path)
+    assert arm.returncode == 0 and arm.stderr == "" and "antagonistic arm" in arm.stdout.splitlines()[0]
+
+
+def test_show_lab_into_a_file_is_the_toml_alone(tmp_path):
+    from sim_backend.params import load_set
+
+    res = run_pamrig(["params", "show", "lab"], tmp_path)
+    assert res.returncode == 0 and res.stderr == ""
+    (tmp_path / "mine.toml").write_text(res.stdout)
+    assert load_set(str(tmp_path / "mine.toml"), "motor").values == load_set("lab", "motor").values
+
+
+# -- a running motor that starts backwards: every message says so
+@pytest.fixture(scope="module")
+def backwards_run(tmp_path_factory):
+    """p7a25sp86 with muscle 1 resting 10 deg before the switch point: the shaft starts backwards."""
+    import re
+
+    d = tmp_path_factory.mktemp("backwards")
+    lab = run_pamrig(["params", "show", "lab"], d).stdout
+    (d / "neg.toml").write_text(re.sub(r"(?m)^crank_phase_error_deg = \S+", "crank_phase_error_deg = -10.0", lab))
+    res = run_pamrig(["run", "p7a25sp86", "--params", "neg.toml", "--seed", "1", "--runout-s", "0.5"], d)
+    return d, res
+
+
+def test_a_motor_that_starts_backwards_fails_saying_backwards(backwards_run):
+    _d, res = backwards_run
+    assert res.returncode == 1, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert "the shaft turned backwards (negative speed: -" in last and "rpm 1.5 s after the start" in last, last
+
+
+def test_its_analysis_says_backwards_not_only_that_500_rpm_was_never_reached(backwards_run):
+    import json
+
+    d, _res = backwards_run
+    res = run_pamrig(["analyze", "runs/p7a25sp86v1.h5", "--json"], d)
+    out = json.loads(res.stdout)
+    assert out["cycles_to_500rpm"] is None and out["speed_rpm_at_0p16s"] < 0
+    assert "the shaft turned backwards (negative speed, down to -" in out["reasons"]["cycles_to_500rpm"]
+    assert "backwards" in out["reasons"]["omega0_rpm"]
+
+
+def test_a_recording_of_it_without_events_says_backwards_and_counts_no_cycles(backwards_run):
+    """Out to CSV and back in: no events, the instants come from the signal alone."""
+    import json
+
+    d, _res = backwards_run
+    assert run_pamrig(["export", "runs/p7a25sp86v1.h5", "--to", "csv", "--out", "csv/"], d).returncode == 0
+    imp = run_pamrig(["import", "csv/p7a25sp86v1.csv", "--name", "p7a25sp86v9", "--out", "imported"], d)
+    assert imp.returncode == 0, imp.stderr
+    out = json.loads(run_pamrig(["analyze", "imported/p7a25sp86v9.h5", "--json"], d).stdout)
+    assert out["cycles_to_500rpm"] is None       # half-turns the wrong way are not a start
+    assert "before it reached 500 rpm" in out["reasons"]["cycles_to_500rpm"]
+    for key in ("omega0_rpm", "cycles_to_500rpm"):
+        assert "the shaft turned backwards (negative speed, down to -" in out["reasons"][key], out["reasons"][key]
+
+
+def test_a_start_that_runs_forwards_is_not_called_backwards():
+    import numpy as np
+
+    from pamrig.analysis.direction import backwards
+
+    assert backwards(np.r_[np.linspace(0, -40, 50), np.linspace(-40, 480, 500)]) == ""
+    assert backwards(np.zeros(10)) == "" and backwards(np.array([])) == ""
+    assert backwards(np.linspace(0, -900, 100)) == ": the shaft turned backwards (negative speed, down to -900 rpm)"
+
+
+# -- the campaign CSV: a blank figure carries its reason, as the page's n/a does
+def test_the_campaign_csv_gives_the_reason_of_each_blank_figure(tmp_path):
+    import csv
+
+    res = run_pamrig(["sweep", "p7a15sp86", "--seed", "1", "--out", "camp", "--rest-s", "0.1",
+                      "--steady-s", "0.5", "--runout-s", "1"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    rows = {r[0]: r[1:] for r in csv.reader((tmp_path / "camp" / "report_running.csv").read_text().splitlines())}
+    assert rows["air_per_rev_nl"] == [""]
+    assert rows["why air_per_rev_nl is n/a"] == ["the air use comes from the simulated supply mass flow: "
+                                                 "analyze with --source sim"]
+    assert float(rows["omega0_rpm"][0]) > 200 and "why omega0_rpm is n/a" not in rows
+    blank = [k for k, v in rows.items() if v == [""]]
+    assert blank and all(rows[f"why {k} is n/a"][0] for k in blank)
+
+
+# -- a serial board's wiring is checked against the board's limits, not the USB-6009's
+SERIAL_WIRING = ('[motor]\nsample_rate_hz = {rate}\n[motor.tacho]\nchannel = "adc0"\nrange_v = 3.3\n'
+                 '[motor.optocoupler_supply]\nkind = "do"\nchannel = "out0"\n')
+
+
+def test_the_usb6009s_limits_are_said_as_the_usb6009s(tmp_path):
+    (tmp_path / "daq.toml").write_text('backend = "daqmx"\n' + SERIAL_WIRING.format(rate=50000))
+    line = _one_line(run_pamrig(["run", "p7a15sp86", "--config", "daq.toml"], tmp_path))
+    assert line.endswith("motor.sample_rate_hz = 50000; allowed: 1 to 48000 (USB-6009)"), line
+
+
+def test_a_serial_boards_wiring_is_not_held_to_the_usb6009s_limits():
+    from pamrig.config import tomllib
+
+    from pamrig.config import ConfigError, config_from_dict
+
+    doc = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=50000))
+    cfg = config_from_dict(doc, "b.toml")
+    assert cfg.wiring["motor"].sample_rate_hz == 50000 and cfg.wiring["motor"].channels["tacho"].range_v == 3.3
+    with pytest.raises(ConfigError, match=r"\(USB-6009\)"):
+        config_from_dict(doc | {"backend": "daqmx"}, "b.toml")
+    with pytest.raises(ConfigError, match=r"\(USB-6009\)"):                 # the file's board, --backend daqmx
+        config_from_dict(doc, "b.toml", backend_override="daqmx")
+    config_from_dict(doc | {"backend": "sim"}, "b.toml", backend_override="serial")
+    bad = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=47000.5))
+    with pytest.raises(ConfigError) as e:
+        config_from_dict(bad, "b.toml")
+    assert "USB-6009" not in str(e.value) and "a whole number 1 to 4294967295 S/s (the serial protocol's" in str(e.value)
+    neg = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=47000).replace("3.3", "-1"))
+    with pytest.raises(ConfigError, match="range_v = -1; allowed: above 0 V .a serial board reads with its own"):
+        config_from_dict(neg, "b.toml")
+
+
+@pytest.mark.timeout(60)
+def test_a_serial_board_runs_at_its_own_rate_and_refuses_one_above_it(tmp_path):
+    """The emulated board streams 50 kS/s at most (its HELLO_ACK): 50 kS/s runs, 60 kS/s is refused by the board."""
+    from drivers.rigs.motor import MotorManualSettings
+    from pamrig.runfile import RunFile
+    from sim_backend.emulator import BoardEmulator
+
+    settings = MotorManualSettings(configuration="running", pressure_bar=7, spindle_pct=86, beta_deg=48,
+                                   displacement_deg=0.0, release_after_s=None)
+    short = ["--yes", "--rest-s", "0.1", "--steady-s", "0.3", "--runout-s", "0.3", "--max-accel-s", "4"]
+    for rate in (50000, 60000):
+        (tmp_path / "b.toml").write_text('backend = "serial"\n' + SERIAL_WIRING.format(rate=rate))
+        with BoardEmulator("motor", settings, seed=1) as emu:
+            res = run_pamrig(["run", "p7a15sp86", "--config", "b.toml", "--port", emu.port, *short], tmp_path)
+        if rate == 50000:
+            assert res.returncode == 0, res.stderr
+            with RunFile(tmp_path / "runs" / "p7a15sp86v1.h5") as r:
+                assert r.sample_rate("tacho_v") == 50000 and r.status == "complete"
+        else:
+            assert res.returncode == 2
+            assert _one_line(res).endswith("60000 S/s is more than the board 'pamrig-emulator (motor)' streams "
+                                           "(50000 S/s at most)")
