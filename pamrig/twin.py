@@ -482,10 +482,28 @@ def twin_analysis(setup: Setup, params, seed: int | None = TWIN_SEED) -> tuple[T
         found, target = fa.detected.get(kind), getattr(setup, attr)
         if kind in setup.found and isinstance(found, float) and target is not None:
             shifts[attr] = target - (found - target)
-    if shifts and all(v > 0 for v in shifts.values()):
+    hold = _held_to_switch_off(setup, fa, shifts)
+    if hold is not None:
+        shifts["values"] = hold
+    if shifts and all(not isinstance(v, float) or v > 0 for v in shifts.values()):
         run = simulate_twin(replace(setup, **shifts), params, seed)
         fa = analyze_run(run)
     return run, fa
+
+
+def _held_to_switch_off(setup: Setup, fa: FileAnalysis, shifts: dict) -> tuple | None:
+    """The speed-controlled test switches off when its protocol has held the set speed for
+    ``hold_s``: where the measured file's switch-off was found in its signal, the hold the
+    twin's switch-off lands on it with (the twin's start moved by ``shifts``), else None. The
+    run-out starts from wherever the shaft is at the switch-off, so the instant matters."""
+    found = fa.detected.get("switch_off")
+    if setup.protocol != "speed" or "switch_off" not in setup.found or not isinstance(found, float) \
+            or setup.t_off is None:
+        return None
+    moved = shifts.get("t_start", setup.t_start) - setup.t_start if setup.t_start is not None else 0.0
+    values = dict(setup.values)
+    values["hold_s"] = max(setup.block_s, float(values["hold_s"]) + (setup.t_off - found) - moved)
+    return tuple(sorted(values.items()))
 
 
 def twin_figures(setup: Setup, params, seed: int | None = TWIN_SEED) -> dict:

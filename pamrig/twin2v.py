@@ -33,6 +33,10 @@ ENCODER = motor2v.SIGNAL_NAMES["encoder"]
 
 
 # ---------------------------------------------------------------- running and vibration tests
+#: how much longer than the file the twin of a speed-controlled test without a stated run-out runs
+#: out (its recording is cut at the file's end)
+RUNOUT_MARGIN_S = 0.25
+
 def two_valve_changes(run, setup: Setup) -> dict:
     """What a motor-2v file changes in the setup of its running or vibration test: the rig,
     and a running test's fill windows (and, when the file does not record them, that the
@@ -166,7 +170,9 @@ def speed_setup_from_run(run) -> Setup:
                          f"lined up with it")
     values = dict(s.values)
     if "runout_s" not in params and ins.switch_off_s is not None:
-        values["runout_s"] = max(0.0, length - ins.switch_off_s)
+        # the found switch-off comes a little after the true one: run out past the file's end, and
+        # the twin's recording is cut at it (a ring-down's figures depend on where it ends)
+        values["runout_s"] = max(0.0, length - ins.switch_off_s) + RUNOUT_MARGIN_S
     if "hold_s" not in params and ins.switch_off_s is not None and ins.steady_from_s is not None:
         values["hold_s"] = max(s.block_s, ins.switch_off_s - ins.steady_from_s)
     detected = ins.detected
@@ -257,13 +263,17 @@ def simulate_speed(setup: Setup, params, seed: int | None) -> SpeedTwinRun:
     started = [e.t_s for e in rec.events if e.kind == "start"]
     crop = int(round(max(0.0, started[0] - t_start) * fs)) if started else 0
     shift = crop / fs
+    # a switch-off found in the file's signal: the twin's lands on it (pamrig.twin.twin_analysis), and
+    # its recording ends where the file's does; else the protocol's run-out ends it
+    t_end = setup.t_end if "switch_off" in setup.found else None
+    end = data.shape[1] if t_end is None else min(data.shape[1], crop + int(round(t_end * fs)))
     events = [Event(max(0.0, e.t_s - shift), e.kind, e.detail) for e in rec.events
-              if not _lacked(e, setup.found)]
-    return SpeedTwinRun(setup.name, "speed", fs, data[roles.index("tacho"), crop:],
-                        np.concatenate(rec.speed)[crop:] if rec.speed else np.empty(0), events, values,
+              if not _lacked(e, setup.found) and e.t_s - shift <= (end - crop) / fs]
+    speed = np.concatenate(rec.speed)[crop:end] if rec.speed else np.empty(0)
+    return SpeedTwinRun(setup.name, "speed", fs, data[roles.index("tacho"), crop:end], speed, events, values,
                         rpm_per_volt=params.rpm_per_volt, rig="motor-2v",
                         status="failed" if session.failure is not None else "complete",
-                        signal_names=("tacho_v", ENCODER), encoder_counts=data[roles.index("encoder"), crop:])
+                        signal_names=("tacho_v", ENCODER), encoder_counts=data[roles.index("encoder"), crop:end])
 
 
 def _lacked(e: Event, found: tuple[str, ...]) -> bool:

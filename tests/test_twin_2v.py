@@ -39,15 +39,21 @@ def _compare(path, *args):
     return json.loads(res.output.splitlines()[0])
 
 
-@pytest.mark.parametrize("name,n_figures", [("p7a15sp86v1", 8), ("p7sp86n600v1", 9), ("p7a20v1", 3)])
-def test_compare_on_a_two_valve_run_is_near_zero_and_its_figures_are_analyzes(runs, name, n_figures):
+#: the twin's tacho noise is another seed's: at 600 rpm, where the ripple is about 19 rpm, that
+#: moves the held speed's peak-to-peak ripple and the run-out's peaks by up to a few per cent
+HELD_TOL = 0.03
+
+
+@pytest.mark.parametrize("name,n_figures,tol", [("p7a15sp86v1", 9, 0.01), ("p7sp86n600v1", 9, HELD_TOL),
+                                                ("p7a20v1", 3, 0.01)])
+def test_compare_on_a_two_valve_run_is_near_zero_and_its_figures_are_analyzes(runs, name, n_figures, tol):
     doc = _compare(runs / f"{name}.h5")
     analysed = analyze_path(runs / f"{name}.h5").metrics
     assert doc["name"] == name and len(doc["figures"]) == n_figures
     for fig in doc["figures"]:
         assert set(fig) == {"key", "measured", "simulated", "rel_error"}
         assert fig["measured"] == analysed[fig["key"]]
-        assert fig["rel_error"] is not None and abs(fig["rel_error"]) < 0.01, fig
+        assert fig["rel_error"] is not None and abs(fig["rel_error"]) < tol, fig
 
 
 def test_the_twin_runs_the_windows_and_the_controller_the_file_recorded(runs):
@@ -87,7 +93,7 @@ def test_compare_a_two_valve_file_pamrig_did_not_record(runs, tmp_path):
     figures = {f["key"]: f for f in _compare(speed)["figures"]}
     assert figures["speed_setpoint_rpm"]["measured"] is None      # the file does not say it
     for key in ("omega0_rpm", "ripple_rpm", "runout_damping_ratio", "runout_frequency_hz"):
-        assert abs(figures[key]["rel_error"]) < 0.01, figures[key]
+        assert abs(figures[key]["rel_error"]) < HELD_TOL, figures[key]
     # a running test without its windows: the half-disc's, said so (and far from these windows)
     running = tmp_path / "p7a15sp86v8.h5"
     _foreign(runs / "p7a15sp86v1.h5", running, "p7a15sp86v8")
