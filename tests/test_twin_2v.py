@@ -73,6 +73,20 @@ def test_the_twin_runs_the_windows_and_the_controller_the_file_recorded(runs):
     assert max(abs(other[k]) for k in ("runout_damping_ratio", "runout_frequency_hz", "ripple_rpm")) > 0.05
 
 
+def test_a_set_speed_out_of_reach_fails_in_the_twin_as_in_the_recording(runs, tmp_path):
+    res = CliRunner().invoke(main, ["run", "p7sp86n1990", "--runout-s", "1.5", "--config", str(runs / "m2v.toml"),
+                                    "--out", str(tmp_path), "--seed", "3"])
+    assert res.exit_code == 1 and "out of reach" in res.output, res.output
+    res = CliRunner().invoke(main, ["compare", str(tmp_path / "p7sp86n1990v1.h5"), "-o", str(tmp_path / "c.html")])
+    assert res.exit_code == 0, res.output
+    assert "the twin's run failed (as the recording): p7sp86n1990: 1990 rpm is out of reach" in res.output
+    assert "run failed (as the recording): p7sp86n1990" in (tmp_path / "c.html").read_text()
+    figures = {f["key"]: f for f in _compare(tmp_path / "p7sp86n1990v1.h5")["figures"]}
+    assert figures["speed_error_rpm"]["measured"] is None and figures["speed_error_rpm"]["simulated"] is None
+    for key in ("omega0_rpm", "ripple_rpm", "runout_damping_ratio"):
+        assert abs(figures[key]["rel_error"]) < 0.01, figures[key]
+
+
 def _foreign(src, dest, name):
     """A motor-2v file as another program might write it: tacho and encoder, no events, no parameters."""
     with h5py.File(src, "r") as a, h5py.File(dest, "w") as b:
@@ -114,3 +128,25 @@ def test_two_valve_runs_are_calibration_targets(runs, tmp_path):
     table.write_text("p7sp86n600,theta,0.2\n")
     with pytest.raises(cal.CalibrationInput, match="not a figure of a speed test"):
         cal.read_targets([table])
+
+
+def test_calibrate_recovers_a_known_parameter_from_a_speed_controlled_run(runs, tmp_path):
+    """The fit runs the controller again for every parameter vector: a "measured" run with the
+    viscous loss doubled gives it back (its ripple at the set speed and its run-out; a run-out
+    of 3 s, as by default: a shorter one leaves the damping ratio jumping with its last peaks)."""
+    from sim_backend.params import load_set
+
+    base = load_set("default")
+    true_viscous = 2.0 * base.values.viscous_n_m_s_per_rad
+    (tmp_path / "perturbed.toml").write_text(
+        base.with_values({"losses.viscous_n_m_s_per_rad": true_viscous}, name="perturbed").to_toml())
+    res = CliRunner().invoke(main, ["run", "p7sp86n600", "--hold-s", "1.0", "--config", str(runs / "m2v.toml"),
+                                    "--out", str(tmp_path), "--seed", "3", "--params", str(tmp_path / "perturbed.toml")])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(main, ["calibrate", str(tmp_path / "p7sp86n600v1.h5"), "--free",
+                                    "losses.viscous_n_m_s_per_rad", "-j", "1", "--json",
+                                    "--out", str(tmp_path / "fitted.toml")])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output.splitlines()[-1])
+    assert doc["converged"] and doc["cost_after"] < 0.01 * doc["cost_before"]
+    assert doc["parameters"]["losses.viscous_n_m_s_per_rad"] == pytest.approx(true_viscous, rel=0.05)
