@@ -306,9 +306,9 @@ class _Loop:
         self.dt_s = s.block_samples / s.rate
         self.highest_rpm = self.last_rpm = 0.0
         self.still_s = 0.0                 # how long the motor has not turned
-        # at rest: the strongest windows, to start. A motor at rest keeps the windows it has
-        # (the board loads new ones at the next count), and a low set speed's first output
-        # (u = u_ff + K, K small) may be windows too weak to start it from its rest angle
+        # at rest: the strongest windows, to start, until the motor first turns faster than
+        # moving_rpm (step): a low set speed's output at rest (u = u_ff + K, K small) may be
+        # windows too weak to start it from its rest angle
         self.windows = self.ctl.schedule.windows(1.0)
 
     def switch_on(self) -> None:
@@ -325,7 +325,9 @@ class _Loop:
         self.highest_rpm = max(self.highest_rpm, n)
         self.still_s = self.still_s + self.dt_s if abs(n) < self.run.moving_rpm else 0.0
         self.ctl.update(n, self.dt_s)
-        windows = self.ctl.windows()
+        # until the motor has first turned, the strongest windows (the start), whatever u is
+        started = self.highest_rpm >= self.run.moving_rpm
+        windows = self.ctl.windows() if started else self.ctl.schedule.windows(1.0)
         if windows.counts() != self.windows.counts():
             self.rig.set_commutation(windows)
             self.windows = windows

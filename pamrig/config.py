@@ -110,14 +110,40 @@ def _get(doc: dict, key: str, types, where: str, default=None):
 
 def _type_names(types) -> str:
     types = types if isinstance(types, tuple) else (types,)
-    return " or ".join({int: "a number", float: "a number", str: "a string", bool: "true/false",
-                        dict: "a table"}.get(t, t.__name__) for t in types)
+    return " or ".join(dict.fromkeys({int: "a number", float: "a number", str: "a string", bool: "true/false",
+                                      dict: "a table"}.get(t, t.__name__) for t in types))
 
 
 TOP_KEYS = {"backend", "out_dir", "limits", "sim", "serial", *RIG_ROLES}
 
 
 def config_from_dict(doc: dict, source: str = "config", backend_override: str | None = None) -> Config:
+    """The configuration of a parsed ``pamrig.toml``; every error names the file and the key."""
+    try:
+        return _config_from_dict(doc, source, backend_override)
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(f"{source}: ") else f"{source}: {msg}") from None
+
+
+#: the seeds numpy's generators take (as --seed)
+MAX_SEED = 2**32 - 1
+
+
+def _check_parameter_set(name: str, source: str) -> None:
+    """``sim.parameters``: a shipped set's name or a parameter file that exists (its content
+    is checked where it is loaded, in messages that name the file)."""
+    from sim_backend.params import rigs_with_set, shipped_listing
+
+    path = Path(name)
+    if path.suffix == ".toml" or path.is_file():
+        if not path.is_file():
+            raise ConfigError(f"{source}: sim.parameters = {name!r}: no such file")
+    elif not rigs_with_set(name):
+        raise ConfigError(f"{source}: sim.parameters = {name!r}; shipped: {shipped_listing()} (or a .toml path)")
+
+
+def _config_from_dict(doc: dict, source: str, backend_override: str | None) -> Config:
     unknown = sorted(set(doc) - TOP_KEYS)
     if unknown:
         raise ConfigError(f"{source}: unknown key {unknown[0]!r}; allowed: {', '.join(sorted(TOP_KEYS))}")
@@ -142,13 +168,18 @@ def config_from_dict(doc: dict, source: str = "config", backend_override: str | 
         if k not in ("parameters", "seed"):
             raise ConfigError(f"{source}: sim.{k} is unknown; allowed: sim.parameters, sim.seed")
     cfg.sim_parameters = _get(sim, "parameters", str, "sim.", "default")
+    _check_parameter_set(cfg.sim_parameters, source)
     cfg.sim_seed = _get(sim, "seed", int, "sim.", None)
+    if cfg.sim_seed is not None and not 0 <= cfg.sim_seed <= MAX_SEED:
+        raise ConfigError(f"{source}: sim.seed = {cfg.sim_seed}; allowed: 0 to {MAX_SEED} (a whole number, as --seed)")
     serial = _get(doc, "serial", dict, "", {})
     for k in serial:
         if k not in ("port", "baud"):
             raise ConfigError(f"{source}: serial.{k} is unknown; allowed: serial.port, serial.baud")
     cfg.serial_port = _get(serial, "port", str, "serial.", None)
     cfg.serial_baud = _get(serial, "baud", int, "serial.", 115200)
+    if not cfg.serial_baud > 0:
+        raise ConfigError(f"{source}: serial.baud = {cfg.serial_baud}; allowed: a whole number above 0 (e.g. 115200)")
     motors = [rig for rig in MOTOR_RIGS if rig in doc]
     if len(motors) > 1:
         raise ConfigError(f"{source}: both [{motors[0]}] and [{motors[1]}]; a rig PC wires one motor "

@@ -228,3 +228,21 @@ def test_a_low_set_speed_starts_the_motor_and_is_held_or_refused_for_what_it_is(
     last = low.stderr.strip().splitlines()[-1]
     assert "200 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 2" in last, last
 
+
+
+# -- pamrig.toml: every refusal names the file and the key, in words
+@pytest.mark.parametrize("toml, says", [
+    ('[sim]\nseed = -1\n', "sim.seed = -1; allowed: 0 to 4294967295 (a whole number, as --seed)"),
+    ('[sim]\nparameters = "nope"\n', "sim.parameters = 'nope'; shipped: motor lab (the default), prior, report; "
+                                     "arm default (or a .toml path)"),
+    ('[sim]\nparameters = "mine.toml"\n', "sim.parameters = 'mine.toml': no such file"),
+    ('[motor]\nsample_rate_hz = "fast"\n', "motor.sample_rate_hz: expected a number, got 'fast'"),
+    ('[serial]\nbaud = -1\n', "serial.baud = -1; allowed: a whole number above 0 (e.g. 115200)"),
+])
+def test_a_bad_configuration_value_is_one_line_naming_the_file_and_the_key(tmp_path, toml, says):
+    (tmp_path / "pamrig.toml").write_text(toml)
+    res = run_pamrig(["run", "p7a15sp86"], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert line.startswith(f"Error: pamrig run: {tmp_path / 'pamrig.toml'}: ") and line.endswith(says), line
+    assert not (tmp_path / "runs").exists()
