@@ -31,6 +31,9 @@ CHUNK = 1 << 20
 DEFAULT_RPM_PER_VOLT = RPM_PER_VOLT
 #: a channel shorter than this is a setting, not a signal
 MIN_SAMPLES = 16
+#: the widest input range of the supported devices (the USB-6009's +-20 V): a sample beyond
+#: it, or not a number, is not a reading, and pamrig's reader refuses a file that holds one
+MAX_INPUT_V = 20.0
 LEGACY_HINT = 'reading TDMS files needs npTDMS: pip install "pamrig[legacy]"'
 
 _VOLT_UNITS = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "millivolts": 1e-3}
@@ -645,6 +648,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
     _positive(rate_hz, "--rate")
     _positive(rpm_per_volt, "--rpm-per-volt")
     src = open_source(Path(src_path))
+    new_folder = not Path(out_dir).exists()
     try:
         ch = choose_channel(src, channel)
         rate = rate_hz or ch.rate_hz
@@ -675,6 +679,10 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
                            signals=[SignalSpec("tacho_v", "V", rate, attrs=(("rpm_per_volt", k_n),))],
                            pamrig_version=_version(), provenance=collect(source=source))
         n = _write_samples(writer, path, src, ch, factor)
+    except ImportProblem:
+        if new_folder and Path(out_dir).is_dir() and not any(Path(out_dir).iterdir()):
+            Path(out_dir).rmdir()          # a failed import leaves no folder it made either
+        raise
     finally:
         src.close()
     return Imported(path, name.format(), src.format, ch.name, rate, rate_from,
@@ -715,7 +723,9 @@ def _write_samples(writer, path: Path, src: Source, ch: Channel, factor: float) 
     n = 0
     try:
         for chunk in ch.chunks():
-            writer.append_block((chunk * factor).astype(np.float32)[None, :])
+            volts = np.asarray(chunk, dtype=float) * factor
+            _check_readings(volts, n, src, ch)
+            writer.append_block(volts.astype(np.float32)[None, :])
             n += len(chunk)
         if n < MIN_SAMPLES:
             raise ImportProblem(f"{src.path}: channel {ch.name!r} holds {n} samples; nothing to analyze")
@@ -730,6 +740,16 @@ def _write_samples(writer, path: Path, src: Source, ch: Channel, factor: float) 
         raise ImportProblem(f"{src.path}: reading {ch.name!r} failed after {n} samples "
                             f"({_short(exc)}); nothing imported") from None
     return n
+
+
+def _check_readings(volts: np.ndarray, first: int, src: Source, ch: Channel) -> None:
+    """:class:`ImportProblem` at the first sample that no input could have read."""
+    bad = np.flatnonzero(~(np.abs(volts) <= MAX_INPUT_V))
+    if bad.size:
+        i = int(bad[0])
+        raise ImportProblem(f"{src.path}: channel {ch.name!r}, sample {first + i + 1}: {volts[i]:g} V is not a "
+                            f"reading (allowed: a finite value within +-{MAX_INPUT_V:g} V, the widest input "
+                            f"range); nothing imported")
 
 
 def _version() -> str:

@@ -246,3 +246,16 @@ def test_a_bad_configuration_value_is_one_line_naming_the_file_and_the_key(tmp_p
     line = _one_line(res)
     assert line.startswith(f"Error: pamrig run: {tmp_path / 'pamrig.toml'}: ") and line.endswith(says), line
     assert not (tmp_path / "runs").exists()
+
+
+# -- import: a sample no input could have read is refused before anything is written
+@pytest.mark.parametrize("bad, says", [("nan", "nan V is not a reading"), ("1e300", "1e+300 V is not a reading"),
+                                       ("-25", "-25 V is not a reading")])
+def test_import_refuses_a_recording_with_a_sample_no_input_reads(tmp_path, bad, says):
+    rows = [f"{k / 47000:.9f},{0.5 if k != 100 else bad}" for k in range(2000)]
+    (tmp_path / "rec.csv").write_text("time_s,tacho_v [V]\n" + "\n".join(rows) + "\n")
+    res = run_pamrig(["import", "rec.csv", "--name", "p7a15sp86", "--out", "imported"], tmp_path)
+    assert res.returncode == 2                          # before: a file written, then a traceback
+    line = _one_line(res)
+    assert f"rec.csv: channel 'tacho_v [V]', sample 101: {says} (allowed: a finite value within +-20 V" in line, line
+    assert "Traceback" not in res.stderr and not (tmp_path / "imported").exists()
