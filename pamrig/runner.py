@@ -169,12 +169,28 @@ def prepare(request: RunRequest) -> Plan:
         raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {rig!r} that is not "
                            f"configured; rigs: {', '.join(cfg.wiring)}")
     kind, values, experiment = build_experiment(name, request.durations, rig)
+    _check_parameter_set(request, cfg, rig)
     out_dir = _out_dir(request, cfg)
     try:
         name, path = run_file_path(out_dir, name)
     except FileExistsError as exc:
         raise UsageProblem(str(exc)) from None
     return Plan(cfg, name, kind, values, experiment, path, rig)
+
+
+def _check_parameter_set(request: RunRequest, cfg: Config, rig: str) -> None:
+    """The simulated rig's parameter set, loaded now: a bad one is refused naming where it
+    was given (--params or the configuration's sim.parameters), before a file is made."""
+    if cfg.backend != "sim":
+        return
+    from sim_backend.params import ParameterError, load_set
+
+    given = request.parameters or cfg.sim_parameters
+    try:
+        load_set(given, "arm" if rig == "arm" else "motor")   # both motors take the motor's sets
+    except ParameterError as exc:
+        where = "--params" if request.parameters else f"{cfg.source}: sim.parameters"
+        raise UsageProblem(f"{where}: {exc}") from None
 
 
 class _DescribedSink:

@@ -475,6 +475,12 @@ def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, st
     return doc, source
 
 
+def _not_a_folder(path: Path) -> None:
+    """A name that no rig ships but a folder has: say so (a shipped set's name wins over a folder)."""
+    if path.is_dir():
+        raise ParameterError(f"{path} is a folder, not a parameter file (a .toml file or a shipped set's name)")
+
+
 def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.is_file():
@@ -487,6 +493,7 @@ def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
         name_or_path = resolve_set_name(prefix, str(name_or_path))
         shipped = _shipped(prefix, name_or_path)
         if not shipped.is_file():
+            _not_a_folder(path)
             raise ParameterError(f"no parameter set {str(name_or_path)!r} for the {prefix}; shipped: "
                                  f"{shipped_listing(prefix)} (or give a .toml path)")
         text = shipped.read_text(encoding="utf-8")
@@ -597,6 +604,7 @@ def load_set(name_or_path: str | Path = "default", rig: str | None = "motor") ->
         else:
             have = rigs_with_set(str(name_or_path))
             if not have:
+                _not_a_folder(path)
                 raise ParameterError(f"no parameter set {str(name_or_path)!r}; shipped: {shipped_listing()} "
                                      "(or give a .toml path)")
             rig = have[0]

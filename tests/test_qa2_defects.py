@@ -259,3 +259,23 @@ def test_import_refuses_a_recording_with_a_sample_no_input_reads(tmp_path, bad, 
     line = _one_line(res)
     assert f"rec.csv: channel 'tacho_v [V]', sample 101: {says} (allowed: a finite value within +-20 V" in line, line
     assert "Traceback" not in res.stderr and not (tmp_path / "imported").exists()
+
+
+# -- a bad parameter set for a run is refused naming where it was given, before a file is made
+def test_a_bad_parameter_set_for_a_run_says_where_it_was_given(tmp_path):
+    (tmp_path / "bad.toml").write_text("not toml at all\n")
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "c.toml").write_text('[sim]\nparameters = "bad.toml"\n')
+    cases = [(["run", "p8a20", "--params", "bad.toml"], "Error: pamrig run: --params: bad.toml: not valid TOML"),
+             (["run", "p8a20", "--config", "c.toml"], "Error: pamrig run: c.toml: sim.parameters: bad.toml: not valid TOML"),
+             (["run", "arm-step20", "--params", "lab"], "Error: pamrig run: --params: no parameter set 'lab' for the arm"),
+             (["run", "p8a20", "--params", "folder"], "Error: pamrig run: --params: folder is a folder, not a "
+                                                      "parameter file"),
+             (["params", "show", "folder"], "Error: pamrig params show: folder is a folder, not a parameter file")]
+    for args, says in cases:
+        res = run_pamrig(args, tmp_path)
+        assert res.returncode == 2, (args, res.stderr)
+        assert _one_line(res).startswith(says), (args, res.stderr)
+    assert not (tmp_path / "runs").exists()
+    (tmp_path / "lab").mkdir()                          # a shipped set's name wins over a folder of that name
+    assert run_pamrig(["params", "show", "lab"], tmp_path).returncode == 0
