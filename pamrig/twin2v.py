@@ -33,10 +33,6 @@ ENCODER = motor2v.SIGNAL_NAMES["encoder"]
 
 
 # ---------------------------------------------------------------- running and vibration tests
-#: how much longer than the file the twin of a speed-controlled test without a stated run-out runs
-#: out (its recording is cut at the file's end)
-RUNOUT_MARGIN_S = 0.25
-
 def two_valve_changes(run, setup: Setup) -> dict:
     """What a motor-2v file changes in the setup of its running or vibration test: the rig,
     and a running test's fill windows (and, when the file does not record them, that the
@@ -106,6 +102,11 @@ def on_two_valves(run: TwinRun, setup: Setup) -> TwinRun:
 
 
 # ---------------------------------------------------------------- the speed-controlled test
+#: how much longer than the file the twin of a speed-controlled test without a stated run-out runs
+#: out (its recording is cut at the file's end)
+RUNOUT_MARGIN_S = 0.25
+
+
 def speed_setup(name, given: dict | None = None) -> Setup:
     """The speed-controlled test of a parsed name, with the kind's parameters (``given``:
     options as a file records them; the kind's defaults for the rest)."""
