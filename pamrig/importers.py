@@ -648,7 +648,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
     _positive(rate_hz, "--rate")
     _positive(rpm_per_volt, "--rpm-per-volt")
     src = open_source(Path(src_path))
-    new_folder = not Path(out_dir).exists()
+    folder = _Folder(Path(out_dir))
     try:
         ch = choose_channel(src, channel)
         rate = rate_hz or ch.rate_hz
@@ -658,12 +658,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
         k_n = rpm_per_volt or ch.rpm_per_volt or DEFAULT_RPM_PER_VOLT
         k_from = "--rpm-per-volt" if rpm_per_volt else ("the file" if ch.rpm_per_volt else
                                                         "the lab's generator (default)")
-        unit_text = units or ch.units or "V"
-        conv = volts_factor(unit_text, k_n)
-        if conv is None:
-            raise ImportProblem(f"{src.path}: channel {ch.name!r} is in {ch.units!r}; "
-                                f"say what it is with --units V or --units rpm")
-        factor, canonical = conv
+        factor, canonical = _to_volts(src, ch, units, k_n)
         name, path = _new_run_path(Path(out_dir), name)
         source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
                   "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
@@ -680,13 +675,32 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
                            pamrig_version=_version(), provenance=collect(source=source))
         n = _write_samples(writer, path, src, ch, factor)
     except ImportProblem:
-        if new_folder and Path(out_dir).is_dir() and not any(Path(out_dir).iterdir()):
-            Path(out_dir).rmdir()          # a failed import leaves no folder it made either
+        folder.remove_if_made()
         raise
     finally:
         src.close()
     return Imported(path, name.format(), src.format, ch.name, rate, rate_from,
                     canonical, k_n, n)
+
+
+def _to_volts(src: Source, ch: Channel, units: str | None, k_n: float) -> tuple[float, str]:
+    """The factor from the channel's samples to volts, and its canonical units, or one line."""
+    conv = volts_factor(units or ch.units or "V", k_n)
+    if conv is None:
+        raise ImportProblem(f"{src.path}: channel {ch.name!r} is in {ch.units!r}; "
+                            f"say what it is with --units V or --units rpm")
+    return conv
+
+
+class _Folder:
+    """The output folder: a failed import removes it again if it made it and it is empty."""
+
+    def __init__(self, path: Path):
+        self.path, self.existed = path, path.exists()
+
+    def remove_if_made(self) -> None:
+        if not self.existed and self.path.is_dir() and not any(self.path.iterdir()):
+            self.path.rmdir()
 
 
 def _motor_name(name_text: str):
