@@ -478,7 +478,7 @@ def read_parameter_toml(name_or_path: str | Path, prefix: str) -> tuple[dict, st
 def _not_a_folder(path: Path) -> None:
     """A name that no rig ships but a folder has: say so (a shipped set's name wins over a folder)."""
     if path.is_dir():
-        raise ParameterError(f"{path} is a folder, not a parameter file (a .toml file or a shipped set's name)")
+        raise ParameterError(f"{str(path)!r} is a folder, not a parameter file (a .toml file or a shipped set's name)")
 
 
 def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:

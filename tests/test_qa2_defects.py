@@ -269,9 +269,9 @@ def test_a_bad_parameter_set_for_a_run_says_where_it_was_given(tmp_path):
     cases = [(["run", "p8a20", "--params", "bad.toml"], "Error: pamrig run: --params: bad.toml: not valid TOML"),
              (["run", "p8a20", "--config", "c.toml"], "Error: pamrig run: c.toml: sim.parameters: bad.toml: not valid TOML"),
              (["run", "arm-step20", "--params", "lab"], "Error: pamrig run: --params: no parameter set 'lab' for the arm"),
-             (["run", "p8a20", "--params", "folder"], "Error: pamrig run: --params: folder is a folder, not a "
+             (["run", "p8a20", "--params", "folder"], "Error: pamrig run: --params: 'folder' is a folder, not a "
                                                       "parameter file"),
-             (["params", "show", "folder"], "Error: pamrig params show: folder is a folder, not a parameter file")]
+             (["params", "show", "folder"], "Error: pamrig params show: 'folder' is a folder, not a parameter file")]
     for args, says in cases:
         res = run_pamrig(args, tmp_path)
         assert res.returncode == 2, (args, res.stderr)
