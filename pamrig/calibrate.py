@@ -25,7 +25,7 @@ import csv
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -172,23 +172,39 @@ def default_free(cls) -> list[str]:
 
 
 def free_specs(keys: list[str], cls) -> list[Spec]:
-    """The declarations of the free keys, or one line naming the key that cannot be fitted."""
+    """The declarations of the free keys, or one line naming the key that cannot be fitted. A
+    key may narrow its bounds for the fit, ``KEY=LOW..HIGH`` (within the declared ones)."""
     from sim_backend.params import _suggest, spec_map, specs
     m = spec_map(cls)
-    out = []
-    for k in keys:
+    out: list[Spec] = []
+    for item in keys:
+        k, _, fit_range = item.partition("=")
         if k not in m:
             raise CalibrationInput(f"--free: unknown key {k!r}{_suggest(k.split('.')[-1], cls)}")
         s = m[k]
         if not s.fittable:
             raise CalibrationInput(f"--free: {s.dotted} has no numeric bounds to fit within "
                                    f"({s.bounds_text()}); a fit varies numbers only")
-        if s in out:
+        if any(x.dotted == s.dotted for x in out):
             raise CalibrationInput(f"--free: {s.dotted} is given twice")
-        out.append(s)
+        out.append(_narrowed(s, fit_range) if fit_range else s)
     if not out:
         raise CalibrationInput(f"--free: no keys; allowed: any of {', '.join(x.dotted for x in specs(cls) if x.fittable)}")
     return out
+
+
+def _narrowed(s: Spec, text: str) -> Spec:
+    """``s`` with the fit's bounds ``LOW..HIGH`` (inside its declared bounds), or one line."""
+    low, high = s.limits
+    try:
+        a, b = (float(x) for x in text.split(".."))
+    except ValueError:
+        raise CalibrationInput(f"--free: {s.dotted}={text}: give the fit's bounds as LOW..HIGH, within "
+                               f"the declared bounds ({s.bounds_text()})") from None
+    if not (low <= a < b <= high):
+        raise CalibrationInput(f"--free: {s.dotted}={text}: the fit's bounds must lie within the declared "
+                               f"bounds ({s.bounds_text()}), the lower below the upper")
+    return replace(s, low=a, high=b)
 
 
 @dataclass(frozen=True)
@@ -203,6 +219,9 @@ class Free:
     @classmethod
     def of(cls, spec: Spec, start: float) -> "Free":
         low, high = spec.limits
+        if not low <= start <= high:
+            raise CalibrationInput(f"--free: {spec.dotted} starts at {start:g}, outside the fit's bounds "
+                                   f"({spec.bounds_text()})")
         if start > 0 and low >= 0:
             return cls(spec, start, True, 1.0)
         return cls(spec, start, False, max(abs(start), 1e-3 * (high - low)))
@@ -504,6 +523,14 @@ def _rms(r: np.ndarray) -> float:
 
 
 # ---------------------------------------------------------------- output
+def _fit_bounds_note(spec: Spec, base_set) -> str:
+    """``"; within the fit's bounds LOW .. HIGH"`` when ``--free`` narrowed the declared ones."""
+    declared = base_set.spec(spec.dotted)
+    if (spec.low, spec.high) == (declared.low, declared.high):
+        return ""
+    return f"; within the fit's bounds {spec.low:g} .. {spec.high:g}"
+
+
 def calibrated_set(result: Result, base_set, out: Path, command: str, when: str):
     """The parameter set to write: the base set with the fitted values, each with its provenance."""
     names = sorted({t.name for t in result.targets})
@@ -517,7 +544,8 @@ def calibrated_set(result: Result, base_set, out: Path, command: str, when: str)
             continue
         notes[k] = (f"fitted: to {len(result.targets)} figures of {shown} ({', '.join(sources)}), {when}, "
                     f"{state}, final cost {result.cost_after:.4g} (rms relative error {result.rms():.1%}); "
-                    f"started from {f.start:.6g} ({base_set.kind(k)}, set {base_set.name})")
+                    f"started from {f.start:.6g} ({base_set.kind(k)}, set {base_set.name})"
+                    + _fit_bounds_note(f.spec, base_set))
     header = [f"pamrig: parameters of the simulated crank motor (Rig A), {out.stem} set, calibrated from the "
               f"{base_set.name} set by pamrig calibrate ({state})."]
     if not result.converged:

@@ -90,3 +90,13 @@ def test_chunked_steady_state_equals_the_whole_signal_computation():
     assert ss.revolutions == len(p2p)
     assert ss.ripple_rpm == pytest.approx(np.mean(p2p), rel=1e-3)
     assert ss.omega0_rpm == pytest.approx(y[:edges[-1]].mean(), rel=1e-6)
+
+
+def test_rest_level_only_of_a_shaft_at_rest():
+    from pamrig.analysis import rest_level
+    fs = 47000.0
+    n = int(0.05 * fs)
+    assert rest_level(np.full(n, -2.0), fs) == pytest.approx(-2.0)
+    assert rest_level(np.full(n, 300.0), fs) is None                    # running
+    assert rest_level(np.linspace(0.0, 200.0, n), fs) is None          # accelerating
+    assert rest_level(np.full(10, 0.0), fs) is None                     # too short to tell

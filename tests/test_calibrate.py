@@ -191,3 +191,26 @@ def test_the_default_free_list_is_declared_and_fittable():
     keys = cal.default_free(type(DEFAULT.values))
     assert "losses.viscous_n_m_s_per_rad" in keys and len(keys) >= 4
     assert all(s.fittable for s in specs(type(DEFAULT.values)) if s.dotted in keys)
+
+
+def test_free_may_narrow_a_keys_bounds_for_the_fit(tmp_path):
+    """``--free KEY=LOW..HIGH``: the fit stays within the narrower bounds (a log variable when
+    they are positive) and the written value's note says so; bounds outside the declared ones,
+    reversed, unreadable, or not holding the start are refused in one line."""
+    cls = type(DEFAULT.values)
+    (s,) = cal.free_specs(["geometry.crank_phase_error_deg=0.01..20"], cls)
+    assert s.limits == (0.01, 20.0) and cal.Free.of(s, 3.0).log
+    for bad in ("=5..30", "=5..3", "=a..3", "=3"):
+        with pytest.raises(cal.CalibrationInput, match="geometry.crank_phase_error_deg"):
+            cal.free_specs(["geometry.crank_phase_error_deg" + bad], cls)
+    (s,) = cal.free_specs(["geometry.crank_phase_error_deg=5..10"], cls)
+    with pytest.raises(cal.CalibrationInput, match="starts at"):
+        cal.Free.of(s, 3.0)
+    table = tmp_path / "t.csv"
+    table.write_text("p6a40v1,frequency_hz,12.3\n")
+    res = run_pamrig(["calibrate", str(table), "--free", "geometry.crank_phase_error_deg=5..10",
+                      "--out", "x.toml"], tmp_path, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.toml").exists()
+    assert "starts at" in res.stderr
+    shipped = load_set("lab")
+    assert shipped.note("geometry.crank_phase_error_deg").endswith("within the fit's bounds 0.01 .. 20")

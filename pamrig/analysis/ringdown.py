@@ -130,15 +130,23 @@ class RingDown:
     envelope_t0: float | None = None
 
 
+#: how much of a period a peak must have after it before the recording's end [periods]
+EDGE_PERIODS = 0.25
+#: the span at a recording's beginning its rest level is taken from [s]
+REST_S = 0.05
+
+
 def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
                      cutoff_hz: float | None = 200.0, min_snr: float = 8.0,
-                     min_peaks: int = 3) -> RingDown:
+                     min_peaks: int = 3, rest_level: float | None = None) -> RingDown:
     """Log decrement, damping and frequency of a ring-down ``x(t)`` (e.g. speed in rpm).
 
-    Steps: zero-phase low-pass; baseline from the tail; positive peaks one period
+    Steps: zero-phase low-pass; baseline: ``rest_level`` (the sensor's reading at rest, when
+    the recording shows the shaft at rest before it moved), else from the tail; positive peaks one period
     apart (the period from the spectrum); peaks below ``min_snr`` times the noise
     are not used, nor those after the oscillation ends in a stick (Coulomb
-    friction: the peaks stop shrinking geometrically, the signal goes flat).
+    friction: the peaks stop shrinking geometrically, the signal goes flat), nor one less
+    than a quarter period before the recording's end (the filter's edge, a cut mid-swing).
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -149,7 +157,7 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
         return empty
     noise = noise_rms(x)
     y = lowpass(x, fs, cutoff_hz) if cutoff_hz else x
-    baseline = float(np.median(y[-max(8, len(y) // 10):]))
+    baseline = float(np.median(y[-max(8, len(y) // 10):])) if rest_level is None else rest_level
     # the filter lowers white noise by sqrt(bandwidth ratio)
     noise_f = noise * math.sqrt(min(1.0, 2.0 * (cutoff_hz or fs / 2) / fs)) if cutoff_hz else noise
     threshold = max(min_snr * noise_f, 1e-12)
@@ -160,10 +168,13 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
         return RingDown(None, None, None, None, 0, baseline=baseline)
     # the offset: mean over the last whole periods (or the flat tail after a stick)
     span = int(round(2 * fs / f_est))
-    if len(y) > 3 * span:
+    if len(y) > 3 * span and rest_level is None:
         baseline = float(np.mean(y[-span:]))
     y = y - baseline
     idx, _ = signal.find_peaks(y, distance=max(1, int(0.6 * fs / f_est)), height=threshold)
+    # a peak needs a quarter period of signal after it to be one: at the recording's end the
+    # zero-phase filter's edge (or a cut mid-swing) makes maxima that are not
+    idx = idx[idx < len(y) - int(EDGE_PERIODS * fs / f_est)]
     # the oscillation ends where |y| stays below the threshold for good
     above = np.flatnonzero(np.abs(y) > threshold)
     stick = float(t[above[-1]]) if above.size and above[-1] < len(y) - int(0.5 * fs / f_est) else None
@@ -172,6 +183,21 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     if used.sum() < min_peaks:
         return RingDown(None, None, None, None, 0, peaks_t, peaks_v, used, baseline, stick)
     return _fit_peaks(peaks_t, peaks_v, used, baseline, stick, threshold)
+
+
+def rest_level(x: np.ndarray, fs: float, rest_rpm: float = 20.0) -> float | None:
+    """The speed signal's level while the shaft rests, from ``x`` (its first samples, before
+    anything moved): their median, if they are at rest (within ``rest_rpm`` of zero, and
+    their 1 ms means within ``rest_rpm`` of each other); else None."""
+    per = max(1, int(round(1e-3 * fs)))
+    n = (len(x) // per) * per
+    if n < 5 * per:
+        return None
+    means = np.asarray(x[:n], dtype=float).reshape(-1, per).mean(axis=1)
+    level = float(np.median(means))
+    if abs(level) > rest_rpm or float(np.ptp(means)) > rest_rpm:
+        return None
+    return level
 
 
 def _usable_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, stick: float | None) -> np.ndarray:

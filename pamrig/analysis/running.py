@@ -193,8 +193,9 @@ def switch_points_passed(angle_rad: float, switch_angle_deg: float | None) -> in
 
 
 def runout(t: np.ndarray, speed_rpm: np.ndarray, t_off: float, fs: float,
-           cutoff_hz: float = 200.0) -> RingDown:
-    """Ring-down after the switch-off, from the shaft's first reversal on."""
+           cutoff_hz: float = 200.0, rest: float | None = None) -> RingDown:
+    """Ring-down after the switch-off, from the shaft's first reversal on, around the speed
+    signal's level at rest ``rest`` when it is known (else the ring-down's tail)."""
     i0 = int(np.searchsorted(t, t_off))
     y = lowpass(speed_rpm[i0:], fs, cutoff_hz)
     if len(y) < 16:
@@ -204,4 +205,4 @@ def runout(t: np.ndarray, speed_rpm: np.ndarray, t_off: float, fs: float,
     if not rev.size:
         return analyze_ringdown(t[i0:i0], speed_rpm[i0:i0], fs=fs)
     j = i0 + int(rev[0])
-    return analyze_ringdown(t[j:], speed_rpm[j:], fs=fs, cutoff_hz=cutoff_hz)
+    return analyze_ringdown(t[j:], speed_rpm[j:], fs=fs, cutoff_hz=cutoff_hz, rest_level=rest)

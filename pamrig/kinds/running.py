@@ -373,7 +373,7 @@ def runout_figures(src, t_off, fig) -> None:
 
     def runout():
         t, v = src.window(t_off, t_off + RUNOUT_S)
-        ro = an.runout(t, v, t_off, src.fs)
+        ro = an.runout(t, v, t_off, src.fs, rest=an.rest_level(src.window(0.0, an.REST_S)[1], src.fs))
         fig.metrics.update(ring_figures("runout_", ro))
         fig.details["runout"] = ro
         fig.why(RO_KEYS, ring_reason(ro, "run-out"))
