@@ -424,7 +424,9 @@ class RunTracker:
         t, v = self._window(t0, end)
         assert self.main is not None, "no signal chosen yet"
         fs = self.main[4]
-        r = an.runout(t, v, t0, fs) if group == "runout" else an.analyze_ringdown(t, v, fs=fs)
+        rest = an.rest_level(self._window(0.0, min(t0, an.REST_S))[1], fs)   # as the analysis takes it
+        r = an.runout(t, v, t0, fs, rest=rest) if group == "runout" else an.analyze_ringdown(t, v, fs=fs,
+                                                                                          rest_level=rest)
         self._marks[group] = "final" if final else span
         if not len(r.peak_times_s):
             reason = "no oscillation above the noise"
