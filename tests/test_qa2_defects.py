@@ -214,3 +214,35 @@ def test_a_serial_board_runs_at_its_own_rate_and_refuses_one_above_it(tmp_path):
             assert res.returncode == 2
             assert _one_line(res).endswith("60000 S/s is more than the board 'pamrig-emulator (motor)' streams "
                                            "(50000 S/s at most)")
+
+
+# -- the speed-controlled test starts a low set speed at the strongest windows, as docs/control.md says
+def test_a_low_set_speed_starts_the_motor_and_is_held_or_refused_for_what_it_is(tmp_path):
+    (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
+    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.5", "--runout-s", "0.5"]
+    held = run_pamrig(["run", "p5sp43n200", *short], tmp_path)
+    assert held.returncode == 0, held.stderr               # before: "the motor did not start ... 0 rpm"
+    assert held.stdout.splitlines()[1].startswith("set 200 rpm: error ")
+    low = run_pamrig(["run", "p7sp86n200", *short], tmp_path)
+    assert low.returncode == 1
+    last = low.stderr.strip().splitlines()[-1]
+    assert "200 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 2" in last, last
+
+
+
+# -- pamrig.toml: every refusal names the file and the key, in words
+@pytest.mark.parametrize("toml, says", [
+    ('[sim]\nseed = -1\n', "sim.seed = -1; allowed: 0 to 4294967295 (a whole number, as --seed)"),
+    ('[sim]\nparameters = "nope"\n', "sim.parameters = 'nope'; shipped: motor lab (the default), prior, report; "
+                                     "arm default (or a .toml path)"),
+    ('[sim]\nparameters = "mine.toml"\n', "sim.parameters = 'mine.toml': no such file"),
+    ('[motor]\nsample_rate_hz = "fast"\n', "motor.sample_rate_hz: expected a number, got 'fast'"),
+    ('[serial]\nbaud = -1\n', "serial.baud = -1; allowed: a whole number above 0 (e.g. 115200)"),
+])
+def test_a_bad_configuration_value_is_one_line_naming_the_file_and_the_key(tmp_path, toml, says):
+    (tmp_path / "pamrig.toml").write_text(toml)
+    res = run_pamrig(["run", "p7a15sp86"], tmp_path)
+    assert res.returncode == 2
+    line = _one_line(res)
+    assert line.startswith(f"Error: pamrig run: {tmp_path / 'pamrig.toml'}: ") and line.endswith(says), line
+    assert not (tmp_path / "runs").exists()
