@@ -179,6 +179,9 @@ def free_specs(keys: list[str], cls) -> list[Spec]:
     out: list[Spec] = []
     for item in keys:
         k, _, fit_range = item.partition("=")
+        if not k.strip():
+            raise CalibrationInput("--free: an empty key (two commas in a row, or one at an end); give "
+                                   "comma-separated dotted keys, e.g. losses.viscous_n_m_s_per_rad")
         if k not in m:
             raise CalibrationInput(f"--free: unknown key {k!r}{_suggest(k.split('.')[-1], cls)}")
         s = m[k]

@@ -279,3 +279,13 @@ def test_a_bad_parameter_set_for_a_run_says_where_it_was_given(tmp_path):
     assert not (tmp_path / "runs").exists()
     (tmp_path / "lab").mkdir()                          # a shipped set's name wins over a folder of that name
     assert run_pamrig(["params", "show", "lab"], tmp_path).returncode == 0
+
+
+@pytest.mark.parametrize("free", [",,", "losses.viscous_n_m_s_per_rad,", ",losses.coulomb_n_m"])
+def test_calibrate_says_an_empty_free_key_is_empty(tmp_path, free):
+    (tmp_path / "t.csv").write_text("p7a20,frequency_hz,14.6\n")
+    res = run_pamrig(["calibrate", "t.csv", "--free", free, "-j", "1"], tmp_path)
+    assert res.returncode == 2                          # before: "--free: unknown key ''"
+    assert _one_line(res).endswith("--free: an empty key (two commas in a row, or one at an end); give "
+                                   "comma-separated dotted keys, e.g. losses.viscous_n_m_s_per_rad")
+    assert not (tmp_path / "calibrated.toml").exists()
