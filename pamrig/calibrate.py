@@ -152,6 +152,10 @@ def _run_targets(path: Path) -> list[Target]:
     from .runfile import RunFile, RunFileError
     try:
         with RunFile(path) as run:
+            if run.status == "failed":
+                why = [e.detail for e in run.events if e.kind == "error"]
+                raise CalibrationInput(f"{path}: the run failed ({why[-1] if why else 'no reason recorded'}): "
+                                       f"it did not do the experiment its name says, so it is no target")
             setup = setup_from_run(run)
             fa = analyze_run(run)
     except (RunFileError, SetupError) as exc:

@@ -214,3 +214,13 @@ def test_free_may_narrow_a_keys_bounds_for_the_fit(tmp_path):
     assert "starts at" in res.stderr
     shipped = load_set("lab")
     assert shipped.note("geometry.crank_phase_error_deg").endswith("within the fit's bounds 0.01 .. 20")
+
+
+def test_a_failed_run_is_no_target(tmp_path):
+    """A run that did not do its experiment (here the motor does not start at 3 bar, 20 %) is
+    refused as a target in one line naming why it failed, and nothing is written."""
+    res = run_pamrig(["run", "p3a15sp20", "--seed", "1"], tmp_path)
+    assert res.returncode == 1, res.stderr
+    res = run_pamrig(["calibrate", "runs/p3a15sp20v1.h5", "--out", "x.toml"], tmp_path, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert "the run failed (the motor did not start" in res.stderr and not (tmp_path / "x.toml").exists()
