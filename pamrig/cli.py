@@ -315,7 +315,7 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
     _echo_sweep_plan(campaign, redo_set, out_dir)
     if len(todo) > LARGE_CAMPAIGN and not yes:
         disk, seconds = estimate(todo, given, chosen, jobs or os.cpu_count() or 1)
-        click.echo(f"{len(todo)} runs: about {disk / 1e9:.1f} GB of run files and {seconds / 60:.0f} min "
+        click.echo(f"{_runs(len(todo))}: about {disk / 1e9:.1f} GB of run files and {seconds / 60:.0f} min "
                    f"({'in parallel' if chosen == 'sim' else 'one after another'})")
         if not click.confirm("go on?", default=False):
             _echo_err("nothing run (answer yes, or use --yes)")
@@ -382,16 +382,20 @@ def _check_rigs(cfg, names: list[str]) -> None:
             raise click.UsageError(str(exc)) from None
 
 
+def _runs(n: int) -> str:
+    return f"{n} run" + ("" if n == 1 else "s")
+
+
 def _echo_sweep_plan(campaign, redo_set: tuple, out_dir: Path) -> None:
     """What the sweep will do: the runs to do and why, those done, those kept as they are."""
     todo = campaign.todo
     if not todo:
-        _echo_out(f"nothing to run: {len(campaign.done)} runs done, {len(campaign.kept)} kept as they are, "
+        _echo_out(f"nothing to run: {_runs(len(campaign.done))} done, {_runs(len(campaign.kept))} kept as they are, "
                   f"in {out_dir}")
     else:
         counts = {k: len(campaign.redone(k)) for k in ("new", "failed", "aborted", "changed", "damaged")}
         detail = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
-        _echo_out(f"{len(todo)} runs to do ({detail}), {len(campaign.done)} done -> {out_dir}")
+        _echo_out(f"{_runs(len(todo))} to do ({detail}), {len(campaign.done)} done -> {out_dir}")
         redone = " and ".join(redo_set) if redo_set else "no failed or aborted"
         _echo_out(f"redoing {redone} runs (--redo to choose); a run made another way is always redone")
     for n, why in campaign.kept.items():
@@ -639,6 +643,9 @@ def report(target, output):
     from .report import campaign_report, file_report_html
 
     if target.is_dir():
+        if not any(target.glob("*.h5")):
+            raise click.UsageError(f"{target}: no run files (*.h5) in it: nothing to report; give a run "
+                                   f"file or a folder of them")
         out = output or target / "report.html"
         try:
             path, csvs, skipped = campaign_report(target, out)

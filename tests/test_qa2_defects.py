@@ -289,3 +289,17 @@ def test_calibrate_says_an_empty_free_key_is_empty(tmp_path, free):
     assert _one_line(res).endswith("--free: an empty key (two commas in a row, or one at an end); give "
                                    "comma-separated dotted keys, e.g. losses.viscous_n_m_s_per_rad")
     assert not (tmp_path / "calibrated.toml").exists()
+
+
+def test_report_of_a_folder_without_run_files_is_one_line_and_writes_nothing(tmp_path):
+    (tmp_path / "empty").mkdir()
+    res = run_pamrig(["report", "empty"], tmp_path)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert "no run files" in res.stderr and not (tmp_path / "empty" / "report.html").exists()
+
+
+@pytest.mark.timeout(120)
+def test_a_sweep_with_nothing_to_do_counts_its_runs_in_words(tmp_path):
+    assert run_pamrig(["sweep", "p6a20", "--out", "c", "--ringdown-s", "1"], tmp_path, timeout=100).returncode == 0
+    again = run_pamrig(["sweep", "p6a20", "--out", "c", "--ringdown-s", "1"], tmp_path, timeout=100)
+    assert again.returncode == 0 and "nothing to run: 1 run done, 0 runs kept" in again.stdout
