@@ -303,3 +303,11 @@ def test_a_sweep_with_nothing_to_do_counts_its_runs_in_words(tmp_path):
     assert run_pamrig(["sweep", "p6a20", "--out", "c", "--ringdown-s", "1"], tmp_path, timeout=100).returncode == 0
     again = run_pamrig(["sweep", "p6a20", "--out", "c", "--ringdown-s", "1"], tmp_path, timeout=100)
     assert again.returncode == 0 and "nothing to run: 1 run done, 0 runs kept" in again.stdout
+
+
+def test_a_runout_recorded_too_short_says_how_short(tmp_path):
+    res = run_pamrig(["run", "p8a1sp100", "--steady-s", "0.5", "--runout-s", "0.3", "--seed", "2"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    doc = run_pamrig(["analyze", "runs/p8a1sp100v1.h5"], tmp_path).stdout
+    line = next(x for x in doc.splitlines() if x.strip().startswith("runout_damping_ratio"))
+    assert "n/a" in line and "the recording ends 0.30 s after the switch-off" in line, line

@@ -81,6 +81,8 @@ class RunningName(VersionedName):
 
 #: how much of a recording each analysis reads at most [s]
 ACCEL_S, RUNOUT_S = 10.0, 30.0
+#: a run-out recorded for less than this is said to be short when it holds no figures [s]
+MIN_RUNOUT_S = 1.0
 
 
 #: the two-valve motor's fill windows (``--on-1-deg`` ...): all four or none (the half-disc's)
@@ -376,5 +378,7 @@ def runout_figures(src, t_off, fig) -> None:
         ro = an.runout(t, v, t_off, src.fs, rest=an.rest_level(src.window(0.0, an.REST_S)[1], src.fs))
         fig.metrics.update(ring_figures("runout_", ro))
         fig.details["runout"] = ro
-        fig.why(RO_KEYS, ring_reason(ro, "run-out"))
+        recorded = len(src) / src.fs - t_off
+        short = f": the recording ends {recorded:.2f} s after the switch-off" if recorded < MIN_RUNOUT_S else ""
+        fig.why(RO_KEYS, ring_reason(ro, "run-out") + short)
     fig.attempt(RO_KEYS, runout)
