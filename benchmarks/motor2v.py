@@ -23,6 +23,7 @@ from pamrig.analysis.air import air_per_revolution
 from sim_backend.motor import simulate
 from sim_backend.motor2v import simulate_2v
 from sim_backend.reference import simulate_reference_2v
+from sim_speed import speed_agreement   # benchmarks/, run as a script from the tree's root
 
 RATE = 47_000.0
 #: windows no half-disc gives: muscle 1's overlaps muscle 2's by 20 deg, a 30 deg gap after muscle 2's
@@ -58,12 +59,10 @@ def agreement() -> None:
     t0 = time.perf_counter()
     ref = simulate_reference_2v(ODD, **kw)
     tr = time.perf_counter() - t0
-    d = fast.speed_rpm - ref.speed_rpm
-    mean = float(np.mean(np.abs(ref.speed_rpm)))
-    rms = float(np.sqrt(np.mean(d**2)))
+    rms, mean, largest = speed_agreement(fast.speed_rpm, ref.speed_rpm)
     print("motor-2v fast path against solve_ivp (windows 150-340 / 320-120 deg, 2 s, commutation 0.05-1.5 s):")
     print(f"  RMS speed difference {rms:.4f} rpm = {100 * rms / mean:.5f} % of the mean ({mean:.1f} rpm); "
-          f"largest {np.abs(d).max():.4f} rpm")
+          f"largest {largest:.4f} rpm")
     print(f"  pressures: largest difference p1 {np.abs(fast.p1_pa - ref.p1_pa).max():.0f} Pa, "
           f"p2 {np.abs(fast.p2_pa - ref.p2_pa).max():.0f} Pa")
     same = len(fast.edges) == len(ref.edges) and np.array_equal(fast.edges[:, 1:], ref.edges[:, 1:])

@@ -69,6 +69,13 @@ def process_cost(args: list[str], repeats: int) -> float:
     return statistics.median(times)
 
 
+def speed_agreement(fast_rpm, ref_rpm) -> tuple[float, float, float]:
+    """How closely a fast path's speed follows the reference's: (RMS difference, the reference's
+    mean |speed|, largest difference) [rpm]."""
+    d = np.asarray(fast_rpm) - np.asarray(ref_rpm)
+    return float(np.sqrt(np.mean(d**2))), float(np.mean(np.abs(ref_rpm))), float(np.abs(d).max())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -107,12 +114,10 @@ def main() -> None:
           f"{dur / tb:.1f}x real time")
     print(f"speed-up, warm fast path (all true states) over the baseline: {tb / wa:.0f}x")
 
-    diff = fast.speed_rpm - ref.speed_rpm
-    mean_speed = float(np.mean(np.abs(ref.speed_rpm)))
-    rms = float(np.sqrt(np.mean(diff**2)))
+    rms, mean_speed, largest = speed_agreement(fast.speed_rpm, ref.speed_rpm)
     print("agreement with the baseline over the whole run:")
     print(f"  RMS speed difference {rms:.3f} rpm = {100 * rms / mean_speed:.4f} % of the mean speed "
-          f"({mean_speed:.1f} rpm); largest {np.abs(diff).max():.3f} rpm")
+          f"({mean_speed:.1f} rpm); largest {largest:.3f} rpm")
     if len(fast.edge_times_s) == len(ref.edge_times_s):
         de = np.abs(fast.edge_times_s - ref.edge_times_s) * RATE
         print(f"  optocoupler edges: {len(de)} in both; switching instants differ by at most "

@@ -141,19 +141,27 @@ class Acceleration:
 def first_switch_s(ts: np.ndarray, ys: np.ndarray, switch_angle_deg: float | None) -> float | None:
     """Time from ``ts[0]`` (the start) until the angle integrated from the speed ``ys`` [rpm]
     first reaches ``switch_angle_deg``; None if it never does or the angle is not known."""
+    return _first_reach_s(ts, _angle_rad(ts, ys), switch_angle_deg)
+
+
+def _angle_rad(ts: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """The angle turned since ``ts[0]`` [rad], integrated from the speed ``ys`` [rpm]."""
+    return cumulative_trapezoid(ys * RPM_TO_RAD_S, ts, initial=0.0) if len(ts) else np.empty(0)
+
+
+def _first_reach_s(ts: np.ndarray, angle: np.ndarray, switch_angle_deg: float | None) -> float | None:
     if switch_angle_deg is None or len(ts) < 2:
         return None
-    angle = cumulative_trapezoid(ys * RPM_TO_RAD_S, ts, initial=0.0)
-    reach = np.flatnonzero(angle >= math.radians(switch_angle_deg))
+    target = math.radians(switch_angle_deg)
+    reach = np.flatnonzero(angle >= target)
     if not reach.size:
         return None
     j = int(reach[0])
     if j == 0:
         return 0.0
     # linear between the two samples around the crossing
-    a0, a1 = angle[j - 1], angle[j]
-    frac = (math.radians(switch_angle_deg) - a0) / (a1 - a0) if a1 > a0 else 1.0
-    return float(ts[j - 1] + frac * (ts[j] - ts[j - 1]) - ts[0])
+    t_cross = np.interp(target, angle[j - 1:j + 1], ts[j - 1:j + 1])
+    return float(t_cross - ts[0])
 
 
 def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float,
@@ -171,7 +179,8 @@ def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float
     ts, ys = t[i0:], y[i0:]
     at = t_start + at_s
     speed_at = float(np.interp(at, ts, ys)) if len(ts) and ts[-1] >= at else None
-    t_switch = first_switch_s(ts, ys, switch_angle_deg)
+    angle = _angle_rad(ts, ys)
+    t_switch = _first_reach_s(ts, angle, switch_angle_deg)
     reach = np.flatnonzero(ys >= target_rpm)
     if not reach.size:
         return Acceleration(None, None, speed_at, t_switch)
@@ -180,8 +189,7 @@ def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float
         edges = np.asarray(half_turn_times_s)
         cycles = int(np.sum((edges > t_start) & (edges <= t_reach)))
     else:
-        angle = abs(float(cumulative_trapezoid(ys * RPM_TO_RAD_S, ts, initial=0.0)[reach[0]]))
-        cycles = switch_points_passed(angle, switch_angle_deg)
+        cycles = switch_points_passed(abs(float(angle[reach[0]])), switch_angle_deg)
     return Acceleration(cycles, t_reach - t_start, speed_at, t_switch)
 
 

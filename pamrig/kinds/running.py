@@ -293,12 +293,18 @@ def first_switch_angle_deg(run) -> tuple[float | None, str | None]:
     """The angle from the rest position at which the valve first switches after the start:
     180 deg - beta for the half-disc, the end of muscle 2's fill window on motor-2v (the
     run's parameters, else its name); else None and why."""
+    from drivers.rigs.motor2v import Commutation
+
     p = run.parameters or {}
     if all(p.get(k) is not None for k in WINDOW_KEYS):
-        on_2, off_2 = float(p["on_2_deg"]) % 360.0, float(p["off_2_deg"]) % 360.0
-        if not (on_2 == 0.0 or on_2 > off_2):   # muscle 2's window must hold the rest position
-            return None, f"muscle 2's fill window [{on_2:g}, {off_2:g}) deg does not hold the rest position"
-        return off_2, None
+        try:
+            windows = Commutation(*(float(p[k]) for k in WINDOW_KEYS))
+        except ValueError as exc:
+            return None, f"the run's fill windows: {exc}"
+        if not windows.energised(0)[1]:   # muscle 2 is filled from the rest position on
+            return None, (f"muscle 2's fill window [{windows.on_2_deg:g}, {windows.off_2_deg:g}) deg "
+                          f"does not hold the rest position")
+        return windows.off_2_deg, None
     beta = p.get("beta_deg")
     if beta is None and p.get("setting") is not None:
         beta = facts.beta_deg(float(p["setting"]))
