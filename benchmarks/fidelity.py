@@ -152,12 +152,15 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
     n016_bar = [pressure[b]["speed_rpm_at_0p16s"] for b in (5, 6, 7, 8)]
     omega_bar = [pressure[b]["omega0_rpm"] for b in (5, 6, 7, 8)]
     cycles = [pressure[b]["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
+    # the lab does not say at which throttle opening: at 100 % (its p8a1sp100v1) and at its optimum, 57 %
+    cycles57 = [fig(f"p{b}a1sp57")["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
     lam = {sp: throttle[sp]["non_uniformity"] for sp in throttle}
     smoothest = min((sp for sp in lam if lam[sp] is not None), key=lambda sp: lam[sp], default=None)
     start = start_run(params, 8, 100, 48.0)
     t1, t180 = switch_s(start, 1), time_to_angle_s(start, math.pi)
     t500 = [time_to_rpm(start_run(params, 8, sp, 16.0)) for sp in (57, 71, 86, 100)]
-    cycles_ok = None not in cycles and min(cycles[:2]) >= max(cycles[2:]) + 1
+    def one_more(c):
+        return None not in c and min(c[:2]) >= max(c[2:]) + 1
     return [
         ("n(0.16 s) at p8a05, sp57/71/86/100 [rpm]", "rises with the opening", _slash(n016_thr),
          _increasing(n016_thr)),
@@ -166,7 +169,9 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
         ("n(0.16 s) at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(n016_bar), _increasing(n016_bar)),
         ("omega0 at p5/6/7/8 a1sp100 [rpm]", "rises with the pressure", _slash(omega_bar), _increasing(omega_bar)),
         ("cycles to 500 rpm at p5/6/7/8 a1sp100", "one more at 5-6 than at 7-8 bar",
-         _slash(cycles, "{:.0f}"), cycles_ok),
+         _slash(cycles, "{:.0f}"), one_more(cycles)),
+        ("cycles to 500 rpm at p5/6/7/8 a1sp57", "one more at 5-6 than at 7-8 bar",
+         _slash(cycles57, "{:.0f}"), one_more(cycles57)),
         ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
          "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
         ("example: first switch, at p8a15sp100 [s]", f"{EXAMPLE_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%})",

@@ -218,7 +218,7 @@ def ring_reason(r: an.RingDown, what: str) -> str:
     used = int(np.sum(r.used)) if r.used is not None and len(r.used) else 0
     if not len(r.peak_times_s):
         return f"no oscillation found in the {what} (no peak above 8x the noise)"
-    return f"the {what} holds {used} usable peak(s); at least 3 are needed"
+    return f"the {what} holds {used} usable peak(s); at least {an.MIN_PEAKS} are needed"
 
 
 def analyze_path(path) -> FileAnalysis:

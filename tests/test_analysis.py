@@ -50,6 +50,52 @@ def test_coulomb_stick_is_detected_and_its_peaks_not_used():
     assert r.damping_ratio == pytest.approx(d, rel=0.05)
 
 
+def _release(d, f, fs=47000.0, amp=300.0, noise=0.3, sign=-1.0, duration=1.0):
+    """A release from rest: flat, then a swing of sign ``sign`` first (the speed of a shaft let go)."""
+    wn = 2 * math.pi * f / math.sqrt(1 - d * d)
+    wd = wn * math.sqrt(1 - d * d)
+    t = np.arange(int(duration * fs)) / fs
+    tr = np.clip(t - 0.05, 0.0, None)
+    x = sign * amp * np.exp(-d * wn * tr) * np.sin(wd * tr) * (t >= 0.05)
+    return t, x + np.random.default_rng(3).normal(0, noise, t.size)
+
+
+def test_a_release_is_read_from_its_first_swing_whatever_its_sign():
+    # a damping between the two sides' decrements tells them apart: the first swing's peaks
+    # are larger, so the minima (first swing negative) and the maxima give different peaks
+    d, f = 0.12, 10.0
+    t, x = _release(d, f, sign=-1.0)
+    t, x = t[t >= 0.05], x[t >= 0.05]  # from the release on, as the vibration test's analysis takes it
+    first = analyze_ringdown(t, x, first_swing=True)
+    mirrored = analyze_ringdown(t, -x, first_swing=True)
+    assert first.polarity == -1 and mirrored.polarity == 1
+    assert first.damping_ratio == pytest.approx(mirrored.damping_ratio, rel=1e-6)
+    assert first.frequency_hz == pytest.approx(mirrored.frequency_hz, rel=1e-6)
+    # the peaks keep the signal's sign; the first one is the release swing's, a quarter period in
+    assert np.all(first.peak_values[first.used] < 0)
+    assert first.peak_times_s[0] == pytest.approx(0.05 + 0.25 / f, abs=0.01)
+    # the maxima alone start half a period later, at the second swing
+    maxima = analyze_ringdown(t, x)
+    assert maxima.polarity == 1 and maxima.peak_times_s[0] > first.peak_times_s[0] + 0.4 / f
+    assert first.damping_ratio == pytest.approx(d, rel=0.05)
+
+
+def test_two_peaks_one_period_apart_give_the_labs_decrement():
+    # theta about 1.5 (D 0.23, the lab's p5a20v1): the third peak is within the noise
+    d, f = 0.23, 9.6
+    t, x = _release(d, f, amp=170.0, noise=12.0, sign=1.0)
+    t, x = t[t >= 0.05], x[t >= 0.05]
+    r = analyze_ringdown(t, x, first_swing=True)
+    assert int(r.used.sum()) == 2 and r.n_periods == 1
+    v, ts = r.peak_values[r.used], r.peak_times_s[r.used]
+    assert r.theta == pytest.approx(log_decrement(v[0], v[1], 1), rel=1e-9)
+    assert r.frequency_hz == pytest.approx(natural_frequency(ts[0], ts[1], 1), rel=1e-9)
+    assert r.damping_ratio == pytest.approx(d, rel=0.1)
+    # one peak is no decrement: no figures, and why
+    single = analyze_ringdown(t[t < 0.05 + 1.0 / f], x[t < 0.05 + 1.0 / f], first_swing=True)
+    assert single.theta is None and int(single.used.sum()) == 1
+
+
 def test_no_oscillation_gives_no_figures():
     t = np.arange(47000) / 47000
     r = analyze_ringdown(t, np.random.default_rng(0).normal(0, 1.0, t.size))

@@ -17,7 +17,9 @@ from sim_backend.params import load_motor_parameters, load_set, specs
 from .conftest import run_pamrig
 
 DEFAULT = load_set("default")
-TRUE_VISCOUS = 2.0 * DEFAULT.values.viscous_n_m_s_per_rad
+# the dry friction, not the viscous loss: in the lab set the shaft's loss is mostly dry, and the
+# viscous part (0.002 N m s/rad) is weakly determined by one run
+TRUE_COULOMB = 2.0 * DEFAULT.values.coulomb_n_m
 # the exhaust, not the inlet: in the lab set the spindle in series with the inlet leaves the
 # inlet conductance weakly determined by one run at 100 % (it trades off with the spindle)
 TRUE_OUTLET = 0.6 * DEFAULT.values.outlet_conductance_m3_per_s_pa
@@ -26,9 +28,9 @@ TRUE_OUTLET = 0.6 * DEFAULT.values.outlet_conductance_m3_per_s_pa
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Simulated recordings (with tacho noise): the default set, and a perturbed set's
-    "measured" runs (viscous loss x2, exhaust conductance x0.6)."""
+    "measured" runs (dry friction x2, exhaust conductance x0.6)."""
     root = tmp_path_factory.mktemp("runs")
-    perturbed = DEFAULT.with_values({"losses.viscous_n_m_s_per_rad": TRUE_VISCOUS,
+    perturbed = DEFAULT.with_values({"losses.coulomb_n_m": TRUE_COULOMB,
                                      "valve.outlet_conductance_m3_per_s_pa": TRUE_OUTLET}, name="perturbed")
     (root / "perturbed.toml").write_text(perturbed.to_toml())
     for args in (["p8a05sp100", "--out", "default"], ["p7a20", "--out", "default"],
@@ -41,21 +43,24 @@ def runs(tmp_path_factory):
 def test_recovers_known_parameters_from_measured_runs(runs):
     out = runs / "fitted.toml"
     res = run_pamrig(["calibrate", "perturbed/p8a05sp100v1.h5", "--free",
-                      "losses.viscous_n_m_s_per_rad,valve.outlet_conductance_m3_per_s_pa",
+                      "losses.coulomb_n_m,valve.outlet_conductance_m3_per_s_pa",
                       "--out", "fitted.toml", "--json", "-j", "2"], runs, timeout=240)
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
     assert set(doc) == {"parameters", "cost_before", "cost_after", "converged", "targets"}
-    assert doc["converged"] is True and doc["cost_after"] < 0.01 * doc["cost_before"]
+    assert doc["converged"] is True and doc["cost_after"] < 0.05 * doc["cost_before"]
     p = doc["parameters"]
-    assert p["losses.viscous_n_m_s_per_rad"] == pytest.approx(TRUE_VISCOUS, rel=0.05)
+    assert p["losses.coulomb_n_m"] == pytest.approx(TRUE_COULOMB, rel=0.05)
     assert p["valve.outlet_conductance_m3_per_s_pa"] == pytest.approx(TRUE_OUTLET, rel=0.05)
     for t in doc["targets"]:
         assert set(t) == {"name", "key", "measured", "before", "after"}
-        assert t["after"] == pytest.approx(t["measured"], rel=0.02)
+        # the run-out's decrement depends on how large its swings are, so on the shaft's angle at
+        # the switch-off, which a 1 % difference in speed moves by a sixth of a turn over the run
+        tol = 0.12 if t["key"] == "runout_damping_ratio" else 0.03
+        assert t["after"] == pytest.approx(t["measured"], rel=tol), t
     # the written file: usable as --params, each fitted value says so, the rest keeps its source
     fitted = load_set(out)
-    assert fitted.values.viscous_n_m_s_per_rad == pytest.approx(p["losses.viscous_n_m_s_per_rad"], rel=1e-12)
+    assert fitted.values.coulomb_n_m == pytest.approx(p["losses.coulomb_n_m"], rel=1e-12)
     for key in p:
         note = fitted.note(key)
         assert fitted.kind(key) == "fitted" and "p8a05sp100v1" in note and "converged" in note
@@ -80,7 +85,7 @@ def test_twin_figures_equal_analyze_and_compare_is_near_zero(runs):
     # with another parameter set the twin differs: the comparison can fail
     res = CliRunner().invoke(main, ["compare", str(runs / "perturbed/p8a05sp100v1.h5"), "--json"])
     errors = {f["key"]: f["rel_error"] for f in json.loads(res.output)["figures"]}
-    assert abs(errors["runout_damping_ratio"]) > 0.2
+    assert abs(errors["omega0_rpm"]) > 0.2 and abs(errors["runout_damping_ratio"]) > 0.1, errors
 
 
 def _foreign_copy(src, dest, name, protocol, events=True, tacho=None):

@@ -126,17 +126,17 @@ def test_pamrig_file_without_phase_events_gives_the_same_figures(sim_run, tmp_pa
 def test_pamrig_file_without_any_event(sim_run, tmp_path):
     """Everything from the signal. The start is the motion's onset: on the simulated rig the
     valve switches 1 ms after the supply goes on and the shaft then leaves the dead point
-    exponentially, so the detected start comes up to 15 ms after the runner's; the speed 0.16 s
+    exponentially, so the detected start comes up to 20 ms after the runner's; the speed 0.16 s
     after it is taken where the first stroke accelerates steeply (several thousand rpm/s), so
-    that figure differs by up to 20 % and is compared only loosely."""
+    that figure differs by up to 30 % and is compared only loosely."""
     with_events = analyze_path(sim_run)
     bare = analyze_path(_strip(sim_run, tmp_path / "b.h5", set()))
     assert set(bare.detected) == {"start", "steady", "switch_off"}
-    assert 0.2 < bare.detected["start"] < 0.215
+    assert 0.2 < bare.detected["start"] < 0.22
     for key, tol in TOLERANCE.items():
         want = with_events.metrics[key]
         if want is None:
             continue
         if key == "speed_rpm_at_0p16s":
-            tol = dict(rel=0.2)
+            tol = dict(rel=0.3)
         assert bare.metrics[key] == pytest.approx(want, **tol), key

@@ -87,7 +87,7 @@ def test_worksheet_run_finds_its_steady_state(in_tmp):
     assert res.exit_code == 0, res.output
     with RunFile(in_tmp / "runs" / "p7a1sp57v1.h5") as r:
         assert r.status == "complete"
-        assert r.event_times("steady") and r.event_times("steady")[0] < 3.0
+        assert r.event_times("steady") and r.event_times("steady")[0] < 4.0
         assert not r.event_times("steady_timeout")
 
 

@@ -111,6 +111,10 @@ def test_the_vibration_test_runs_on_the_variant(tmp_path):
     res = run_pamrig(["run", "p7a40", "--config", "motor2v.toml", "--seed", "1"], tmp_path, timeout=180)
     assert res.returncode == 0, res.stderr
     fig = _figures(tmp_path / "runs" / "p7a40v1.h5", tmp_path, source="tacho")
-    # the 5/2 motor's lab-set figures at 7 bar: f 14.45 Hz, theta 0.495 (tests/test_motor.py: the lab's 14.6 Hz)
-    assert fig["frequency_hz"] == pytest.approx(14.45, rel=0.02)
-    assert fig["theta"] == pytest.approx(0.495, rel=0.05)
+    # the same shaft and muscle as the 5/2 motor's: its twin's figures (lab set), 14.5 Hz against the lab's 14.6
+    from pamrig.twin import setup_from_name, twin_figures
+    from sim_backend.params import load_motor_parameters
+
+    five = twin_figures(setup_from_name("p7a40"), load_motor_parameters("lab"))
+    assert fig["frequency_hz"] == pytest.approx(five["frequency_hz"], rel=0.02)
+    assert fig["theta"] == pytest.approx(five["theta"], rel=0.05)

@@ -128,7 +128,9 @@ def test_a_recording_of_it_without_events_says_backwards_and_counts_no_cycles(ba
     assert imp.returncode == 0, imp.stderr
     out = json.loads(run_pamrig(["analyze", "imported/p7a25sp86v9.h5", "--json"], d).stdout)
     assert out["cycles_to_500rpm"] is None       # half-turns the wrong way are not a start
-    assert "before it reached 500 rpm" in out["reasons"]["cycles_to_500rpm"]
+    reason = out["reasons"]["cycles_to_500rpm"]
+    # whether the shaft, turned round, still passes 500 rpm within the window depends on the set
+    assert "before it reached 500 rpm" in reason or "the speed never reached 500 rpm" in reason, reason
     for key in ("omega0_rpm", "cycles_to_500rpm"):
         assert "the shaft turned backwards (negative speed, down to -" in out["reasons"][key], out["reasons"][key]
 

@@ -268,14 +268,14 @@ def test_an_unreachable_set_speed_fails_in_one_line_with_the_run_out_recorded(tm
 
     from tests.conftest import run_pamrig
 
-    res = run_pamrig(["run", "p7sp86n2000", "--runout-s", "2"], tmp_path)
+    res = run_pamrig(["run", "p5sp86n2000", "--runout-s", "2"], tmp_path)
     assert res.returncode == 1
     line = [ln for ln in res.stderr.splitlines() if "out of reach" in ln]
     assert len(line) == 1 and "Traceback" not in res.stderr
-    assert "p7sp86n2000: 2000 rpm is out of reach at 7 bar and 86 %: the highest speed reached was " in line[0]
+    assert "p5sp86n2000: 2000 rpm is out of reach at 5 bar and 86 %: the highest speed reached was " in line[0]
     highest = float(line[0].rsplit("was ", 1)[1].split()[0])
     assert 1600 < highest < 2000
-    out = json.loads(run_pamrig(["analyze", "runs/p7sp86n2000v1.h5", "--json"], tmp_path).stdout)
+    out = json.loads(run_pamrig(["analyze", "runs/p5sp86n2000v1.h5", "--json"], tmp_path).stdout)
     assert out["status"] == "failed" and out["runout_frequency_hz"] > 0
     assert out["speed_error_rpm"] is None and out["settling_time_s"] is None
 

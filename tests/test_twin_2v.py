@@ -74,14 +74,14 @@ def test_the_twin_runs_the_windows_and_the_controller_the_file_recorded(runs):
 
 
 def test_a_set_speed_out_of_reach_fails_in_the_twin_as_in_the_recording(runs, tmp_path):
-    res = CliRunner().invoke(main, ["run", "p7sp86n1990", "--runout-s", "1.5", "--config", str(runs / "m2v.toml"),
+    res = CliRunner().invoke(main, ["run", "p5sp86n1990", "--runout-s", "3", "--config", str(runs / "m2v.toml"),
                                     "--out", str(tmp_path), "--seed", "3"])
     assert res.exit_code == 1 and "out of reach" in res.output, res.output
-    res = CliRunner().invoke(main, ["compare", str(tmp_path / "p7sp86n1990v1.h5"), "-o", str(tmp_path / "c.html")])
+    res = CliRunner().invoke(main, ["compare", str(tmp_path / "p5sp86n1990v1.h5"), "-o", str(tmp_path / "c.html")])
     assert res.exit_code == 0, res.output
-    assert "the twin's run failed (as the recording): p7sp86n1990: 1990 rpm is out of reach" in res.output
-    assert "run failed (as the recording): p7sp86n1990" in (tmp_path / "c.html").read_text()
-    figures = {f["key"]: f for f in _compare(tmp_path / "p7sp86n1990v1.h5")["figures"]}
+    assert "the twin's run failed (as the recording): p5sp86n1990: 1990 rpm is out of reach" in res.output
+    assert "run failed (as the recording): p5sp86n1990" in (tmp_path / "c.html").read_text()
+    figures = {f["key"]: f for f in _compare(tmp_path / "p5sp86n1990v1.h5")["figures"]}
     assert figures["speed_error_rpm"]["measured"] is None and figures["speed_error_rpm"]["simulated"] is None
     for key in ("omega0_rpm", "ripple_rpm", "runout_damping_ratio"):
         assert abs(figures[key]["rel_error"]) < 0.01, figures[key]

@@ -160,6 +160,20 @@ def test_paths_outside_the_watched_folder_are_refused(tmp_path, complete_run, se
 
 
 # ---------------------------------------------------------------- what it shows
+def test_a_vibration_tests_live_figures_are_its_analysis(tmp_path, serve_folder):
+    """Its first swing runs backwards: the live view takes the same side's peaks as the analysis."""
+    r = run_pamrig(["run", "p6a20", "--seed", "2"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    path = tmp_path / "runs" / "p6a20v1.h5"
+    fa = analyze_path(path)
+    assert fa.details["ringdown"].polarity == -1 and fa.metrics["damping_ratio"] is not None
+    port = serve_folder(path)
+    s = wait_for(lambda: (lambda s: s if s.get("status") == "complete" and s.get("figures", {}).get("theta")
+                          else None)(get_json(port, "/api/state")), 30, "the figures")
+    for key in ("theta", "damping_ratio", "frequency_hz"):
+        assert s["figures"][key] == pytest.approx(fa.metrics[key], rel=1e-9), key
+
+
 def test_state_of_a_complete_run_has_the_analysis_figures(complete_run, serve_folder):
     fa = analyze_path(complete_run)         # first: see live.FILE_LOCK
     port = serve_folder(complete_run)       # a file: followed as it is

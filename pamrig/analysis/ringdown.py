@@ -126,10 +126,14 @@ class RingDown:
     used: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
     baseline: float = 0.0
     stick_time_s: float | None = None   # where the oscillation ends in a stick (None: it does not)
+    polarity: int = 1                   # the side of the peaks: +1 the maxima, -1 the minima (values keep their sign)
     envelope_a0: float | None = None    # fitted envelope a0 * exp(-theta * f * (t - t0))
     envelope_t0: float | None = None
 
 
+#: the fewest peaks a decrement is taken from: two, one period apart, as the lab's formula needs
+#: (a heavily damped ring-down, theta above 1, has no more above the noise)
+MIN_PEAKS = 2
 #: how much of a period a peak must have after it before the recording's end [periods]
 EDGE_PERIODS = 0.25
 #: the span at a recording's beginning its rest level is taken from [s]
@@ -138,15 +142,20 @@ REST_S = 0.05
 
 def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
                      cutoff_hz: float | None = 200.0, min_snr: float = 8.0,
-                     min_peaks: int = 3, rest_level: float | None = None) -> RingDown:
+                     min_peaks: int = MIN_PEAKS, rest_level: float | None = None,
+                     first_swing: bool = False) -> RingDown:
     """Log decrement, damping and frequency of a ring-down ``x(t)`` (e.g. speed in rpm).
 
     Steps: zero-phase low-pass; baseline: ``rest_level`` (the sensor's reading at rest, when
-    the recording shows the shaft at rest before it moved), else from the tail; positive peaks one period
+    the recording shows the shaft at rest before it moved), else from the tail; peaks one period
     apart (the period from the spectrum); peaks below ``min_snr`` times the noise
     are not used, nor those after the oscillation ends in a stick (Coulomb
     friction: the peaks stop shrinking geometrically, the signal goes flat), nor one less
     than a quarter period before the recording's end (the filter's edge, a cut mid-swing).
+    With ``first_swing`` the peaks are those on the side of the first swing above the
+    threshold, maxima or minima (a release: the largest swing is the first, and the lab's
+    decrement starts from it), so the figures do not depend on the sign of the signal;
+    else the maxima.
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -171,18 +180,38 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     if len(y) > 3 * span and rest_level is None:
         baseline = float(np.mean(y[-span:]))
     y = y - baseline
-    idx, _ = signal.find_peaks(y, distance=max(1, int(0.6 * fs / f_est)), height=threshold)
-    # a peak needs a quarter period of signal after it to be one: at the recording's end the
-    # zero-phase filter's edge (or a cut mid-swing) makes maxima that are not
-    idx = idx[idx < len(y) - int(EDGE_PERIODS * fs / f_est)]
-    # the oscillation ends where |y| stays below the threshold for good
-    above = np.flatnonzero(np.abs(y) > threshold)
-    stick = float(t[above[-1]]) if above.size and above[-1] < len(y) - int(0.5 * fs / f_est) else None
+    polarity = _first_swing_sign(y, threshold, int(fs / f_est)) if first_swing else 1
+    y = polarity * y
+    idx, stick = _peaks_and_stick(t, y, fs / f_est, threshold)
     peaks_t, peaks_v = t[idx], y[idx]
     used = _usable_peaks(peaks_t, peaks_v, stick)
     if used.sum() < min_peaks:
-        return RingDown(None, None, None, None, 0, peaks_t, peaks_v, used, baseline, stick)
-    return _fit_peaks(peaks_t, peaks_v, used, baseline, stick, threshold)
+        return RingDown(None, None, None, None, 0, peaks_t, polarity * peaks_v, used, baseline, stick, polarity)
+    return _fit_peaks(peaks_t, peaks_v, used, baseline, stick, threshold, polarity)
+
+
+def _peaks_and_stick(t: np.ndarray, y: np.ndarray, period: float, threshold: float):
+    """The maxima of ``y`` one ``period`` [samples] apart above ``threshold``, and where the
+    oscillation ends in a stick (None: it does not)."""
+    idx, _ = signal.find_peaks(y, distance=max(1, int(0.6 * period)), height=threshold)
+    # a peak needs a quarter period of signal after it to be one: at the recording's end the
+    # zero-phase filter's edge (or a cut mid-swing) makes maxima that are not
+    idx = idx[idx < len(y) - int(EDGE_PERIODS * period)]
+    # the oscillation ends where |y| stays below the threshold for good
+    above = np.flatnonzero(np.abs(y) > threshold)
+    stick = float(t[above[-1]]) if above.size and above[-1] < len(y) - int(0.5 * period) else None
+    return idx, stick
+
+
+def _first_swing_sign(y: np.ndarray, threshold: float, period: int) -> int:
+    """+1 or -1: the sign of ``y``'s first swing, its largest excursion within a period of where
+    it first leaves ``threshold`` (not the first sample beyond it: the zero-phase filter rings a
+    little ahead of a release); +1 when it never does."""
+    loud = np.flatnonzero(np.abs(y) > threshold)
+    if not loud.size:
+        return 1
+    w = y[loud[0]:loud[0] + max(1, period)]
+    return 1 if w[np.argmax(np.abs(w))] > 0 else -1
 
 
 def rest_level(x: np.ndarray, fs: float, rest_rpm: float = 20.0) -> float | None:
@@ -220,8 +249,9 @@ def _usable_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, stick: float | None)
 
 
 def _fit_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, used: np.ndarray, baseline: float,
-               stick: float | None, threshold: float) -> RingDown:
-    """The figures from the used peaks: the decrement fitted over all and the lab's two-point one."""
+               stick: float | None, threshold: float, polarity: int = 1) -> RingDown:
+    """The figures from the used peaks (``peaks_v`` positive: the signal times ``polarity``):
+    the decrement fitted over all and the lab's two-point one."""
     ut, uv = peaks_t[used], peaks_v[used]
     # period numbers from the times (robust to a missed peak)
     period = np.median(np.diff(ut))
@@ -236,5 +266,5 @@ def _fit_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, used: np.ndarray, basel
     theta2 = log_decrement(uv[0], uv[last], int(k[last])) if k[last] >= 1 else None
     ft, _ = np.polyfit(k, ut, 1, w=uv / uv.max())
     freq = float(1.0 / ft) if ft > 0 else None
-    return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peaks_t, peaks_v, used,
-                    baseline, stick, float(math.exp(intercept)), float(ut[0]))
+    return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peaks_t, polarity * peaks_v, used,
+                    baseline, stick, polarity, polarity * float(math.exp(intercept)), float(ut[0]))

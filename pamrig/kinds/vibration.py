@@ -117,7 +117,7 @@ class VibrationKind(Kind):
         def ring():
             t, v = src.window(t0, t0 + RINGDOWN_S)
             rest = an.rest_level(src.window(0.0, min(t0, an.REST_S))[1], src.fs)
-            r = an.analyze_ringdown(t, v, fs=src.fs, rest_level=rest)
+            r = an.analyze_ringdown(t, v, fs=src.fs, rest_level=rest, first_swing=True)
             fig.metrics.update(ring_figures("", r))
             fig.details["ringdown"] = r
             fig.why(RING_KEYS, ring_reason(r, "ring-down"))

@@ -425,13 +425,13 @@ class RunTracker:
         assert self.main is not None, "no signal chosen yet"
         fs = self.main[4]
         rest = an.rest_level(self._window(0.0, min(t0, an.REST_S))[1], fs)   # as the analysis takes it
-        r = an.runout(t, v, t0, fs, rest=rest) if group == "runout" else an.analyze_ringdown(t, v, fs=fs,
-                                                                                          rest_level=rest)
+        r = an.runout(t, v, t0, fs, rest=rest) if group == "runout" else an.analyze_ringdown(
+            t, v, fs=fs, rest_level=rest, first_swing=True)   # as the vibration test's analysis
         self._marks[group] = "final" if final else span
         if not len(r.peak_times_s):
             reason = "no oscillation above the noise"
         else:
-            reason = f"{int(np.sum(r.used))} usable peaks (3 needed)"
+            reason = f"{int(np.sum(r.used))} usable peaks ({an.MIN_PEAKS} needed)"
         for k, value in zip(keys, (r.theta, r.damping_ratio, r.frequency_hz)):
             self._set(k, value, final, reason if not final else f"cannot be computed: {reason}")
 
