@@ -46,7 +46,7 @@ CONFIGURATIONS = MOTOR_CONFIGURATIONS
 # ---------------------------------------------------------------- parameter vector
 (R, E, L0, INERTIA, VISC, COUL, WS, CHI, RGAS, TEMP, PAMB, PSUP,
  C_IN_FWD, C_IN_REV, B_IN, FACTOR, C_OUT, B_OUT, LAM, TD, BETA, M2,
- C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, VH, N_PARAMS) = range(39)
+ C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, VH, LAT, N_PARAMS) = range(40)
 
 # ---------------------------------------------------------------- discrete state
 (D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
@@ -135,6 +135,7 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[KF] = p.braid_friction_n_per_pa
     v[VS] = p.braid_friction_smoothing_m_per_s
     v[VH] = p.hose_volume_m3
+    v[LAT] = p.start_latency_s
     return v
 
 
@@ -272,12 +273,15 @@ def _set_coil(d, coil, t_edge, P):
 def set_inputs(x, d, supply, direct, P):
     """Set the plant's inputs from now (``d[D_T]``): the optocoupler supply, and a
     direct drive of the valve coil wired in parallel with the optocoupler's
-    transistor (the ``valve`` role). The coil follows at once, the spool after the delay."""
+    transistor (the ``valve`` role). The coil follows at once, the spool after the delay;
+    when the optocoupler supply goes on and energises the coil, the coil follows after the
+    start latency ``P[LAT]`` (``valve.start_latency_s``, 0 unless a set says otherwise)."""
+    starting = supply and d[D_SUPPLY] < 0.5 and not direct
     d[D_SUPPLY] = 1.0 if supply else 0.0
     d[D_DIRECT] = 1.0 if direct else 0.0
     coil = 1.0 if (direct or (supply and ph.optocoupler_lit(x[0], P[BETA]))) else 0.0
     if coil != d[D_COIL]:
-        _set_coil(d, coil, d[D_T], P)
+        _set_coil(d, coil, d[D_T] + (P[LAT] if starting and coil > 0.5 else 0.0), P)
 
 
 @njit(cache=True)

@@ -18,7 +18,7 @@ from scipy.integrate import solve_ivp
 from drivers.rigs.motor import TACHO_RATE_HZ
 from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 
-from .motor import (BETA, STATE_COLUMNS, TD, MotorRun, MotorSettings, initial_state,
+from .motor import (BETA, LAT, STATE_COLUMNS, TD, MotorRun, MotorSettings, initial_state,
                     motor_derivatives, pack_parameters)
 from .motor2v import COUNTS_PER_RAD, Motor2VRun, derivatives_2v, initial_state_2v
 from .params import MotorParameters, load_motor_parameters
@@ -59,20 +59,24 @@ class HalfDiscReference:
     def _half_turn(self) -> int:
         return math.floor((self.x[0] + self.beta) / math.pi)
 
-    def _change_coil(self, new: float) -> None:
-        """The coil changes now; the spool follows after the delay (a newer change replaces a pending one)."""
+    def _change_coil(self, new: float, latency: float = 0.0) -> None:
+        """The coil changes now (or ``latency`` later); the spool follows after the delay (a newer
+        change replaces a pending one)."""
         if new == self.coil:
             return
         self.coil = new
         if self.coil != self.spool or self.pending is not None:
-            self.pending = (self.t + self.P[TD], self.coil)
+            self.pending = (self.t + latency + self.P[TD], self.coil)
 
     def set_supply(self, on: bool) -> None:
-        """The optocoupler supply on (the coil follows the half-disc) or off (the coil drops)."""
+        """The optocoupler supply on (the coil follows the half-disc, energised after the start
+        latency) or off (the coil drops)."""
+        starting = on and not self.supply
         self.supply = on
         if on:
             self.half_turn = self._half_turn()
-        self._change_coil(_lit(self.half_turn) if on else 0.0)
+        coil = _lit(self.half_turn) if on else 0.0
+        self._change_coil(coil, self.P[LAT] if starting and coil > 0.5 else 0.0)
 
     def release(self) -> None:
         """The operator lets go of the shaft (vibration test)."""
