@@ -12,14 +12,22 @@ set (or ``--params``):
    the first stroke's last 50 deg (first switch to 180 deg) and the speed at the switch, the
    cycles to 500 rpm and the highest speed of the first half-turn at p5/6/7/8 a1sp100, and, where
    the mechanism acts in steady running, the steady speed at p8a05sp57 / sp100 (the twin's
-   ``omega0_rpm``, as ``pamrig calibrate`` computes it).
+   ``omega0_rpm``, as ``pamrig calibrate`` computes it);
+3. how far from muscle 1's dead point the shaft can stick after a run-out (the Coulomb band), and
+   the first switch from either edge of it;
+4. (not with ``--quick``) a regulator shut at rest that opens after the start, on
+   ``start_physics.py``'s supply line (Python RK4).
 
-The what-ifs that are not parameters of the model are done on the compiled plant from outside:
-a rest angle off muscle 1's dead point (the plant's angle set before the start), and a supply
-pressure that rises after the start as ``p_set (1 - exp(-t / tau))`` (the supply pressure in
-the packed parameter vector changed every millisecond). Neither is part of the model.
+The start-only what-ifs that are not parameters of the model are done on the compiled plant from
+outside, changing it every millisecond: a rest angle off muscle 1's dead point (the plant's angle
+set before the start), a supply pressure that rises after the start as ``p_set (1 - exp(-t /
+tau))``, and a spool that opens slowly on its first stroke (the valve's conductances scaled by
+``1 - exp(-t / tau)`` until the first optocoupler edge). None of them is part of the model; the
+dead time before the first energisation is (``valve.start_latency_s``, off in every shipped set).
+The sets of ``benchmarks/first_stroke_sets`` are refits with the crank phase error free or held
+(``--params benchmarks/first_stroke_sets/motor_e18_latency.toml``).
 
-    nice -n 5 python benchmarks/first_stroke.py [--params NAME|FILE] [--quick]
+    PYTHONPATH=. nice -n 5 python benchmarks/first_stroke.py [--params NAME|FILE] [--quick]
 """
 
 from __future__ import annotations
@@ -34,7 +42,7 @@ RATE = 47000.0
 RIG_STROKE_MS = 24.5
 
 
-def start(params, bar, spindle_pct, beta_deg, rest_deg=None, tau_supply_s=0.0, tau_spool_s=0.0, dead_s=0.0,
+def start(params, bar, spindle_pct, beta_deg, rest_deg=None, tau_supply_s=0.0, tau_spool_s=0.0,
           duration_s=0.6):
     """The first ``duration_s`` after the start: ``(t, states, edge times)``.
 
@@ -42,9 +50,7 @@ def start(params, bar, spindle_pct, beta_deg, rest_deg=None, tau_supply_s=0.0, t
     ``e``); ``tau_supply_s`` > 0: the supply pressure rises from ambient as ``1 - exp(-t / tau)``;
     ``tau_spool_s`` > 0: until the first optocoupler edge, the 5/2 valve's inlet and outlet
     conductances are scaled by ``1 - exp(-t / tau)`` (a spool that opens slowly on its first stroke:
-    muscle 2 fills and muscle 1 vents through the same, slowly opening spool); ``dead_s`` > 0: the
-    valve's first energisation comes that much after the start (a dead time; the rest is a steady
-    state, so this shifts the whole start by ``dead_s``)."""
+    muscle 2 fills and muscle 1 vents through the same, slowly opening spool)."""
     from sim_backend.motor import C_IN_FWD, C_IN_REV, C_OUT, PAMB, PSUP, MotorPlant, MotorSettings
 
     plant = MotorPlant(params, MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg))
@@ -56,10 +62,8 @@ def start(params, bar, spindle_pct, beta_deg, rest_deg=None, tau_supply_s=0.0, t
     block = int(RATE / 1000)
     blocks = int(round(duration_s * 1000))
     out = np.empty((blocks * block, 5))
-    dead_blocks = int(round(dead_s * 1000))
+    plant.set_optocoupler_supply(True)
     for k in range(blocks):
-        if k == dead_blocks:
-            plant.set_optocoupler_supply(True)
         t_mid = (k + 0.5) * 1e-3
         if tau_supply_s > 0:
             plant.P[PSUP] = p_amb + (p_set - p_amb) * (1.0 - math.exp(-t_mid / tau_supply_s))
@@ -70,8 +74,8 @@ def start(params, bar, spindle_pct, beta_deg, rest_deg=None, tau_supply_s=0.0, t
     return np.arange(blocks * block) / RATE, out, np.asarray(plant.edge_times_s)
 
 
-def start_figures(params, rest_deg=None, tau_supply_s=0.0, tau_spool_s=0.0, dead_s=0.0) -> dict:
-    t, x, edges = start(params, 8, 100, 48.0, rest_deg, tau_supply_s, tau_spool_s, dead_s)
+def start_figures(params, rest_deg=None, tau_supply_s=0.0, tau_spool_s=0.0) -> dict:
+    t, x, edges = start(params, 8, 100, 48.0, rest_deg, tau_supply_s, tau_spool_s)
     turned = x[:, 0] - x[0, 0]
     k180 = int(np.flatnonzero(turned >= math.pi)[0])
     i_sw = int(round(edges[0] * RATE))
@@ -79,7 +83,7 @@ def start_figures(params, rest_deg=None, tau_supply_s=0.0, tau_spool_s=0.0, dead
            "n_switch_rpm": x[i_sw, 1] * 30 / math.pi}
     cycles, peak, first_a1 = [], [], []
     for bar in (5, 6, 7, 8):
-        t, x, edges = start(params, bar, 100, 32.0, rest_deg, tau_supply_s, tau_spool_s, dead_s)
+        t, x, edges = start(params, bar, 100, 32.0, rest_deg, tau_supply_s, tau_spool_s)
         rpm = x[:, 1] * 30 / math.pi
         fast = np.flatnonzero(rpm >= 500)
         cycles.append(int(np.sum(edges < t[fast[0]])) if fast.size else None)
@@ -137,10 +141,10 @@ def energy_budget(params) -> None:
           f"{top / ke:.0%} of the model's")
 
 
-#: (label, parameter changes: a factor on the set's value, except the crank phase error in deg; the
-#: start-only what-ifs: rest angle [deg], supply rise time, first spool stroke's opening time, first
-#: energisation's dead time [s]; whether the change acts in steady running, so that the steady speeds
-#: are recomputed)
+#: (label, parameter changes: a factor on the set's value, except the values of ABSOLUTE; the start-only
+#: what-ifs: rest angle [deg], supply rise time, first spool stroke's opening time [s]; whether the change
+#: acts in steady running, so that the steady speeds are recomputed)
+ABSOLUTE = ("crank_phase_error_deg", "start_latency_s")
 ROWS = (
     ("as set", {}, dict(), True),
     ("crank phase error e = 3 deg", {"crank_phase_error_deg": 3.0}, dict(), True),
@@ -151,8 +155,8 @@ ROWS = (
     ("outlet C x 0.5 (slow venting)", {"outlet_conductance_m3_per_s_pa": 0.5}, dict(), True),
     ("viscous x 14 (rate-dependent loss)", {"viscous_n_m_s_per_rad": 14.0}, dict(), True),
     ("braid friction x 3 (force-proportional)", {"braid_friction_n_per_pa": 3.0}, dict(), True),
-    ("first energisation 70 ms late", {}, dict(dead_s=0.07), False),
-    ("e = 18 deg, first energisation 83 ms late", {"crank_phase_error_deg": 18.0}, dict(dead_s=0.083), False),
+    ("start latency 70 ms", {"start_latency_s": 0.07}, dict(), False),
+    ("e = 18 deg, start latency 83 ms", {"crank_phase_error_deg": 18.0, "start_latency_s": 0.083}, dict(), False),
     ("supply rising, tau 0.1 s", {}, dict(tau_supply_s=0.1), False),
     ("e = 10 deg, supply rising tau 0.15 s", {"crank_phase_error_deg": 10.0}, dict(tau_supply_s=0.15), False),
     ("first spool stroke opening, tau 0.1 s", {}, dict(tau_spool_s=0.1), False),
@@ -169,7 +173,7 @@ def what_ifs(params) -> None:
     print(f"  {'case':<42}{'sw a1':>7}{'sw a15':>8}{'stroke':>8}{'n_sw':>6}  {'cycles':<10}{'first half-turn max':<21}"
           f"{'omega0':<12}")
     for label, scale, at_start, steady_too in ROWS:
-        change = {k: (v if k == "crank_phase_error_deg" else getattr(params, k) * v) for k, v in scale.items()}
+        change = {k: (v if k in ABSOLUTE else getattr(params, k) * v) for k, v in scale.items()}
         p = params.replace(**change)
         f = start_figures(p, **at_start)
         cyc = "/".join("-" if c is None else str(c) for c in f["cycles"])
@@ -179,81 +183,31 @@ def what_ifs(params) -> None:
               f"{f['n_switch_rpm']:>6.0f}  {cyc:<10}{peak:<21}{om:<12}", flush=True)
 
 
-def with_regulator(params, bar, spindle_pct, beta_deg, line_volume_m3, regulator_conductance, opening_s,
-                   duration_s, h=4e-5):
-    """The plant behind a supply line whose regulator is shut at rest and opens after the start
-    (what-if, Python RK4, not part of the model): ``(edge times, rows of t, alpha, rpm, p_line)``.
-
-    The line (volume ``V_L``, ``pressure_rate`` with ``V' = 0``) is filled from the set pressure
-    through ``C_reg u`` (``iso6358_mass_flow``); ``u`` = 0 at rest (no flow, the regulator's seat
-    closed), ``u' = (1 - u) / opening_s`` once the motor draws air, and stays open while it runs."""
-    from sim_backend import motor as M
-    from sim_backend import physics as ph
-
-    s = M.MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg)
-    P = M.pack_parameters(params, s)
-    p_set = P[M.PSUP]
-    x, _d = M.initial_state(P, s)
-    y = np.array([*x, p_set, 0.0 if opening_s > 0 else 1.0])
-    PL = P.copy()
-
-    def rhs(y, spool):
-        PL[M.PSUP] = y[4]
-        da, dw, dp1, dp2 = M.motor_derivatives(y[0], y[1], y[2], y[3], spool, 0.0, PL)
-        m1, m2 = M.muscle_flows(y[2], y[3], spool, PL)
-        m_valve = m1 if spool < 0.5 else m2
-        m_reg = ph.iso6358_mass_flow(p_set, y[4], regulator_conductance * max(y[5], 0.0), P[M.B_IN], P[M.TEMP],
-                                     P[M.LAM])
-        dpl = ph.pressure_rate(y[4], line_volume_m3, 0.0, m_reg - m_valve, P[M.CHI], P[M.RGAS], P[M.TEMP])
-        du = (1.0 - y[5]) / opening_s if opening_s > 0 else 0.0
-        return np.array([da, dw, dp1, dp2, dpl, du])
-
-    lit = lambda a: 1.0 if ph.optocoupler_lit(a, P[M.BETA]) else 0.0  # noqa: E731
-    spool, coil = 0.0, lit(y[0])
-    pending: tuple[float, float] | None = (P[M.TD], coil)
-    n = int(round(duration_s / h))
-    rows = np.empty((n, 4))
-    edges, t = [], 0.0
-    for i in range(n):
-        if pending is not None and pending[0] <= t + 1e-12:
-            spool, pending = pending[1], None
-        k1 = rhs(y, spool)
-        k2 = rhs(y + h / 2 * k1, spool)
-        k3 = rhs(y + h / 2 * k2, spool)
-        k4 = rhs(y + h * k3, spool)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t += h
-        c = lit(y[0])
-        if c != coil:
-            coil, pending = c, (t + P[M.TD], c)
-            edges.append(t)
-        rows[i] = (t, y[0], y[1] * 30 / math.pi, y[4])
-    return np.array(edges), rows
-
-
 def regulator(params) -> None:
-    print("\n4. what-if regulator shut at rest, opening after the start (Python RK4, no refit): line V_L, regulator"
-          " C_reg, opening time; sw a1/a15 [s], stroke [ms], speed at the switch [rpm], cycles p5-8; mean speed"
-          " 1.1-1.4 s at p8a05sp57 / sp100 [rpm] with the line's mean pressure [bar] (an ideal supply first, the"
-          " baseline of this integrator)")
+    from start_physics import with_supply_line   # benchmarks/, run as a script from the tree's root
+
+    print("\n4. what-if regulator shut at rest, opening after the start (start_physics.py's supply line, Python"
+          " RK4, no refit): line V_L, regulator C_reg, opening time; sw a1/a15 [s], stroke [ms], speed at the switch"
+          " [rpm], cycles p5-8; mean speed 1.1-1.4 s at p8a05sp57 / sp100 [rpm] with the line's mean pressure [bar]"
+          " (an ideal supply first, the baseline of this integrator)")
     pa = params.ambient_pa
     for vl, creg, tau in ((1.0, 1e-6, 0.0), (3e-5, 3e-8, 0.1), (1e-5, 1e-8, 0.15), (1e-5, 5e-9, 0.3)):
         label = "ideal supply" if vl == 1.0 else f"V_L {vl * 1e6:.0f} cm^3, C_reg {creg * 1e8:.1f} l/(s bar), {tau:g} s"
-        e, r = with_regulator(params, 8, 100, 48, vl, creg, tau, 0.35)
-        k = int(np.flatnonzero(r[:, 1] - r[0, 1] >= math.pi)[0])
-        i = int(np.searchsorted(r[:, 0], e[0]))
+        e, t, n, _pl, a = with_supply_line(params, 8, 100, 48, vl, creg, 0.35, opening_s=tau)
+        k = int(np.flatnonzero(a - a[0] >= math.pi)[0])
+        i = int(np.searchsorted(t, e[0]))
         cycles, sw1 = [], math.nan
         for bar in (5, 6, 7, 8):
-            e1, r1 = with_regulator(params, bar, 100, 32, vl, creg, tau, 0.6)
+            e1, t1, n1, _p1, _a1 = with_supply_line(params, bar, 100, 32, vl, creg, 0.6, opening_s=tau)
             sw1 = e1[0]
-            fast = np.flatnonzero(r1[:, 2] >= 500)
-            cycles.append(str(int(np.sum(e1 < r1[fast[0], 0]))) if fast.size else "-")
+            fast = np.flatnonzero(n1 >= 500)
+            cycles.append(str(int(np.sum(e1 < t1[fast[0]]))) if fast.size else "-")
         cols = []
         for sp in (57, 100):
-            _e, rs = with_regulator(params, 8, sp, 16, vl, creg, tau, 1.4)
-            late = rs[:, 0] > 1.1
-            cols.append(f"{rs[late, 2].mean():.0f} ({(rs[late, 3].mean() - pa) / 1e5:.1f})")
-        print(f"  {label:<42}{sw1:>7.3f}{e[0]:>8.3f}{(r[k, 0] - e[0]) * 1e3:>8.1f}{r[i, 2]:>6.0f}  "
+            _e, ts, ns, ps, _as = with_supply_line(params, 8, sp, 16, vl, creg, 1.4, opening_s=tau)
+            late = ts > 1.1
+            cols.append(f"{ns[late].mean():.0f} ({(ps[late].mean() - pa) / 1e5:.1f})")
+        print(f"  {label:<42}{sw1:>7.3f}{e[0]:>8.3f}{(t[k] - e[0]) * 1e3:>8.1f}{n[i]:>6.0f}  "
               f"{'/'.join(cycles):<10}{' / '.join(cols)}", flush=True)
 
 
@@ -288,7 +242,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--params", default="lab")
-    ap.add_argument("--quick", action="store_true", help="without the regulator what-if (about 1 minute)")
+    ap.add_argument("--quick", action="store_true", help="without the regulator what-if (a few seconds instead of about a minute)")
     args = ap.parse_args()
     params = load_motor_parameters(args.params)
     t0 = time.perf_counter()

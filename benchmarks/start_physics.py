@@ -66,8 +66,11 @@ def sensitivity(params) -> None:
 
 
 def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, line_volume_m3: float,
-                     regulator_conductance: float, duration_s: float, h: float = 4e-5):
-    """The plant with a supply line (what-if, Python RK4): ``(edge times, t, speed_rpm, p_line)``."""
+                     regulator_conductance: float, duration_s: float, h: float = 4e-5, opening_s: float = 0.0):
+    """The plant with a supply line (what-if, Python RK4): ``(edge times, t, speed_rpm, p_line, alpha)``.
+
+    ``opening_s`` > 0: the regulator is shut at rest (no flow) and opens after the start,
+    its conductance ``C_reg u`` with ``u' = (1 - u) / opening_s`` from ``u = 0``."""
     from sim_backend import motor as M
     from sim_backend import physics as ph
 
@@ -75,7 +78,7 @@ def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, li
     P = M.pack_parameters(params, s)
     p_set = P[M.PSUP]
     x, _d = M.initial_state(P, s)
-    y = np.array([*x, p_set])
+    y = np.array([*x, p_set, 0.0 if opening_s > 0 else 1.0])
     P_line = P.copy()
 
     def rhs(y, spool):
@@ -83,9 +86,11 @@ def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, li
         da, dw, dp1, dp2 = M.motor_derivatives(y[0], y[1], y[2], y[3], spool, 0.0, P_line)
         m1, m2 = M.muscle_flows(y[2], y[3], spool, P_line)
         m_valve = m1 if spool < 0.5 else m2
-        m_reg = ph.iso6358_mass_flow(p_set, y[4], regulator_conductance, P[M.B_IN], P[M.TEMP], P[M.LAM])
+        m_reg = ph.iso6358_mass_flow(p_set, y[4], regulator_conductance * max(y[5], 0.0), P[M.B_IN], P[M.TEMP],
+                                     P[M.LAM])
         dpl = ph.pressure_rate(y[4], line_volume_m3, 0.0, m_reg - m_valve, P[M.CHI], P[M.RGAS], P[M.TEMP])
-        return np.array([da, dw, dp1, dp2, dpl])
+        du = (1.0 - y[5]) / opening_s if opening_s > 0 else 0.0
+        return np.array([da, dw, dp1, dp2, dpl, du])
 
     lit = lambda a: 1.0 if ph.optocoupler_lit(a, P[M.BETA]) else 0.0  # noqa: E731
     spool, coil = 0.0, lit(y[0])
@@ -104,9 +109,9 @@ def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, li
         if c != coil:
             coil, pending = c, (t + P[M.TD], c)
             edges.append(t)
-        rows.append((t, y[1] * 30 / math.pi, y[4]))
+        rows.append((t, y[1] * 30 / math.pi, y[4], y[0]))
     out = np.array(rows)
-    return np.array(edges), out[:, 0], out[:, 1], out[:, 2]
+    return np.array(edges), out[:, 0], out[:, 1], out[:, 2], out[:, 3]
 
 
 def supply_line(params, quick: bool) -> None:
@@ -121,7 +126,7 @@ def supply_line(params, quick: bool) -> None:
         e, *_ = with_supply_line(params, 8, 100, 32, vl, creg, 0.2)
         cols = []
         for sp in (57, 100):
-            _e, t, n, pl = with_supply_line(params, 8, sp, 16, vl, creg, 1.4)
+            _e, t, n, pl, _a = with_supply_line(params, 8, sp, 16, vl, creg, 1.4)
             late = t > 1.1
             cols.append(f"{np.interp(0.16, t, n):.0f} rpm, {n[late].mean():.0f} rpm, {(pl[late].mean() - pa) / 1e5:.1f} bar")
         print(f"  {label:<38}{e[0]:>7.3f}   {' / '.join(cols)}", flush=True)
