@@ -247,8 +247,8 @@ def setup_from_run(run) -> Setup:
 
 
 # ---------------------------------------------------------------- an in-memory run
-class _Dataset:
-    """What analyze reads of an HDF5 dataset: shape, attrs, slices."""
+class MemoryDataset:
+    """A signal in memory as analyze reads an HDF5 dataset: shape, attrs, slices (the twin's runs)."""
 
     def __init__(self, data: np.ndarray, **attrs):
         self.data = data
@@ -278,11 +278,11 @@ class TwinRun:
     status: str = "complete"
     signal_names: tuple = ("tacho_v",)
 
-    def dataset(self, name: str, group: str = "signals") -> _Dataset:
+    def dataset(self, name: str, group: str = "signals") -> MemoryDataset:
         if group == "sim" and name == "speed_rad_s":
-            return _Dataset(self.speed_rad_s, sample_rate_hz=self.sample_rate_hz)
+            return MemoryDataset(self.speed_rad_s, sample_rate_hz=self.sample_rate_hz)
         if group == "signals" and name == "tacho_v":
-            return _Dataset(self.tacho_v, sample_rate_hz=self.sample_rate_hz, rpm_per_volt=self.rpm_per_volt)
+            return MemoryDataset(self.tacho_v, sample_rate_hz=self.sample_rate_hz, rpm_per_volt=self.rpm_per_volt)
         raise KeyError(f"no {group} dataset {name!r} in the twin")
 
     def event_times(self, kind: str) -> list[float]:

@@ -26,7 +26,7 @@ from drivers.rigs import motor2v
 from .kinds import ParameterError
 from .kinds import get as get_kind
 from .runfile import Event
-from .twin import Setup, SetupError, TwinRun, _Dataset
+from .twin import Setup, SetupError, TwinRun, MemoryDataset
 
 #: the encoder's signal in a run file
 ENCODER = motor2v.SIGNAL_NAMES["encoder"]
@@ -206,9 +206,9 @@ class SpeedTwinRun(TwinRun):
 
     encoder_counts: np.ndarray | None = None
 
-    def dataset(self, name: str, group: str = "signals") -> _Dataset:
+    def dataset(self, name: str, group: str = "signals") -> MemoryDataset:
         if group == "signals" and name == ENCODER and self.encoder_counts is not None:
-            return _Dataset(self.encoder_counts, sample_rate_hz=self.sample_rate_hz,
+            return MemoryDataset(self.encoder_counts, sample_rate_hz=self.sample_rate_hz,
                             counts_per_rev=float(motor2v.COUNTS_PER_REV))
         return super().dataset(name, group)
 

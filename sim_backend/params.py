@@ -348,6 +348,11 @@ def _flatten(doc: dict, cls, source: str) -> tuple[dict, dict]:
     allowed_sections = sections(cls)
     flat: dict = {}
     given_notes: dict = {}
+    tables = [k for k, v in doc.items() if isinstance(v, dict)]
+    if tables and not any(difflib.get_close_matches(t, allowed_sections, n=1) for t in tables):
+        raise ParameterError(f"{source}: not a parameter set (its tables {', '.join(f'[{t}]' for t in tables)} "
+                             f"are none of a set's: {', '.join(allowed_sections)}); a set of your own starts "
+                             f"as a copy of a shipped one: pamrig params show NAME > mine.toml")
     for key, value in doc.items():
         if not isinstance(value, dict):
             if key in smap:

@@ -98,6 +98,19 @@ def test_a_wrong_unit_suffix_gets_the_declared_key_suggested(tmp_path):
         load_motor_parameters(path)
 
 
+def test_a_rig_configuration_given_as_a_parameter_set_is_named_for_what_it_is(tmp_path):
+    (tmp_path / "pamrig.toml").write_text('backend = "sim"\n[limits]\nmax_pressure_bar = 8\n[motor-2v]\n')
+    res = CliRunner().invoke(main, ["params", "show", str(tmp_path / "pamrig.toml")])
+    assert res.exit_code == 2
+    line = res.output.strip().splitlines()[-1]
+    assert "not a parameter set (its tables [limits], [motor-2v] are none of a set's: geometry," in line
+    assert "pamrig params show NAME > mine.toml" in line
+    # a misspelt table of a set is still a misspelling, with its suggestion
+    (tmp_path / "typo.toml").write_text("[geometri]\ncrank_radius_m = 0.02\n")
+    with pytest.raises(ParameterError, match=r"unknown table \[geometri\] \(did you mean \[geometry\]\?\)"):
+        load_motor_parameters(tmp_path / "typo.toml")
+
+
 def test_fields_form_with_the_right_unit_and_provenance_loads(tmp_path):
     path = tmp_path / "f.toml"
     path.write_text(DEFAULT.to_toml().replace(
