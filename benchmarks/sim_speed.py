@@ -76,6 +76,24 @@ def speed_agreement(fast_rpm, ref_rpm) -> tuple[float, float, float]:
     return float(np.sqrt(np.mean(d**2))), float(np.mean(np.abs(ref_rpm))), float(np.abs(d).max())
 
 
+def phases(fast, ref, dur: float) -> None:
+    """Where the two part: the speed's RMS difference per phase, and the run-out's figures as
+    ``pamrig analyze`` takes them (a time shift near a stall grows into a large speed difference
+    while the ring-down is the same)."""
+    from pamrig.analysis import runout
+
+    t = np.arange(len(ref.speed_rpm)) / RATE
+    on, off = CASE["on_s"], 0.7 * dur
+    for label, a, b in (("start to switch-off", on, off), ("run-out", off, dur)):
+        k = (t >= a) & (t < b)
+        rms, _mean, largest = speed_agreement(fast.speed_rpm[k], ref.speed_rpm[k])
+        print(f"  {label}: RMS speed difference {rms:.3f} rpm, largest {largest:.3f} rpm")
+    fr, rr = (runout(t, x.speed_rpm, off, RATE) for x in (fast, ref))
+    if fr.damping_ratio is not None and rr.damping_ratio is not None:
+        print(f"  run-out: D {fr.damping_ratio:.5f} / {rr.damping_ratio:.5f}, f {fr.frequency_hz:.4f} / "
+              f"{rr.frequency_hz:.4f} Hz (fast / baseline); its first peak {1e3 * (fr.peak_times_s[0] - rr.peak_times_s[0]):+.2f} ms apart")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -126,6 +144,7 @@ def main() -> None:
         print(f"  optocoupler edges: {len(fast.edge_times_s)} fast vs {len(ref.edge_times_s)} baseline")
     print(f"  valve state differs on {int(np.sum(fast.valve != ref.valve))} of {len(fast.valve)} samples")
     print(f"  largest pressure difference {np.abs(fast.p1_pa - ref.p1_pa).max():.1f} Pa")
+    phases(fast, ref, dur)
 
     print(f"one pamrig process (median of {a.repeats}): "
           f"'pamrig --version' {process_cost(['--version'], a.repeats) * 1e3:.0f} ms, "
