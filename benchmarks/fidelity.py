@@ -140,9 +140,9 @@ def _near(value: float, target: float) -> bool:
     return math.isfinite(value) and abs(value / target - 1) <= SWITCH_TOL
 
 
-def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
+def qualitative_checks(params) -> list[tuple[str, str, str, bool | None]]:
     """The lab's qualitative findings and the report's analysed example (docs/model.md), none fitted to:
-    ``(check, what the rig does, what this set gives, pass)``."""
+    ``(check, what the rig does, what this set gives, pass)``; pass None: shown, not counted."""
     from pamrig.twin import setup_from_name, twin_figures
 
     fig = lambda name: twin_figures(setup_from_name(name), params)  # noqa: E731
@@ -152,7 +152,8 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
     n016_bar = [pressure[b]["speed_rpm_at_0p16s"] for b in (5, 6, 7, 8)]
     omega_bar = [pressure[b]["omega0_rpm"] for b in (5, 6, 7, 8)]
     cycles = [pressure[b]["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
-    # the lab does not say at which throttle opening: at 100 % (its p8a1sp100v1) and at its optimum, 57 %
+    # the lab does not say at which throttle opening; the check is at 100 % (its p8a1sp100v1); the
+    # count at its optimum, 57 %, is shown beside it, not counted (it was added after the check)
     cycles57 = [fig(f"p{b}a1sp57")["cycles_to_500rpm"] for b in (5, 6, 7, 8)]
     lam = {sp: throttle[sp]["non_uniformity"] for sp in throttle}
     smoothest = min((sp for sp in lam if lam[sp] is not None), key=lambda sp: lam[sp], default=None)
@@ -171,7 +172,7 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool]]:
         ("cycles to 500 rpm at p5/6/7/8 a1sp100", "one more at 5-6 than at 7-8 bar",
          _slash(cycles, "{:.0f}"), one_more(cycles)),
         ("cycles to 500 rpm at p5/6/7/8 a1sp57", "one more at 5-6 than at 7-8 bar",
-         _slash(cycles57, "{:.0f}"), one_more(cycles57)),
+         _slash(cycles57, "{:.0f}") + (" (as the rig)" if one_more(cycles57) else ""), None),
         ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
          "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
         ("example: first switch, at p8a15sp100 [s]", f"{EXAMPLE_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%})",
@@ -193,10 +194,11 @@ def not_fitted(sets=("report", "lab")) -> dict:
     print("-" * len(head))
     last = checks[sets[-1]]
     for i, (label, rig, _v, ok) in enumerate(last):
-        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<26}" for n in sets) + ("yes" if ok else "NO"))
+        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<26}" for n in sets)
+              + ("info" if ok is None else "yes" if ok else "NO"))
     print("-" * len(head))
-    passed = sum(ok for *_r, ok in last)
-    print(f"{sets[-1]} set: {passed} of {len(last)} qualitative checks pass")
+    counted = [ok for *_r, ok in last if ok is not None]
+    print(f"{sets[-1]} set: {sum(counted)} of {len(counted)} qualitative checks pass ('info': shown, not counted)")
     return checks
 
 

@@ -113,8 +113,9 @@ def energy_budget(params) -> None:
     dt = 1.0 / r.sample_rate_hz
     w1 = float(np.sum(r.force1_n[:i + 1] * ds1 * w) * dt)
     w2 = float(np.sum(r.force2_n[:i + 1] * ds2 * w) * dt)
-    loss = float(np.sum((params.viscous_n_m_s_per_rad * w
-                         + params.coulomb_n_m * np.tanh(w / params.coulomb_smoothing_rad_per_s)) * w) * dt)
+    torque = np.array([ph.loss_torque(float(x), params.viscous_n_m_s_per_rad, params.coulomb_n_m,
+                                      params.coulomb_smoothing_rad_per_s) for x in w])
+    loss = float(np.sum(torque * w) * dt)
     inertia = ph.shaft_inertia(params.running_kg_m2, params.attached_kg_m2, params.linkage_per_muscle_kg_m2, 2.0)
     ke = 0.5 * inertia * w[-1] ** 2
     # the rig: 50 deg in 24.5 ms while decelerating; its speed at 180 deg is at most the mean, and the most

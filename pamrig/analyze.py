@@ -218,7 +218,9 @@ def ring_reason(r: an.RingDown, what: str) -> str:
     used = int(np.sum(r.used)) if r.used is not None and len(r.used) else 0
     if not len(r.peak_times_s):
         return f"no oscillation found in the {what} (no peak above 8x the noise)"
-    return f"the {what} holds {used} usable peak(s); at least {an.MIN_PEAKS} are needed"
+    need = f"at least {r.min_peaks} are needed" + (f", the second {an.CLEAR:g}x clear of the noise threshold"
+                                                  if r.min_peaks == 2 else "")
+    return f"the {what} holds {used} usable peak(s); {need}"
 
 
 def analyze_path(path) -> FileAnalysis:

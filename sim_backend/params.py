@@ -245,7 +245,7 @@ class MotorParameters(_Parameters):
     outlet_critical_ratio: float = declare("valve", "1", 0.0, 0.9, "chosen", "ISO 6358 critical pressure ratio b, outlet")
     switching_delay_s: float = declare("valve", "s", 0.0, 0.1, "chosen", "delay of the spool after the coil")
     start_latency_s: float = declare("valve", "s", 0.0, 0.2, "chosen",
-                                     "from the optocoupler supply on to the coil's first energisation (5/2 valve)",
+                                     "from the optocoupler supply going on to the coil's energisation (5/2 valve)",
                                      default=0.0)
     laminar_ratio: float = declare("valve", "1", 0.5, 0.99999, "standard",
                                    "pressure ratio above which the flow is linear (laminar branch)")

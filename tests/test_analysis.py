@@ -60,24 +60,57 @@ def _release(d, f, fs=47000.0, amp=300.0, noise=0.3, sign=-1.0, duration=1.0):
     return t, x + np.random.default_rng(3).normal(0, noise, t.size)
 
 
+def _dry_release(f=10.0, d=0.03, amp_deg=20.0, coulomb=40.0, fs=47000.0, rest_s=0.05, duration=1.2, noise=0.3):
+    """The speed [rpm] of a shaft let go at ``amp_deg`` on a spring with a viscous and a dry
+    (Coulomb, ``coulomb`` [rad/s^2]) loss: the dry part takes a fixed amplitude per swing, so
+    the decrement grows as the swings shrink and the two sides' peaks give different decrements."""
+    w, h = 2 * math.pi * f, 1.0 / fs
+    n_rest, n = int(rest_s * fs), int(duration * fs)
+    x, v, out = math.radians(amp_deg), 0.0, np.zeros(n)
+    for k in range(n_rest, n):   # semi-implicit Euler at 47 kHz (accurate enough at 10 Hz)
+        a = -w * w * x - 2 * d * w * v - (coulomb * math.copysign(1.0, v) if abs(v) > 1e-9 else
+                                          max(-coulomb, min(coulomb, -w * w * x)))
+        v += a * h
+        x += v * h
+        out[k] = v * 30 / math.pi
+    t = np.arange(n) / fs
+    return t, out + np.random.default_rng(3).normal(0, noise, n)
+
+
 def test_a_release_is_read_from_its_first_swing_whatever_its_sign():
-    # a damping between the two sides' decrements tells them apart: the first swing's peaks
-    # are larger, so the minima (first swing negative) and the maxima give different peaks
-    d, f = 0.12, 10.0
-    t, x = _release(d, f, sign=-1.0)
-    t, x = t[t >= 0.05], x[t >= 0.05]  # from the release on, as the vibration test's analysis takes it
+    t_all, x_all = _dry_release()    # let go forwards of the dead point: the first swing runs backwards
+    t, x = t_all[t_all >= 0.05], x_all[t_all >= 0.05]   # from the release, as the vibration test takes it
     first = analyze_ringdown(t, x, first_swing=True)
     mirrored = analyze_ringdown(t, -x, first_swing=True)
     assert first.polarity == -1 and mirrored.polarity == 1
-    assert first.damping_ratio == pytest.approx(mirrored.damping_ratio, rel=1e-6)
-    assert first.frequency_hz == pytest.approx(mirrored.frequency_hz, rel=1e-6)
+    # (not to the last digit: the period estimate counts upward zero crossings, a mirror's downward ones)
+    assert first.damping_ratio == pytest.approx(mirrored.damping_ratio, rel=1e-3)
+    assert first.frequency_hz == pytest.approx(mirrored.frequency_hz, rel=1e-3)
     # the peaks keep the signal's sign; the first one is the release swing's, a quarter period in
     assert np.all(first.peak_values[first.used] < 0)
-    assert first.peak_times_s[0] == pytest.approx(0.05 + 0.25 / f, abs=0.01)
-    # the maxima alone start half a period later, at the second swing
+    assert first.peak_times_s[0] == pytest.approx(0.05 + 0.25 / 10.0, abs=0.01)
+    # the maxima alone start half a period later, at the second swing, and with the dry loss
+    # their decrement differs: the side matters
     maxima = analyze_ringdown(t, x)
-    assert maxima.polarity == 1 and maxima.peak_times_s[0] > first.peak_times_s[0] + 0.4 / f
-    assert first.damping_ratio == pytest.approx(d, rel=0.05)
+    assert maxima.polarity == 1 and maxima.peak_times_s[0] > first.peak_times_s[0] + 0.04
+    assert abs(maxima.damping_ratio / first.damping_ratio - 1) > 0.05, (maxima.damping_ratio, first.damping_ratio)
+    # a small disturbance before the release (the operator's hand) does not choose the side
+    nudged = x_all.copy()
+    nudged[(t_all > 0.01) & (t_all < 0.02)] += 6.0
+    assert analyze_ringdown(t_all, nudged, first_swing=True).polarity == -1
+
+
+def test_a_second_peak_within_the_noise_gives_no_two_peak_decrement():
+    # theta about 5 (D 0.62, the report set's vibration test): the second swing is a hundredth
+    # of the first, above the peak threshold but not clear of it
+    d, f = 0.62, 14.0
+    for amp, noise, expect in ((300.0, 1.0, False), (3000.0, 1.0, True)):
+        t, x = _release(d, f, amp=amp, noise=noise, sign=1.0)
+        t, x = t[t >= 0.05], x[t >= 0.05]
+        r = analyze_ringdown(t, x, first_swing=True)
+        assert (r.theta is not None) is expect, (amp, r.peak_values, r.used)
+        if not expect:
+            assert r.min_peaks == 2 and int(r.used.sum()) == 1 and len(r.peak_values) >= 2
 
 
 def test_two_peaks_one_period_apart_give_the_labs_decrement():

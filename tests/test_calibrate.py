@@ -18,8 +18,10 @@ from .conftest import run_pamrig
 
 DEFAULT = load_set("default")
 # the dry friction, not the viscous loss: in the lab set the shaft's loss is mostly dry, and the
-# viscous part (0.002 N m s/rad) is weakly determined by one run
-TRUE_COULOMB = 2.0 * DEFAULT.values.coulomb_n_m
+# viscous part (0.002 N m s/rad) is weakly determined by one run; x1.5, not x2: at twice the lab
+# set's friction the shaft all but stalls at the dead point at the start (muscle 2's torque there,
+# 0.107 N m, against 0.106 N m), where the start's figures hang on the last digits
+TRUE_COULOMB = 1.5 * DEFAULT.values.coulomb_n_m
 # the exhaust, not the inlet: in the lab set the spindle in series with the inlet leaves the
 # inlet conductance weakly determined by one run at 100 % (it trades off with the spindle)
 TRUE_OUTLET = 0.6 * DEFAULT.values.outlet_conductance_m3_per_s_pa
@@ -28,7 +30,7 @@ TRUE_OUTLET = 0.6 * DEFAULT.values.outlet_conductance_m3_per_s_pa
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Simulated recordings (with tacho noise): the default set, and a perturbed set's
-    "measured" runs (dry friction x2, exhaust conductance x0.6)."""
+    "measured" runs (dry friction x1.5, exhaust conductance x0.6)."""
     root = tmp_path_factory.mktemp("runs")
     perturbed = DEFAULT.with_values({"losses.coulomb_n_m": TRUE_COULOMB,
                                      "valve.outlet_conductance_m3_per_s_pa": TRUE_OUTLET}, name="perturbed")
@@ -48,16 +50,13 @@ def test_recovers_known_parameters_from_measured_runs(runs):
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
     assert set(doc) == {"parameters", "cost_before", "cost_after", "converged", "targets"}
-    assert doc["converged"] is True and doc["cost_after"] < 0.05 * doc["cost_before"]
+    assert doc["converged"] is True and doc["cost_after"] < 0.01 * doc["cost_before"]
     p = doc["parameters"]
     assert p["losses.coulomb_n_m"] == pytest.approx(TRUE_COULOMB, rel=0.05)
     assert p["valve.outlet_conductance_m3_per_s_pa"] == pytest.approx(TRUE_OUTLET, rel=0.05)
     for t in doc["targets"]:
         assert set(t) == {"name", "key", "measured", "before", "after"}
-        # the run-out's decrement depends on how large its swings are, so on the shaft's angle at
-        # the switch-off, which a 1 % difference in speed moves by a sixth of a turn over the run
-        tol = 0.12 if t["key"] == "runout_damping_ratio" else 0.03
-        assert t["after"] == pytest.approx(t["measured"], rel=tol), t
+        assert t["after"] == pytest.approx(t["measured"], rel=0.02), t
     # the written file: usable as --params, each fitted value says so, the rest keeps its source
     fitted = load_set(out)
     assert fitted.values.coulomb_n_m == pytest.approx(p["losses.coulomb_n_m"], rel=1e-12)

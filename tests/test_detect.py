@@ -125,7 +125,7 @@ def test_pamrig_file_without_phase_events_gives_the_same_figures(sim_run, tmp_pa
 
 def test_pamrig_file_without_any_event(sim_run, tmp_path):
     """Everything from the signal. The start is the motion's onset: on the simulated rig the
-    valve switches 1 ms after the supply goes on and the shaft then leaves the dead point
+    valve switches 0.25 ms after the supply goes on and the shaft then leaves the dead point
     exponentially, so the detected start comes up to 20 ms after the runner's; the speed 0.16 s
     after it is taken where the first stroke accelerates steeply (several thousand rpm/s), so
     that figure differs by up to 30 % and is compared only loosely."""

@@ -111,10 +111,12 @@ def test_the_vibration_test_runs_on_the_variant(tmp_path):
     res = run_pamrig(["run", "p7a40", "--config", "motor2v.toml", "--seed", "1"], tmp_path, timeout=180)
     assert res.returncode == 0, res.stderr
     fig = _figures(tmp_path / "runs" / "p7a40v1.h5", tmp_path, source="tacho")
-    # the same shaft and muscle as the 5/2 motor's: its twin's figures (lab set), 14.5 Hz against the lab's 14.6
+    # the same shaft and muscle as the 5/2 motor's: its twin's figures (lab set), which ring
+    # within the fidelity target of the lab's p7a40v1 (14.8 Hz)
     from pamrig.twin import setup_from_name, twin_figures
     from sim_backend.params import load_motor_parameters
 
     five = twin_figures(setup_from_name("p7a40"), load_motor_parameters("lab"))
+    assert five["frequency_hz"] == pytest.approx(14.8, rel=0.10)
     assert fig["frequency_hz"] == pytest.approx(five["frequency_hz"], rel=0.02)
     assert fig["theta"] == pytest.approx(five["theta"], rel=0.05)

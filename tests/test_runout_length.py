@@ -1,4 +1,4 @@
-"""The run-out's figures do not depend on how long the run-out was recorded: the ring-down is
+"""The run-out's peaks do not depend on how long the run-out was recorded: the ring-down is
 taken around the tacho's level at rest (before the start), not around the mean of its last
 swings, which a shaft still swinging (and settling towards a rest angle that moves as the
 vented muscle empties) would bias by tens of rpm; and no maximum at the recording's end counts

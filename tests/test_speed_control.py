@@ -127,7 +127,7 @@ def test_revolutions_and_the_figures_of_a_known_speed():
 def test_names_and_their_refusals():
     n = parse("p7sp86n600v2")
     assert (n.protocol, n.format(), n.parameters()["speed_setpoint_rpm"]) == ("speed", "p7sp86n600v2", 600)
-    for bad, says in (("p7sp86n5000", "allowed: n100 to n2000 rpm"), ("p7sp86n20", "allowed: n100"),
+    for bad, says in (("p7sp86n5000", "allowed: n100 to n3000 rpm"), ("p7sp86n20", "allowed: n100"),
                       ("p7sp101n600", "allowed: sp0 to sp100"), ("p9sp86n600", "muscles' rating"),
                       ("p7sp86n" + "9" * 5000, "allowed: n100")):
         with pytest.raises(NameError_, match=says):
@@ -235,7 +235,8 @@ def test_the_kind_declares_the_controllers_defaults():
     assert (run.kp, run.ti_s, run.tolerance, run.rig) == (ctl.kp, ctl.ti_s, 0.02, "motor-2v")
     assert KIND.parameter("windows").choices == tuple(SCHEDULES) and run.schedule is DEFAULT_SCHEDULE
     half = KIND.protocol(parse("p7sp86n600"), KIND.values(parse("p7sp86n600"), {"windows": "half-disc"}))
-    assert half.schedule is HALF_DISC and half.controller().integral == pytest.approx(0.162, abs=0.001)
+    # the integrator starts at the half-disc map's u for 600 rpm: between 549 rpm (0.125) and 647 rpm (0.25)
+    assert half.schedule is HALF_DISC and half.controller().integral == pytest.approx(0.190, abs=0.001)
 
 
 @pytest.mark.timeout(120)
@@ -268,7 +269,7 @@ def test_an_unreachable_set_speed_fails_in_one_line_with_the_run_out_recorded(tm
 
     from tests.conftest import run_pamrig
 
-    res = run_pamrig(["run", "p5sp86n2000", "--runout-s", "2"], tmp_path)
+    res = run_pamrig(["run", "p5sp86n2000", "--runout-s", "3"], tmp_path)
     assert res.returncode == 1
     line = [ln for ln in res.stderr.splitlines() if "out of reach" in ln]
     assert len(line) == 1 and "Traceback" not in res.stderr
@@ -286,7 +287,7 @@ def test_an_absurd_set_speed_is_refused_before_anything_runs(tmp_path):
     res = run_pamrig(["run", "p7sp86n9000"], tmp_path, timeout=60)
     assert res.returncode == 2 and not (tmp_path / "runs").exists()
     assert res.stderr.strip().splitlines()[-1].endswith("set speed n9000 rpm is not one the motor can be held at; "
-                                                        "allowed: n100 to n2000 rpm")
+                                                        "allowed: n100 to n3000 rpm")
 
 
 def test_a_stop_request_in_the_hold_still_switches_off_and_records_the_run_out():

@@ -47,3 +47,13 @@ def test_fast_path_agrees_with_the_reference_with_a_start_latency():
     assert len(fast.edge_times_s) == len(ref.edge_times_s) >= 2
     assert np.max(np.abs(fast.edge_times_s - ref.edge_times_s)) < 2 / RATE
     assert fast.edge_times_s[0] > 0.01 + 0.05
+
+
+def test_the_two_valve_motor_does_not_use_the_start_latency():
+    from sim_backend.motor2v import simulate_2v
+
+    p = load_motor_parameters("lab")
+    kw = dict(supply_pressure_bar=7, spindle_pct=86, rest_s=0.0, on_s=0.1, duration_s=0.4)
+    now = simulate_2v(parameters=p, **kw)
+    late = simulate_2v(parameters=p.replace(start_latency_s=0.05), **kw)
+    assert np.array_equal(now.speed_rpm, late.speed_rpm) and np.max(np.abs(now.speed_rpm)) > 100

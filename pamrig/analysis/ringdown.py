@@ -129,11 +129,16 @@ class RingDown:
     polarity: int = 1                   # the side of the peaks: +1 the maxima, -1 the minima (values keep their sign)
     envelope_a0: float | None = None    # fitted envelope a0 * exp(-theta * f * (t - t0))
     envelope_t0: float | None = None
+    min_peaks: int = 2                  # the fewest usable peaks the figures were asked to come from
 
 
 #: the fewest peaks a decrement is taken from: two, one period apart, as the lab's formula needs
-#: (a heavily damped ring-down, theta above 1, has no more above the noise)
+#: (a heavily damped ring-down, theta above 1, has no more above the noise) when the second
+#: stands :data:`CLEAR` times the noise threshold clear
 MIN_PEAKS = 2
+#: how far above the noise threshold a peak is "well clear" of it (the lab's two-point decrement
+#: ends at the last such peak; a decrement from two peaks needs its second one so) [1]
+CLEAR = 3.0
 #: how much of a period a peak must have after it before the recording's end [periods]
 EDGE_PERIODS = 0.25
 #: the span at a recording's beginning its rest level is taken from [s]
@@ -152,10 +157,9 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     are not used, nor those after the oscillation ends in a stick (Coulomb
     friction: the peaks stop shrinking geometrically, the signal goes flat), nor one less
     than a quarter period before the recording's end (the filter's edge, a cut mid-swing).
-    With ``first_swing`` the peaks are those on the side of the first swing above the
-    threshold, maxima or minima (a release: the largest swing is the first, and the lab's
-    decrement starts from it), so the figures do not depend on the sign of the signal;
-    else the maxima.
+    With ``first_swing`` the peaks are those on the side of the largest swing, maxima or
+    minima (a release: its first swing is its largest, and the lab's decrement starts from
+    it), so the figures do not depend on the sign of the signal; else the maxima.
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -180,14 +184,17 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     if len(y) > 3 * span and rest_level is None:
         baseline = float(np.mean(y[-span:]))
     y = y - baseline
-    polarity = _first_swing_sign(y, threshold, int(fs / f_est)) if first_swing else 1
+    polarity = _largest_swing_sign(y) if first_swing else 1
     y = polarity * y
     idx, stick = _peaks_and_stick(t, y, fs / f_est, threshold)
     peaks_t, peaks_v = t[idx], y[idx]
     used = _usable_peaks(peaks_t, peaks_v, stick)
+    if used.sum() == 2 and peaks_v[np.flatnonzero(used)[1]] < CLEAR * threshold:
+        used[np.flatnonzero(used)[1]] = False   # two peaks only with the second well clear of the noise
     if used.sum() < min_peaks:
-        return RingDown(None, None, None, None, 0, peaks_t, polarity * peaks_v, used, baseline, stick, polarity)
-    return _fit_peaks(peaks_t, peaks_v, used, baseline, stick, threshold, polarity)
+        return RingDown(None, None, None, None, 0, peak_times_s=peaks_t, peak_values=polarity * peaks_v,
+                        used=used, baseline=baseline, stick_time_s=stick, polarity=polarity, min_peaks=min_peaks)
+    return _fit_peaks(peaks_t, peaks_v, used, baseline, stick, threshold, polarity, min_peaks)
 
 
 def _peaks_and_stick(t: np.ndarray, y: np.ndarray, period: float, threshold: float):
@@ -203,15 +210,10 @@ def _peaks_and_stick(t: np.ndarray, y: np.ndarray, period: float, threshold: flo
     return idx, stick
 
 
-def _first_swing_sign(y: np.ndarray, threshold: float, period: int) -> int:
-    """+1 or -1: the sign of ``y``'s first swing, its largest excursion within a period of where
-    it first leaves ``threshold`` (not the first sample beyond it: the zero-phase filter rings a
-    little ahead of a release); +1 when it never does."""
-    loud = np.flatnonzero(np.abs(y) > threshold)
-    if not loud.size:
-        return 1
-    w = y[loud[0]:loud[0] + max(1, period)]
-    return 1 if w[np.argmax(np.abs(w))] > 0 else -1
+def _largest_swing_sign(y: np.ndarray) -> int:
+    """+1 or -1: the sign of ``y``'s largest excursion (a release's first swing; neither a
+    small disturbance before it nor the zero-phase filter's ringing ahead of it)."""
+    return 1 if y.size == 0 or y[np.argmax(np.abs(y))] > 0 else -1
 
 
 def rest_level(x: np.ndarray, fs: float, rest_rpm: float = 20.0) -> float | None:
@@ -249,7 +251,7 @@ def _usable_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, stick: float | None)
 
 
 def _fit_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, used: np.ndarray, baseline: float,
-               stick: float | None, threshold: float, polarity: int = 1) -> RingDown:
+               stick: float | None, threshold: float, polarity: int = 1, min_peaks: int = MIN_PEAKS) -> RingDown:
     """The figures from the used peaks (``peaks_v`` positive: the signal times ``polarity``):
     the decrement fitted over all and the lab's two-point one."""
     ut, uv = peaks_t[used], peaks_v[used]
@@ -261,10 +263,12 @@ def _fit_peaks(peaks_t: np.ndarray, peaks_v: np.ndarray, used: np.ndarray, basel
     theta = float(-slope)
     n_periods = int(k[-1])
     # the lab's two-point method, from the first peak to the last one well clear of the noise
-    clear = np.flatnonzero(uv >= 3.0 * threshold)
+    clear = np.flatnonzero(uv >= CLEAR * threshold)
     last = clear[-1] if clear.size and k[clear[-1]] >= 1 else len(uv) - 1
     theta2 = log_decrement(uv[0], uv[last], int(k[last])) if k[last] >= 1 else None
     ft, _ = np.polyfit(k, ut, 1, w=uv / uv.max())
     freq = float(1.0 / ft) if ft > 0 else None
-    return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peaks_t, polarity * peaks_v, used,
-                    baseline, stick, polarity, polarity * float(math.exp(intercept)), float(ut[0]))
+    return RingDown(theta, theta2, damping_ratio(theta), freq, n_periods, peak_times_s=peaks_t,
+                    peak_values=polarity * peaks_v, used=used, baseline=baseline, stick_time_s=stick,
+                    polarity=polarity, envelope_a0=polarity * float(math.exp(intercept)),
+                    envelope_t0=float(ut[0]), min_peaks=min_peaks)

@@ -29,6 +29,9 @@ from scipy.integrate import cumulative_trapezoid
 from .ringdown import RingDown, analyze_ringdown, lowpass
 
 RPM_TO_RAD_S = math.pi / 30.0
+#: the fewest peaks a run-out's figures come from: it rings lightly (theta about 0.2, the
+#: flywheel's), so fewer than three peaks is a recording cut short, not a heavy damping
+RUNOUT_MIN_PEAKS = 3
 
 
 @dataclass(frozen=True)
@@ -207,10 +210,11 @@ def runout(t: np.ndarray, speed_rpm: np.ndarray, t_off: float, fs: float,
     i0 = int(np.searchsorted(t, t_off))
     y = lowpass(speed_rpm[i0:], fs, cutoff_hz)
     if len(y) < 16:
-        return analyze_ringdown(t[i0:], speed_rpm[i0:], fs=fs, cutoff_hz=cutoff_hz)
+        return analyze_ringdown(t[i0:], speed_rpm[i0:], fs=fs, cutoff_hz=cutoff_hz, min_peaks=RUNOUT_MIN_PEAKS)
     sign0 = np.sign(y[0]) or 1.0
     rev = np.flatnonzero(np.sign(y) == -sign0)
     if not rev.size:
-        return analyze_ringdown(t[i0:i0], speed_rpm[i0:i0], fs=fs)
+        return analyze_ringdown(t[i0:i0], speed_rpm[i0:i0], fs=fs, min_peaks=RUNOUT_MIN_PEAKS)
     j = i0 + int(rev[0])
-    return analyze_ringdown(t[j:], speed_rpm[j:], fs=fs, cutoff_hz=cutoff_hz, rest_level=rest)
+    return analyze_ringdown(t[j:], speed_rpm[j:], fs=fs, cutoff_hz=cutoff_hz, rest_level=rest,
+                            min_peaks=RUNOUT_MIN_PEAKS)

@@ -431,7 +431,7 @@ class RunTracker:
         if not len(r.peak_times_s):
             reason = "no oscillation above the noise"
         else:
-            reason = f"{int(np.sum(r.used))} usable peaks ({an.MIN_PEAKS} needed)"
+            reason = f"{int(np.sum(r.used))} usable peaks ({r.min_peaks} needed)"
         for k, value in zip(keys, (r.theta, r.damping_ratio, r.frequency_hz)):
             self._set(k, value, final, reason if not final else f"cannot be computed: {reason}")
 
