@@ -24,7 +24,7 @@ def runs(tmp_path_factory):
     """Simulated motor-2v recordings with tacho noise (seed 3), shortened where the figures allow."""
     d = tmp_path_factory.mktemp("twin2v")
     (d / "m2v.toml").write_text("[motor-2v]\n")
-    for args in (["p7a15sp86", "--steady-s", "0.6", "--runout-s", "1.5", *WINDOWS],
+    for args in (["p7a15sp86", "--steady-s", "0.6", "--runout-s", "2.5", *WINDOWS],
                  ["p7sp86n600", "--hold-s", "1.0", "--runout-s", "1.5"],
                  ["p7a20", "--ringdown-s", "1.0"]):
         res = CliRunner().invoke(main, ["run", *args, "--config", str(d / "m2v.toml"), "--out", str(d),
