@@ -70,8 +70,9 @@ def text_lines(c: Comparison) -> list[str]:
              f"  {'figure':<22} {'measured':>11} {'simulated':>11} {'rel. error':>11}"]
     if c.setup.detected:
         lines.insert(1, f"  found in the signal (the file's events lack them): {c.setup.detected}")
-    if twin_failure(c):
-        lines.insert(1, f"  {twin_failure(c)}")
+    failure = twin_failure(c)
+    if failure:
+        lines.insert(1, f"  {failure}")
     if c.setup.rig == "motor-2v":
         lines.insert(1, f"  twin: {_described(c.setup)}")
     if c.setup.assumed:
@@ -128,7 +129,7 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
         f"<tr><td class='l'>{esc(labels.get(r['key'], r['key']))}</td><td>{f(r['measured'])}</td>"
         f"<td>{f(r['simulated'])}</td><td>{'n/a' if r['rel_error'] is None else format(r['rel_error'], '+.1%')}</td></tr>"
         for r in c.rows())
-    s = c.setup
+    s, failure = c.setup, twin_failure(c)
     end = len(c.twin.tacho_v) / c.twin.sample_rate_hz
     events = [(e.t_s, e.kind if e.kind != "phase" else e.detail) for e in c.twin.events
               if e.kind in ("start", "switch_off", "trigger")
@@ -137,7 +138,7 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
              f"<p>File <code>{esc(path.name)}</code>; twin: parameter set <code>{esc(c.parameter_set)}</code>, "
              f"{esc(_described(s))}.</p>"
              + (f"<p>Not in the file, so the twin assumes: {esc(s.assumed)}.</p>" if s.assumed else "")
-             + (f"<p>{esc(twin_failure(c))[:1].upper()}{esc(twin_failure(c))[1:]}.</p>" if twin_failure(c) else ""),
+             + (f"<p>{esc(failure[:1].upper() + failure[1:])}.</p>" if failure else ""),
              "<h2>Figures</h2><table><tr><th class='l'>figure</th><th>measured</th><th>simulated</th>"
              "<th>relative error</th></tr>" + rows + "</table>",
              "<h2>Speed over the whole run</h2>" + _overlay(run, c.twin, 0.0, end, "whole run", events)]

@@ -26,7 +26,7 @@ from drivers.rigs import motor2v
 from .kinds import ParameterError
 from .kinds import get as get_kind
 from .runfile import Event
-from .twin import Setup, SetupError, TwinRun, MemoryDataset
+from .twin import MemoryDataset, Setup, SetupError, TwinRun
 
 #: the encoder's signal in a run file
 ENCODER = motor2v.SIGNAL_NAMES["encoder"]
@@ -51,21 +51,12 @@ def two_valve_changes(run, setup: Setup) -> dict:
 
 def windows_of_run(run):
     """The fill windows a motor-2v running test's file recorded (None: it records none)."""
-    from drivers.rigs.motor2v import Commutation
-    from .kinds.running import WINDOW_KEYS
+    from .kinds.running import windows_of
 
-    p = run.parameters or {}
-    given = [k for k in WINDOW_KEYS if isinstance(p.get(k), (int, float)) and not isinstance(p.get(k), bool)]
-    if not given:
-        return None
-    if len(given) != len(WINDOW_KEYS):
-        raise SetupError(f"{run.name}: the file records {', '.join(given)} but not "
-                         f"{', '.join(k for k in WINDOW_KEYS if k not in given)}: "
-                         f"the fill windows are all four or none")
     try:
-        return Commutation(*(float(p[k]) for k in WINDOW_KEYS))
+        return windows_of(run.parameters or {})
     except ValueError as exc:
-        raise SetupError(f"{run.name}: {exc}") from None
+        raise SetupError(f"{run.name}: the file's fill windows: {exc}") from None
 
 
 class TwoValvePlant:
@@ -209,7 +200,7 @@ class SpeedTwinRun(TwinRun):
     def dataset(self, name: str, group: str = "signals") -> MemoryDataset:
         if group == "signals" and name == ENCODER and self.encoder_counts is not None:
             return MemoryDataset(self.encoder_counts, sample_rate_hz=self.sample_rate_hz,
-                            counts_per_rev=float(motor2v.COUNTS_PER_REV))
+                                 counts_per_rev=float(motor2v.COUNTS_PER_REV))
         return super().dataset(name, group)
 
 

@@ -289,16 +289,31 @@ def _acceleration(run, src, ins, fig) -> None:
     fig.attempt(ACC_KEYS, accel)
 
 
+def windows_of(parameters: dict):
+    """The fill windows (a :class:`drivers.rigs.motor2v.Commutation`) a two-valve running test's
+    parameters give, None if they give none; ValueError, one line, if they give some of the
+    four but not all, or windows that are none (a value that is not a number counts as not given)."""
+    from drivers.rigs.motor2v import Commutation
+
+    def number(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    given = [k for k in WINDOW_KEYS if number(parameters.get(k))]
+    if not given:
+        return None
+    if len(given) != len(WINDOW_KEYS):
+        raise ValueError(f"{', '.join(given)} given but not {', '.join(k for k in WINDOW_KEYS if k not in given)}: "
+                         f"the fill windows are all four or none")
+    return Commutation(*(float(parameters[k]) for k in WINDOW_KEYS))
+
+
 def first_switch_angle_deg(run) -> tuple[float | None, str | None]:
     """The angle from the rest position at which the valve first switches after the start:
     180 deg - beta for the half-disc, the end of muscle 2's fill window on motor-2v (the
     run's parameters, else its name); else None and why."""
-    from drivers.rigs.motor2v import Commutation
-
     p = run.parameters or {}
     if all(p.get(k) is not None for k in WINDOW_KEYS):
         try:
-            windows = Commutation(*(float(p[k]) for k in WINDOW_KEYS))
+            windows = windows_of(p)
         except ValueError as exc:
             return None, f"the run's fill windows: {exc}"
         if not windows.energised(0)[1]:   # muscle 2 is filled from the rest position on
