@@ -505,6 +505,9 @@ def analyze(files, as_json, source, peaks):
             click.echo(json.dumps(fa.as_json()))
         else:
             click.echo(f"{fa.name}  ({fa.protocol}, {fa.status})")
+            if fa.status == "running":
+                click.echo("  status running: the file was not closed (a run still recording, or one killed on "
+                           "the way); the figures are those of what it holds")
             for k in _figure_order(fa.protocol, METRIC_KEYS):
                 v = fa.metrics.get(k)
                 if v is not None:

@@ -8,7 +8,7 @@ import pytest
 
 from pamrig.runfile import RunFile
 
-from .conftest import pamrig_process
+from .conftest import pamrig_process, run_pamrig
 
 RATE = 47000
 
@@ -71,6 +71,9 @@ def test_sigkill_loses_at_most_the_block_in_flight(tmp_path):
     assert n_after in (n_before, n_before + BLOCK), (n_before, n_after)
     with RunFile(path) as r:                                     # and pamrig reads it
         assert r.status == "running" and r.n_samples() == n_after
+    # and its analysis says the file was not closed, not only "running"
+    out = run_pamrig(["analyze", str(path)], tmp_path, timeout=60).stdout
+    assert "status running: the file was not closed (a run still recording, or one killed on the way)" in out
 
 
 @pytest.mark.timeout(60)
