@@ -485,7 +485,7 @@ def analyze(files, as_json, source, peaks):
     the exit status is then 1."""
     import json
 
-    from .analyze import METRIC_KEYS, analyze_run
+    from .analyze import analyze_run
     from .runfile import RunFile, RunFileError
 
     def one(path):
@@ -504,31 +504,38 @@ def analyze(files, as_json, source, peaks):
         if as_json:
             click.echo(json.dumps(fa.as_json()))
         else:
-            click.echo(f"{fa.name}  ({fa.protocol}, {fa.status})")
-            if fa.status == "running":
-                click.echo("  status running: the file was not closed (a run still recording, or one killed on "
-                           "the way); the figures are those of what it holds")
-            for k in _figure_order(fa.protocol, METRIC_KEYS):
-                v = fa.metrics.get(k)
-                if v is not None:
-                    click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
-                elif k in _kind_figures(fa.protocol):
-                    click.echo(f"  {k:<22} n/a: {fa.reasons.get(k, 'not found')}")
-            for k, why in fa.reasons.items():
-                if k not in METRIC_KEYS:
-                    click.echo(f"  {k:<22} {why}")
-            if fa.detected:
-                from .instants import describe_detected
-                click.echo(f"  found in the signal (not in the file's events): {describe_detected(fa.detected)}")
-            if peaks:
-                for label, r in fa.details.items():
-                    if not len(getattr(r, "peak_times_s", ())):
-                        continue
-                    click.echo(f"  peaks of the {label} (t [s], speed - offset [rpm], used):")
-                    for t, v, u in zip(r.peak_times_s, r.peak_values, r.used):
-                        click.echo(f"    {t:9.5f}  {v:9.2f}  {'yes' if u else 'no'}")
+            _echo_analysis(fa, peaks)
     if failed:
         sys.exit(1)
+
+
+def _echo_analysis(fa, peaks: bool) -> None:
+    """One file's figures as ``pamrig analyze`` prints them (and its peaks with ``--peaks``)."""
+    from .analyze import METRIC_KEYS
+
+    click.echo(f"{fa.name}  ({fa.protocol}, {fa.status})")
+    if fa.status == "running":
+        click.echo("  status running: the file was not closed (a run still recording, or one killed on "
+                   "the way); the figures are those of what it holds")
+    for k in _figure_order(fa.protocol, METRIC_KEYS):
+        v = fa.metrics.get(k)
+        if v is not None:
+            click.echo(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+        elif k in _kind_figures(fa.protocol):
+            click.echo(f"  {k:<22} n/a: {fa.reasons.get(k, 'not found')}")
+    for k, why in fa.reasons.items():
+        if k not in METRIC_KEYS:
+            click.echo(f"  {k:<22} {why}")
+    if fa.detected:
+        from .instants import describe_detected
+        click.echo(f"  found in the signal (not in the file's events): {describe_detected(fa.detected)}")
+    if peaks:
+        for label, r in fa.details.items():
+            if not len(getattr(r, "peak_times_s", ())):
+                continue
+            click.echo(f"  peaks of the {label} (t [s], speed - offset [rpm], used):")
+            for t, v, u in zip(r.peak_times_s, r.peak_values, r.used):
+                click.echo(f"    {t:9.5f}  {v:9.2f}  {'yes' if u else 'no'}")
 
 
 @main.command("import")
