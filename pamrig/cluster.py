@@ -229,12 +229,22 @@ def run_task(request, token: str | None = None) -> RunResult:
         return RunResult(request.name, 2, str(exc), worker=me)
     except RunFailed as exc:
         return RunResult(request.name, 1, str(exc), worker=me, seconds=time.perf_counter() - t0)
-    if (outcome.status == "aborted" and outcome.message.startswith("terminated")
-            and threading.current_thread() is threading.main_thread()):
-        # SIGTERM or SIGHUP: the file is closed; now end this worker process as asked
-        os._exit(128 + 15)
+    finally:
+        _end_if_terminated()
     return RunResult(request.name, outcome.exit_code, outcome.message, str(outcome.path),
                      outcome.status, me, seconds=time.perf_counter() - t0)
+
+
+def _end_if_terminated() -> None:
+    """SIGTERM or SIGHUP during the run (a local pool rebuilt after a worker died, a Dask
+    worker stopped): the run's file, if it got one, is closed; end this worker process as
+    asked instead of taking the next task, whether the signal came in the set-up, the
+    experiment or the analysis. (In a worker thread the runner installs no handlers.)"""
+    from .runner import termination_requested
+
+    signum = termination_requested()
+    if signum is not None and threading.current_thread() is threading.main_thread():
+        os._exit(128 + signum)
 
 
 # --- a campaign on an executor --------------------------------------------------------

@@ -44,6 +44,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 CONNECT_TIMEOUT_S = 4.0
 #: times a task may lose its worker before it fails (Dask's allowed-failures default)
 ALLOWED_FAILURES = 3
+#: how long the other workers of a broken pool have, after the SIGTERM the pool sends them,
+#: to close their run files and end before they are killed [s] (chosen: closing takes ms)
+TERMINATE_GRACE_S = 10.0
 CLUSTER_EXTRA = "pip install 'pamrig[cluster]'"
 
 
@@ -174,6 +177,17 @@ def _tracked(start_file: str, fn: Callable, args: tuple) -> Any:
     return fn(*args)
 
 
+def _processes_of(pool: cf.ProcessPoolExecutor) -> list:
+    """The worker processes of ``pool`` (``multiprocessing.Process``), while it still has
+    them: ``shutdown`` forgets them, and its manager thread may be removing some."""
+    for _ in range(10):
+        try:
+            return list(dict(getattr(pool, "_processes", None) or {}).values())
+        except RuntimeError:  # the dict changed size while it was copied: again
+            time.sleep(0.01)
+    return []
+
+
 class _Task:
     __slots__ = ("fn", "args", "label", "outer", "start_file", "failures", "pool", "inner")
 
@@ -288,7 +302,26 @@ class LocalPool(_Common):
                     else:
                         self._start(t)
             if old is not None:
+                stragglers = _processes_of(old)
                 old.shutdown(wait=False, cancel_futures=True)
+                threading.Thread(target=self._reap, args=(stragglers,), name="pamrig-pool-reaper",
+                                 daemon=True).start()
+
+    def _reap(self, processes: list) -> None:
+        """Kill what is left of a broken pool once :data:`TERMINATE_GRACE_S` have passed:
+        the pool joins its old workers (and Python joins the pool at exit), so one that
+        outlives its SIGTERM would hold the sweep open forever."""
+        from multiprocessing.connection import wait
+
+        deadline = time.monotonic() + TERMINATE_GRACE_S
+        waiting = {p.sentinel: p for p in processes}
+        while waiting and time.monotonic() < deadline:
+            for ended in wait(list(waiting), timeout=max(0.0, deadline - time.monotonic())):
+                waiting.pop(ended)
+        for p in waiting.values():
+            p.kill()
+            self._say(f"a worker of the broken pool (pid {p.pid}) was still running "
+                      f"{TERMINATE_GRACE_S:.0f} s after its SIGTERM: killed")
 
     def as_completed(self, futures: Iterable) -> Iterator:
         return cf.as_completed(list(futures))

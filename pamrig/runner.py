@@ -267,6 +267,17 @@ class _Record:
             result.fail(f"closing {self.path} failed: {exc}")
 
 
+#: the signal (SIGTERM or SIGHUP) that asked this process to end during a run, once one did
+_terminated_by: int | None = None
+
+
+def termination_requested() -> int | None:
+    """The signal that asked this process to end during a run, or None. A worker process
+    ends once :func:`run` returns (the file is closed by then), whatever stage the signal
+    found the run in: set-up, experiment or analysis."""
+    return _terminated_by
+
+
 @contextmanager
 def _signal_handlers(record: _Record, echo: Callable[[str], None]) -> Iterator[None]:
     """Ctrl-C once: end gracefully; twice: safe state now. SIGTERM, or SIGHUP when the
@@ -287,6 +298,8 @@ def _signal_handlers(record: _Record, echo: Callable[[str], None]) -> Iterator[N
             echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")
 
     def on_terminate(signum: int, frame: Any) -> None:
+        global _terminated_by
+        _terminated_by = signum
         if record.session is None:
             raise KeyboardInterrupt
         record.session.request_abort(f"terminated ({signal.Signals(signum).name})")

@@ -37,7 +37,32 @@ def in_tmp(tmp_path, monkeypatch):
     return tmp_path
 
 
+#: the processes :func:`pamrig_process` started in the running test
+_STARTED: list[subprocess.Popen] = []
+
+
 def pamrig_process(args, cwd, **kw):
-    """Start ``pamrig ARGS`` as a real process (for signals and crashes)."""
-    return subprocess.Popen([*PAMRIG, *args], cwd=cwd, env=tree_env(cwd), stdout=subprocess.PIPE,
+    """Start ``pamrig ARGS`` as a real process (for signals and crashes). Whatever the test
+    does, the process is killed, if still running, and its pipes closed when it ends."""
+    proc = subprocess.Popen([*PAMRIG, *args], cwd=cwd, env=tree_env(cwd), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
+    _STARTED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _end_started_processes():
+    """A test that failed half-way (a timeout) leaves no process running and no pipe open
+    (an unclosed pipe warns later, in whichever test the garbage collector runs)."""
+    yield
+    while _STARTED:
+        proc = _STARTED.pop()
+        if proc.poll() is None:
+            proc.kill()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
+        for stream in (proc.stdin, proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()

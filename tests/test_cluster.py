@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from pamrig.cluster import filesystem_type, probe_folder
-from pamrig.executors import ALLOWED_FAILURES, LocalPool, WorkerLost
+from pamrig.executors import ALLOWED_FAILURES, TERMINATE_GRACE_S, LocalPool, WorkerLost
 from pamrig.runfile import RunFile, RunFileError
 from pamrig.sweep import expand
 
@@ -317,6 +317,100 @@ def test_local_pool_map_and_a_task_that_always_kills_its_worker():
             poison.result(timeout=100)
         assert list(pool.map(_square, [7])) == [49]      # rebuilt, and usable
     assert sum("running poison" in m for m in said) == ALLOWED_FAILURES + 1, said
+
+
+def _stubborn(marks: str) -> str:
+    """First attempt: ignore SIGTERM and sleep far past the test (a worker that will not end
+    when its broken pool terminates it). Later attempts return at once."""
+    first = Path(marks, "stubborn")
+    if not first.exists():
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        first.write_text(str(os.getpid()))
+        time.sleep(300)
+    return "stubborn"
+
+
+def _die_once(marks: str) -> str:
+    """First attempt: wait until the stubborn task runs, then kill this worker."""
+    first = Path(marks, "died")
+    if not first.exists():
+        first.write_text("")
+        while not Path(marks, "stubborn").exists():
+            time.sleep(0.05)
+        os._exit(3)
+    return "died once"
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.timeout(120)
+def test_a_broken_pools_worker_that_outlives_its_sigterm_is_killed(tmp_path):
+    """The pool terminates the other workers when one dies, and Python joins them at exit:
+    a worker that ignores the SIGTERM is killed after the grace period, so neither the
+    rebuilt pool nor the end of the sweep waits for it."""
+    said = []
+    pool = LocalPool(2, say=said.append)
+    try:
+        stubborn = pool.submit(_stubborn, str(tmp_path), label="stubborn")
+        dying = pool.submit(_die_once, str(tmp_path), label="dying")
+        assert dying.result(timeout=60) == "died once"
+        assert stubborn.result(timeout=60) == "stubborn"      # done again on the new pool
+        pid = int((tmp_path / "stubborn").read_text())
+        deadline = time.monotonic() + TERMINATE_GRACE_S + 15
+        while _running(pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _running(pid), f"pid {pid} still runs {TERMINATE_GRACE_S + 15:.0f} s after the break"
+        assert any(f"(pid {pid})" in m and "killed" in m for m in said), said
+        t0 = time.monotonic()
+        pool.close()
+        assert time.monotonic() - t0 < 10
+    finally:
+        pid_file = tmp_path / "stubborn"
+        if pid_file.exists() and _running(int(pid_file.read_text())):
+            os.kill(int(pid_file.read_text()), signal.SIGKILL)
+
+
+#: a pool worker's run that gets SIGTERM at one stage: the worker must end, not take a task
+SIGTERM_AT = """
+import os, signal, sys
+from pathlib import Path
+from pamrig import runner
+from pamrig.cluster import run_task
+from pamrig.runner import RunRequest
+
+stage = sys.argv[1]
+target = {"set-up": "_open_writer", "analysis": "_verdict"}[stage]
+original = getattr(runner, target)
+
+def hit(*args, **kwargs):
+    os.kill(os.getpid(), signal.SIGTERM)
+    return original(*args, **kwargs)
+
+setattr(runner, target, hit)
+result = run_task(RunRequest("p8a20", out_dir=Path("out").resolve(), durations={"ringdown_s": 0.3}))
+print("the worker went on after", result)
+"""
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("stage", ["set-up", "analysis"])
+def test_sigterm_at_any_stage_of_a_run_ends_its_worker(tmp_path, stage):
+    """SIGTERM in the set-up (no session yet) or after the experiment (the session ended)
+    ends the worker process once the run is over, as it does in the experiment; a worker
+    that went on would take the next task of a pool that is gone."""
+    res = subprocess.run([sys.executable, "-c", SIGTERM_AT, stage], cwd=tmp_path, env=tree_env(tmp_path),
+                         capture_output=True, text=True, timeout=100)
+    assert res.returncode == 128 + signal.SIGTERM, (res.returncode, res.stdout, res.stderr)
+    assert "went on" not in res.stdout
+    files = statuses(tmp_path / "out") if (tmp_path / "out").is_dir() else {}
+    # the set-up's signal comes before the file exists; the analysis' after the experiment is done
+    assert list(files.values()) == ([] if stage == "set-up" else ["complete"]), files
 
 
 def test_probe_tells_another_folder_from_the_shared_one(tmp_path):
