@@ -192,8 +192,14 @@ def main() -> None:
 @click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")
 @kind_options
 def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, watch, no_browser, **durations):
-    from .runner import RunFailed, RunRequest, UsageProblem
-    from .runner import run as run_experiment
+    from .interrupts import deferred
+
+    with deferred() as loading:   # h5py, numpy, the protocols: a Ctrl-C is acted on once they are in
+        from .runner import RunFailed, RunRequest, UsageProblem
+        from .runner import run as run_experiment
+        if watch:
+            from .watch.launch import run_folder, start_watcher
+    loading.check()
 
     request = RunRequest(name=name, backend=backend, out_dir=out_dir, config=config, yes=yes,
                          realtime=realtime, seed=seed, parameters=parameters, port=port,
@@ -205,7 +211,6 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
         click.prompt("press Enter when done", default="", show_default=False)
 
     if watch:
-        from .watch.launch import run_folder, start_watcher
         start_watcher(run_folder(out_dir, config), open_browser=not no_browser,
                       echo=lambda m: click.echo("\n" + m, err=True))
 

@@ -26,6 +26,7 @@ from experiments import Abort, Experiment, Progress, Session
 
 from . import __version__, provenance
 from .config import Config, ConfigError, load_config
+from .interrupts import deferred
 from .kinds import Kind, NameError_, ParameterError, kind_of, parse
 from .kinds.base import ExperimentName
 from .names import next_version, run_file_path
@@ -400,8 +401,10 @@ def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed
                 progress: Callable[[Progress], None] | None, confirm: Callable[[str], None] | None) -> _Result:
     """Set up, open the file, run the protocol: the status it ended with."""
     _set_up(rig, plan, request.yes, confirm)
-    record.writer, described = _open_writer(plan, rig, seed, explicit=parse(request.name).version is not None)
+    with deferred() as creating:
+        record.writer, described = _open_writer(plan, rig, seed, explicit=parse(request.name).version is not None)
     record.path = plan.path
+    creating.check()
     session = record.session = Session(rig, _DescribedSink(record.writer, described), progress)
     plan.experiment.run(session)
     session.event("end", f"{session.samples - session.record_origin} samples acquired")
@@ -431,10 +434,13 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
 
     One :class:`contextlib.ExitStack` guarantees the shutdown on every path, in this
     order: the rig's safe state, the old signal handlers back, the rig closed, the file
-    closed with its true status."""
-    plan = prepare(request)
-    options = _run_options(request, plan.cfg)
-    rig = _open_rig(plan, options)
+    closed with its true status. A Ctrl-C while the rig opens (numba, the DAQ's driver)
+    or the file is created is acted on once that is done: the rig is closed, the file
+    (if it exists) kept as ``aborted``."""
+    with deferred() as opening:
+        plan = prepare(request)
+        options = _run_options(request, plan.cfg)
+        rig = _open_rig(plan, options)
     result = _Result()
     record = _Record(plan.path)
     with ExitStack() as stack:
@@ -443,6 +449,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         stack.enter_context(_signal_handlers(record, echo))
         stack.callback(_safe_state, rig, result)
         try:
+            opening.check()
             ended = _experiment(plan, rig, record, request, options["seed"], progress, confirm)
             result.set(ended.status, ended.code, ended.message)
         except (Exception, KeyboardInterrupt) as exc:

@@ -1,6 +1,8 @@
 """Crash, Ctrl-C and SIGKILL with real processes and real files."""
 
+import os
 import signal
+import subprocess
 import time
 
 import h5py
@@ -8,7 +10,7 @@ import pytest
 
 from pamrig.runfile import RunFile
 
-from .conftest import pamrig_process, run_pamrig
+from .conftest import PAMRIG, pamrig_process, run_pamrig, tree_env
 
 RATE = 47000
 
@@ -102,16 +104,91 @@ def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.xfail(strict=False, reason="known defect: in a fresh environment a Ctrl-C that arrives while the "
-                   "command's modules are still being imported is sometimes lost and the run goes on")
-def test_sigint_during_start_up_exits_130_in_one_line(tmp_path):
+@pytest.mark.parametrize("after_s", [0.15, 0.3, 0.45, 0.6, 0.8])
+def test_sigint_during_start_up_exits_130_in_one_line(tmp_path, after_s):
+    """Ctrl-C while the command loads its modules or opens the rig (numba, h5py): never lost,
+    never a traceback of a half-built object; exit 130 with one line and nothing recorded,
+    or, if the run had begun by then, its graceful end with the file kept."""
     proc = pamrig_process(["run", "p7a15sp86", "--realtime"], tmp_path)
-    time.sleep(0.3)              # the interpreter is up; the command is importing or opening the rig
+    time.sleep(after_s)          # the interpreter is up; the command is importing or opening the rig
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and "Aborted!" not in err
-    assert len(err.strip().splitlines()) <= 3, err
+    assert "Traceback" not in err and "Exception ignored" not in err and "Aborted!" not in err, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    files = sorted((tmp_path / "runs").glob("*.h5"))
+    if lines == ["interrupted"]:
+        assert not files
+    else:
+        assert "Ctrl-C: ending the experiment gracefully" in err, err
+        with RunFile(files[0]) as rf:
+            assert rf.status == "aborted"
+
+
+#: a Ctrl-C that lands in an eval of a string, as one does in the middle of an import
+#: (``namedtuple`` evaluates its class source): the run command gets a KeyboardInterrupt
+INTERRUPT_IN_AN_EVAL = """
+import pamrig.runner
+
+def run(*args, **kwargs):
+    eval("(_ for _ in ()).throw(KeyboardInterrupt)")
+
+pamrig.runner.run = run
+"""
+
+
+#: a Ctrl-C that arrives while a ``__del__`` runs as the rig opens (numba frees objects all
+#: through its import): Python only prints an exception raised there
+INTERRUPT_IN_A_DEL = """
+import os, signal
+import pamrig.runner
+
+original = pamrig.runner._open_rig
+
+class Freed:
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10000):   # the handler runs here, inside __del__
+            pass
+
+def _open_rig(*args, **kwargs):
+    Freed()
+    return original(*args, **kwargs)
+
+pamrig.runner._open_rig = _open_rig
+"""
+
+
+def run_hooked(tmp_path, hook_source: str) -> subprocess.CompletedProcess:
+    """``pamrig run p7a15sp86`` with ``hook_source`` run first (as a sitecustomize)."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(hook_source)
+    env = tree_env(tmp_path)
+    env["PYTHONPATH"] = os.pathsep.join([env["PYTHONPATH"], str(hook)])
+    return subprocess.run([*PAMRIG, "run", "p7a15sp86", "--steady-s", "0.5"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=50)
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_inside_an_eval_still_exits_130(tmp_path):
+    """Under ``python -m``, CPython ends the process by SIGINT (status -2) after a
+    KeyboardInterrupt came out of an eval of a string, even a caught one; pamrig's own
+    exit status, 130 with one line, must stand."""
+    res = run_hooked(tmp_path, INTERRUPT_IN_AN_EVAL)
+    assert res.returncode == 130, (res.returncode, res.stderr)
+    assert res.stderr.strip() == "interrupted", res.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_while_the_rig_opens_is_not_lost_in_a_del(tmp_path):
+    """While the rig opens a Ctrl-C is only noted, then acted on: raised in a ``__del__``
+    it would be printed and lost, and the run would go on."""
+    res = run_hooked(tmp_path, INTERRUPT_IN_A_DEL)
+    assert res.returncode == 130, (res.returncode, res.stderr)
+    assert res.stderr.strip() == "interrupted", res.stderr
+    assert not list(tmp_path.glob("runs/*.h5"))
 
 
 @pytest.mark.timeout(120)

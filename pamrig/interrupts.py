@@ -1,0 +1,51 @@
+"""Ctrl-C while a command starts: noted, and acted on where the command can stop cleanly.
+
+Python raises KeyboardInterrupt wherever the main thread is when the signal comes. In the
+middle of loading numba, h5py or a DAQ driver that goes wrong in ways pamrig cannot mend
+afterwards: raised inside a ``__del__`` the interrupt is only printed and the command goes
+on; raised inside an object's construction it leaves a half-built object that prints a
+traceback when it is freed. So around the start-up a Ctrl-C is only noted, and the
+command raises it at the end of the block, with nothing half-done.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+class Deferred:
+    """What :func:`deferred` saw: ``noted`` is True once a Ctrl-C came during the block."""
+
+    noted: bool = False
+
+    def check(self) -> None:
+        """Raise the Ctrl-C noted during the block, if one came."""
+        if self.noted:
+            raise KeyboardInterrupt
+
+
+@contextmanager
+def deferred() -> Iterator[Deferred]:
+    """Within the block, SIGINT only sets ``noted`` of the :class:`Deferred` it yields;
+    the handler before it comes back at the end. Not in a worker thread (no handlers
+    there), and not where SIGINT is ignored (a pool worker): there it changes nothing."""
+    state = Deferred()
+    if threading.current_thread() is not threading.main_thread():
+        yield state
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.SIG_IGN or previous is None:   # None: a handler not set from Python
+        yield state
+        return
+
+    def note(signum, frame) -> None:
+        state.noted = True
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield state
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -1,0 +1,48 @@
+"""pamrig.interrupts: a Ctrl-C in a start-up block is noted, not raised in the middle of it."""
+
+import os
+import signal
+import time
+
+import pytest
+
+from pamrig.interrupts import deferred
+
+
+def _deliver_sigint() -> None:
+    os.kill(os.getpid(), signal.SIGINT)
+    deadline = time.monotonic() + 0.2
+    while time.monotonic() < deadline:   # the Python handler runs between these bytecodes
+        pass
+
+
+def test_a_ctrl_c_in_the_block_is_noted_and_raised_by_check():
+    before = signal.getsignal(signal.SIGINT)
+    with deferred() as block:
+        _deliver_sigint()
+        reached_the_end = True
+    assert reached_the_end and block.noted
+    assert signal.getsignal(signal.SIGINT) is before
+    with pytest.raises(KeyboardInterrupt):
+        block.check()
+
+
+def test_without_a_ctrl_c_check_does_nothing():
+    with deferred() as block:
+        pass
+    assert not block.noted
+    block.check()
+
+
+def test_where_sigint_is_ignored_it_stays_ignored():
+    """A pool worker ignores SIGINT: the block must not turn it into a KeyboardInterrupt."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with deferred() as block:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            _deliver_sigint()
+        assert not block.noted
+        block.check()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
