@@ -29,7 +29,6 @@ import os
 import queue
 import shutil
 import signal
-import sys
 import tempfile
 import threading
 import time
@@ -47,6 +46,8 @@ ALLOWED_FAILURES = 3
 #: how long the other workers of a broken pool have, after the SIGTERM the pool sends them,
 #: to close their run files and end before they are killed [s] (chosen: closing takes ms)
 TERMINATE_GRACE_S = 10.0
+#: how often a pool worker looks whether the sweep that started it is still there [s] (chosen)
+PARENT_POLL_S = 0.2
 CLUSTER_EXTRA = "pip install 'pamrig[cluster]'"
 
 
@@ -145,20 +146,22 @@ class _Common:
 # --- this machine: a process pool that survives a dead worker -----------------------
 
 def _die_with_parent() -> None:
-    """A worker ends when the sweep that started it dies, even by kill -9 (Linux): it never
-    goes on taking runs alone. Its run file stays readable, ``running``: the campaign
-    redoes it when resumed (pamrig.resume)."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
+    """A worker ends when the sweep that started it dies, even by kill -9: it never goes on
+    taking runs alone. Its run file stays readable, ``running``: the campaign redoes it when
+    resumed (pamrig.resume).
+
+    A thread watches the parent. (Linux's PR_SET_PDEATHSIG follows the *thread* that started
+    the worker, and the pool starts workers from whichever thread submits: a rebuilt pool's
+    from its supervisor, which ends before the pool does. It killed healthy workers, one of
+    them holding the pool's queue lock, and the pool's shutdown then waited forever.)"""
     parent = os.getppid()
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if os.getppid() != parent:   # the sweep died before the call
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
         os._exit(1)
+
+    threading.Thread(target=watch, name="pamrig-parent-watch", daemon=True).start()
 
 
 def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
@@ -224,8 +227,15 @@ class LocalPool(_Common):
         self._supervisor.start()
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=self.jobs, mp_context=self._context,
+        pool = cf.ProcessPoolExecutor(max_workers=self.jobs, mp_context=self._context,
                                       initializer=_pool_worker_init, initargs=(self._initializer,))
+        # Start every worker now. Under "spawn" the pool starts one per submit, and a worker
+        # started after the pool last looked at its workers is not watched until another
+        # answers: if it dies while the others are in long runs, its task waits that long.
+        # The workers answer these first, so the pool watches them all before a run starts.
+        for _ in range(self.jobs):
+            pool.submit(os.getpid)
+        return pool
 
     def submit(self, fn: Callable, /, *args: Any, label: str | None = None) -> cf.Future:
         task = _Task(fn, args, label or getattr(fn, "__name__", "task"),

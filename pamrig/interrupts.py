@@ -5,7 +5,8 @@ middle of loading numba, h5py or a DAQ driver that goes wrong in ways pamrig can
 afterwards: raised inside a ``__del__`` the interrupt is only printed and the command goes
 on; raised inside an object's construction it leaves a half-built object that prints a
 traceback when it is freed. So around the start-up a Ctrl-C is only noted, and the
-command raises it at the end of the block, with nothing half-done.
+command raises it at the end of the block, with nothing half-done. A second Ctrl-C in the
+block raises at once: the way out of a driver that hangs.
 """
 
 from __future__ import annotations
@@ -29,9 +30,10 @@ class Deferred:
 
 @contextmanager
 def deferred() -> Iterator[Deferred]:
-    """Within the block, SIGINT only sets ``noted`` of the :class:`Deferred` it yields;
-    the handler before it comes back at the end. Not in a worker thread (no handlers
-    there), and not where SIGINT is ignored (a pool worker): there it changes nothing."""
+    """Within the block, a first SIGINT only sets ``noted`` of the :class:`Deferred` it
+    yields, a second raises KeyboardInterrupt; the handler before it comes back at the end.
+    Not in a worker thread (no handlers there), and not where SIGINT is ignored (a pool
+    worker): there it changes nothing."""
     state = Deferred()
     if threading.current_thread() is not threading.main_thread():
         yield state
@@ -42,6 +44,8 @@ def deferred() -> Iterator[Deferred]:
         return
 
     def note(signum, frame) -> None:
+        if state.noted:
+            raise KeyboardInterrupt
         state.noted = True
 
     signal.signal(signal.SIGINT, note)

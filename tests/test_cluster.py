@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -374,6 +375,34 @@ def test_a_broken_pools_worker_that_outlives_its_sigterm_is_killed(tmp_path):
         pid_file = tmp_path / "stubborn"
         if pid_file.exists() and _running(int(pid_file.read_text())):
             os.kill(int(pid_file.read_text()), signal.SIGKILL)
+        pool.close()   # no thread of it left behind for the next test
+
+
+@pytest.mark.timeout(120)
+def test_pool_workers_outlive_the_thread_that_started_them():
+    """The pool starts a worker from whichever thread submits: a rebuilt pool's from its
+    supervisor thread, which ends first when the pool closes. A worker that ended with its
+    starting thread (as Linux's parent-death signal does) was killed there, perhaps
+    holding the pool's queue lock, and the pool's shutdown then waited forever."""
+    said, made, first = [], [], set()
+
+    def start_pool():   # lives on until its workers are up, as the supervisor does
+        pool = LocalPool(2, say=said.append)
+        made.append(pool)
+        first.update(f.result(timeout=60) for f in [pool.submit(os.getpid) for _ in range(4)])
+
+    starter = threading.Thread(target=start_pool)
+    starter.start()
+    starter.join()
+    pool = made[0]
+    try:
+        assert first
+        time.sleep(1.0)                       # the thread is gone: its workers must not be
+        assert all(_running(pid) for pid in first), first
+        assert pool.submit(os.getpid).result(timeout=60) in first
+        assert not any("died" in m for m in said), said
+    finally:
+        pool.close()
 
 
 #: a pool worker's run that gets SIGTERM at one stage: the worker must end, not take a task

@@ -27,6 +27,20 @@ def test_a_ctrl_c_in_the_block_is_noted_and_raised_by_check():
         block.check()
 
 
+def test_a_second_ctrl_c_in_the_block_raises_at_once():
+    """The way out of a start-up that hangs (a driver that does not answer)."""
+    before = signal.getsignal(signal.SIGINT)
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred():
+            _deliver_sigint()
+            reached.append("first noted")
+            _deliver_sigint()
+            reached.append("past the second")
+    assert reached == ["first noted"]
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_without_a_ctrl_c_check_does_nothing():
     with deferred() as block:
         pass

@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from sim_backend import physics as ph
 from sim_backend.motor import INERTIA, MotorSettings, pack_parameters, simulate
 from sim_backend.params import load_motor_parameters
 from sim_backend.reference import simulate_reference

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from pamrig.twin import setup_from_name, twin_figures
+from pamrig.twin import setup_from_name
 from sim_backend.params import load_motor_parameters
 
 
