@@ -346,9 +346,13 @@ def _close_rig(rig: Rig, result: _Result) -> None:
 
 
 def _set_up(rig: Rig, plan: Plan, yes: bool, confirm: Callable[[str], None] | None) -> None:
-    """The manual settings: the simulated rig makes them itself, the operator is prompted."""
+    """The manual settings: the simulated rig makes them itself (it builds its plant: a
+    Ctrl-C is acted on once that is done), the operator is prompted (a Ctrl-C stops the
+    prompt at once)."""
     if isinstance(rig, SupportsManualSettings):
-        rig.apply_manual_settings(plan.experiment.manual_settings())
+        with deferred() as applying:
+            rig.apply_manual_settings(plan.experiment.manual_settings())
+        applying.check()
     elif not yes and confirm is not None:
         for line in plan.kind.prompts(plan.values, plan.rig):
             confirm(line)
@@ -401,11 +405,12 @@ def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed
                 progress: Callable[[Progress], None] | None, confirm: Callable[[str], None] | None) -> _Result:
     """Set up, open the file, run the protocol: the status it ended with."""
     _set_up(rig, plan, request.yes, confirm)
-    with deferred() as creating:
+    with deferred() as creating:   # h5py, and the rig's first compiled calls: until the session exists
         record.writer, described = _open_writer(plan, rig, seed, explicit=parse(request.name).version is not None)
-    record.path = plan.path
+        record.path = plan.path
+        session = Session(rig, _DescribedSink(record.writer, described), progress)
+    record.session = session
     creating.check()
-    session = record.session = Session(rig, _DescribedSink(record.writer, described), progress)
     plan.experiment.run(session)
     session.event("end", f"{session.samples - session.record_origin} samples acquired")
     return _verdict(session)

@@ -137,13 +137,14 @@ pamrig.runner.run = run
 """
 
 
-#: a Ctrl-C that arrives while a ``__del__`` runs as the rig opens (numba frees objects all
-#: through its import): Python only prints an exception raised there
+#: a Ctrl-C that arrives while a ``__del__`` runs as the rig opens or the session is made
+#: (numba and llvmlite free objects, and call back from C, all through): Python only prints
+#: an exception raised there
 INTERRUPT_IN_A_DEL = """
 import os, signal
 import pamrig.runner
 
-original = pamrig.runner._open_rig
+original = pamrig.runner.{target}
 
 class Freed:
     def __del__(self):
@@ -151,11 +152,11 @@ class Freed:
         for _ in range(10000):   # the handler runs here, inside __del__
             pass
 
-def _open_rig(*args, **kwargs):
+def hooked(*args, **kwargs):
     Freed()
     return original(*args, **kwargs)
 
-pamrig.runner._open_rig = _open_rig
+pamrig.runner.{target} = hooked
 """
 
 
@@ -182,13 +183,21 @@ def test_ctrl_c_inside_an_eval_still_exits_130(tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_ctrl_c_while_the_rig_opens_is_not_lost_in_a_del(tmp_path):
-    """While the rig opens a Ctrl-C is only noted, then acted on: raised in a ``__del__``
-    it would be printed and lost, and the run would go on."""
-    res = run_hooked(tmp_path, INTERRUPT_IN_A_DEL)
+@pytest.mark.parametrize("target", ["_open_rig", "Session"])
+def test_ctrl_c_at_start_up_is_not_lost_in_a_del(tmp_path, target):
+    """While the rig opens, and until the session exists, a Ctrl-C is only noted, then
+    acted on: raised in a ``__del__`` it would be printed and lost, and the run would go
+    on. Before the file exists nothing is recorded; after, the file is kept, aborted."""
+    res = run_hooked(tmp_path, INTERRUPT_IN_A_DEL.format(target=target))
     assert res.returncode == 130, (res.returncode, res.stderr)
-    assert res.stderr.strip() == "interrupted", res.stderr
-    assert not list(tmp_path.glob("runs/*.h5"))
+    assert "Exception ignored" not in res.stderr, res.stderr
+    files = list(tmp_path.glob("runs/*.h5"))
+    if target == "_open_rig":
+        assert res.stderr.strip() == "interrupted", res.stderr
+        assert not files
+    else:
+        with RunFile(files[0]) as rf:
+            assert rf.status == "aborted"
 
 
 @pytest.mark.timeout(120)
