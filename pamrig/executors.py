@@ -29,6 +29,7 @@ import os
 import queue
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -170,7 +171,12 @@ def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
     # in a simulation run handles it the runner's way (end gracefully, keep the file).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if initializer is not None:
-        initializer()
+        try:
+            initializer()
+        except Exception as exc:   # one line, not the pool's logged traceback; the pool sees the worker end
+            sys.stderr.write(f"a pool worker cannot start: {type(exc).__name__}: {exc}\n")
+            sys.stderr.flush()
+            os._exit(1)
 
 
 def _tracked(start_file: str, fn: Callable, args: tuple) -> Any:
@@ -221,6 +227,7 @@ class LocalPool(_Common):
         self._lock = threading.Lock()
         self._lost: queue.Queue[_Task | None] = queue.Queue()
         self._closed = False
+        self._idle_breaks = 0   # the pool broke this many times in a row with no task started
         self._tasks: dict[cf.Future, _Task] = {}
         self._pool = self._new_pool()
         self._supervisor = threading.Thread(target=self._supervise, name="pamrig-pool-supervisor", daemon=True)
@@ -292,21 +299,26 @@ class LocalPool(_Common):
                     return
                 # a pool breaks once, but its lost tasks may come in more than one batch
                 old = self._pool if any(t.pool is self._pool for t in lost) else None
-                if old is not None:
-                    self._pool = self._new_pool()
                 running = [t for t in lost if os.path.exists(t.start_file)]
                 for t in running:
                     t.failures += 1
                     os.remove(t.start_file)
                 if old is not None:
+                    # a pool that breaks again and again before any task starts: its workers cannot start
+                    self._idle_breaks = 0 if running else self._idle_breaks + 1
+                    self._pool = self._new_pool()
                     names = ", ".join(t.label for t in running) or "nothing"
                     self._say(f"a worker process died (the pool was running {names}); the pool is "
                               f"rebuilt and its {len(lost)} unfinished task{'s' if len(lost) != 1 else ''} "
                               f"submitted again")
+                cannot_start = self._idle_breaks > ALLOWED_FAILURES
                 for t in lost:
                     if t.outer.done():
                         continue
-                    if t.failures > ALLOWED_FAILURES:
+                    if cannot_start:
+                        t.outer.set_exception(WorkerLost(f"the pool's worker processes died {self._idle_breaks} "
+                                                         f"times in a row before taking a task: they cannot start"))
+                    elif t.failures > ALLOWED_FAILURES:
                         t.outer.set_exception(WorkerLost(f"its worker process died {t.failures} times "
                                                          f"while running it"))
                     else:

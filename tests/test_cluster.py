@@ -442,6 +442,26 @@ def test_sigterm_at_any_stage_of_a_run_ends_its_worker(tmp_path, stage):
     assert list(files.values()) == ([] if stage == "set-up" else ["complete"]), files
 
 
+def _cannot_start():
+    raise ImportError("No module named 'numba'")
+
+
+@pytest.mark.timeout(120)
+def test_a_pool_whose_workers_cannot_start_fails_its_tasks(capfd):
+    """Workers that die in their start-up (the initializer) never take a task: the pool
+    gives up after a few rebuilds instead of rebuilding for ever, and each worker says why
+    in one line."""
+    said = []
+    with LocalPool(1, say=said.append, initializer=_cannot_start) as pool:
+        task = pool.submit(_square, 3)
+        with pytest.raises(WorkerLost, match="before taking a task: they cannot start"):
+            task.result(timeout=100)
+    assert sum("running nothing" in m for m in said) == ALLOWED_FAILURES + 1, said
+    err = capfd.readouterr().err
+    assert "a pool worker cannot start: ImportError: No module named 'numba'" in err
+    assert "Traceback" not in err, err
+
+
 def test_probe_tells_another_folder_from_the_shared_one(tmp_path):
     folder = tmp_path / "shared"
     folder.mkdir()
