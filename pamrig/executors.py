@@ -277,21 +277,27 @@ class LocalPool(_Common):
         else:
             task.outer.set_result(inner.result())
 
+    def _next_lost(self) -> list[_Task] | None:
+        """The next batch of lost tasks, or None once the pool closes."""
+        task = self._lost.get()
+        if task is None:
+            return None
+        time.sleep(0.2)  # the broken pool fails every task it held at once: take them together
+        lost = [task]
+        while True:
+            try:
+                more = self._lost.get_nowait()
+            except queue.Empty:
+                return lost
+            if more is None:
+                return None
+            lost.append(more)
+
     def _supervise(self) -> None:
         while True:
-            task = self._lost.get()
-            if task is None:
+            lost = self._next_lost()
+            if lost is None:
                 return
-            time.sleep(0.2)  # the broken pool fails every task it held at once: take them together
-            lost = [task]
-            while True:
-                try:
-                    more = self._lost.get_nowait()
-                except queue.Empty:
-                    break
-                if more is None:
-                    return
-                lost.append(more)
             with self._lock:
                 if self._closed:
                     for t in lost:
