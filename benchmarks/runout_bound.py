@@ -32,7 +32,7 @@ from scipy.integrate import solve_ivp
 
 from sim_backend import physics as ph
 from sim_backend.muscle import fit_force
-from sim_backend.params import load_motor_parameters
+from sim_backend.params import ParameterError, load_motor_parameters
 
 #: the lab's tables (docs/model.md, "Measured on the rig"): f [Hz] by pressure [bar]
 LAB_VIBRATION_HZ = {5: (9.6, 9.3), 6: (12.1, 12.3), 7: (14.6, 14.8), 8: (16.6, 16.4)}   # a20, a40
@@ -76,7 +76,10 @@ def main() -> None:
     ap.add_argument("--params", default="lab", help="parameter set: lab, report, prior or a .toml path")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    p = load_motor_parameters(args.params)
+    try:
+        p = load_motor_parameters(args.params)
+    except ParameterError as exc:   # one line, as pamrig says it
+        raise SystemExit(f"runout_bound: {exc}") from None
     coefficients = fit_force().as_tuple()
     j_vib = ph.shaft_inertia(p.shaft_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 1.0)
     j_run = ph.shaft_inertia(p.running_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 2.0)

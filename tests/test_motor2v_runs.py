@@ -120,3 +120,17 @@ def test_the_vibration_test_runs_on_the_variant(tmp_path):
     assert five["frequency_hz"] == pytest.approx(14.8, rel=0.10)
     assert fig["frequency_hz"] == pytest.approx(five["frequency_hz"], rel=0.02)
     assert fig["theta"] == pytest.approx(five["theta"], rel=0.05)
+
+
+def test_fill_windows_that_are_not_numbers_fall_back_to_the_half_disc():
+    """A file whose four window parameters are all there but none a number (a foreign or
+    damaged file): the first switch comes from the half-disc's beta, not a crash."""
+    from types import SimpleNamespace
+
+    from pamrig.kinds.running import WINDOW_KEYS, first_switch_angle_deg
+
+    run = SimpleNamespace(name="p8a15sp100v1", parameters={k: "n/a" for k in WINDOW_KEYS})
+    angle, why = first_switch_angle_deg(run)
+    assert why is None and angle == pytest.approx(180.0 - 48.0, abs=5.0), (angle, why)
+    half = SimpleNamespace(name="p8a15sp100v1", parameters={})
+    assert first_switch_angle_deg(half) == (angle, None)

@@ -311,11 +311,13 @@ def first_switch_angle_deg(run) -> tuple[float | None, str | None]:
     180 deg - beta for the half-disc, the end of muscle 2's fill window on motor-2v (the
     run's parameters, else its name); else None and why."""
     p = run.parameters or {}
+    windows = None
     if all(p.get(k) is not None for k in WINDOW_KEYS):
         try:
-            windows = windows_of(p)
+            windows = windows_of(p)   # None if none of them is a number: then as a half-disc run
         except ValueError as exc:
             return None, f"the run's fill windows: {exc}"
+    if windows is not None:
         if not windows.energised(0)[1]:   # muscle 2 is filled from the rest position on
             return None, (f"muscle 2's fill window [{windows.on_2_deg:g}, {windows.off_2_deg:g}) deg "
                           f"does not hold the rest position")
