@@ -10,7 +10,6 @@ what the process held after its imports), against the size of the signal.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import subprocess
 import sys
@@ -18,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from bench_args import Parser, count, positive  # benchmarks/, beside this script
 
 RATE = 47000
 
@@ -74,9 +74,9 @@ def write_recording(path: Path, minutes: float) -> int:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap = Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=positive, default=10.0)
+    ap.add_argument("--repeats", type=count, default=3)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "p7a15sp86v1.h5"

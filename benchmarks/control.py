@@ -26,7 +26,6 @@ commutation faster than the best half-disc setting, or less air per turn at the 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
@@ -42,6 +41,7 @@ from experiments.arm_control import CONTROLLERS, DEFAULT_CONTROLLER, make_contro
 from pamrig.analysis.arm import sine_tracking, step_response
 from pamrig.kinds.arm_step import PRE
 from sim_backend import arm as sim_arm
+from bench_args import Parser  # benchmarks/, beside this script
 
 STEPS = (10.0, -10.0, 20.0, -20.0)
 SINE_DEG, SINE_PERIOD_S = 15.0, 4.0
@@ -316,7 +316,7 @@ def motor_main(quick: bool = False) -> None:
     print(f"\n(motor: {time.perf_counter() - t0:.0f} s; python {sys.version.split()[0]}, numpy {np.__version__})")
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = Parser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="a coarser sweep of the windows and fewer plants (motor)")
     ap.add_argument("--motor", action="store_true", help="the two-valve motor only")
     ap.add_argument("--arm", action="store_true", help="the arm only")

@@ -21,7 +21,6 @@ Prints one line per target (issue "Never hang, never lie"):
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import random
@@ -36,6 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from tests.corpus import corpus  # noqa: E402
+from bench_args import Parser  # noqa: E402  (benchmarks/, beside this script)
 
 PAMRIG = [sys.executable, "-m", "pamrig"]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
@@ -269,7 +269,7 @@ def sweep_killed(work: Path, rng: random.Random) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a smaller corpus and 8 kills")
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()

@@ -18,7 +18,6 @@ with the machine's load average, and how far its result is from the shipped valu
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import subprocess
@@ -28,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_args import Parser, counts  # benchmarks/, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ROOT / "sim_backend" / "data" / "lab_targets.csv"
@@ -238,9 +238,9 @@ def calibration(jobs: int = 2) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--calibrate", action="store_true", help="also run the lab calibration and time it")
-    ap.add_argument("--jobs", default="2", help="with --calibrate: the -j values to time it with, e.g. 2,1")
+    ap.add_argument("--jobs", type=counts, default=[2], help="with --calibrate: the -j values to time it with, e.g. 2,1")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rows = fidelity_table()
@@ -249,7 +249,7 @@ def main() -> None:
     not_fitted()
     print(f"\n(table and checks: {time.perf_counter() - t0:.0f} s)")
     if args.calibrate:
-        for jobs in (int(j) for j in args.jobs.split(",")):
+        for jobs in args.jobs:
             calibration(jobs)
 
 

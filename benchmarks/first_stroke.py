@@ -32,7 +32,6 @@ The sets of ``benchmarks/first_stroke_sets`` are refits with the crank phase err
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
@@ -239,13 +238,13 @@ def stick_band(params) -> None:
 
 
 def main() -> None:
-    from sim_backend.params import load_motor_parameters
+    from bench_args import Parser, motor_parameters   # benchmarks/, beside this script
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--params", default="lab")
     ap.add_argument("--quick", action="store_true", help="without the regulator what-if (a few seconds instead of about a minute)")
     args = ap.parse_args()
-    params = load_motor_parameters(args.params)
+    params = motor_parameters(args.params, "first_stroke")
     t0 = time.perf_counter()
     energy_budget(params)
     what_ifs(params)

@@ -18,7 +18,6 @@ analysis under 5 s and under the signal's size in memory (the samples in float64
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import subprocess
@@ -32,6 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from tests.knowns import NOISE_RPM, OFFSET_RPM, running_speed  # noqa: E402  (the tests' known answer)
+from bench_args import Parser, count, positive  # noqa: E402  (benchmarks/, beside this script)
 FS = 47000.0
 RPM_PER_VOLT = 713.0
 
@@ -68,9 +68,9 @@ def measure(cmd: list[str], cwd: Path) -> tuple[float, float, float, str]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap = Parser()
+    ap.add_argument("--minutes", type=positive, default=10.0)
+    ap.add_argument("--repeat", type=count, default=3)
     args = ap.parse_args()
     py = sys.executable
     with tempfile.TemporaryDirectory() as tmp:

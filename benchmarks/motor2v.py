@@ -12,7 +12,6 @@ Prints, measured in this one run on this machine:
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 
@@ -24,6 +23,7 @@ from sim_backend.motor import simulate
 from sim_backend.motor2v import simulate_2v
 from sim_backend.reference import simulate_reference_2v
 from sim_speed import speed_agreement   # benchmarks/, run as a script from the tree's root
+from bench_args import Parser, count, positive  # benchmarks/, beside this script
 
 RATE = 47_000.0
 #: windows no half-disc gives: muscle 1's overlaps muscle 2's by 20 deg, a 30 deg gap after muscle 2's
@@ -93,9 +93,9 @@ def air_table() -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=10.0, help="rig time of the speed comparison [s]")
+    ap = Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=count, default=5)
+    ap.add_argument("--duration", type=positive, default=10.0, help="rig time of the speed comparison [s]")
     a = ap.parse_args()
     speeds(a.duration, a.repeats)
     agreement()

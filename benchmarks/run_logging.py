@@ -12,7 +12,6 @@ Lockstep: the wall time of ``pamrig run p8a05sp100`` for a 10 s test (median of 
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import statistics
@@ -23,6 +22,7 @@ import time
 from pathlib import Path
 
 from pamrig.runfile import RunFile
+from bench_args import Parser, count, positive  # benchmarks/, beside this script
 
 RATE = 47000
 TICK = os.sysconf("SC_CLK_TCK")
@@ -100,9 +100,9 @@ def lockstep(repeats: int) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap = Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=positive, default=60.0)
+    ap.add_argument("--repeats", type=count, default=5)
     a = ap.parse_args()
     lockstep(a.repeats)
     paced(a.seconds)

@@ -23,7 +23,6 @@ the published flywheel: the run-out's inertia would have to be smaller.
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
@@ -32,7 +31,8 @@ from scipy.integrate import solve_ivp
 
 from sim_backend import physics as ph
 from sim_backend.muscle import fit_force
-from sim_backend.params import ParameterError, load_motor_parameters
+
+from bench_args import Parser, motor_parameters  # benchmarks/, beside this script
 
 #: the lab's tables (docs/model.md, "Measured on the rig"): f [Hz] by pressure [bar]
 LAB_VIBRATION_HZ = {5: (9.6, 9.3), 6: (12.1, 12.3), 7: (14.6, 14.8), 8: (16.6, 16.4)}   # a20, a40
@@ -72,14 +72,11 @@ def simulated_runout_hz(params, bar: int) -> float | None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--params", default="lab", help="parameter set: lab, report, prior or a .toml path")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    try:
-        p = load_motor_parameters(args.params)
-    except ParameterError as exc:   # one line, as pamrig says it
-        raise SystemExit(f"runout_bound: {exc}") from None
+    p = motor_parameters(args.params, "runout_bound")
     coefficients = fit_force().as_tuple()
     j_vib = ph.shaft_inertia(p.shaft_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 1.0)
     j_run = ph.shaft_inertia(p.running_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 2.0)

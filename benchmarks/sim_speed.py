@@ -14,7 +14,6 @@ Prints, measured in this one run on this machine:
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import statistics
@@ -28,6 +27,7 @@ import numpy as np
 
 from sim_backend.motor import simulate
 from sim_backend.reference import simulate_reference
+from bench_args import Parser, count, positive  # benchmarks/, beside this script
 
 RATE = 47_000.0
 CASE = dict(supply_pressure_bar=7, spindle_pct=86, beta_deg=48, on_s=0.2)  # p7a15sp86
@@ -95,9 +95,9 @@ def phases(fast, ref, dur: float) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--duration", type=float, default=10.0, help="rig time of the running test [s]")
+    ap = Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=count, default=7)
+    ap.add_argument("--duration", type=positive, default=10.0, help="rig time of the running test [s]")
     a = ap.parse_args()
     dur = a.duration
     print(f"simulated running test p7a15sp86: {dur:g} s of rig time, {RATE:.0f} S/s, "

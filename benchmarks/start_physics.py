@@ -18,7 +18,6 @@ Prints, for the ``lab`` set (or ``--params``):
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
@@ -133,13 +132,13 @@ def supply_line(params, quick: bool) -> None:
 
 
 def main() -> None:
-    from sim_backend.params import load_motor_parameters
+    from bench_args import Parser, motor_parameters   # benchmarks/, beside this script
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--params", default="lab")
     ap.add_argument("--quick", action="store_true", help="two supply-line cases instead of four")
     args = ap.parse_args()
-    params = load_motor_parameters(args.params)
+    params = motor_parameters(args.params, "start_physics")
     t0 = time.perf_counter()
     first_0p2s(params)
     sensitivity(params)

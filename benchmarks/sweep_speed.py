@@ -18,7 +18,6 @@ runs' own times measured inside the warm pool's workers (20 x their median).
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import statistics
 import subprocess
@@ -34,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 from pamrig.cluster import run_campaign, worker_start  # noqa: E402
 from pamrig.runner import RunRequest  # noqa: E402
 from pamrig.sweep import expand  # noqa: E402
+from bench_args import Parser, count  # noqa: E402  (benchmarks/, beside this script)
 
 PATTERN = "p{5..8}a05sp{43,57,71,86,100}"
 SEED = 11
@@ -62,9 +62,9 @@ def on_executor(executor, names, out: Path, durations: dict):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=1,
+    ap = Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=count, default=2)
+    ap.add_argument("--repeats", type=count, default=1,
                     help="rounds of the three ways, interleaved (the load of a shared machine drifts)")
     ap.add_argument("--quick", action="store_true", help="0.5 s steady and run-out instead of 2 s and 3 s")
     args = ap.parse_args()

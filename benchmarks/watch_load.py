@@ -15,7 +15,6 @@ served.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -29,6 +28,7 @@ import urllib.request
 from pathlib import Path
 
 from pamrig.runfile import RunFile
+from bench_args import Parser, count, positive  # benchmarks/, beside this script
 
 RATE = 47000
 TICK = os.sysconf("SC_CLK_TCK")
@@ -140,9 +140,9 @@ def one_run(seconds: float, watch: str | None) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--repeats", type=int, default=1)
+    ap = Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=positive, default=60.0)
+    ap.add_argument("--repeats", type=count, default=1)
     ap.add_argument("--browser", action="store_true", help="the page in headless chromium instead of a poller")
     a = ap.parse_args()
     mode = "browser" if a.browser else "poller"
