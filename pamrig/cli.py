@@ -195,7 +195,7 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
     from .interrupts import deferred
 
     with deferred() as loading:   # h5py, numpy, the protocols: a Ctrl-C is acted on once they are in
-        from .runner import RunFailed, RunRequest, UsageProblem
+        from .runner import EXIT_INTERRUPTED, InterruptedAfterRun, RunFailed, RunRequest, UsageProblem
         from .runner import run as run_experiment
         if watch:
             from .watch.launch import run_folder, start_watcher
@@ -214,9 +214,12 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
         start_watcher(run_folder(out_dir, config), open_browser=not no_browser,
                       echo=lambda m: click.echo("\n" + m, err=True))
 
+    interrupted = False
     try:
         outcome = run_experiment(request, echo=lambda m: _echo_err("\n" + m),
                                  progress=progress, confirm=confirm)
+    except InterruptedAfterRun as exc:   # Ctrl-C as the run closed: its file is closed all the same
+        outcome, interrupted = exc.outcome, True
     except UsageProblem as exc:
         progress.done()
         raise click.UsageError(str(exc)) from None
@@ -229,12 +232,18 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
     _echo_out(f"{outcome.path}  ({outcome.status})")
     if outcome.message:
         _echo_err(f"{'Error' if outcome.status == 'failed' else 'Note'}: {one_line(outcome.message)}")
-    if outcome.status != "failed":
-        from .analyze import analyze_path, headline
+    if not interrupted and outcome.status != "failed":
         try:
+            from .analyze import analyze_path, headline
             _echo_out(headline(analyze_path(outcome.path)))
+        except KeyboardInterrupt:
+            interrupted = True
         except Exception as exc:  # the run is recorded; the figures are a bonus
             _echo_err(f"(no figures: {one_line(exc)})")
+    if interrupted:
+        _echo_err(f"interrupted; the run is recorded ({outcome.status}): `pamrig analyze {outcome.path}` "
+                  f"gives its figures")
+        sys.exit(EXIT_INTERRUPTED)
     sys.exit(outcome.exit_code)
 
 

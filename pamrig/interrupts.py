@@ -23,8 +23,10 @@ class Deferred:
     noted: bool = False
 
     def check(self) -> None:
-        """Raise the Ctrl-C noted during the block, if one came."""
+        """Raise the Ctrl-C noted so far in the block, if one came (and forget it: a later
+        one is noted anew)."""
         if self.noted:
+            self.noted = False
             raise KeyboardInterrupt
 
 

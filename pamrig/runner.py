@@ -68,6 +68,15 @@ class RunOutcome:
     message: str = ""
 
 
+class InterruptedAfterRun(KeyboardInterrupt):
+    """Ctrl-C while the rig and the file were being closed: it was held until both were;
+    ``outcome`` is the run's, its file kept with its true status."""
+
+    def __init__(self, outcome: RunOutcome):
+        super().__init__()
+        self.outcome = outcome
+
+
 @dataclass
 class Plan:
     """What :func:`prepare` checked: the configuration, the name, its kind, every parameter,
@@ -441,20 +450,22 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
     order: the rig's safe state, the old signal handlers back, the rig closed, the file
     closed with its true status. A Ctrl-C while the rig opens (numba, the DAQ's driver)
     or the file is created is acted on once that is done: the rig is closed, the file
-    (if it exists) kept as ``aborted``."""
-    with deferred() as opening:
+    (if it exists) kept as ``aborted``. One while they are closed after the run is held
+    until both are, then raised as :class:`InterruptedAfterRun` with the outcome."""
+    with ExitStack() as stack:
+        # outside the run's own handlers (before and after them) a first Ctrl-C is only noted
+        held = stack.enter_context(deferred())
         plan = prepare(request)
         options = _run_options(request, plan.cfg)
         rig = _open_rig(plan, options)
-    result = _Result()
-    record = _Record(plan.path)
-    with ExitStack() as stack:
+        result = _Result()
+        record = _Record(plan.path)
         stack.callback(record.finish, result)
         stack.callback(_close_rig, rig, result)
         stack.enter_context(_signal_handlers(record, echo))
         stack.callback(_safe_state, rig, result)
         try:
-            opening.check()
+            held.check()   # a Ctrl-C while the rig opened
             ended = _experiment(plan, rig, record, request, options["seed"], progress, confirm)
             result.set(ended.status, ended.code, ended.message)
         except (Exception, KeyboardInterrupt) as exc:
@@ -463,4 +474,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         if result.code == EXIT_INTERRUPTED:   # Ctrl-C before the file existed: nothing recorded
             raise KeyboardInterrupt
         raise RunFailed(result.message or "the run could not start")
-    return RunOutcome(plan.path, plan.name.format(), result.status, result.code, result.message)
+    outcome = RunOutcome(plan.path, plan.name.format(), result.status, result.code, result.message)
+    if held.noted:   # a Ctrl-C while the rig and the file were closed
+        raise InterruptedAfterRun(outcome)
+    return outcome

@@ -200,6 +200,39 @@ def test_ctrl_c_at_start_up_is_not_lost_in_a_del(tmp_path, target):
             assert rf.status == "aborted"
 
 
+#: a Ctrl-C that arrives as the run's file is being closed (the rig in its safe state, the
+#: run's own handlers gone): raised there, it would leave the file unclosed
+INTERRUPT_AS_THE_FILE_CLOSES = """
+import os, signal
+import pamrig.runner
+
+original = pamrig.runner.RunWriter.close
+
+def close(self, *args, **kwargs):
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(10000):   # the handler runs here
+        pass
+    return original(self, *args, **kwargs)
+
+pamrig.runner.RunWriter.close = close
+"""
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_as_the_file_closes_is_held_until_it_is_closed(tmp_path):
+    """The file is closed with its true status, the command says the run is recorded and
+    where its figures are, and exits 130 without computing them."""
+    res = run_hooked(tmp_path, INTERRUPT_AS_THE_FILE_CLOSES)
+    assert res.returncode == 130, (res.returncode, res.stderr)
+    path = tmp_path / "runs" / "p7a15sp86v1.h5"
+    assert res.stdout.strip() == f"{path.relative_to(tmp_path)}  (complete)", res.stdout
+    assert res.stderr.strip().splitlines()[-1] == (
+        f"interrupted; the run is recorded (complete): `pamrig analyze {path.relative_to(tmp_path)}` gives its figures")
+    assert "Traceback" not in res.stderr
+    with RunFile(path) as rf:
+        assert rf.status == "complete"
+
+
 @pytest.mark.timeout(120)
 def test_concurrent_runs_into_one_folder_get_distinct_versions(tmp_path):
     procs = [pamrig_process(["run", "p8a20", "--ringdown-s", "0.3", "--out", "same"], tmp_path) for _ in range(4)]
