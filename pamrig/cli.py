@@ -195,7 +195,7 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
     from .interrupts import deferred
 
     with deferred() as loading:   # h5py, numpy, the protocols: a Ctrl-C is acted on once they are in
-        from .runner import EXIT_INTERRUPTED, InterruptedAfterRun, RunFailed, RunRequest, UsageProblem
+        from .runner import InterruptedAfterRun, RunFailed, RunRequest, UsageProblem
         from .runner import run as run_experiment
         if watch:
             from .watch.launch import run_folder, start_watcher
@@ -228,7 +228,12 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
         _echo_err(f"Error: {one_line(exc)}")
         sys.exit(1)
     progress.done()
-    # the run is recorded: a closed stdout or stderr from here on changes nothing
+    sys.exit(_say_outcome(outcome, interrupted))
+
+
+def _say_outcome(outcome, interrupted: bool) -> int:
+    """The recorded run's file line, its note and its figures; the exit status. A closed
+    stdout or stderr changes nothing; after a Ctrl-C (or one now) the figures are left out."""
     _echo_out(f"{outcome.path}  ({outcome.status})")
     if outcome.message:
         _echo_err(f"{'Error' if outcome.status == 'failed' else 'Note'}: {one_line(outcome.message)}")
@@ -243,8 +248,8 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
     if interrupted:
         _echo_err(f"interrupted; the run is recorded ({outcome.status}): `pamrig analyze {outcome.path}` "
                   f"gives its figures")
-        sys.exit(EXIT_INTERRUPTED)
-    sys.exit(outcome.exit_code)
+        return 130
+    return outcome.exit_code
 
 
 @main.command()

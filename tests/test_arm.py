@@ -46,9 +46,14 @@ def test_characteristic_is_odd_saturates_and_matches_the_controllers():
     assert arm.characteristic_deg(7.0, 0.02) == pytest.approx(28.1, abs=0.05)
     assert arm.characteristic_deg(0.0, 0.02) == 0.0
     assert arm.characteristic_deg(0.01, 0.02) == pytest.approx(0.5 * controller_characteristic(0.01))  # ramped step
-    for angle in (-25.0, -10.0, 0.5, 3.0, 20.0):
-        assert controller_characteristic(inverse_characteristic_bar(angle)) == pytest.approx(angle, abs=1e-6) \
-            or abs(angle) < 0.9736
+    for angle in (-25.0, -10.0, 3.0, 20.0):
+        assert controller_characteristic(inverse_characteristic_bar(angle)) == pytest.approx(angle, abs=1e-6)
+    # below the step at dp = 0 (0.97 deg) no dp holds the angle: the smallest one, in proportion, with its sign
+    from drivers.rigs.arm import characteristic_g
+
+    step = characteristic_g(0.0)
+    for angle in (0.5, -0.5):
+        assert inverse_characteristic_bar(angle) == pytest.approx(math.copysign(0.02 * 0.5 / step, angle))
 
 
 def test_nozzle_flow(p):

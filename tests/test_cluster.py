@@ -53,6 +53,19 @@ def stop(*procs) -> None:
             p.wait(timeout=10)
 
 
+def open_run_files(pid: int, folder: Path) -> list[str]:
+    """Names of the run files in ``folder`` that process ``pid`` has open (Linux /proc)."""
+    names = []
+    for fd in Path(f"/proc/{pid}/fd").glob("*"):
+        try:
+            target = Path(os.readlink(fd))
+        except OSError:
+            continue
+        if target.suffix == ".h5" and target.parent == folder.resolve():
+            names.append(target.name)
+    return names
+
+
 def statuses(folder: Path) -> dict[str, str]:
     """Each run file's status; "unreadable" for one a killed writer left unreadable."""
     out = {}
@@ -114,7 +127,15 @@ def test_local_pool_replaces_a_killed_worker(tmp_path):
         read_until(proc.stdout, "[1/8]", time.monotonic() + 90)
         workers = [c for c in children(proc.pid) if "spawn_main" in cmdline(c)]
         assert len(workers) == 2, [cmdline(c) for c in children(proc.pid)]
-        os.kill(workers[0], signal.SIGKILL)
+        # the worker that is writing a run file, as soon as one is (else the first)
+        victim, writing, deadline = workers[0], [], time.monotonic() + 10
+        while not writing and time.monotonic() < deadline:
+            for w in workers:
+                writing = open_run_files(w, tmp_path / "c")
+                if writing:
+                    victim = w
+                    break
+        os.kill(victim, signal.SIGKILL)
         out, err = proc.communicate(timeout=90)
     finally:
         stop(proc)
@@ -127,6 +148,7 @@ def test_local_pool_replaces_a_killed_worker(tmp_path):
     # what the killed worker and its terminated neighbour were writing: kept, out of the campaign
     lost = statuses(tmp_path / "c" / "lost") if (tmp_path / "c" / "lost").is_dir() else {}
     assert all(n[:9] in {d[:9] for d in done} for n in lost), lost
+    assert writing and set(writing) <= set(lost), (writing, lost)   # the file it was writing is among them
     for name in lost:
         assert f"{name}: from an attempt whose worker died" in err
 

@@ -11,7 +11,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
 
 
 def test_wiring_guide_config_loads():
@@ -34,3 +35,14 @@ def test_cli_docs_hold_the_kinds_tables_as_generated():
 
     assert current((DOCS / "cli.md").read_text()) == builtin_tables(), \
         "docs/cli.md is out of date: run python -m pamrig.kinds.docs --write"
+
+
+def test_no_file_holds_a_merge_conflict():
+    """Docs and code are read as they are: a conflict left in one shows two versions of it."""
+    marker = re.compile(r"^(<{7}|={7}|>{7})( |$)", re.M)
+    texts = [p for d in ("docs", "pamrig", "sim_backend", "drivers", "experiments", "tests", "benchmarks")
+             for p in (ROOT / d).rglob("*") if p.suffix in {".md", ".py", ".toml", ".csv", ".html", ".js", ".txt"}]
+    texts += [ROOT / "README.md", ROOT / "pyproject.toml"]
+    assert len(texts) > 50
+    conflicted = [str(p.relative_to(ROOT)) for p in texts if marker.search(p.read_text(errors="replace"))]
+    assert not conflicted

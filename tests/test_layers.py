@@ -1,22 +1,24 @@
-"""The import layers of the README, checked by import-linter over the installed packages."""
+"""The import layers of the README, checked by import-linter over the tree's packages."""
 
 import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from .conftest import ROOT, tree_env
 
 
-def test_import_layers_hold():
+def test_import_layers_hold(tmp_path):
     lint = Path(sys.executable).with_name("lint-imports")
-    res = subprocess.run([str(lint)], cwd=ROOT,
-                         capture_output=True, text=True)
+    res = subprocess.run([str(lint)], cwd=ROOT, env=tree_env(tmp_path), capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "4 kept, 0 broken" in res.stdout
 
 
-def test_help_does_not_import_the_heavy_packages():
+def test_help_does_not_import_the_heavy_packages(tmp_path):
     code = ("import sys, pamrig.cli; heavy = {'numpy', 'scipy', 'h5py', 'numba', 'matplotlib'}; "
-            "print(sorted(heavy & set(sys.modules)))")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert res.stdout.strip() == "[]"
+            "print(sorted(heavy & set(sys.modules))); print(pamrig.cli.__file__)")
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=tree_env(tmp_path), capture_output=True,
+                         text=True, check=True, timeout=60)
+    heavy, where = res.stdout.splitlines()
+    assert Path(where).is_relative_to(ROOT)   # the tree's pamrig, not an installed one
+    assert heavy == "[]"

@@ -133,3 +133,26 @@ def test_the_first_switch_is_set_by_the_escape_from_the_dead_point():
                 "needle_conductance_max_m3_per_s_pa"):
         halved = lab.replace(**{key: getattr(lab, key) / 2})
         assert abs(_first_switch_s(halved) - t[2]) < t[2] - t[1], key
+
+
+def test_hose_volume_slows_the_plant_s_filling_as_the_hand_case():
+    """Just after the spool switches at the start, the shaft is still at rest (V' = 0) and
+    muscle 2 fills choked, the same mass flow whatever the hose: p' = chi R T m' / (V + V_h),
+    so its pressure first rises in the ratio of the chamber volumes."""
+    from sim_backend import physics as ph
+    from sim_backend.motor import E, L0, R, V1, V2, V3, V4
+
+    base = load_motor_parameters("lab")
+    slopes = {}
+    for hose in (0.0, 1e-5, 3e-5):
+        p = base.replace(hose_volume_m3=hose)
+        run = simulate("running", parameters=p, supply_pressure_bar=7, spindle_pct=100, beta_deg=32, on_s=0.0,
+                       duration_s=0.02, derived=False)
+        k = int(np.flatnonzero(np.diff(run.valve) != 0)[0]) + 1   # the spool's first switch
+        slopes[hose] = (run.p2_pa[k + 20] - run.p2_pa[k]) / (run.t_s[k + 20] - run.t_s[k])
+        assert abs(run.omega_rad_s[k + 20]) < 1e-3
+    P = pack_parameters(base, MotorSettings(supply_pressure_bar=7))
+    *_s1, s2, _ds2 = ph.crank_strokes_cs(math.cos(P[E]), math.sin(P[E]), P[R], math.cos(P[E]), math.sin(P[E]))
+    muscle = ph.muscle_volume(P[L0] - s2, P[V1], P[V2], P[V3], P[V4])
+    for hose in (1e-5, 3e-5):
+        assert slopes[0.0] / slopes[hose] == pytest.approx((muscle + hose) / muscle, rel=0.01)

@@ -67,6 +67,9 @@ def test_muscle_one_holds_the_shaft_at_rest():
     e = math.radians(plant.parameters.crank_phase_error_deg)
     assert np.allclose(states[:, 0], e, atol=1e-6)
     assert np.allclose(states[:, 1], 0.0, atol=1e-6)
+    # muscle 1 on supply (at its dead point it holds the shaft whatever it pulls), muscle 2 vented
+    assert np.allclose(states[:, 2], plant.parameters.ambient_pa + 7e5, rtol=1e-6)
+    assert np.allclose(states[:, 3], plant.parameters.ambient_pa, rtol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -149,6 +152,7 @@ def test_valve_follows_the_optocoupler_after_the_delay():
     switches = run.t_s[1:][np.diff(run.valve) != 0]
     # first switch: supply on at 0.05 s (muscle 1 rests where the optocoupler is lit)
     assert switches[0] == pytest.approx(0.05 + p.switching_delay_s, abs=1.5 / 47000)
+    assert len(edges) >= 4 and len(switches) == len(edges) + 1   # the spool follows every edge
     for t_sw, t_edge in zip(switches[1:], edges):
         assert t_sw == pytest.approx(t_edge + p.switching_delay_s, abs=1.5 / 47000)
 

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from drivers import serial_protocol as sp
 from drivers.errors import DeviceTimeoutError, DriverError
 from drivers.rigs.motor import MotorManualSettings
-from drivers.serial_board import SerialRig
+from drivers.serial_board import WATCHDOG_MS, SerialRig
 from drivers.wiring import default_wiring
 from pamrig.cli import main
 from pamrig.runfile import RunFile
@@ -225,8 +225,11 @@ def test_watchdog_puts_the_board_in_the_safe_state():
         rig.analog.start()
         rig.outputs.write("optocoupler_supply", True)
         assert emu.outputs_mask == 1
-        time.sleep(1.0)                                   # the host says nothing
+        silent = time.monotonic()                         # the host says nothing from here on
+        while not emu.watchdog_tripped and time.monotonic() < silent + 10.0:
+            time.sleep(0.02)
         assert emu.watchdog_tripped and emu.outputs_mask == 0
+        assert time.monotonic() - silent >= 0.8 * WATCHDOG_MS / 1000   # not before the host fell silent for long
         rig.board.close()
 
 

@@ -21,7 +21,7 @@ from drivers.errors import DriverError, WiringError
 from drivers.protocols import SupportsCommutation
 from drivers.rigs import motor2v
 from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
-from drivers.serial_board import SerialMotor2VRig, SerialRig, open_rig
+from drivers.serial_board import WATCHDOG_MS, SerialMotor2VRig, SerialRig, open_rig
 from drivers.wiring import default_wiring
 from pamrig.cli import main
 from pamrig.runfile import RunFile
@@ -278,7 +278,10 @@ def test_the_watchdog_stops_commutating(fake_plant):
         rig.commutate(True)
         rig.analog.start()
         assert emu.commutating
-        time.sleep(1.0)                                        # the host says nothing
+        silent = time.monotonic()                              # the host says nothing from here on
+        while not emu.watchdog_tripped and time.monotonic() < silent + 10.0:
+            time.sleep(0.02)
+        assert time.monotonic() - silent >= 0.8 * WATCHDOG_MS / 1000   # not before the host fell silent for long
         assert emu.watchdog_tripped and not emu.commutating and not fake_plant[-1].commutating
         assert emu.outputs_mask == 0
         rig.board.close()

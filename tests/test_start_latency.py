@@ -36,6 +36,7 @@ def test_the_start_latency_acts_on_the_start_only():
     spool = r.valve
     moves = np.flatnonzero(np.diff(spool) != 0) + 1
     assert r.t_s[moves[0]] == pytest.approx(0.03 + p.switching_delay_s, abs=1.5 / RATE)
+    assert len(r.edge_times_s) >= 8 and len(moves) == len(r.edge_times_s) + 1   # the spool follows every edge
     for t_edge, k in zip(r.edge_times_s, moves[1:]):
         assert r.t_s[k] == pytest.approx(t_edge + p.switching_delay_s, abs=1.5 / RATE)
 

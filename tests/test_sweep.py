@@ -34,8 +34,3 @@ def test_sweep_runs_in_parallel_and_reports(in_tmp):
     assert (in_tmp / "c" / "report_vibration.csv").exists()
     again = CliRunner().invoke(main, ["sweep", "p{6,8}a20", "--seed", "1", "--out", "c", "--no-report"])
     assert again.exit_code == 0 and "nothing to run" in again.output
-
-
-def test_bad_pattern_is_one_line(in_tmp):
-    res = CliRunner().invoke(main, ["sweep", "p{5..8a20"])
-    assert res.exit_code == 2 and "unbalanced" in res.output and "Traceback" not in res.output

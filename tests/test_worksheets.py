@@ -68,4 +68,6 @@ def test_worksheet(sheet, in_tmp):
         assert stated in shown, f"{sheet.name}: {stated} is checked but not shown"
         assert actual is not None, f"{sheet.name}: {path} {key} not found"
         decimals = len(stated.split(".")[1]) if "." in stated else 0
-        assert abs(actual - float(stated)) <= 10 ** -decimals, f"{sheet.name}: {path} {key} = {actual}, sheet says {stated}"
+        # the sheet shows the figure rounded (its runs are seeded): within half a unit of its last digit
+        assert abs(actual - float(stated)) <= 0.5 * 10 ** -decimals * (1 + 1e-9), \
+            f"{sheet.name}: {path} {key} = {actual}, sheet says {stated}"
