@@ -19,7 +19,7 @@ import numpy as np
 from drivers.errors import WiringError
 from drivers.protocols import Rig, SupportsTrueStates
 from drivers.rigs.arm import ArmManualSettings
-from drivers.rigs.motor import MotorManualSettings
+from drivers.rigs.motor import RUNOUT_FIGURES_S, MotorManualSettings
 
 #: what a protocol asks the operator (or the simulated rig) to set by hand
 ManualSettings = MotorManualSettings | ArmManualSettings
@@ -189,6 +189,15 @@ class Session:
             if until is not None and until():
                 return
             self.read(record=record)
+
+    def read_runout(self, duration_s: float) -> None:
+        """Record the run-out after a switch-off for ``duration_s``. A stop requested during
+        it (a first Ctrl-C) ends it once it holds its figures (:data:`RUNOUT_FIGURES_S`),
+        not before; one requested before it (the reason of the switch-off) leaves it whole;
+        an abort ends it at once."""
+        whole = min(duration_s, RUNOUT_FIGURES_S)
+        self.read_for(whole)
+        self.read_for(duration_s - whole, until=lambda: self.stop_phase == "run-out")
 
     # -- outputs and events
     def set_output(self, role: str, value: bool, kind: str | None = None, detail: str = "") -> None:

@@ -5,7 +5,8 @@ optocoupler supply off; ``start`` (supply on) and acceleration (section I) until
 the speed is steady or a time limit passes; a steady recording window (section
 II); ``switch_off`` (supply off: the valve falls back, muscle 1 pulls the shaft
 back) and the run-out (section III). A stop request (first Ctrl-C) skips ahead to
-the switch-off, so the run-out is still recorded.
+the switch-off, so the run-out is still recorded; one during the run-out ends it once it
+holds its figures.
 """
 
 from __future__ import annotations
@@ -101,9 +102,7 @@ class RunningTest:
             s.event("stop", "stop requested by the operator")
         self._switch_off(s)
         s.enter("run-out")
-        # a stop requested during the run-out cuts it short; one requested before is the
-        # reason of the switch-off, and the run-out is still recorded in full
-        s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
+        s.read_runout(self.runout_s)
         if self.commutation is not None:
             s.rig.outputs.safe_state()
             s.event("output", "safe state: both valves off")

@@ -283,8 +283,7 @@ class SpeedControlledRun:
             s.event("stop", "stop requested by the operator")
         switch_off(s, rig)
         s.enter("run-out")
-        # as in the running test: a stop during the run-out cuts it short, one before does not
-        s.read_for(self.runout_s, until=lambda: s.stop_phase == "run-out")
+        s.read_runout(self.runout_s)
         s.rig.outputs.safe_state()
         s.event("output", "safe state: both valves off")
 

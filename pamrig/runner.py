@@ -22,6 +22,7 @@ from drivers.describe import DataDescriptor, describe_stream
 from drivers.errors import DriverError, WiringError
 from drivers.protocols import Rig, SupportsManualSettings, SupportsTrueStates
 from drivers.registry import BUILTIN, open_backend
+from drivers.rigs.motor import RUNOUT_FIGURES_S
 from experiments import Abort, Experiment, Progress, Session
 
 from . import __version__, provenance
@@ -302,7 +303,8 @@ def _signal_handlers(record: _Record, echo: Callable[[str], None]) -> Iterator[N
             echo("second Ctrl-C: rig in its safe state, closing the file")
         elif session.phase == "run-out":
             session.request_stop()
-            echo("Ctrl-C: the run-out is cut short; the run is complete (Ctrl-C again to stop at once)")
+            echo(f"Ctrl-C: the run-out ends once it holds its figures ({RUNOUT_FIGURES_S:g} s after the switch-off); "
+                 f"the run is complete (Ctrl-C again to stop at once)")
         else:
             session.request_stop()
             echo("Ctrl-C: ending the experiment gracefully (Ctrl-C again to stop at once)")

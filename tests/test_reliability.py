@@ -8,6 +8,8 @@ import time
 import h5py
 import pytest
 
+from drivers.rigs.motor import RUNOUT_FIGURES_S
+from pamrig.analyze import analyze_path
 from pamrig.runfile import RunFile
 
 from .conftest import PAMRIG, pamrig_process, run_pamrig, tree_env
@@ -100,6 +102,11 @@ def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
     with RunFile(path) as r:
         assert r.status == "complete"
         assert any(e.kind == "stop" and "run-out cut short" in e.detail for e in r.events)
+        recorded = r.n_samples() / RATE - r.event_times("switch_off")[0]
+    # ... but not before it holds its figures: complete is never a run-out without them
+    assert RUNOUT_FIGURES_S - 0.05 <= recorded < RUNOUT_FIGURES_S + 1.0, recorded
+    figures = analyze_path(path).metrics
+    assert figures["runout_damping_ratio"] is not None and figures["runout_frequency_hz"] is not None, figures
     assert "Traceback" not in err
 
 

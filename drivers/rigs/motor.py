@@ -45,6 +45,10 @@ RPM_PER_VOLT = 713.0
 BLOCK_S = 0.1
 #: the throttle spindle: 14 turns from closed (0 %) to fully open (100 %) (measured) [turns]
 SPINDLE_TURNS = 14.0
+#: the shortest run-out after a switch-off that holds its figures (D and f from three usable
+#: peaks) at the slowest ring the motor shows, about 3 Hz at 5 bar with the flywheel (chosen,
+#: from simulated run-outs at 5-8 bar) [s]
+RUNOUT_FIGURES_S = 2.0
 #: the half-disc setting a = 0 to 2.5 spans the pre-shift beta = 0 to 80 deg [deg per unit]
 BETA_DEG_PER_SETTING = 32.0
 #: the half-disc scale's largest setting (beta = 80 deg)

@@ -81,8 +81,6 @@ class RunningName(VersionedName):
 
 #: how much of a recording each analysis reads at most [s]
 ACCEL_S, RUNOUT_S = 10.0, 30.0
-#: a run-out recorded for less than this is said to be short when it holds no figures [s]
-MIN_RUNOUT_S = 1.0
 
 
 #: the two-valve motor's fill windows (``--on-1-deg`` ...): all four or none (the half-disc's)
@@ -118,7 +116,7 @@ class RunningKind(Kind):
         Parameter("rest_s", "s", 0.2, "rest before the start", 0.0, 60.0),
         Parameter("max_accel_s", "s", 5.0, "longest acceleration before steady", 0.1, 120.0),
         Parameter("steady_s", "s", 2.0, "steady recording window", 0.1, 600.0),
-        Parameter("runout_s", "s", 3.0, "run-out after switch-off", 0.0, 120.0),
+        Parameter("runout_s", "s", 3.0, f"run-out after switch-off (its figures need {facts.RUNOUT_FIGURES_S:g} s)", 0.0, 120.0),
         *WINDOWS,
     )
     figures = {
@@ -402,6 +400,7 @@ def runout_figures(src, t_off, fig) -> None:
         fig.metrics.update(ring_figures("runout_", ro))
         fig.details["runout"] = ro
         recorded = len(src) / src.fs - t_off
-        short = f": the recording ends {recorded:.2f} s after the switch-off" if recorded < MIN_RUNOUT_S else ""
+        short = (f": the recording ends {recorded:.2f} s after the switch-off (a run-out holds its figures after "
+                 f"about {facts.RUNOUT_FIGURES_S:g} s)" if recorded < facts.RUNOUT_FIGURES_S else "")
         fig.why(RO_KEYS, ring_reason(ro, "run-out") + short)
     fig.attempt(RO_KEYS, runout)
