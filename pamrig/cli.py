@@ -325,6 +325,7 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
 
     from .sweep import estimate, sequential
 
+    _interrupt_on_terminate()
     redo_set = _redo_choices(redo)
     given = {k: v for k, v in durations.items() if v is not None}
     campaign, chosen = _plan_sweep(patterns, out_dir, config, backend, seed, parameters, given, redo_set)
@@ -340,7 +341,11 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
             _echo_err("nothing run (answer yes, or use --yes)")
             sys.exit(1)
     progress = _SweepProgress()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _echo_err(f"Error: cannot create the output folder {out_dir}: {exc.strerror or exc}")
+        sys.exit(1)
     failed: list = []
     if todo and chosen == "sim":
         failed = _sweep_on_workers(todo, out_dir, scheduler, jobs or os.cpu_count() or 1, config,
@@ -361,6 +366,19 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
         sys.exit(1)
 
 
+def _interrupt_on_terminate() -> None:
+    """SIGTERM or SIGHUP (the terminal gone) ends this command as a Ctrl-C does: the runs
+    under way end with their files kept, and it exits 130 in one line."""
+    import signal
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, interrupt)
+
+
 def _redo_choices(redo: str) -> tuple[str, ...]:
     """The states of --redo, or one line saying which are allowed."""
     from .resume import REDO_CHOICES
@@ -376,6 +394,7 @@ def _plan_sweep(patterns, out_dir: Path, config, backend, seed, parameters, give
     """The campaign (runs done, to do and kept) and the backend it runs on, or one line."""
     from .config import ConfigError, load_config
     from .resume import plan_runs
+    from .runner import RunRequest, UsageProblem, check_backend_options, check_out_dir
     from .sweep import PatternError, campaign_wanted, names_of
 
     try:
@@ -383,10 +402,29 @@ def _plan_sweep(patterns, out_dir: Path, config, backend, seed, parameters, give
         chosen = backend or cfg.backend
         names = names_of(list(patterns))
         _check_rigs(cfg, names)
+        check_backend_options(chosen, RunRequest(name="", seed=seed, parameters=parameters, durations=given))
+        if chosen == "serial" and not cfg.serial_port:
+            raise UsageProblem(f"--backend serial: a sweep takes the board's port from pamrig.toml "
+                               f"([serial] port = \"/dev/ttyACM0\"); {cfg.source} gives none")
+        _check_options_apply(names, given)
+        check_out_dir(out_dir)
         campaign = plan_runs(names, out_dir, campaign_wanted(cfg, chosen, seed, parameters, given), redo_set)
-    except (PatternError, ConfigError) as exc:
+    except (PatternError, ConfigError, UsageProblem) as exc:
         raise click.UsageError(one_line(str(exc))) from None
     return campaign, chosen
+
+
+def _check_options_apply(names: list[str], given: dict) -> None:
+    """Each option given to a campaign is taken by one of its runs at least (each run takes
+    those of its kind), or one line before any run."""
+    from .kinds import kind_of, parse
+    from .runner import UsageProblem
+
+    kinds = {kind_of(parse(name)) for name in names}
+    for key in given:
+        if not any(key in {p.name for p in kind.options if p.option} for kind in kinds):
+            titles = " and ".join(sorted({f"{kind.title.lower()}s" for kind in kinds}))
+            raise UsageProblem(f"--{key.replace('_', '-')}: none of the campaign's runs takes it (it has {titles})")
 
 
 def _check_rigs(cfg, names: list[str]) -> None:
@@ -448,10 +486,12 @@ class _RunHere:
     def __call__(self, name: str) -> int:
         from .runner import RunFailed, RunRequest, UsageProblem
         from .runner import run as run_experiment
+        from .sweep import taken_options
 
         click.echo(f"--- {name}")
+        request = dict(self.request, durations=taken_options(name, self.request["durations"]))
         try:
-            outcome = run_experiment(RunRequest(name=name, **self.request), echo=lambda m: click.echo(m, err=True),
+            outcome = run_experiment(RunRequest(name=name, **request), echo=lambda m: click.echo(m, err=True),
                                      confirm=_confirm)
         except UsageProblem as exc:
             click.echo(f"Error: {exc}", err=True)
@@ -747,9 +787,11 @@ def _motor_set(parameters: str | None):
         raise click.UsageError(f"--params: {exc}") from None
 
 
-def _writable(path: Path | None, option: str) -> None:
+def _writable(path: Path | None, option: str, force: bool = False) -> None:
     if path is not None and not path.parent.is_dir():
         raise click.UsageError(f"{option} {path}: the folder {path.parent} does not exist")
+    if path is not None and path.exists() and not force:
+        raise click.UsageError(f"{option} {path}: the file exists; give another name, or --force to replace it")
 
 
 @main.command()
@@ -768,7 +810,8 @@ def _writable(path: Path | None, option: str) -> None:
               help="Simulations at once, in separate processes (default: the number of cores).")
 @click.option("--scheduler", default=None, metavar="local|tcp://HOST:PORT|FILE.json",
               help="Simulate on Dask workers, as pamrig sweep does (needs pamrig[cluster]; docs/cluster.md).")
-def calibrate(targets, parameters, free, out, as_json, report_path, jobs, scheduler):
+@click.option("--force", is_flag=True, help="Replace --out and --report if they exist.")
+def calibrate(targets, parameters, free, out, as_json, report_path, jobs, scheduler, force):
     """Fit the simulated motor's parameters to measured figures (system identification).
 
     TARGETS are run files (their figures as pamrig analyze computes them) and/or tables
@@ -782,8 +825,8 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
     from . import calibrate as cal
 
     base = _motor_set(parameters)
-    _writable(out, "--out")
-    _writable(report_path, "--report")
+    _writable(out, "--out", force)
+    _writable(report_path, "--report", force)
     try:
         target_list = cal.read_targets(list(targets))
         keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(type(base.values))
@@ -868,7 +911,7 @@ def compare(measured, parameters, output, as_json):
     from .twin import SetupError
 
     ps = _motor_set(parameters)
-    _writable(output, "--output")
+    _writable(output, "--output", force=True)   # a page made again from the files
 
     def one(path):
         with RunFile(path) as run:

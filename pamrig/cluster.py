@@ -255,6 +255,8 @@ def run_campaign(names: list[str], template, executor: Executor,
     """Run ``names`` (``template`` a RunRequest with everything but the name; its
     ``out_dir`` absolute) on ``executor``; returns the results in the order they came.
     Raises FolderNotShared before any run if a worker cannot use the folder."""
+    from .sweep import taken_options
+
     out_dir = Path(template.out_dir)
     before = set(out_dir.glob("*.h5"))
     token = check_folder(executor, out_dir)
@@ -262,7 +264,8 @@ def run_campaign(names: list[str], template, executor: Executor,
     futures = {}
     try:
         for name in names:
-            futures[executor.submit(run_task, replace(template, name=name), token, label=name)] = name
+            request = replace(template, name=name, durations=taken_options(name, template.durations))
+            futures[executor.submit(run_task, request, token, label=name)] = name
         for k, fut in enumerate(executor.as_completed(list(futures)), 1):
             name = futures.pop(fut)
             try:

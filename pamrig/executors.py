@@ -148,8 +148,9 @@ class _Common:
 
 def _die_with_parent() -> None:
     """A worker ends when the sweep that started it dies, even by kill -9: it never goes on
-    taking runs alone. Its run file stays readable, ``running``: the campaign redoes it when
-    resumed (pamrig.resume).
+    taking runs alone. A run it is doing ends as on SIGTERM (the rig's safe state, the file
+    closed ``aborted``; the campaign redoes it when resumed, pamrig.resume); a worker that
+    has not ended :data:`TERMINATE_GRACE_S` later is ended there.
 
     A thread watches the parent. (Linux's PR_SET_PDEATHSIG follows the *thread* that started
     the worker, and the pool starts workers from whichever thread submits: a rebuilt pool's
@@ -160,6 +161,8 @@ def _die_with_parent() -> None:
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)   # idle: the default action ends the worker at once
+        time.sleep(TERMINATE_GRACE_S)
         os._exit(1)
 
     threading.Thread(target=watch, name="pamrig-parent-watch", daemon=True).start()

@@ -120,9 +120,14 @@ def prepare_name(text: str) -> ExperimentName:
 
 
 def _out_dir(request: RunRequest, cfg: Config) -> Path:
-    """The output folder, checked: it exists, or it can be made (its nearest existing parent
-    is a writable folder). It is made only once the rig is open: a refused run touches nothing."""
-    out_dir = Path(request.out_dir) if request.out_dir is not None else cfg.out_dir
+    """The output folder, checked (:func:`check_out_dir`). It is made only once the rig is
+    open: a refused run touches nothing."""
+    return check_out_dir(Path(request.out_dir) if request.out_dir is not None else cfg.out_dir)
+
+
+def check_out_dir(out_dir: Path) -> Path:
+    """``out_dir`` if it exists, or can be made (its nearest existing parent is a writable
+    folder); else :class:`UsageProblem` naming what is in the way."""
     p = out_dir
     while not p.exists() and p.parent != p:
         p = p.parent

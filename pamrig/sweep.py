@@ -80,6 +80,13 @@ def plan(patterns: list[str], out_dir: Path, wanted_of=None, redo=REDO_CHOICES) 
     return result.todo, result.done + list(result.kept)
 
 
+def taken_options(name: str, given: dict) -> dict:
+    """The options of ``given`` that run ``name`` takes: those its kind declares (a campaign
+    of several kinds gives each run its own)."""
+    own = {p.name for p in kind_of(parse(name)).options if p.option}
+    return {k: v for k, v in given.items() if k in own}
+
+
 def _options_of(name: str, given: dict, cfg=None) -> tuple[dict, dict]:
     """``(the given options this run's kind takes, every option value of the run)``, checked
     on the rig ``cfg`` mounts for it (without ``cfg``, the kind's own)."""
@@ -87,7 +94,7 @@ def _options_of(name: str, given: dict, cfg=None) -> tuple[dict, dict]:
     rig = cfg.rig_for(kind_of(parse(name)).runs_on) if cfg is not None else None
     kind, _, _ = build_experiment(parse(name), {}, rig)
     own = {p.name for p in kind.options if p.option}
-    applicable = {k: v for k, v in given.items() if k in own}
+    applicable = taken_options(name, given)
     _, values, _ = build_experiment(parse(name), applicable, rig)
     return applicable, {k: values[k] for k in own if not isinstance(values.get(k), Path)}
 

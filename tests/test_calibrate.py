@@ -228,3 +228,19 @@ def test_a_failed_run_is_no_target(tmp_path):
     res = run_pamrig(["calibrate", "runs/p3a15sp20v1.h5", "--out", "x.toml"], tmp_path, timeout=60)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
     assert "the run failed (the motor did not start" in res.stderr and not (tmp_path / "x.toml").exists()
+
+
+def test_an_existing_out_file_is_kept_unless_forced(tmp_path):
+    """A fitted set is a result: a second calibration does not replace it without --force."""
+    (tmp_path / "t.csv").write_text("p7a20,frequency_hz,14.6\n")
+    (tmp_path / "fit.toml").write_text("# an earlier fit\n")
+    res = run_pamrig(["calibrate", "t.csv", "--free", "inertia.attached_kg_m2", "-j", "1", "--out", "fit.toml"],
+                     tmp_path, timeout=120)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--out fit.toml: the file exists" in lines[0] and "--force" in lines[0], lines
+    assert (tmp_path / "fit.toml").read_text() == "# an earlier fit\n"
+    res = run_pamrig(["calibrate", "t.csv", "--free", "inertia.attached_kg_m2", "-j", "1", "--out", "fit.toml",
+                      "--force"], tmp_path, timeout=240)
+    assert res.returncode in (0, 1), res.stderr
+    assert "fitted" in (tmp_path / "fit.toml").read_text()

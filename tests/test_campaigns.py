@@ -1,6 +1,7 @@
 """Campaigns resume honestly: what counts as done, kill -9 and resume, the question before a large one."""
 
 import os
+import signal
 import subprocess
 import time
 
@@ -89,6 +90,43 @@ def test_sweep_killed_with_minus_9_resumes_and_redoes_nothing_complete(tmp_path)
         assert os.stat(out / n).st_mtime_ns == mtimes[n]
         base = n.split("v")[0]
         assert [m for m, s in after.items() if m.startswith(base + "v") and s == "complete"] == [n]
+
+
+@pytest.mark.timeout(120)
+def test_the_run_under_way_when_a_sweep_is_killed_is_closed_aborted(tmp_path):
+    """kill -9 of the sweep: its worker ends the run it is doing as on SIGTERM (the rig's
+    safe state, the file closed) instead of leaving it unclosed, and takes no other."""
+    out = tmp_path / "c"
+    sweep = pamrig_process(["sweep", "p7a20", "p8a20", "-j", "1", "--seed", "1", "--out", str(out), "--no-report",
+                            "--ringdown-s", "60"], tmp_path)
+    path = out / "p7a20v1.h5"
+
+    def recording() -> bool:
+        try:
+            with RunFile(path) as rf:
+                return rf.n_samples() > 47000
+        except Exception:
+            return False
+    assert _wait_for(recording, 90)
+    sweep.kill()
+    sweep.communicate(timeout=30)
+    assert _wait_for(lambda: statuses(out).get(path.name) == "aborted", 15), statuses(out)
+    time.sleep(1.0)
+    assert list(statuses(out)) == [path.name]    # the queued run was not started
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
+    out = tmp_path / "c"
+    sweep = pamrig_process(["sweep", "p{6,7,8}a20", "-j", "1", "--seed", "1", "--out", str(out),
+                            "--ringdown-s", "20"], tmp_path)
+    assert _wait_for(lambda: len(list(out.glob("*.h5"))) >= 1, 90)
+    sweep.send_signal(signal.SIGTERM)
+    _out, err = sweep.communicate(timeout=60)
+    assert sweep.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "interrupted" and "Traceback" not in err and "leaked" not in err, err
+    assert not (out / "report.html").exists()
+    assert set(statuses(out).values()) <= {"complete", "aborted"}, statuses(out)
 
 
 @pytest.mark.timeout(60)

@@ -2,6 +2,7 @@ import pytest
 from click.testing import CliRunner
 
 from pamrig.cli import main
+from pamrig.runfile import RunFile
 from pamrig.sweep import PatternError, expand, plan
 
 
@@ -34,3 +35,36 @@ def test_sweep_runs_in_parallel_and_reports(in_tmp):
     assert (in_tmp / "c" / "report_vibration.csv").exists()
     again = CliRunner().invoke(main, ["sweep", "p{6,8}a20", "--seed", "1", "--out", "c", "--no-report"])
     assert again.exit_code == 0 and "nothing to run" in again.output
+
+
+def test_options_that_no_run_takes_are_refused_before_any_run(in_tmp):
+    """One line, exit 2, nothing written: an option of the hardware's backend that the simulated
+    rig alone takes, and a kind option none of the campaign's runs takes."""
+    for args, says in ((["p7a20", "--backend", "daqmx", "--seed", "1"], "--seed: applies to the simulated rig"),
+                       (["p{6,8}a20", "--steady-s", "3"], "--steady-s: none of the campaign's runs takes it"),
+                       (["p7a20", "--backend", "serial"], "--backend serial: a sweep takes the board's port")):
+        res = CliRunner().invoke(main, ["sweep", *args, "--out", "c"])
+        assert res.exit_code == 2, res.output
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and says in lines[0], lines
+        assert not (in_tmp / "c").exists()
+
+
+def test_a_campaign_of_two_kinds_gives_each_run_the_options_of_its_kind(in_tmp):
+    res = CliRunner().invoke(main, ["sweep", "p7a20", "p7a15sp86", "--seed", "1", "--steady-s", "0.5",
+                                    "--runout-s", "2", "--ringdown-s", "0.5", "--out", "c", "--no-report"])
+    assert res.exit_code == 0, res.output
+    with RunFile(in_tmp / "c" / "p7a20v1.h5") as vib, RunFile(in_tmp / "c" / "p7a15sp86v1.h5") as run:
+        assert vib.status == run.status == "complete"
+        assert vib.n_samples() < run.n_samples()
+    again = CliRunner().invoke(main, ["sweep", "p7a20", "p7a15sp86", "--seed", "1", "--steady-s", "0.5",
+                                      "--runout-s", "2", "--ringdown-s", "0.5", "--out", "c", "--no-report"])
+    assert again.exit_code == 0 and "nothing to run" in again.output, again.output
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line(in_tmp):
+    (in_tmp / "afile").write_text("")
+    res = CliRunner().invoke(main, ["sweep", "p7a20", "--out", "afile/c"])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "--out afile/c: afile is not a folder" in lines[0], lines
