@@ -244,7 +244,7 @@ def _say_outcome(outcome, interrupted: bool) -> int:
         except KeyboardInterrupt:
             interrupted = True
         except Exception as exc:  # the run is recorded; the figures are a bonus
-            _echo_err(f"(no figures: {one_line(exc)})")
+            _echo_err(f"(no figures: {one_line(str(exc))})")
     if interrupted:
         _echo_err(f"interrupted; the run is recorded ({outcome.status}): `pamrig analyze {outcome.path}` "
                   f"gives its figures")
