@@ -104,6 +104,13 @@ def test_user_schedule(in_tmp):
     with pytest.raises(ValueError, match="open, close"):
         (in_tmp / "b2.csv").write_text("1, SV_i1, shut\n")
         load_schedule(in_tmp / "b2.csv")
+    # a command the run would end before: refused, nothing recorded
+    (in_tmp / "late.csv").write_text("0.2, SV_i2, open\n50, SV_o1, open\n")
+    res = CliRunner().invoke(main, ["run", "arm-sequence", "--schedule", "late.csv", "--duration-s", "3",
+                                    "--out", "late"])
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
+    assert "a command at t = 50 s, after the run's end (--duration-s 3)" in res.output
+    assert not (in_tmp / "late").exists()
 
 
 @pytest.mark.parametrize("target", [10, -10, 20, -20])

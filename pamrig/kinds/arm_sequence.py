@@ -40,6 +40,12 @@ class ArmSequenceKind(ArmKind):
                 exp.schedule = tuple(load_schedule(values["schedule"]))
             except (OSError, ValueError) as exc:
                 raise ParameterError(f"--schedule: {exc}") from None
+        late = [t for t, _valve, _open in exp.schedule if t >= exp.duration_s]
+        if late:
+            which = "--schedule" if values.get("schedule") is not None else "the published schedule"
+            raise ParameterError(f"{which}: a command at t = {late[0]:g} s, after the run's end "
+                                 f"(--duration-s {exp.duration_s:g}); allowed: commands before the end, "
+                                 f"or a --duration-s above {max(late):g}")
         return exp
 
     def recorded(self, values: dict, experiment: Any) -> dict:
