@@ -8,8 +8,9 @@ steady phase was never reached). The rules follow what the runner does on line:
   vibration test's trigger level) or 10 times the rest noise away; the start is then
   walked back, on the 200 Hz low-passed speed, to the last sample within 3 times the
   low-passed noise of rest. What the signal cannot show is the time between the
-  optocoupler supply going on and the shaft moving (valve and muscle filling): the
-  detected start is the motion's onset, a few milliseconds after the runner's ``start``.
+  optocoupler supply going on and the shaft moving (valve and muscle filling, the shaft
+  leaving its dead point): the detected start is the motion's onset, 15-40 ms after the
+  runner's ``start`` on the simulated rig (docs/cli.md).
 - **steady window**: the longest span of blocks whose means stay within
   ``tolerance`` (1 %, the runner's) of each other: ``max - min <= tolerance * (max +
   min) / 2``, every block above 30 rpm (the runner's floor). A block spans whole
