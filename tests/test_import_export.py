@@ -280,3 +280,12 @@ def test_export_of_a_foreign_file_is_one_line(tmp_path):
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
     _one_line_exit_2(CliRunner().invoke(main, ["export", str(bad), "--to", "mat"]), "bad.h5")
+
+
+def test_an_imported_run_says_why_it_has_no_air_use(tmp_path):
+    """A recording with no simulated plant cannot be analysed from one: the reason says what
+    is missing, not to analyze with --source sim (which refuses such a file)."""
+    src = lf.write_csv(tmp_path / "r.csv", running(t_end=3.0))
+    assert _import([src, "--name", "p7a15sp86", "--out", tmp_path]).exit_code == 0
+    why = analyze_path(tmp_path / "p7a15sp86v1.h5").reasons["air_per_rev_nl"]
+    assert "which this recording does not hold" in why and "--source sim" not in why, why

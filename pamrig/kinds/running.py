@@ -363,11 +363,12 @@ def air_figures(run, source: str, ins, fig) -> None:
     (the simulated supply mass flow and crank angle; pamrig.analysis.air)."""
     from pamrig.analysis.air import air_per_revolution
 
+    if "mdot_supply_kg_s" not in getattr(run, "sim_names", ()):
+        fig.why(AIR_KEYS, "the air use comes from the simulated supply mass flow (/sim/mdot_supply_kg_s), "
+                          "which this recording does not hold")
+        return
     if source != "sim":
         fig.why(AIR_KEYS, "the air use comes from the simulated supply mass flow: analyze with --source sim")
-        return
-    if "mdot_supply_kg_s" not in getattr(run, "sim_names", ()):
-        fig.why(AIR_KEYS, "no simulated supply mass flow (/sim/mdot_supply_kg_s) in this recording")
         return
     s_from, s_to = ins.steady_from_s, ins.steady_to_s
     if s_from is None or s_to is None or s_to <= s_from:
