@@ -192,6 +192,8 @@ def main() -> None:
 @click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")
 @kind_options
 def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, watch, no_browser, **durations):
+    if no_browser and not watch:
+        raise click.UsageError("--no-browser: applies with --watch only (the live page's browser)")
     from .interrupts import deferred
 
     with deferred() as loading:   # h5py, numpy, the protocols: a Ctrl-C is acted on once they are in

@@ -27,6 +27,7 @@ from .conftest import run_pamrig
     (["run", "p7a15sp86", "--params", "/nonexistent.toml"], "/nonexistent.toml"),
     (["run", "p7a15sp86", "--params", "."], "'.'"),
     (["run", "p7a15sp86", "--bogus"], "--bogus"),
+    (["run", "p7a15sp86", "--no-browser"], "--no-browser: applies with --watch only"),
     (["run"], "NAME"),
     (["emulate", "--params", "bogus"], "--params"),
     (["report", "x.h5", "-o", "nodir/x.html"], "the folder nodir does not exist"),
