@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.rigs.motor import MotorManualSettings
+from drivers.rigs.motor import RINGDOWN_FIGURES_S, MotorManualSettings
 
 from .base import Block, Session
 
@@ -82,5 +82,7 @@ class VibrationTest:
                 t_s=(trigger_sample - s.record_origin) / s.rate)
         s.enter("ring-down")
         end = trigger_sample + int(round(self.ringdown_s * s.rate))
-        while s.samples < end and not s.stop_requested:
+        # a stop requested during the ring-down ends it once it holds its figures, not before
+        whole = trigger_sample + int(round(min(self.ringdown_s, RINGDOWN_FIGURES_S) * s.rate))
+        while s.samples < end and not (s.stop_requested and (s.stop_phase != "ring-down" or s.samples >= whole)):
             s.read()

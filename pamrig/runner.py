@@ -22,7 +22,7 @@ from drivers.describe import DataDescriptor, describe_stream
 from drivers.errors import DriverError, WiringError
 from drivers.protocols import Rig, SupportsManualSettings, SupportsTrueStates
 from drivers.registry import BUILTIN, open_backend
-from drivers.rigs.motor import RUNOUT_FIGURES_S
+from drivers.rigs.motor import RINGDOWN_FIGURES_S, RUNOUT_FIGURES_S
 from experiments import Abort, Experiment, Progress, Session
 
 from . import __version__, provenance
@@ -306,9 +306,10 @@ def _signal_handlers(record: _Record, echo: Callable[[str], None]) -> Iterator[N
         if session.stop_requested:
             session.request_abort()
             echo("second Ctrl-C: rig in its safe state, closing the file")
-        elif session.phase == "run-out":
+        elif session.phase in LAST_PHASES:
             session.request_stop()
-            echo(f"Ctrl-C: the run-out ends once it holds its figures ({RUNOUT_FIGURES_S:g} s after the switch-off); "
+            held_s, after = LAST_PHASES[session.phase]
+            echo(f"Ctrl-C: the {session.phase} ends once it holds its figures ({held_s:g} s after the {after}); "
                  f"the run is complete (Ctrl-C again to stop at once)")
         else:
             session.request_stop()
@@ -432,13 +433,18 @@ def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed
     return _verdict(session)
 
 
+#: the last phase of an experiment that a first Ctrl-C cuts short, once it holds its figures:
+#: how long after its start that is [s], and what starts it
+LAST_PHASES = {"run-out": (RUNOUT_FIGURES_S, "switch-off"), "ring-down": (RINGDOWN_FIGURES_S, "trigger")}
+
+
 def _verdict(session: Session) -> _Result:
     """The status of a run whose protocol ended normally: did it do its experiment?"""
     if session.failure is not None:
         return _Result("failed", EXIT_FAILED, session.failure)
-    if session.stop_requested and session.stop_phase == "run-out":
-        # everything the experiment needs was recorded: Ctrl-C only cut the run-out short
-        note = f"run-out cut short by Ctrl-C at t = {session.t_s:.2f} s; the run is complete"
+    if session.stop_requested and session.stop_phase in LAST_PHASES:
+        # everything the experiment needs was recorded: Ctrl-C only cut its last phase short
+        note = f"{session.stop_phase} cut short by Ctrl-C at t = {session.t_s:.2f} s; the run is complete"
         session.event("stop", note)
         return _Result("complete", EXIT_OK, note)
     if session.stop_requested:

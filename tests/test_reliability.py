@@ -8,7 +8,7 @@ import time
 import h5py
 import pytest
 
-from drivers.rigs.motor import RUNOUT_FIGURES_S
+from drivers.rigs.motor import RINGDOWN_FIGURES_S, RUNOUT_FIGURES_S
 from pamrig.analyze import analyze_path
 from pamrig.runfile import RunFile
 
@@ -107,6 +107,33 @@ def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
     assert RUNOUT_FIGURES_S - 0.05 <= recorded < RUNOUT_FIGURES_S + 1.0, recorded
     figures = analyze_path(path).metrics
     assert figures["runout_damping_ratio"] is not None and figures["runout_frequency_hz"] is not None, figures
+    assert "Traceback" not in err
+
+
+@pytest.mark.timeout(60)
+def test_ctrl_c_in_the_ring_down_keeps_the_vibration_test_complete(tmp_path):
+    """As in the run-out: the ring-down ends once it holds its figures, and the run is complete."""
+    proc = pamrig_process(["run", "p7a20", "--realtime", "--ringdown-s", "30"], tmp_path)
+    path = tmp_path / "runs" / "p7a20v1.h5"
+    deadline = time.monotonic() + 40
+    while time.monotonic() < deadline:
+        try:
+            with RunFile(path) as r:
+                if r.event_times("trigger"):
+                    break
+        except Exception:
+            pass
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    with RunFile(path) as r:
+        assert r.status == "complete"
+        assert any(e.kind == "stop" and "ring-down cut short" in e.detail for e in r.events)
+        recorded = r.n_samples() / RATE - r.event_times("trigger")[0]
+    assert RINGDOWN_FIGURES_S - 0.05 <= recorded < RINGDOWN_FIGURES_S + 1.0, recorded
+    figures = analyze_path(path).metrics
+    assert figures["damping_ratio"] is not None and figures["frequency_hz"] is not None, figures
     assert "Traceback" not in err
 
 

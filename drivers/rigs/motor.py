@@ -49,6 +49,9 @@ SPINDLE_TURNS = 14.0
 #: peaks) at the slowest ring the motor shows, about 3 Hz at 5 bar with the flywheel (chosen,
 #: from simulated run-outs at 5-8 bar) [s]
 RUNOUT_FIGURES_S = 2.0
+#: the shortest ring-down after a vibration test's trigger that holds its figures: the lab's
+#: worked example reads 8 periods, 0.86 s of the slowest ring (9.3 Hz at 5 bar) (chosen) [s]
+RINGDOWN_FIGURES_S = 1.0
 #: the half-disc setting a = 0 to 2.5 spans the pre-shift beta = 0 to 80 deg [deg per unit]
 BETA_DEG_PER_SETTING = 32.0
 #: the half-disc scale's largest setting (beta = 80 deg)
