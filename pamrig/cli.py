@@ -343,11 +343,7 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
             _echo_err("nothing run (answer yes, or use --yes)")
             sys.exit(1)
     progress = _SweepProgress()
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _echo_err(f"Error: cannot create the output folder {out_dir}: {exc.strerror or exc}")
-        sys.exit(1)
+    _make_folder(out_dir)
     failed: list = []
     if todo and chosen == "sim":
         failed = _sweep_on_workers(todo, out_dir, scheduler, jobs or os.cpu_count() or 1, config,
@@ -365,6 +361,15 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
         path, csvs, skipped = campaign_report(out_dir, out_dir / "report.html")
         _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
     if failed:
+        sys.exit(1)
+
+
+def _make_folder(out_dir: Path) -> None:
+    """The campaign's folder, made if need be, or one line and exit 1."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        _echo_err(f"Error: cannot create the output folder {out_dir}: {exc.strerror or exc}")
         sys.exit(1)
 
 
