@@ -23,6 +23,16 @@ def tree_env(cwd, **extra) -> dict:
                 PYTHONUNBUFFERED="1", **extra)
 
 
+def modules_after_import(imports: str, cwd) -> set[str]:
+    """The modules a new Python of the tree under test holds after ``import IMPORTS``."""
+    code = f"import sys, pamrig, {imports}; print(pamrig.__file__); print(' '.join(sorted(sys.modules)))"
+    res = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=tree_env(cwd), capture_output=True, text=True,
+                         check=True, timeout=60)
+    where, modules = res.stdout.splitlines()
+    assert Path(where).is_relative_to(ROOT), where   # the tree's pamrig, not an installed one
+    return set(modules.split())
+
+
 def run_pamrig(args, cwd, timeout=120, **kw) -> subprocess.CompletedProcess:
     """Run ``pamrig ARGS`` from the tree under test to its end, within ``timeout`` seconds."""
     return subprocess.run([*PAMRIG, *args], cwd=cwd, env=tree_env(cwd), capture_output=True,

@@ -2,7 +2,6 @@
 known-answer recordings: every figure within the analysis's accuracy, the samples kept."""
 
 import hashlib
-import subprocess
 import sys
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from pamrig.cli import main
 from pamrig.runfile import RunFile
 
 from . import legacy_files as lf
-from .conftest import ROOT, tree_env
+from .conftest import modules_after_import
 from .knowns import RPM_PER_VOLT, check_figures, ringdown, running, write_run
 
 KNOWNS = {"running": running, "vibration": ringdown}
@@ -178,13 +177,8 @@ def test_without_nptdms_the_command_names_the_extra(tmp_path, monkeypatch):
 
 
 def test_the_core_never_imports_nptdms(tmp_path):
-    code = ("import sys, pamrig.cli, pamrig.importers, pamrig.export, pamrig.analyze, pamrig.report; "
-            "print('nptdms' in sys.modules); print(pamrig.cli.__file__)")
-    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=tree_env(tmp_path), capture_output=True,
-                         text=True, check=True, timeout=60)
-    imported, where = res.stdout.splitlines()
-    assert Path(where).is_relative_to(ROOT)   # the tree's pamrig, not an installed one
-    assert imported == "False"
+    assert "nptdms" not in modules_after_import("pamrig.cli, pamrig.importers, pamrig.export, pamrig.analyze, "
+                                                "pamrig.report", tmp_path)
 
 
 def test_bad_names_and_options(tmp_path):

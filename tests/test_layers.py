@@ -4,7 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .conftest import ROOT, tree_env
+from .conftest import ROOT, modules_after_import, tree_env
 
 
 def test_import_layers_hold(tmp_path):
@@ -15,10 +15,5 @@ def test_import_layers_hold(tmp_path):
 
 
 def test_help_does_not_import_the_heavy_packages(tmp_path):
-    code = ("import sys, pamrig.cli; heavy = {'numpy', 'scipy', 'h5py', 'numba', 'matplotlib'}; "
-            "print(sorted(heavy & set(sys.modules))); print(pamrig.cli.__file__)")
-    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=tree_env(tmp_path), capture_output=True,
-                         text=True, check=True, timeout=60)
-    heavy, where = res.stdout.splitlines()
-    assert Path(where).is_relative_to(ROOT)   # the tree's pamrig, not an installed one
-    assert heavy == "[]"
+    heavy = {"numpy", "scipy", "h5py", "numba", "matplotlib"}
+    assert not heavy & modules_after_import("pamrig.cli", tmp_path)

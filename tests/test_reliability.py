@@ -17,6 +17,20 @@ from .conftest import PAMRIG, pamrig_process, run_pamrig, tree_env
 RATE = 47000
 
 
+def _wait_for_event(path, kind, timeout=40.0):
+    """Until the run file being written at ``path`` holds an event of ``kind``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with RunFile(path) as r:
+                if r.event_times(kind):
+                    return
+        except Exception:
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"{path} never had a {kind} event")
+
+
 def _wait_for_samples(path, n, timeout=30.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -84,15 +98,7 @@ def test_sigkill_loses_at_most_the_block_in_flight(tmp_path):
 def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
     proc = pamrig_process(["run", "p7a15sp86", "--realtime", "--steady-s", "0.3", "--runout-s", "30"], tmp_path)
     path = tmp_path / "runs" / "p7a15sp86v1.h5"
-    deadline = time.monotonic() + 40
-    while time.monotonic() < deadline:
-        try:
-            with RunFile(path) as r:
-                if r.event_times("switch_off"):
-                    break
-        except Exception:
-            pass
-        time.sleep(0.1)
+    _wait_for_event(path, "switch_off")
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     t0 = time.monotonic()
@@ -115,15 +121,7 @@ def test_ctrl_c_in_the_ring_down_keeps_the_vibration_test_complete(tmp_path):
     """As in the run-out: the ring-down ends once it holds its figures, and the run is complete."""
     proc = pamrig_process(["run", "p7a20", "--realtime", "--ringdown-s", "30"], tmp_path)
     path = tmp_path / "runs" / "p7a20v1.h5"
-    deadline = time.monotonic() + 40
-    while time.monotonic() < deadline:
-        try:
-            with RunFile(path) as r:
-                if r.event_times("trigger"):
-                    break
-        except Exception:
-            pass
-        time.sleep(0.1)
+    _wait_for_event(path, "trigger")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
