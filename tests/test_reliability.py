@@ -94,44 +94,36 @@ def test_sigkill_loses_at_most_the_block_in_flight(tmp_path):
     assert "status running: the file was not closed (a run still recording, or one killed on the way)" in out
 
 
+#: (command, its file, the event that starts the last phase, the phase, how long it must be
+#: to hold its figures, the figures)
+LAST_PHASE_RUNS = [
+    (["run", "p7a15sp86", "--realtime", "--steady-s", "0.3", "--runout-s", "30"], "p7a15sp86v1.h5", "switch_off",
+     "run-out", RUNOUT_FIGURES_S, ("runout_damping_ratio", "runout_frequency_hz")),
+    (["run", "p7a20", "--realtime", "--ringdown-s", "30"], "p7a20v1.h5", "trigger",
+     "ring-down", RINGDOWN_FIGURES_S, ("damping_ratio", "frequency_hz")),
+]
+
+
 @pytest.mark.timeout(60)
-def test_ctrl_c_in_the_runout_keeps_the_run_complete(tmp_path):
-    proc = pamrig_process(["run", "p7a15sp86", "--realtime", "--steady-s", "0.3", "--runout-s", "30"], tmp_path)
-    path = tmp_path / "runs" / "p7a15sp86v1.h5"
-    _wait_for_event(path, "switch_off")
-    time.sleep(0.5)
+@pytest.mark.parametrize("args,name,event,phase,held_s,keys", LAST_PHASE_RUNS, ids=["run-out", "ring-down"])
+def test_ctrl_c_in_the_last_phase_keeps_the_run_complete(tmp_path, args, name, event, phase, held_s, keys):
+    """A first Ctrl-C in the run-out or the ring-down (30 s asked for) ends it once it holds
+    its figures, not before: complete is never a run without them."""
+    proc = pamrig_process(args, tmp_path)
+    path = tmp_path / "runs" / name
+    _wait_for_event(path, event)
     proc.send_signal(signal.SIGINT)
     t0 = time.monotonic()
     out, err = proc.communicate(timeout=30)
-    assert time.monotonic() - t0 < 15                    # the 30 s run-out is cut short
+    assert time.monotonic() - t0 < 15
     assert proc.returncode == 0, err
     with RunFile(path) as r:
         assert r.status == "complete"
-        assert any(e.kind == "stop" and "run-out cut short" in e.detail for e in r.events)
-        recorded = r.n_samples() / RATE - r.event_times("switch_off")[0]
-    # ... but not before it holds its figures: complete is never a run-out without them
-    assert RUNOUT_FIGURES_S - 0.05 <= recorded < RUNOUT_FIGURES_S + 1.0, recorded
+        assert any(e.kind == "stop" and f"{phase} cut short" in e.detail for e in r.events)
+        recorded = r.n_samples() / RATE - r.event_times(event)[0]
+    assert held_s - 0.05 <= recorded < held_s + 1.0, recorded
     figures = analyze_path(path).metrics
-    assert figures["runout_damping_ratio"] is not None and figures["runout_frequency_hz"] is not None, figures
-    assert "Traceback" not in err
-
-
-@pytest.mark.timeout(60)
-def test_ctrl_c_in_the_ring_down_keeps_the_vibration_test_complete(tmp_path):
-    """As in the run-out: the ring-down ends once it holds its figures, and the run is complete."""
-    proc = pamrig_process(["run", "p7a20", "--realtime", "--ringdown-s", "30"], tmp_path)
-    path = tmp_path / "runs" / "p7a20v1.h5"
-    _wait_for_event(path, "trigger")
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    with RunFile(path) as r:
-        assert r.status == "complete"
-        assert any(e.kind == "stop" and "ring-down cut short" in e.detail for e in r.events)
-        recorded = r.n_samples() / RATE - r.event_times("trigger")[0]
-    assert RINGDOWN_FIGURES_S - 0.05 <= recorded < RINGDOWN_FIGURES_S + 1.0, recorded
-    figures = analyze_path(path).metrics
-    assert figures["damping_ratio"] is not None and figures["frequency_hz"] is not None, figures
+    assert all(figures[k] is not None for k in keys), figures
     assert "Traceback" not in err
 
 
