@@ -647,13 +647,10 @@ def export(file, to, out, mat_version, with_sim):
     from .export import ExportProblem, export_run
     from .runfile import RunFileError
 
-    if out is not None and out.endswith(("/", os.sep)):   # a folder, as the trailing slash says
-        try:
-            Path(out).mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise click.UsageError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+    into_folder = out is not None and out.endswith(("/", os.sep))   # a folder, as the trailing slash says
     try:
-        written, what = export_run(file, to, Path(out) if out is not None else None, mat_version, with_sim)
+        written, what = export_run(file, to, Path(out) if out is not None else None, mat_version, with_sim,
+                                   into_folder)
     except (ExportProblem, RunFileError) as exc:
         raise click.UsageError(str(exc)) from None
     for p in written:

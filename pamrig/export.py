@@ -20,6 +20,8 @@ import csv
 import json
 import re
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -264,28 +266,111 @@ def export_csv(run: RunFile, out: Path, with_sim: bool = False) -> tuple[Path, P
     return out, events
 
 
+#: each format's file suffix and name
+FORMATS = {"mat": (".mat", "MATLAB"), "csv": (".csv", "CSV")}
+
+
 def export_run(path: Path, to: str, out: Path | None = None, mat_version: str | None = None,
-               with_sim: bool = False) -> tuple[list[Path], str]:
-    """Export the run file ``path``; returns the files written and what they are."""
+               with_sim: bool = False, into_folder: bool = False) -> tuple[list[Path], str]:
+    """Export the run file ``path``; returns the files written and what they are.
+
+    ``out``: the file to write, or a folder to write ``NAME.mat``/``NAME.csv`` into (with
+    ``into_folder`` it is made if need be, in a folder that exists). The options, ``out``
+    and the run file are checked before anything is made; a failed export leaves none of
+    its files (nor a folder it made) behind.
+    """
     path = Path(path)
-    if to not in ("mat", "csv"):
-        raise ExportProblem(f"--to {to!r}; allowed: mat, csv")
-    target = Path(out) if out is not None else path.with_suffix(f".{to}")
-    if target.is_dir():
-        target = target / f"{path.stem}.{to}"
+    _check_options(to, mat_version, with_sim)
+    target, folder = _target(path, to, Path(out) if out is not None else None, into_folder)
     try:
         run = RunFile(path)
     except (OSError, RuntimeError) as exc:   # h5py's reading of a damaged superblock
         raise ExportProblem(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0][:160]})") from None
     with run:
-        if to == "mat":
-            _refuse_existing(target)
-            version = export_mat(run, target, mat_version)
-            return [target], f"MATLAB format {version}"
-        events = target.with_name(target.stem + "_events.csv")
-        _refuse_existing(target)
-        _refuse_existing(events)
-        return list(export_csv(run, target, with_sim)), "CSV"
+        if with_sim and not run.has_sim:
+            raise ExportProblem(f"--with-sim: {path} holds no simulated states (backend {run.backend}); "
+                                f"it applies to a simulated run")
+        files = [target] if to == "mat" else [target, target.with_name(target.stem + "_events.csv")]
+        for p in files:
+            _refuse_existing(p)
+        with _new_files(files, folder):
+            if to == "mat":
+                return files, f"MATLAB format {export_mat(run, target, mat_version)}"
+            export_csv(run, target, with_sim)
+            return files, "CSV"
+
+
+def _check_options(to: str, mat_version: str | None, with_sim: bool) -> None:
+    if to not in FORMATS:
+        raise ExportProblem(f"--to {to!r}; allowed: mat, csv")
+    if mat_version is not None and to != "mat":
+        raise ExportProblem(f"--mat-version {mat_version} applies to --to mat only; a {FORMATS[to][1]} "
+                            f"export has no format version")
+    if with_sim and to != "csv":
+        raise ExportProblem("--with-sim applies to --to csv only; a MATLAB export always holds a simulated "
+                            "run's true states (the variable sim)")
+
+
+def _target(path: Path, to: str, out: Path | None, into_folder: bool) -> tuple[Path, Path | None]:
+    """The file to write and the folder to make for it (None: it exists), or one line."""
+    suffix, what = FORMATS[to]
+    if out is None:
+        return path.with_suffix(suffix), None
+    if out.is_dir() or into_folder:
+        if out.exists() and not out.is_dir():
+            raise ExportProblem(f"--out {out}/: {out} is a file, not a folder")
+        _folder_exists(out.parent, f"{out}/")
+        return out / f"{path.stem}{suffix}", None if out.is_dir() else out
+    if out.suffix.lower() != suffix:
+        raise ExportProblem(f"--out {out}: a {what} export is a {suffix} file (give NAME{suffix}, or a "
+                            f"folder: DIR/)")
+    _folder_exists(out.parent, str(out))
+    return out, None
+
+
+def _folder_exists(folder: Path, out: str) -> None:
+    if not folder.is_dir():
+        raise ExportProblem(f"--out {out}: " + (f"{folder} is not a folder" if folder.exists() else
+                                                f"the folder {folder} does not exist"))
+
+
+@contextmanager
+def _new_files(files: list[Path], folder: Path | None) -> Iterator[None]:
+    """Make ``folder`` (if given) and the empty ``files``, then write them; if anything
+    fails, the files and the folder made are removed again (an error of the system's is one
+    line)."""
+    made: list[Path] = []
+    try:
+        _make(files, folder, made)
+        yield
+    except BaseException as exc:
+        for p in reversed(made):
+            if p.is_dir():
+                if not any(p.iterdir()):
+                    p.rmdir()
+            else:
+                p.unlink(missing_ok=True)
+        if isinstance(exc, OSError):   # a full disk, a file system gone, a read the file refuses
+            raise ExportProblem(f"the export to {files[0]} stopped ({exc.strerror or exc}); nothing "
+                                f"written") from None
+        raise
+
+
+def _make(files: list[Path], folder: Path | None, made: list[Path]) -> None:
+    """``folder`` and the empty ``files``, each added to ``made`` once made, or one line
+    (a file that appeared meanwhile, a folder the system does not let one write to)."""
+    try:
+        if folder is not None and not folder.is_dir():
+            folder.mkdir()
+            made.append(folder)
+        for p in files:
+            p.open("x").close()
+            made.append(p)
+    except FileExistsError as exc:
+        raise ExportProblem(f"{exc.filename} exists; pamrig does not overwrite it (give another --out)") from None
+    except OSError as exc:
+        raise ExportProblem(f"cannot write {exc.filename}: {exc.strerror or exc}; give an --out in a "
+                            f"folder that takes files") from None
 
 
 def _refuse_existing(p: Path) -> None:

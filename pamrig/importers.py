@@ -13,6 +13,7 @@ than numpy, scipy and h5py. Every problem with a file or the options is one line
 
 from __future__ import annotations
 
+import bisect
 import io
 import logging
 import math
@@ -20,6 +21,7 @@ import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -238,30 +240,36 @@ def open_lvm(path: Path) -> Source:
             expected = int((seg.get("Samples") or [""])[i if i < len(seg.get("Samples", [])) else 0])
         except (ValueError, IndexError):
             expected = None
-        channels.append(Channel(label, _text_chunks(path, data_start, "\t", decimal, col,
-                                                    expected_rows=expected), None, rate,
+        channels.append(Channel(label, _text_chunks(path, data_start, "\t", decimal, col, label,
+                                                    expected_rows=expected, segments=True), None, rate,
                                 "Delta_X" if rate else "", units[i] or None))
     return Source(path, "lvm", channels)
 
 
-_NUMERIC_START = re.compile(r"^\s*[-+.\d]")
+#: the start of a row of numbers (nan and inf are read, then refused as no input reads them)
+_NUMERIC_START = re.compile(r"^\s*(?:[-+.\d]|(?:nan|inf)\b)", re.IGNORECASE)
 
 
-def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, col: int,
+def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, col: int, name: str,
                  time_col: int | None = None, rate_hz: float | None = None,
-                 expected_rows: int | None = None):
-    """Column ``col`` of a delimited text file from byte ``offset``, in chunks of rows.
+                 expected_rows: int | None = None, segments: bool = False):
+    """Column ``col`` (the channel ``name``) of a delimited text file from byte ``offset``,
+    in chunks of rows.
 
-    Lines that are not numbers (a later segment's header) are skipped. With ``time_col``
-    the time column's spacing is checked against ``rate_hz`` (a gap or a restart is refused).
-    A file whose last line is cut (no line end) or that holds fewer rows than its header's
-    ``expected_rows`` (LVM: the segments' ``Samples``) is refused as truncated.
+    Every line is a row of numbers but blank lines at the end and, with ``segments``
+    (LVM), a later segment's header; any other line (a word, a missing column, nan or inf)
+    is refused, naming its line. With ``time_col`` the time column's spacing is checked
+    against ``rate_hz`` (a gap or a restart is refused). A file whose last line is cut
+    (no line end) or that holds fewer rows than its header's ``expected_rows`` (LVM: the
+    segments' ``Samples``) is refused as truncated.
     """
     def gen():
         t_prev = None
         row = 0
         expected = expected_rows
         n_values = 0
+        with open(path, "rb") as raw:
+            rows = _DataRows(path, name, segments, raw.read(offset).count(b"\n") + 1)
         with open(path, "r", encoding="latin-1", newline="") as fh:
             fh.seek(offset)
             while True:
@@ -278,7 +286,7 @@ def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, c
                             expected += int(ln.split("\t")[1])
                         except (ValueError, IndexError):
                             pass
-                y, t = _parse_rows(path, lines, row, delimiter, decimal, col, time_col)
+                y, t = _parse_rows(rows, rows.take(lines), n_values, delimiter, decimal, col, time_col)
                 row += len(lines)
                 if t is not None and len(t):
                     _check_spacing(path, t, t_prev, rate_hz, row - len(lines))
@@ -286,26 +294,122 @@ def _text_chunks(path: Path, offset: int, delimiter: str | None, decimal: str, c
                 n_values += len(y)
                 if len(y):
                     yield y
+        rows.finish()
         if expected is not None and n_values < expected:
             raise ImportProblem(f"{path}: truncated: {n_values} of the {expected} samples its header "
                                 f"announces are in the file")
     return gen
 
 
-def _parse_rows(path: Path, lines: list[str], first_row: int, delimiter: str | None, decimal: str, col: int,
+class _DataRows:
+    """The data rows among a text file's lines, chunk after chunk, with their line numbers.
+
+    A blank line is skipped, but refused between data rows (a sample left out would shift
+    the time base); with ``segments`` (LVM) a line that is not numbers begins a later
+    segment's header, skipped up to ``***End_of_Header***`` and the column names after it;
+    any other line that is not numbers is refused.
+    """
+
+    def __init__(self, path: Path, name: str, segments: bool, first_line: int):
+        self.path, self.name, self.segments, self.line = path, name, segments, first_line
+        self.header: tuple[int, str] | None = None   # the line that began the segment header being skipped
+        self.names_next = False                       # the header has ended: its column names come next
+        self.blank: int | None = None                 # a blank line after data rows, none after it yet
+        self.started = False                          # a data row has been read
+
+    def take(self, lines: list[str]) -> tuple[list[str], list[tuple[int, int]]]:
+        """The data rows of ``lines`` and where each run of them begins: (index, line number)."""
+        first, self.line = self.line, self.line + len(lines)
+        if self.header is None and self.blank is None and all(map(_NUMERIC_START.match, lines)):
+            self.names_next, self.started = False, self.started or bool(lines)
+            return lines, [(0, first)]   # the usual chunk: data rows only
+        kept: list[str] = []
+        starts: list[tuple[int, int]] = []
+        for n, ln in enumerate(lines, first):
+            numeric = _NUMERIC_START.match(ln) is not None
+            if self.header is not None:
+                if ln.startswith("***End_of_Header***"):
+                    self.header, self.names_next = None, True
+                elif numeric:
+                    self.refuse(*self.header)
+            elif self.names_next and not numeric:
+                self.names_next = False
+            elif not ln.strip():
+                self.blank = self.blank or (n if self.started else None)
+            elif not numeric and self.segments:
+                self.header, self.blank = (n, ln), None
+            elif not numeric:
+                self.refuse(n, ln)
+            elif self.blank is not None:
+                raise ImportProblem(f"{self.path}: line {self.blank} is empty, amid the data rows (allowed: "
+                                    f"a number in each column of every row); nothing imported")
+            else:
+                self.names_next, self.started = False, True
+                if not starts or starts[-1][1] + len(kept) - starts[-1][0] != n:
+                    starts.append((len(kept), n))
+                kept.append(ln)
+        return kept, starts
+
+    def finish(self) -> None:
+        if self.header is not None:   # a "header" that never ends was a data row
+            self.refuse(*self.header)
+
+    def refuse(self, n: int, text: str) -> NoReturn:
+        raise ImportProblem(f"{self.path}: line {n} is not a row of numbers: {text.strip()[:60]!r} (allowed: "
+                            f"a finite number in each column, not nan or inf); nothing imported")
+
+    @staticmethod
+    def line_of(starts: list[tuple[int, int]], i: int) -> int:
+        """The line number of data row ``i`` of a chunk."""
+        j = bisect.bisect_right(starts, (i, math.inf)) - 1
+        return starts[j][1] + i - starts[j][0]
+
+
+def _parse_rows(rows: _DataRows, taken: tuple[list[str], list[tuple[int, int]]], first_sample: int,
+                delimiter: str | None, decimal: str, col: int,
                 time_col: int | None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Column ``col`` of the numeric lines (and the time column's values, if there is one)."""
-    text = "".join(ln for ln in lines if _NUMERIC_START.match(ln))
+    """Column ``col`` of the data rows (and the time column's values, if there is one); the
+    first row that is not finite numbers in those columns is refused (a sample of nan or
+    inf as no input reads, naming the sample too)."""
+    kept, starts = taken
+    cols = (col,) if time_col is None else (time_col, col)
+    if not kept:
+        return np.zeros(0), (None if time_col is None else np.zeros(0))
+    text = "".join(kept)
     if decimal != ".":
         text = text.replace(decimal, ".")
-    cols = (col,) if time_col is None else (time_col, col)
     try:
-        arr = np.loadtxt(io.StringIO(text), delimiter=delimiter, usecols=cols, ndmin=2, dtype=float)
+        arr = np.loadtxt(io.StringIO(text), delimiter=delimiter, usecols=cols, ndmin=2, dtype=float,
+                         comments=None)
     except ValueError as exc:
-        raise ImportProblem(f"{path}: row {first_row + 1} and after: not numbers ({_short(exc)})") from None
+        bad = _first_bad_row(kept, cols, delimiter, decimal)
+        if bad is None:   # loadtxt refuses what float() takes: say where the chunk begins
+            raise ImportProblem(f"{rows.path}: line {rows.line_of(starts, 0)} and after: not numbers "
+                                f"({_short(exc)})") from None
+        rows.refuse(rows.line_of(starts, bad), kept[bad])
+    finite = np.isfinite(arr)
+    odd = np.flatnonzero(~finite.all(axis=1))
+    if odd.size:
+        i = int(odd[0])
+        if time_col is None or finite[i, 0]:   # the time is a number: the sample is not
+            raise ImportProblem(_not_a_reading(rows.path, rows.name, first_sample + i + 1, arr[i, -1],
+                                               f", line {rows.line_of(starts, i)}"))
+        rows.refuse(rows.line_of(starts, i), kept[i])
     if time_col is None:
         return arr[:, 0], None
     return arr[:, 1], arr[:, 0]
+
+
+def _first_bad_row(kept: list[str], cols: tuple[int, ...], delimiter: str | None, decimal: str) -> int | None:
+    """The index of the first row whose columns ``cols`` are not finite numbers."""
+    for i, ln in enumerate(kept):
+        cells = ln.split(delimiter) if delimiter else ln.split()
+        try:
+            if not all(math.isfinite(float(cells[c].replace(decimal, "."))) for c in cols):
+                return i
+        except (ValueError, IndexError):
+            return i
+    return None
 
 
 def _check_spacing(path: Path, t: np.ndarray, t_prev: float | None, rate_hz: float, row: int) -> None:
@@ -320,6 +424,15 @@ def _check_spacing(path: Path, t: np.ndarray, t_prev: float | None, rate_hz: flo
 
 
 # ------------------------------------------------------------------ CSV
+def _numbers(cells: list[str], decimal: str) -> list[float] | None:
+    """The cells as finite numbers, or None."""
+    try:
+        values = [float(c.replace(decimal, ".")) for c in cells]
+    except ValueError:
+        return None
+    return values if all(math.isfinite(v) for v in values) else None
+
+
 def _is_number(s: str, decimal: str) -> bool:
     try:
         float(s.strip().replace(decimal, ".") if decimal != "." else s.strip())
@@ -349,7 +462,7 @@ def open_csv(path: Path) -> Source:
             continue
         m = re.search(r"\[(.*?)\]|\((.*?)\)", name)
         units = (m.group(1) or m.group(2)) if m else None
-        chunks = _text_chunks(path, csv.offset, csv.delimiter, csv.decimal, i, time_col, rate_file)
+        chunks = _text_chunks(path, csv.offset, csv.delimiter, csv.decimal, i, name, time_col, rate_file)
         channels.append(Channel(name, chunks, None, rate, "time column" if rate else "", units))
     return Source(path, "csv", channels)
 
@@ -392,9 +505,13 @@ def _csv_layout(path: Path) -> _CsvLayout:
         raise ImportProblem(f"{path}: row {2 if has_header else 1} is not numbers: {body[0][:60]!r}")
     n_cols = len(first)
     names = header if has_header and len(header) == n_cols else [f"column {i + 1}" for i in range(n_cols)]
-    # skip the header line exactly, in bytes
+    # skip the header line (and any blank lines before it) exactly, in bytes
+    offset = 0
     with open(path, "rb") as raw:
-        offset = len(raw.readline()) if has_header else 0
+        for line in raw if has_header else ():
+            offset += len(line)
+            if line.strip():
+                break
     return _CsvLayout(delimiter, decimal, has_header, names, body, offset)
 
 
@@ -402,8 +519,9 @@ def _csv_time_column(path: Path, csv: _CsvLayout) -> tuple[int | None, float | N
     """The time column (named so, or without a header a first column rising evenly), the
     sample rate [Hz] and the rate in the column's own unit; None each if there is none."""
     n_cols = len(csv.names)
-    head_rows = [[float(c.replace(csv.decimal, ".")) for c in csv.split(r)] for r in csv.body[:200]
-                 if len(csv.split(r)) == n_cols]
+    # a row that is not numbers is left out here: reading the file refuses it, naming its line
+    head_rows = [v for v in (_numbers(csv.split(r), csv.decimal) for r in csv.body[:200])
+                 if v is not None and len(v) == n_cols]
     arr = np.array(head_rows)
     time_col = None
     for i, name in enumerate(csv.names):
@@ -761,9 +879,12 @@ def _check_readings(volts: np.ndarray, first: int, src: Source, ch: Channel) -> 
     bad = np.flatnonzero(~(np.abs(volts) <= MAX_INPUT_V))
     if bad.size:
         i = int(bad[0])
-        raise ImportProblem(f"{src.path}: channel {ch.name!r}, sample {first + i + 1}: {volts[i]:g} V is not a "
-                            f"reading (allowed: a finite value within +-{MAX_INPUT_V:g} V, the widest input "
-                            f"range); nothing imported")
+        raise ImportProblem(_not_a_reading(src.path, ch.name, first + i + 1, volts[i]))
+
+
+def _not_a_reading(path: Path, channel: str, sample: int, volts: float, where: str = "") -> str:
+    return (f"{path}: channel {channel!r}, sample {sample}: {volts:g} V is not a reading (allowed: a finite "
+            f"value within +-{MAX_INPUT_V:g} V, the widest input range){where}; nothing imported")
 
 
 def _version() -> str:

@@ -2,6 +2,7 @@
 known-answer recordings: every figure within the analysis's accuracy, the samples kept."""
 
 import hashlib
+import re
 import sys
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from pamrig.cli import main
 from pamrig.runfile import RunFile
 
 from . import legacy_files as lf
-from .conftest import modules_after_import
+from .conftest import modules_after_import, run_pamrig
 from .knowns import RPM_PER_VOLT, check_figures, ringdown, running, write_run
 
 KNOWNS = {"running": running, "vibration": ringdown}
@@ -274,6 +275,178 @@ def test_export_of_a_foreign_file_is_one_line(tmp_path):
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
     _one_line_exit_2(CliRunner().invoke(main, ["export", str(bad), "--to", "mat"]), "bad.h5")
+
+
+# ------------------------------------------------------------------ a data row that is not numbers
+def _column_csv(path, rows, bad_line=None, bad="abc"):
+    """A one-column CSV of ``rows`` volts; ``bad`` in place of the row on line ``bad_line``."""
+    lines = [f"{0.5 * np.sin(i / 40):.6f}" for i in range(rows)]
+    if bad_line is not None:
+        lines[bad_line - 1] = bad
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("bad, says", [("abc", "not a row of numbers: 'abc'"), ("1.5abc", "not a row of numbers"),
+                                       ("", "is empty"), ("nan", "sample 5000: nan V is not a reading"),
+                                       ("NaN", "sample 5000: nan V is not a reading"),
+                                       ("inf", "sample 5000: inf V is not a reading")])
+def test_a_csv_row_that_is_not_a_number_is_refused_naming_its_line(tmp_path, bad, says):
+    """Left out, the row would shift every later sample by one sample period."""
+    src = _column_csv(tmp_path / "long_bad.csv", 9400, bad_line=5000, bad=bad)
+    res = _import([src, "--name", "p7a20", "--rate", "47000", "--out", tmp_path / "imp"])
+    line = _one_line_exit_2(res, "long_bad.csv", says, "allowed")
+    assert re.search(r"\bline 5000\b", line), line
+    assert not (tmp_path / "imp").exists()
+
+
+#: a bad row within the rows read to find the time column, and after them (a row short of a
+#: column among the first rows makes them rows of another delimiter: refused at the first)
+@pytest.mark.parametrize("row, at", [("0.100000,abc", (4, 3000)), ("nan,0.1", (4, 3000)),
+                                     ("0.100000,inf", (4, 3000)), ("", (4, 3000)), ("0.100000", (3000,))])
+def test_a_csv_row_with_a_time_column_that_is_not_numbers_is_refused(tmp_path, row, at):
+    k = running(t_end=1.0)
+    src = lf.write_csv(tmp_path / "t.csv", k)
+    lines = src.read_text().splitlines()
+    for n in at:
+        bad = lines[:n - 1] + [row] + lines[n:]
+        src.write_text("\n".join(bad) + "\n")
+        res = _import([src, "--name", "p7a15sp86", "--out", tmp_path / "runs"])
+        line = _one_line_exit_2(res, "t.csv", "allowed")
+        assert re.search(rf"\bline {n}\b", line), line
+        assert not (tmp_path / "runs").exists()
+
+
+def test_a_short_csv_with_a_word_is_one_line_and_exit_2(tmp_path):
+    (tmp_path / "bad.csv").write_text("1\n2\nabc\n")
+    res = run_pamrig(["import", "bad.csv", "--name", "p7a20", "--rate", "1000"], tmp_path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.splitlines() == [res.stderr.strip()] and "line 3" in res.stderr, res.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def _lvm_segments(path, k, parts, bad_row=None):
+    """``k`` as an LVM file of several segments, each with its own header; ``bad_row``:
+    (index of a sample, the text that replaces its row)."""
+    t = np.arange(len(k.volts)) / k.fs
+    rows = [f"{a:.6f}\t{b:.6f}" for a, b in zip(t, k.volts.astype(float))]
+    if bad_row is not None:
+        rows[bad_row[0]] = bad_row[1]
+    head = lf.write_lvm(path, k).read_text().split("\nChannels")[0].splitlines()
+    bounds = np.linspace(0, len(rows), parts + 1).astype(int)
+    lines = list(head)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        lines += ["", "Channels\t1\t", f"Samples\t{b - a}\t", "Y_Unit_Label\tVolts\t",
+                  f"Delta_X\t{1.0 / k.fs:.16E}\t", "***End_of_Header***", "X_Value\tTacho\tComment"]
+        lines += rows[a:b]
+    path.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    return path, len(head) + 8   # the line of the first sample
+
+
+def test_lvm_segment_headers_are_skipped_but_a_word_in_the_data_is_refused(tmp_path):
+    k = running(t_end=1.0)
+    src, _ = _lvm_segments(tmp_path / "three.lvm", k, 3)
+    assert _import([src, "--name", "p7a15sp86", "--out", tmp_path / "runs"]).exit_code == 0
+    with RunFile(tmp_path / "runs" / "p7a15sp86v1.h5") as r:
+        assert np.allclose(r.signal("tacho_v"), k.volts, rtol=0, atol=6e-7)
+    n = len(k.volts)
+    for i, text in [(100, "abc"), (n // 2, "NaN\tNaN"), (n - 10, "0.5\tnan"), (n - 1, "x")]:
+        src, first = _lvm_segments(tmp_path / "bad.lvm", k, 2, bad_row=(i, text))
+        line = first + i + (7 if i >= n // 2 else 0)   # the second segment's blank line and header
+        res = _import([src, "--name", "p7a15sp86", "--out", tmp_path / "bad"])
+        assert re.search(rf"\bline {line}\b", _one_line_exit_2(res, "bad.lvm", "allowed")), (i, text)
+        assert not (tmp_path / "bad").exists()
+
+
+# ------------------------------------------------------------------ export: what is refused before anything is written
+#: --to and --mat-version of each way of writing a run
+WRITERS = {"csv": ["--to", "csv"], "mat5": ["--to", "mat", "--mat-version", "5"],
+           "mat73": ["--to", "mat", "--mat-version", "7.3"]}
+
+
+def _export(args):
+    return CliRunner().invoke(main, ["export", *map(str, args)])
+
+
+def _files_under(folder):
+    return sorted(p.relative_to(folder).as_posix() for p in Path(folder).rglob("*"))
+
+
+@pytest.mark.parametrize("writer", WRITERS)
+def test_export_into_a_folder_that_does_not_exist_is_one_line(run_file, tmp_path, writer):
+    path, _ = run_file
+    (tmp_path / "afile").write_text("a file, not a folder")
+    before = _files_under(tmp_path)
+    ext = WRITERS[writer][1]
+    for out, needle in [(tmp_path / "none" / f"x.{ext}", "does not exist"),
+                        (tmp_path / "afile" / f"x.{ext}", "not a folder"),
+                        (f"{tmp_path}/none/deeper/", "does not exist"),
+                        (f"{tmp_path}/afile/", "not a folder")]:
+        _one_line_exit_2(_export([path, *WRITERS[writer], "--out", out]), "--out", needle)
+        assert _files_under(tmp_path) == before, out
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="a folder no file can be made in: Linux's /proc")
+@pytest.mark.parametrize("writer", WRITERS)
+def test_export_into_a_folder_that_takes_no_files_is_one_line(run_file, writer):
+    path, _ = run_file
+    ext = WRITERS[writer][1]
+    _one_line_exit_2(_export([path, *WRITERS[writer], "--out", f"/proc/x.{ext}"]), f"/proc/x.{ext}")
+    assert not Path(f"/proc/x.{ext}").exists()
+
+
+def _sim_run(path, k):
+    from pamrig.runfile import RunWriter, SignalSpec
+    w = RunWriter(path, name=k.name, protocol="running", rig="motor", backend="sim", parameters={}, config={},
+                  signals=[SignalSpec("tacho_v", "V", k.fs, attrs=(("rpm_per_volt", RPM_PER_VOLT),))],
+                  sim_signals=[SignalSpec("speed_rad_s", "rad/s", k.fs)])
+    w.append_block(k.volts[None, :], {"speed_rad_s": k.volts * RPM_PER_VOLT * np.pi / 30})
+    w.close("complete")
+    return path
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--to", "csv", "--mat-version", "7.3"], ["--mat-version", "--to mat"]),
+    (["--to", "mat", "--with-sim"], ["--with-sim", "--to csv"]),   # a .mat holds the true states anyway
+    (["--to", "mat", "--out", "e6.csv"], ["e6.csv", ".mat"]),
+    (["--to", "csv", "--out", "e6.mat"], ["e6.mat", ".csv"]),
+    (["--to", "csv", "--out", "e6"], ["e6", ".csv"]),
+])
+def test_export_options_that_do_not_apply_are_refused(run_file, tmp_path, monkeypatch, args, needles):
+    path, _ = run_file
+    (tmp_path / "out").mkdir()
+    monkeypatch.chdir(tmp_path / "out")
+    _one_line_exit_2(_export([path, *args]), *needles)
+    assert _files_under(tmp_path) == ["out", path.name]   # nothing written, beside the run file either
+
+
+def test_with_sim_is_for_a_run_with_simulated_states(run_file, tmp_path):
+    path, _ = run_file
+    _one_line_exit_2(_export([path, "--to", "csv", "--with-sim", "--out", tmp_path / "e.csv"]),
+                     "--with-sim", "simulated")
+    assert not list(tmp_path.glob("e*.csv"))
+    sim = _sim_run(tmp_path / "sim.h5", running(t_end=0.5))
+    assert _export([sim, "--to", "csv", "--with-sim", "--out", tmp_path / "s.csv"]).exit_code == 0
+    assert (tmp_path / "s.csv").read_text().split("\n", 1)[0] == "time_s,tacho_v [V],sim_speed_rad_s [rad/s]"
+
+
+@pytest.mark.parametrize("writer", WRITERS)
+def test_export_of_a_damaged_file_makes_no_folder(run_file, tmp_path, writer):
+    path, _ = run_file
+    bad = tmp_path / "cut.h5"
+    bad.write_bytes(path.read_bytes()[:20000])
+    _one_line_exit_2(_export([bad, *WRITERS[writer], "--out", f"{tmp_path}/tables/"]), "cut.h5")
+    assert not (tmp_path / "tables").exists()
+
+
+@pytest.mark.parametrize("writer", WRITERS)
+def test_an_export_that_fails_half_way_leaves_none_of_its_files(run_file, tmp_path, writer):
+    """An event's time is checked when the events are read (CSV: after the signals are written)."""
+    path, _ = run_file
+    with h5py.File(path, "r+") as f:
+        f["events"][0] = (np.nan, b"start", b"x")
+    _one_line_exit_2(_export([path, *WRITERS[writer], "--out", f"{tmp_path}/tables/"]), "not a number")
+    assert not (tmp_path / "tables").exists()
 
 
 def test_an_imported_run_says_why_it_has_no_air_use(tmp_path):
