@@ -2,9 +2,10 @@
 
 Three layers, cheapest first (docs/file-format.md, "Damaged files"):
 
-1. :func:`precheck` reads the HDF5 superblock with plain file I/O, before the HDF5
-   library touches the file: no signature, or an end-of-file address beyond the
-   file's size (a truncated copy), is refused at once. A truncated file is what made
+1. :func:`precheck` refuses a path that is not a regular file (a named pipe would block
+   the open itself, a device reads for ever), then reads the HDF5 superblock with plain
+   file I/O, before the HDF5 library touches the file: no signature, or an end-of-file
+   address beyond the file's size (a truncated copy), is refused at once. A truncated file is what made
    the SWMR reader hang: the library retries a metadata read whose checksum fails,
    sleeping between attempts, for a very long time.
 2. :func:`open_h5` opens with the number of those metadata read attempts bounded
@@ -26,6 +27,7 @@ import json
 import math
 import os
 import select
+import stat
 import struct
 import threading
 from dataclasses import dataclass
@@ -66,11 +68,44 @@ def _one_line(text: str, limit: int = 300) -> str:
 
 
 # ---------------------------------------------------------------- 1. the superblock
-def precheck(path: Path) -> None:
-    """Refuse a missing, empty, foreign or truncated file before HDF5 opens it."""
+#: what a path that is not a regular file is, by its stat mode
+_KINDS = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+
+
+def _check_regular(path, mode: int) -> None:
+    if stat.S_ISDIR(mode):
+        raise RunFileError(f"{path}: is a folder, not a run file")
+    if not stat.S_ISREG(mode):
+        what = next((name for test, name in _KINDS if test(mode)), "not a file")
+        raise RunFileError(f"{path}: is {what}, not a regular file")
+
+
+def _open_regular(path: Path):
+    """``path`` opened for reading if it is a regular file, else one line.
+
+    A named pipe would block the open itself until a writer comes, a device such as
+    /dev/zero reads forever: the path is checked before it is opened, and checked again
+    on the descriptor (opened without blocking and without becoming a terminal) in case
+    it changed in between."""
+    _check_regular(path, os.stat(path).st_mode)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0)
+    fd = os.open(path, flags)
     try:
-        size = os.path.getsize(path)
-        with open(path, "rb") as fh:
+        _check_regular(path, os.fstat(fd).st_mode)
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def precheck(path: Path) -> None:
+    """Refuse a missing, empty, foreign or truncated file, or one that is not a regular
+    file, before HDF5 opens it."""
+    try:
+        with _open_regular(path) as fh:
+            size = os.fstat(fh.fileno()).st_size
             if size == 0:
                 raise damaged(path, "empty: 0 bytes")
             offset = 0
