@@ -21,7 +21,8 @@ try:
         from .cli import main
     loading.check()
 except KeyboardInterrupt:   # Ctrl-C while the command is still being loaded: nothing touched
-    sys.stderr.write("interrupted\n")
+    if sys.stderr is not None:   # started with stderr closed: nothing to say it on
+        sys.stderr.write("interrupted\n")
     _clear_interrupt_mark()
     sys.exit(130)
 

@@ -11,6 +11,7 @@ import click
 from drivers.rigs.motor import RPM_PER_VOLT
 
 from . import __version__
+from .streams import guard_streams, isatty, restore_streams
 
 
 
@@ -68,7 +69,7 @@ class _Progress:
 
     def __init__(self, name: str):
         self.name = name
-        self.tty = _isatty(sys.stderr)
+        self.tty = isatty(sys.stderr)
         self.phase = None
         self.last_len = 0
 
@@ -95,156 +96,6 @@ class _Progress:
             _echo_err("")
 
 
-def _isatty(stream) -> bool:
-    try:
-        return stream is not None and bool(stream.isatty())
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-def _to_devnull(stream) -> None:
-    """Point ``stream``'s descriptor at os.devnull: what it still holds, and whatever is
-    written to that descriptor later (the interpreter's last flush, a library's own
-    messages), goes nowhere instead of failing."""
-    try:
-        fd = stream.fileno()
-        null = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(null, fd)
-        finally:
-            os.close(null)
-        stream.flush()
-    except (OSError, ValueError, AttributeError):
-        pass
-
-
-class _Guarded:
-    """sys.stdout or sys.stderr such that writing to it never fails a command: once a write
-    or a flush fails (a pipe whose reader is gone, ``| head -1``; a full disk; a terminal
-    hung up), the stream goes to os.devnull and the command goes on as it would.
-    Everything else (fileno, isatty, encoding, ...) is the stream's own."""
-
-    def __init__(self, stream, text: bool = True):
-        self._stream = stream
-        self._text = text
-        self._gone = False
-        self._buffer = None
-
-    def write(self, data):
-        if isinstance(data, str) != self._text:   # refused as the stream refuses it (click tells
-            return self._stream.write(data)       # a text stream from a binary one by that)
-        if not self._gone:
-            try:
-                return self._stream.write(data)
-            except BlockingIOError:   # a non-blocking descriptor that is full: this much is lost
-                pass
-            except (OSError, ValueError):
-                self._lose()
-        return len(data)
-
-    def writelines(self, lines) -> None:
-        for line in lines:
-            self.write(line)
-
-    def flush(self) -> None:
-        if not self._gone:
-            try:
-                self._stream.flush()
-            except BlockingIOError:
-                pass
-            except (OSError, ValueError):
-                self._lose()
-
-    def isatty(self) -> bool:
-        return not self._gone and _isatty(self._stream)
-
-    @property
-    def buffer(self):
-        if self._buffer is None:
-            self._buffer = _Guarded(self._stream.buffer, text=False)
-        return self._buffer
-
-    def _lose(self) -> None:
-        self._gone = True
-        _to_devnull(self._stream)
-
-    def __getattr__(self, name):
-        if name == "_stream":   # not set up yet (a copy being made)
-            raise AttributeError(name)
-        return getattr(self._stream, name)
-
-
-def _guard_streams() -> tuple:
-    """Standard streams a command can always write to; what they were, for :func:`_restore_streams`.
-
-    A descriptor 0, 1 or 2 the command was started without (``>&-``, ``2>&-``) is opened
-    on os.devnull first, so that no file the command opens (a run file, say) gets it and
-    no library's message to it lands in that file; Python has then set sys.stdout or
-    sys.stderr to None, which becomes os.devnull too."""
-    saved = (sys.stdin, sys.stdout, sys.stderr)
-    opened = []
-    for fd in (0, 1, 2):
-        try:
-            os.fstat(fd)
-        except OSError:
-            try:
-                null = os.open(os.devnull, os.O_RDWR)
-                if null != fd:
-                    os.dup2(null, fd)
-                    os.close(null)
-            except OSError:
-                pass
-    if sys.stdin is None:
-        sys.stdin = _devnull_stream(0, "r")
-        opened.append(sys.stdin)
-    for name, fd in (("stdout", 1), ("stderr", 2)):
-        stream = getattr(sys, name)
-        if stream is None:
-            stream = _devnull_stream(fd, "w")
-            opened.append(stream)
-        if not isinstance(stream, _Guarded):
-            setattr(sys, name, _Guarded(stream))
-    return saved, opened
-
-
-def _devnull_stream(fd: int, mode: str):
-    """A text stream on ``fd`` if it is os.devnull's (as :func:`_guard_streams` left it), else on os.devnull."""
-    try:
-        if os.path.samestat(os.fstat(fd), os.stat(os.devnull)):
-            return open(fd, mode, encoding="utf-8", closefd=False)
-    except OSError:
-        pass
-    return open(os.devnull, mode, encoding="utf-8")
-
-
-def _restore_streams(guarded: tuple) -> None:
-    """The standard streams as they were before :func:`_guard_streams`, once flushed
-    (a closed or broken one quietly)."""
-    saved, opened = guarded
-    _quiet_streams()
-    for name, old in zip(("stdin", "stdout", "stderr"), saved):
-        now = getattr(sys, name)
-        if now is not old and (old is None or isinstance(now, _Guarded)):
-            setattr(sys, name, old)
-    for stream in opened:
-        try:
-            stream.close()
-        except (OSError, ValueError):
-            pass
-
-
-def _quiet_streams() -> None:
-    """stdout or stderr is gone (a closed pipe, ``| head -1``): write nothing more, fail nothing."""
-    for name in ("stdout", "stderr"):
-        stream = getattr(sys, name)
-        if stream is None:
-            continue
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            _to_devnull(stream)
-
-
 def one_line(text: object) -> str:
     """An error message as one line (click's messages may span several)."""
     return " ".join(str(text).split())
@@ -256,13 +107,13 @@ class _Main(click.Group):
     click prints a usage error as Usage / Try / blank / Error; pamrig prints
     ``Error: <what is wrong and what is allowed>`` (exit 2). Ctrl-C before a run has
     started exits 130; a closed stdout or stderr never turns into a traceback, nor into
-    another exit status: the streams are guarded (:class:`_Guarded`) while the command
+    another exit status: the streams are guarded (:class:`pamrig.streams.Guarded`) while the command
     runs, so a write to a closed or broken one goes nowhere and the command goes on
     (click would otherwise end it at the first such write, with exit 1)."""
 
     def main(self, args=None, prog_name=None, **extra):
         extra.pop("standalone_mode", None)
-        guarded = _guard_streams()
+        guarded = guard_streams()
         try:
             try:
                 rv = super().main(args, prog_name=prog_name, standalone_mode=False, **extra)
@@ -284,7 +135,7 @@ class _Main(click.Group):
                 sys.exit(130)
             sys.exit(rv if isinstance(rv, int) else 0)
         finally:
-            _restore_streams(guarded)
+            restore_streams(guarded)
 
 
 def _echo_err(line: str) -> None:
