@@ -442,10 +442,11 @@ def _is_number(s: str, decimal: str) -> bool:
 
 
 def _delimiter(lines: list[str]) -> str | None:
-    """The delimiter of the data rows: a comma, semicolon or tab found the same number of
-    times in each of the first rows after the first; else runs of blanks (None)."""
+    """The delimiter of the data rows: a semicolon, tab or comma found the same number of
+    times in each of the first rows after the first; else runs of blanks (None). The
+    semicolon and the tab first: with a decimal comma every row also has its commas."""
     rows = lines[1:21] if len(lines) > 1 else lines
-    for d in (",", ";", "\t"):
+    for d in (";", "\t", ","):
         counts = {r.count(d) for r in rows}
         if len(counts) == 1 and counts.pop() > 0:
             return d

@@ -456,3 +456,19 @@ def test_an_imported_run_says_why_it_has_no_air_use(tmp_path):
     assert _import([src, "--name", "p7a15sp86", "--out", tmp_path]).exit_code == 0
     why = analyze_path(tmp_path / "p7a15sp86v1.h5").reasons["air_per_rev_nl"]
     assert "which this recording does not hold" in why and "--source sim" not in why, why
+
+
+@pytest.mark.parametrize("delimiter", [";", "\t"])
+def test_a_csv_with_a_decimal_comma_keeps_its_values(tmp_path, delimiter):
+    """Semicolons or tabs between the columns, a comma in each number (as a German Excel writes)."""
+    t = np.arange(2000) / 1000.0
+    volts = 0.5 + 0.25 * np.sin(t)
+    text = f"time [s]{delimiter}tacho [V]\n" + "".join(f"{a:.4f}{delimiter}{b:.6f}\n".replace(".", ",")
+                                                        for a, b in zip(t, volts))
+    src = tmp_path / "comma.csv"
+    src.write_text(text)
+    res = _import([src, "--name", "p7a20", "--out", tmp_path])
+    assert res.exit_code == 0, res.output
+    with RunFile(tmp_path / "p7a20v1.h5") as r:
+        assert r.signal("tacho_v") == pytest.approx(volts, abs=1e-6)
+        assert r.sample_rate("tacho_v") == pytest.approx(1000.0)
