@@ -27,6 +27,8 @@ import numpy as np
 
 from drivers.rigs.motor import RPM_PER_VOLT
 
+from .validate import not_a_file
+
 #: samples per chunk read from a source and appended to the run file
 CHUNK = 1 << 20
 #: the lab's tacho generator [rpm/V] (drivers.rigs.motor), when neither the file nor --rpm-per-volt says
@@ -700,8 +702,12 @@ READERS = {".tdms": open_tdms, ".lvm": open_lvm, ".mat": open_mat, ".csv": open_
 
 def open_source(path: Path) -> Source:
     path = Path(path)
-    if not path.is_file():
-        raise ImportProblem(f"{path}: no such file")
+    try:
+        what = not_a_file(path.stat().st_mode)
+    except OSError:
+        raise ImportProblem(f"{path}: no such file") from None
+    if what is not None:   # a named pipe would block its reader until a writer comes
+        raise ImportProblem(f"{path}: is {what}, not a regular file")
     reader = READERS.get(path.suffix.lower())
     if reader is None:
         raise ImportProblem(f"{path}: unknown kind of file {path.suffix!r}; pamrig imports "

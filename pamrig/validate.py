@@ -73,11 +73,21 @@ _KINDS = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"),
           (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
 
 
-def _check_regular(path, mode: int) -> None:
+def not_a_file(mode: int) -> str | None:
+    """What a path of stat ``mode`` is if it is not a regular file ("a named pipe (FIFO)",
+    "a folder", ...), or None."""
+    if stat.S_ISREG(mode):
+        return None
     if stat.S_ISDIR(mode):
+        return "a folder"
+    return next((name for test, name in _KINDS if test(mode)), "not a file")
+
+
+def _check_regular(path, mode: int) -> None:
+    what = not_a_file(mode)
+    if what == "a folder":
         raise RunFileError(f"{path}: is a folder, not a run file")
-    if not stat.S_ISREG(mode):
-        what = next((name for test, name in _KINDS if test(mode)), "not a file")
+    if what is not None:
         raise RunFileError(f"{path}: is {what}, not a regular file")
 
 

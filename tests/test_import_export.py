@@ -472,3 +472,16 @@ def test_a_csv_with_a_decimal_comma_keeps_its_values(tmp_path, delimiter):
     with RunFile(tmp_path / "p7a20v1.h5") as r:
         assert r.signal("tacho_v") == pytest.approx(volts, abs=1e-6)
         assert r.sample_rate("tacho_v") == pytest.approx(1000.0)
+
+
+@pytest.mark.timeout(60)
+def test_import_of_a_named_pipe_is_one_line_not_a_hang(tmp_path):
+    import os
+
+    fifo = tmp_path / "live.csv"
+    os.mkfifo(fifo)
+    res = run_pamrig(["import", "live.csv", "--name", "p7a20", "--rate", "1000", "--out", "o"], tmp_path, timeout=30)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "live.csv: is a named pipe (FIFO), not a regular file" in lines[0], lines
+    assert not (tmp_path / "o").exists()
