@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .inputs import input_problem
 from .twin import FIGURE_KEYS, Setup, SetupError, setup_from_name, setup_from_run, twin_figures
 
 if TYPE_CHECKING:
@@ -107,6 +108,9 @@ def _number(text: str, what: str, where: str) -> float:
 
 
 def _table_targets(path: Path) -> list[Target]:
+    why = input_problem(path)
+    if why is not None:
+        raise CalibrationInput(f"{path}: {why}")
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -149,13 +153,13 @@ def _table_targets(path: Path) -> list[Target]:
 
 def _run_targets(path: Path) -> list[Target]:
     from .analyze import analyze_run
+    from .compare import failure
     from .runfile import RunFile, RunFileError
     try:
         with RunFile(path) as run:
-            if run.status == "failed":
-                why = [e.detail for e in run.events if e.kind == "error"]
-                raise CalibrationInput(f"{path}: the run failed ({why[-1] if why else 'no reason recorded'}): "
-                                       f"it did not do the experiment its name says, so it is no target")
+            if failure(run):
+                raise CalibrationInput(f"{path}: {failure(run)}: it did not do the experiment its name says, "
+                                       f"so it is no target")
             setup = setup_from_run(run)
             fa = analyze_run(run)
     except (RunFileError, SetupError) as exc:

@@ -29,7 +29,7 @@ class BackendName(click.ParamType):
         return value
 
     def get_metavar(self, param, ctx=None) -> str:
-        return "[sim|daqmx|serial|plug-in]"
+        return "[sim|daqmx|serial|PLUGIN]"
 
 
 BACKEND_CHOICES = BackendName()
@@ -166,7 +166,8 @@ def main() -> None:
 
 @main.command(help=_run_help())
 @click.argument("name")
-@click.option("--backend", type=BACKEND_CHOICES, default=None, help="Override the configured backend.")
+@click.option("--backend", type=BACKEND_CHOICES, default=None,
+              help="Override the configured backend (sim, daqmx, serial, or a plug-in's name: pamrig.backends).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for the run file (default: runs/).")
 @click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -274,6 +275,10 @@ def watch(target, port, host, no_browser, since, exit_with_parent):
         raise click.UsageError(f"{target}: no such run file or folder")
     if target.is_file() and target.suffix != ".h5":
         raise click.UsageError(f"{target}: not a run file (.h5); give a run file or a folder of runs")
+    from .inputs import input_problem
+    why = input_problem(target) if target.exists() and not target.is_dir() else None
+    if why is not None:   # a named pipe or a device: neither a run file nor a folder
+        raise click.UsageError(f"{target}: {why}; give a run file or a folder of runs")
     try:
         serve(target, port, host=host, open_browser=not no_browser, since=since,
               exit_with_parent=exit_with_parent)
@@ -314,29 +319,29 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
     """
     import os
 
-    from .sweep import estimate, sequential
+    from .sweep import sequential
 
     _interrupt_on_terminate()
     redo_set = _redo_choices(redo)
     given = {k: v for k, v in durations.items() if v is not None}
     campaign, chosen = _plan_sweep(patterns, out_dir, config, backend, seed, parameters, given, redo_set)
-    if scheduler is not None and chosen != "sim":
-        raise click.UsageError(f"--scheduler runs simulated runs only; the backend is {chosen}")
+    if scheduler is not None:
+        _check_scheduler(scheduler, chosen)
     todo = campaign.todo
     _echo_sweep_plan(campaign, redo_set, out_dir)
     if len(todo) > LARGE_CAMPAIGN and not yes:
-        disk, seconds = estimate(todo, given, chosen, jobs or os.cpu_count() or 1)
-        click.echo(f"{_runs(len(todo))}: about {disk / 1e9:.1f} GB of run files and {seconds / 60:.0f} min "
-                   f"({'in parallel' if chosen == 'sim' else 'one after another'})")
-        if not click.confirm("go on?", default=False):
-            _echo_err("nothing run (answer yes, or use --yes)")
-            sys.exit(1)
+        _confirm_large(todo, given, chosen, jobs or os.cpu_count() or 1)
     progress = _SweepProgress()
-    _make_folder(out_dir)
+    made = _make_folder(out_dir)
     failed: list = []
     if todo and chosen == "sim":
-        failed = _sweep_on_workers(todo, out_dir, scheduler, jobs or os.cpu_count() or 1, config,
-                                   dict(seed=seed, parameters=parameters, durations=given), progress)
+        try:
+            failed = _sweep_on_workers(todo, out_dir, scheduler, jobs or os.cpu_count() or 1, config,
+                                       dict(seed=seed, parameters=parameters, durations=given), progress)
+        except _SetupError:   # no run started: a folder made for it goes again
+            if made and not any(out_dir.iterdir()):
+                out_dir.rmdir()
+            raise
     elif todo:
         one = _RunHere(dict(backend=backend, out_dir=out_dir, config=config, yes=yes, seed=seed,
                             parameters=parameters, durations=given))
@@ -353,13 +358,42 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
         sys.exit(1)
 
 
-def _make_folder(out_dir: Path) -> None:
-    """The campaign's folder, made if need be, or one line and exit 1."""
+def _make_folder(out_dir: Path) -> bool:
+    """The campaign's folder, made if need be (True if it was), or one line and exit 1."""
+    made = not out_dir.exists()
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         _echo_err(f"Error: cannot create the output folder {out_dir}: {exc.strerror or exc}")
         sys.exit(1)
+    return made
+
+
+def _confirm_large(todo, given: dict, chosen: str, jobs: int) -> None:
+    """The question before a large campaign, with its disk and time; exit 1 unless answered yes."""
+    from .sweep import estimate
+
+    disk, seconds = estimate(todo, given, chosen, jobs)
+    click.echo(f"{_runs(len(todo))}: about {disk / 1e9:.1f} GB of run files and {seconds / 60:.0f} min "
+               f"({'in parallel' if chosen == 'sim' else 'one after another'})")
+    if not click.confirm("go on?", default=False):
+        _echo_err("nothing run (answer yes, or use --yes)")
+        sys.exit(1)
+
+
+def _check_scheduler(scheduler: str, backend: str = "sim") -> None:
+    """A --scheduler that cannot be right, refused before anything is made: on a rig that is
+    not simulated, not local, an address or a .json file, or a scheduler file that is missing
+    or holds no address."""
+    from .executors import ExecutorError, check_scheduler, scheduler_address
+
+    if backend != "sim":
+        raise click.UsageError(f"--scheduler runs simulated runs only; the backend is {backend}")
+    try:
+        if check_scheduler(scheduler) == "file":
+            scheduler_address(Path(scheduler))
+    except ExecutorError as exc:
+        raise _SetupError(str(exc)) from None
 
 
 def _interrupt_on_terminate() -> None:
@@ -498,9 +532,8 @@ class _RunHere:
         return outcome.exit_code
 
 
-class _SetupError(click.ClickException):
-    """One line, exit 2: the workers or their folder cannot be used."""
-    exit_code = 2
+class _SetupError(click.UsageError):
+    """One line, exit 2 (``Error: pamrig CMD: ...``): the workers or their folder cannot be used."""
 
 
 def _sweep_on_workers(names, out_dir, scheduler, jobs, config, options, progress):
@@ -673,14 +706,51 @@ def read_safely(path, fn):
         return f"{path}: too large to read into memory"
 
 
-def _output_path(output: Path, option: str = "-o") -> Path:
-    """Refuse an output file whose folder does not exist or is not a folder (exit 2)."""
+def _output_file(output: Path | None, option: str, suffixes: tuple[str, ...], inputs=(),
+                 force: bool = True) -> None:
+    """Refuse, in one line (exit 2), an output file that could not be written or would lose
+    something: its folder missing or not a folder, a folder in its place, a name that does not
+    end in one of ``suffixes``, one of the command's ``inputs``, or a run file (a page or a
+    table written over it would lose the recording, ``--force`` or not); an existing file only
+    where ``force`` is False."""
+    if output is None:
+        return
     parent = output.parent if str(output.parent) else Path(".")
+    if not parent.exists():
+        raise click.UsageError(f"{option} {output}: the folder {parent} does not exist")
     if not parent.is_dir():
-        raise click.BadParameter(f"{output}: the folder {parent} does not exist", param_hint=option)
+        raise click.UsageError(f"{option} {output}: {parent} is not a folder")
     if output.is_dir():
-        raise click.BadParameter(f"{output} is a folder; give a file name", param_hint=option)
-    return output
+        raise click.UsageError(f"{option} {output}: is a folder; give a file name")
+    if output.suffix.lower() not in suffixes:
+        raise click.UsageError(f"{option} {output}: the file's name must end in {' or '.join(suffixes)}")
+    if not output.exists():
+        return
+    from .inputs import input_problem
+    why = input_problem(output)
+    if why is not None:   # a named pipe or a device in the output's place
+        raise click.UsageError(f"{option} {output}: {why}; give a file name")
+    if any(Path(i).exists() and os.path.samefile(output, i) for i in inputs):
+        raise click.UsageError(f"{option} {output}: is the command's own input; give another name")
+    if _is_run_file(output):
+        raise click.UsageError(f"{option} {output}: is a run file, and a recording is never written over; "
+                               f"give another name")
+    if not force:
+        raise click.UsageError(f"{option} {output}: the file exists; give another name, or --force to replace it")
+
+
+def _is_run_file(path: Path) -> bool:
+    """Whether ``path`` is an HDF5 file (a run file, or a recording of another tool)."""
+    from .validate import SIGNATURE
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(len(SIGNATURE)) == SIGNATURE
+    except OSError:
+        return False
+
+
+#: what a page is saved as
+HTML = (".html", ".htm")
 
 
 def _write(output: Path, text: str) -> None:
@@ -691,15 +761,14 @@ def _write(output: Path, text: str) -> None:
 
 
 @main.command()
-@click.argument("target", type=click.Path(exists=True, path_type=Path))
+@click.argument("target", type=click.Path(path_type=Path))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="HTML file to write (default: beside the run file, or DIR/report.html).")
 def report(target, output):
     """An HTML report of a run FILE, or a campaign report of every run file in a DIR.
 
     A damaged file is one line (in a DIR it is listed and left out); exit status 1."""
-    if output is not None:
-        _output_path(output)
+    _output_file(output, "-o", HTML, inputs=[target])
     import matplotlib
     matplotlib.use("Agg")
     from .report import campaign_report, file_report_html
@@ -780,13 +849,6 @@ def _motor_set(parameters: str | None):
         raise click.UsageError(f"--params: {exc}") from None
 
 
-def _writable(path: Path | None, option: str, force: bool = False) -> None:
-    if path is not None and not path.parent.is_dir():
-        raise click.UsageError(f"{option} {path}: the folder {path.parent} does not exist")
-    if path is not None and path.exists() and not force:
-        raise click.UsageError(f"{option} {path}: the file exists; give another name, or --force to replace it")
-
-
 @main.command()
 @click.argument("targets", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--params", "parameters", default=None,
@@ -818,8 +880,8 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
     from . import calibrate as cal
 
     base = _motor_set(parameters)
-    _writable(out, "--out", force)
-    _writable(report_path, "--report", force)
+    _output_file(out, "--out", (".toml",), targets, force)
+    _output_file(report_path, "--report", HTML, targets, force)
     try:
         target_list = cal.read_targets(list(targets))
         keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(type(base.values))
@@ -857,11 +919,11 @@ def _calibration_executor(jobs: int | None, scheduler: str | None, say):
     import os
 
     from .calibrate import make_executor
-    from .executors import ExecutorError, check_scheduler
+    from .executors import ExecutorError
 
+    if scheduler is not None:
+        _check_scheduler(scheduler)
     try:
-        if scheduler is not None:
-            check_scheduler(scheduler)
         return make_executor(jobs or os.cpu_count() or 1, scheduler, say)
     except ExecutorError as exc:
         raise _SetupError(str(exc)) from None
@@ -885,7 +947,7 @@ def _echo_calibration(result, out: Path, report_path: Path | None, as_json: bool
 
 
 @main.command()
-@click.argument("measured", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("measured", type=click.Path(path_type=Path))
 @click.option("--params", "parameters", default=None,
               help="The twin's parameter set: a name or a .toml path (default: the one pamrig run uses).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -899,15 +961,17 @@ def compare(measured, parameters, output, as_json):
     """
     import json
 
-    from .compare import compare_html, compare_run, text_lines
+    from .compare import compare_html, compare_run, failure, text_lines
     from .runfile import RunFile
     from .twin import SetupError
 
     ps = _motor_set(parameters)
-    _writable(output, "--output", force=True)   # a page made again from the files
+    _output_file(output, "-o", HTML, inputs=[measured])   # a page made again from the files: replaced
 
     def one(path):
         with RunFile(path) as run:
+            if failure(run):   # one line, exit 1, as a file that cannot be read
+                return f"{path}: {failure(run)}: it did not do its experiment, so it has no figures to compare"
             try:
                 c = compare_run(run, ps)
             except SetupError as exc:   # the file says too little to set the twin up
@@ -1023,9 +1087,7 @@ def devices():
 def init(output, force, rig):
     """Write a commented pamrig.toml for the rig PC."""
     from .config import template
-    _output_path(output)
-    if output.exists() and not force:
-        raise click.UsageError(f"{output} exists; use --force to replace it")
+    _output_file(output, "-o", (".toml",), force=force)
     _write(output, template(rig))
     click.echo(f"wrote {output} ({rig})")
 

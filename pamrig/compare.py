@@ -55,6 +55,14 @@ def _num(v):
     return v if np.isfinite(v) else None
 
 
+def failure(run: RunFile) -> str | None:
+    """"the run failed (REASON)" for a run that did not do its experiment, else None."""
+    if run.status != "failed":
+        return None
+    why = [e.detail for e in run.events if e.kind == "error"]
+    return f"the run failed ({why[-1] if why else 'no reason recorded'})"
+
+
 def compare_run(run: RunFile, parameter_set) -> Comparison:
     """The comparison of an open motor run file with its twin (``parameter_set``: a ParameterSet)."""
     setup = setup_from_run(run)

@@ -68,9 +68,11 @@ class Config:
 
 def find_config(explicit: str | Path | None) -> Path | None:
     if explicit:
+        from .inputs import input_problem
         p = Path(explicit)
-        if not p.is_file():
-            raise ConfigError(f"--config {p}: no such file")
+        why = input_problem(p)
+        if why is not None:
+            raise ConfigError(f"--config {p}: {why}")
         return p
     here = Path.cwd() / FILE_NAME
     if here.is_file():

@@ -396,6 +396,10 @@ def _import_distributed():
 
 def scheduler_address(path: Path) -> str:
     """The address in a scheduler file, or ExecutorError naming what is wrong."""
+    from .inputs import input_problem
+    why = input_problem(path)
+    if why is not None and why != "no such file":
+        raise ExecutorError(f"--scheduler {path}: {why}")
     try:
         info = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:

@@ -27,7 +27,7 @@ import numpy as np
 
 from drivers.rigs.motor import RPM_PER_VOLT
 
-from .validate import not_a_file
+from .inputs import not_a_file
 
 #: samples per chunk read from a source and appended to the run file
 CHUNK = 1 << 20

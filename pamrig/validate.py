@@ -27,7 +27,6 @@ import json
 import math
 import os
 import select
-import stat
 import struct
 import threading
 from dataclasses import dataclass
@@ -35,6 +34,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
+from .inputs import not_a_file
 
 FORMAT = "pamrig-run"
 FORMAT_VERSION = 1
@@ -68,21 +69,6 @@ def _one_line(text: str, limit: int = 300) -> str:
 
 
 # ---------------------------------------------------------------- 1. the superblock
-#: what a path that is not a regular file is, by its stat mode
-_KINDS = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISSOCK, "a socket"),
-          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
-
-
-def not_a_file(mode: int) -> str | None:
-    """What a path of stat ``mode`` is if it is not a regular file ("a named pipe (FIFO)",
-    "a folder", ...), or None."""
-    if stat.S_ISREG(mode):
-        return None
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    return next((name for test, name in _KINDS if test(mode)), "not a file")
-
-
 def _check_regular(path, mode: int) -> None:
     what = not_a_file(mode)
     if what == "a folder":

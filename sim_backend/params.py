@@ -29,6 +29,7 @@ import json
 import math
 import re
 import sys
+import stat
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -489,9 +490,23 @@ def _not_a_folder(path: Path) -> None:
         raise ParameterError(f"{str(path)!r} is a folder, not a parameter file (a .toml file or a shipped set's name)")
 
 
+def _regular(path: Path) -> None:
+    """Refuse a parameter file that is not a regular file: a named pipe would block the read
+    until a writer comes, a device read for ever."""
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return   # the read says what is wrong (no such file, permission)
+    if not stat.S_ISREG(mode):
+        what = "a folder" if stat.S_ISDIR(mode) else "a named pipe (FIFO)" if stat.S_ISFIFO(mode) else \
+            "a device or a socket"
+        raise ParameterError(f"the parameter file {path} is {what}, not a regular file")
+
+
 def _read_text(name_or_path: str | Path, prefix: str) -> tuple[dict, str, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.is_file():
+        _regular(path)
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
@@ -618,6 +633,10 @@ def load_set(name_or_path: str | Path = "default", rig: str | None = "motor") ->
             rig = have[0]
     cls = _rig_class(rig)
     doc, source, text = _read_text(name_or_path, rig)
+    other = rig_of_document(doc)
+    if other != rig:   # more of its tables are the other rig's: that rig's set
+        raise ParameterError(f"{source}: is a parameter set of the {other} (its tables: "
+                             f"{', '.join(k for k, v in doc.items() if isinstance(v, dict))}), not of the {rig}")
     values, given_notes, defaulted = _from_dict(doc, cls, source)
     header, notes = read_notes(text)
     notes = {k: v for k, v in notes.items() if k in spec_map(cls)}

@@ -115,7 +115,8 @@ def test_scheduler_without_the_cluster_extra_says_which_to_install(tmp_path):
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=tree_env(tmp_path),
                          capture_output=True, text=True, timeout=50)
     assert res.returncode == 2
-    assert res.stderr.strip() == "Error: --scheduler needs Dask distributed: pip install 'pamrig[cluster]'"
+    assert res.stderr.strip() == "Error: pamrig sweep: --scheduler needs Dask distributed: pip install 'pamrig[cluster]'"
+    assert not (tmp_path / "c").exists()   # no run started: the folder made for the sweep is gone again
 
 
 @pytest.mark.timeout(150)
@@ -289,7 +290,7 @@ def test_a_worker_that_sees_another_folder_stops_the_sweep(tmp_path, dask_cluste
         stop(w3)
     assert res.returncode == 2, res.stdout + res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("Error: worker tcp://127.0.0.1:"), res.stderr
+    assert len(lines) == 1 and lines[0].startswith("Error: pamrig sweep: worker tcp://127.0.0.1:"), res.stderr
     assert "not the client's probe file" in lines[0] and "mount it at the same path" in lines[0]
     assert not list(out.glob("*.h5")) and not list(out.glob(".pamrig-probe-*"))
 

@@ -102,6 +102,10 @@ class Parameter:
     def check(self, value: Any) -> Any:
         """The value as its type, or :class:`ParameterError` naming the option and the bounds."""
         if self.type == "path":
+            from ..inputs import input_problem
+            why = input_problem(value)
+            if why is not None:   # a named pipe would block the run's set-up, a device read for ever
+                raise ParameterError(f"{self.flag} {value}: {why}")
             return Path(value)
         if self.type == "choice":
             if value not in self.choices:
