@@ -145,7 +145,7 @@ def optocoupler_edges(run: Recording, t_from: float, t_to: float) -> np.ndarray 
         return None
     ds = run.dataset("optocoupler")
     fs = float(ds.attrs["sample_rate_hz"])
-    a, b = int(max(0, t_from * fs)), int(min(ds.shape[0], t_to * fs))
+    a, b = int(max(0, round(t_from * fs))), int(min(ds.shape[0], round(t_to * fs)))
     lit = np.asarray(ds[a:b]) > 2.5   # a 0 / 5 V signal
     return (a + 1 + np.flatnonzero(lit[1:] != lit[:-1])) / fs
 

@@ -109,7 +109,7 @@ class Rest:
 
 
 def _rest(fine: np.ndarray, first_s: float = 0.05) -> Rest | None:
-    n0 = max(5, int(first_s / FINE_S))
+    n0 = max(5, int(round(first_s / FINE_S)))
     head = fine[:n0]
     if len(head) < 5:
         return None
@@ -121,11 +121,24 @@ def _rest(fine: np.ndarray, first_s: float = 0.05) -> Rest | None:
     return Rest(level, noise, int(away[0]) if away.size else len(fine))
 
 
+def samples(t_s: float, fs: float) -> int:
+    """The whole number of samples nearest to ``t_s`` seconds at ``fs``: the same for a rate
+    written to 8 digits (46999.9996 Hz) as for the rate itself (47000 Hz), where
+    ``int(t_s * fs)`` would give one sample less."""
+    return int(round(t_s * fs))
+
+
+def block_index(t_s: float, block_s: float) -> int:
+    """The block (of ``block_s`` seconds) holding the time ``t_s``, which may stand a
+    rounding error before the block's first sample."""
+    return int(math.floor(t_s / block_s + 1e-9))
+
+
 def _onset(x, fs: float, scale: float, i_away: int, rest_level: float, back_s: float = 0.2) -> float:
     """The time where the speed left rest, walked back from ``i_away`` (a sample index
     already clear of rest) on the 200 Hz low-passed speed."""
-    a = max(0, i_away - int(back_s * fs))
-    b = min(len(x), i_away + int(0.02 * fs))
+    a = max(0, i_away - samples(back_s, fs))
+    b = min(len(x), i_away + samples(0.02, fs))
     y = lowpass(np.asarray(x[a:b], dtype=float) * scale, fs, 200.0)
     k = i_away - a
     quiet = y[:max(8, k // 2)] - rest_level
@@ -156,7 +169,7 @@ def detect_running(x, fs: float, scale: float = 1.0, *, tolerance: float = 0.01,
     ``start_s`` / ``switch_off_s``: instants already known (from the file's events): they
     are kept, and bound the search for the others.
     """
-    n_fine = max(1, int(round(FINE_S * fs)))
+    n_fine = max(1, samples(FINE_S, fs))
     fine = block_means(x, n_fine, scale)
     fdt = n_fine / fs
     if len(fine) < 10:
@@ -166,8 +179,8 @@ def detect_running(x, fs: float, scale: float = 1.0, *, tolerance: float = 0.01,
     # start
     if start_s is None and rest is not None and 0 < rest.n_fine < len(fine):
         start_s = _onset(x, fs, scale, rest.n_fine * n_fine, rest.level_rpm)
-    i_start = int(start_s / fdt) if start_s is not None else 0
-    i_stop = int(switch_off_s / fdt) if switch_off_s is not None else len(fine)
+    i_start = block_index(start_s, fdt) if start_s is not None else 0
+    i_stop = block_index(switch_off_s, fdt) if switch_off_s is not None else len(fine)
     # the steady search's block: whole revolutions of the running speed
     running = fine[i_start:i_stop]
     if not running.size:
@@ -229,14 +242,14 @@ class VibrationEvents:
 
 def detect_vibration(x, fs: float, scale: float = 1.0, *, trigger_rpm: float = START_RPM) -> VibrationEvents:
     """Where the ring-down of a vibration test begins, in the speed ``scale * x``."""
-    n_fine = max(1, int(round(FINE_S * fs)))
+    n_fine = max(1, samples(FINE_S, fs))
     fine = block_means(x, n_fine, scale)
     rest = _rest(fine)
     if rest is None or not 0 < rest.n_fine < len(fine):
         return VibrationEvents(None, None, rest.level_rpm if rest else None)
     i_away = rest.n_fine * n_fine
-    a = max(0, i_away - int(0.2 * fs))
-    b = min(len(x), i_away + int(0.02 * fs))
+    a = max(0, i_away - samples(0.2, fs))
+    b = min(len(x), i_away + samples(0.02, fs))
     y = lowpass(np.asarray(x[a:b], dtype=float) * scale, fs, 200.0) - rest.level_rpm
     over = np.flatnonzero(np.abs(y) > trigger_rpm)
     trigger = (a + int(over[0])) / fs if over.size else None

@@ -55,8 +55,8 @@ def _filtered_chunks(x, fs: float, cutoff_hz: float, scale: float, chunk_s: floa
     sliceable 1-D array (a numpy array, a memory map, an HDF5 dataset).
     """
     n = len(x)
-    step = max(1, int(chunk_s * fs))
-    margin = int(margin_s * fs)
+    step = max(1, int(round(chunk_s * fs)))
+    margin = int(round(margin_s * fs))
     for a in range(0, n, step):
         b = min(n, a + step)
         lo, hi = max(0, a - margin), min(n, b + margin)
