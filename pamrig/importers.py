@@ -35,6 +35,8 @@ CHUNK = 1 << 20
 DEFAULT_RPM_PER_VOLT = RPM_PER_VOLT
 #: a channel shorter than this is a setting, not a signal
 MIN_SAMPLES = 16
+#: a rate read from written times snaps to a rounder one at most this far away (relative)
+SNAP_REL = 1e-4
 #: the widest input range of the supported devices (the USB-6009's +-20 V): a sample beyond
 #: it, or not a number, is not a reading, and pamrig's reader refuses a file that holds one
 MAX_INPUT_V = 20.0
@@ -233,11 +235,7 @@ def open_lvm(path: Path) -> Source:
     channels = []
     for i, col in enumerate(y_cols):
         label = names[col] if col < len(names) and names[col] else f"channel {i + 1}"
-        try:
-            dx = float(deltas[i].replace(decimal, ".")) if deltas[i] else None
-        except ValueError:
-            dx = None
-        rate = 1.0 / dx if dx and dx > 0 else None
+        rate = _step_rate(deltas[i], decimal)
         try:
             expected = int((seg.get("Samples") or [""])[i if i < len(seg.get("Samples", [])) else 0])
         except (ValueError, IndexError):
@@ -485,9 +483,16 @@ class _CsvLayout:
         return line.split(self.delimiter) if self.delimiter else line.split()
 
 
+#: the byte order mark a UTF-8 file may begin with (Excel's "CSV UTF-8"), read as latin-1
+_BOM = "\xef\xbb\xbf"
+
+
 def _csv_layout(path: Path) -> _CsvLayout:
     with open(path, "r", encoding="latin-1", newline="") as fh:
         sample = fh.read(65536)
+    bom = sample.startswith(_BOM)
+    if bom:   # not part of the first column's name; the names are UTF-8
+        sample = _utf8(sample[len(_BOM):])
     lines = [ln for ln in sample.splitlines() if ln.strip()]
     if not lines:
         raise ImportProblem(f"{path}: empty file")
@@ -508,8 +513,8 @@ def _csv_layout(path: Path) -> _CsvLayout:
         raise ImportProblem(f"{path}: row {2 if has_header else 1} is not numbers: {body[0][:60]!r}")
     n_cols = len(first)
     names = header if has_header and len(header) == n_cols else [f"column {i + 1}" for i in range(n_cols)]
-    # skip the header line (and any blank lines before it) exactly, in bytes
-    offset = 0
+    # skip the byte order mark and the header line (and any blank lines before it) exactly, in bytes
+    offset = len(_BOM) if bom and not has_header else 0
     with open(path, "rb") as raw:
         for line in raw if has_header else ():
             offset += len(line)
@@ -518,14 +523,20 @@ def _csv_layout(path: Path) -> _CsvLayout:
     return _CsvLayout(delimiter, decimal, has_header, names, body, offset)
 
 
+def _utf8(text: str) -> str:
+    """Text read as latin-1 that is UTF-8 (a file with a byte order mark), as UTF-8."""
+    return text.encode("latin-1").decode("utf-8", errors="replace")
+
+
 def _csv_time_column(path: Path, csv: _CsvLayout) -> tuple[int | None, float | None, float | None]:
     """The time column (named so, or without a header a first column rising evenly), the
     sample rate [Hz] and the rate in the column's own unit; None each if there is none."""
     n_cols = len(csv.names)
-    # a row that is not numbers is left out here: reading the file refuses it, naming its line
-    head_rows = [v for v in (_numbers(csv.split(r), csv.decimal) for r in csv.body[:200])
-                 if v is not None and len(v) == n_cols]
-    arr = np.array(head_rows)
+    # a row that is not numbers is left out here: reading the file refuses it, naming its line;
+    # the last row read may be cut by the end of what was read
+    rows = [(v, r) for v, r in ((_numbers(csv.split(r), csv.decimal), r) for r in csv.body[:-1] or csv.body)
+            if v is not None and len(v) == n_cols]
+    arr = np.array([v for v, _ in rows])
     time_col = None
     for i, name in enumerate(csv.names):
         key = _ident(re.sub(r"\[.*?\]|\(.*?\)", "", name))
@@ -543,10 +554,52 @@ def _csv_time_column(path: Path, csv: _CsvLayout) -> tuple[int | None, float | N
     steps = np.diff(arr[:, time_col])
     if not np.all(steps > 0):
         raise ImportProblem(f"{path}: the time column {csv.names[time_col]!r} does not rise")
-    rate_file = float((len(arr) - 1) / (arr[-1, time_col] - arr[0, time_col]))
+    written = [csv.split(r)[time_col] for _, r in rows]
+    rate_file = written_rate(arr[:, time_col], np.array([_resolution(c, csv.decimal) for c in written]))
     # the time column in seconds, unless its header says ms
     t_scale = 1e-3 if re.search(r"\bms\b|\[ms\]|\(ms\)", csv.names[time_col]) else 1.0
     return time_col, rate_file / t_scale, rate_file
+
+
+def _resolution(cell: str, decimal: str) -> float:
+    """The step of the last digit a number is written with (``0.000021277`` -> 1e-9,
+    ``2.1276596E-05`` -> 1e-12); 0 if it cannot tell."""
+    m = re.fullmatch(r"[-+]?\d*(?:[.,](\d*))?(?:[eE]([-+]?\d+))?", cell.strip().strip('"'))
+    if not m:
+        return 0.0
+    return 10.0 ** (int(m.group(2) or 0) - len(m.group(1) or ""))
+
+
+def _step_rate(text: str, decimal: str) -> float | None:
+    """The sample rate of a sample interval as written (LVM ``Delta_X``): the rate of fewest
+    significant digits whose interval rounds to the written one (``2.1276596E-5`` -> 47000
+    Hz); None if it is not a positive number."""
+    try:
+        dx = float(text.replace(decimal, ".")) if text else None
+    except ValueError:
+        return None
+    if dx is None or not (math.isfinite(dx) and dx > 0):
+        return None
+    t = np.array([0.0, dx])
+    return written_rate(t, np.array([0.0, _resolution(text, decimal)]))
+
+
+def written_rate(t: np.ndarray, resolution: np.ndarray) -> float:
+    """The sample rate of evenly spaced times ``t`` as written (each to its ``resolution``):
+    the rate of fewest significant digits whose sample times ``t[0] + i / rate`` round to
+    the written ones, i.e. within half a last digit of each (and of ``t[0]``), and within
+    :data:`SNAP_REL` of the mean step's rate. So a time column of 47000 Hz written with 9
+    decimals gives 47000 Hz, not the 46999.995 Hz its rounded times span. Times that no
+    such rate reproduces (a clock's jitter, times too coarse to tell): the mean step's rate."""
+    span = t - t[0]
+    raw = float((len(t) - 1) / span[-1])
+    tol = (resolution + resolution[0]) / 2 * (1 + 1e-6) + 8 * np.finfo(float).eps * np.abs(t)
+    i = np.arange(len(t))
+    for digits in range(1, 16):
+        rate = float(f"{raw:.{digits}g}")
+        if abs(rate - raw) <= SNAP_REL * raw and np.all(np.abs(span - i / rate) <= tol):
+            return rate
+    return raw
 
 
 # ------------------------------------------------------------------ MAT
