@@ -652,6 +652,11 @@ def _scalar_of(d: dict, key: str) -> float | None:
         return None
 
 
+#: a MATLAB matrix of at most this many columns (samples along its longer side) is taken
+#: as that many channels, ``name(:,1)``, ``name(:,2)``, ... (as a CSV's columns)
+MAX_MATRIX_COLUMNS = 64
+
+
 def _mat_candidates(tree: dict, make_chunks, prefix: str = "", parents: tuple = ()) -> list[Channel]:
     out = []
     for key, v in tree.items():
@@ -662,22 +667,61 @@ def _mat_candidates(tree: dict, make_chunks, prefix: str = "", parents: tuple = 
             continue
         shape = getattr(v, "shape", ())
         kind = getattr(getattr(v, "dtype", None), "kind", "")
-        if kind not in "fiu" or not shape or len([s for s in shape if s > 1]) != 1:
+        if kind not in "fiu" or not shape or _ident(key) in _TIME_KEYS or max(shape) < MIN_SAMPLES:
+            continue
+        if len(shape) == 2 and 1 < min(shape) <= MAX_MATRIX_COLUMNS:
+            out += _matrix_channels(tree, key, v, prefix, parents)
+            continue
+        if len([s for s in shape if s > 1]) != 1:
             continue
         n = int(max(shape))
-        if n < MIN_SAMPLES or _ident(key) in _TIME_KEYS:
-            continue
         name = prefix.rstrip(".") if key == "data" and prefix else f"{prefix}{key}"
-        rate, rate_from = _rate_of(tree, n, prefix)
-        for p in reversed(parents):   # a rate at an outer level applies to what it holds
-            if rate is None:
-                rate, rate_from = _rate_of(p, n)
-        units = next((_text_of(tree[k]) for k in tree if _ident(k) in _UNIT_KEYS and _text_of(tree[k])), None)
-        if units is None and f"{key}_units" in tree:
-            units = _text_of(tree[f"{key}_units"])
-        k_n = _scalar_of(tree, "rpm_per_volt")
+        rate, rate_from, units, k_n = _mat_meta(tree, key, n, prefix, parents)
         out.append(Channel(name, make_chunks(v, n), n, rate, rate_from, units, k_n))
     return out
+
+
+def _mat_meta(tree: dict, key: str, n: int, prefix: str, parents: tuple):
+    """``(rate, rate_from, units, rpm_per_volt)`` of the variable ``key`` of ``n`` samples,
+    from what is beside it (or, for the rate, at an outer level)."""
+    rate, rate_from = _rate_of(tree, n, prefix)
+    for p in reversed(parents):   # a rate at an outer level applies to what it holds
+        if rate is None:
+            rate, rate_from = _rate_of(p, n)
+    units = next((_text_of(tree[k]) for k in tree if _ident(k) in _UNIT_KEYS and _text_of(tree[k])), None)
+    if units is None and f"{key}_units" in tree:
+        units = _text_of(tree[f"{key}_units"])
+    return rate, rate_from, units, _scalar_of(tree, "rpm_per_volt")
+
+
+def _matrix_channels(tree: dict, key: str, v, prefix: str, parents: tuple) -> list[Channel]:
+    """The columns of a matrix of samples as channels ``key(:,k)``; a first column that
+    rises evenly is its time (the rate), not a channel."""
+    n, cols = int(max(v.shape)), int(min(v.shape))
+    rate, rate_from, units, k_n = _mat_meta(tree, key, n, prefix, parents)
+    first = 0
+    head = _matrix_column(v, 0, 0, min(n, 100000))
+    steps = np.diff(head)
+    if rate is None and np.all(steps > 0) and np.ptp(steps) <= 0.01 * np.mean(steps):
+        rate, rate_from, first = float((len(head) - 1) / (head[-1] - head[0])), f"time column {prefix}{key}(:,1)", 1
+    return [Channel(f"{prefix}{key}(:,{c + 1})", _matrix_chunks(v, c, n), n, rate, rate_from, units, k_n)
+            for c in range(first, cols)]
+
+
+def _matrix_column(v, col: int, a: int, b: int) -> np.ndarray:
+    """Samples ``a:b`` of column ``col`` (from 0) of a matrix whose longer side is the samples'."""
+    if isinstance(v, _Lazy):   # HDF5 holds a MATLAB matrix transposed
+        ds = v.ds
+        return np.asarray(ds[col, a:b] if ds.shape[1] >= ds.shape[0] else ds[a:b, col], dtype=float)
+    arr = np.asarray(v)
+    return np.asarray(arr[a:b, col] if arr.shape[0] >= arr.shape[1] else arr[col, a:b], dtype=float)
+
+
+def _matrix_chunks(v, col: int, n: int):
+    def gen():
+        for a in range(0, n, CHUNK):
+            yield _matrix_column(v, col, a, min(n, a + CHUNK))
+    return gen
 
 
 def _open_mat5(path: Path) -> Source:
