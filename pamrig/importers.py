@@ -827,8 +827,15 @@ def choose_channel(src: Source, channel: str | None) -> Channel:
         raise ImportProblem(f"{src.path} has {len(src.channels)} channels; choose one with --channel: "
                             + "; ".join(c.describe() for c in src.channels))
     for c in src.channels:
-        if channel in (c.name, c.name.rsplit("/", 1)[-1]):
+        if channel == c.name:
             return c
+    bare = [c for c in src.channels if channel == c.name.rsplit("/", 1)[-1]]
+    if len(bare) > 1:   # a TDMS channel's name in several groups
+        raise ImportProblem(f"--channel {channel!r} is in {len(bare)} groups of {src.path}: "
+                            + "; ".join(c.describe() for c in bare) + f"; give its group too "
+                            f"(--channel {bare[0].name})")
+    if bare:
+        return bare[0]
     if channel.isdigit() and 1 <= int(channel) <= len(src.channels):
         return src.channels[int(channel) - 1]
     raise ImportProblem(f"--channel {channel!r} is not in {src.path}; it has: "
