@@ -928,21 +928,34 @@ class _Folder:
         self.path, self.existed = path, path.exists()
 
     def remove_if_made(self) -> None:
-        if not self.existed and self.path.is_dir() and not any(self.path.iterdir()):
-            self.path.rmdir()
+        try:
+            if not self.existed and self.path.is_dir() and not any(self.path.iterdir()):
+                self.path.rmdir()
+        except OSError:   # taken over meanwhile, or a file system gone: leave it
+            pass
+
+
+#: how the messages call the rigs (drivers.rigs)
+_RIG_WORDS = {"motor": "the 5/2 motor", "motor-2v": "the two-valve motor", "arm": "the arm"}
 
 
 def _motor_name(name_text: str):
-    """The parsed name of a motor experiment (what pamrig import brings in), or one line."""
+    """The parsed name of an experiment on the 5/2 motor (what pamrig import brings in), or one line."""
+    from .kinds import get
     from .names import NameError_, parse
 
     try:
         name = parse(name_text)
     except NameError_ as exc:
         raise ImportProblem(str(exc)) from None
-    if getattr(name, "rig", None) != "motor":
-        raise ImportProblem(f"{name_text}: pamrig import brings in the motor's tacho recordings "
-                            f"(running and vibration tests); {name.protocol} is an arm experiment")
+    kind = get(name.protocol)
+    rigs = kind.runs_on if kind is not None else (getattr(name, "rig", ""),)
+    if "motor" not in rigs:
+        rig = rigs[0] if rigs else "?"
+        what = kind.title[0].lower() + kind.title[1:] if kind is not None else f"a {name.protocol} experiment"
+        raise ImportProblem(f"{name_text}: pamrig import brings in the 5/2 motor's tacho recordings (running "
+                            f"and vibration tests); {name_text} is a {what}, an experiment of "
+                            f"{_RIG_WORDS.get(rig, 'the rig')} ({rig})")
     return name
 
 
