@@ -610,17 +610,22 @@ def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):
     come from NAME; channel, rate and units from the file where it says them. Then
     `pamrig analyze` finds the start, steady window and switch-off in the signal.
     """
-    from .importers import ImportProblem, import_recording
+    from .importers import ImportProblem, ImportWriteError, import_recording
 
     try:
         imp = import_recording(src, name, channel=channel, rate_hz=rate_hz, units=units,
                                rpm_per_volt=rpm_per_volt, out_dir=out_dir)
     except ImportProblem as exc:
         raise click.UsageError(str(exc)) from None
+    except ImportWriteError as exc:   # what the OS refused (a read-only folder, a full disk): exit 1
+        raise click.ClickException(str(exc)) from None
     click.echo(f"{imp.path}  ({imp.n_samples} samples of {imp.channel!r} at {imp.rate_hz:g} Hz "
                f"[{imp.rate_from}], {imp.units}, {imp.rpm_per_volt:g} rpm/V)")
     from .analyze import analyze_path, headline
-    click.echo(headline(analyze_path(imp.path)))
+    try:
+        _echo_out(headline(analyze_path(imp.path)))
+    except Exception as exc:  # the recording is imported; the figures are a bonus, as for a run
+        _echo_err(f"(no figures: {one_line(str(exc))})")
 
 
 @main.command()

@@ -17,7 +17,9 @@ import bisect
 import io
 import logging
 import math
+import os
 import re
+import secrets
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -843,6 +845,11 @@ def choose_channel(src: Source, channel: str | None) -> Channel:
 
 
 # ------------------------------------------------------------------ into a run file
+class ImportWriteError(Exception):
+    """The run file could not be written (a read-only folder, a full disk): one line, exit 1;
+    nothing is left behind."""
+
+
 @dataclass
 class Imported:
     path: Path
@@ -854,6 +861,21 @@ class Imported:
     units: str
     rpm_per_volt: float
     n_samples: int
+
+
+@dataclass
+class _Plan:
+    """What goes into the run file: the channel, its rate, units and tacho constant, and
+    where each came from."""
+
+    ch: Channel
+    rate: float
+    rate_from: str
+    factor: float          # samples -> volts
+    canonical: str         # the channel's units, as pamrig names them
+    units_from: str
+    k_n: float
+    k_from: str
 
 
 def _positive(value: float | None, option: str) -> None:
@@ -868,10 +890,11 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
 
     The tacho signal is stored in volts (rpm divided by ``rpm_per_volt``); the rate,
     channel and units come from the file where it says them, the options win. The run
-    file is never overwritten; a failed import leaves no file behind.
+    file is written under a hidden name (``.NAME.h5.PID-XXXX.part``) and given its name
+    once complete; it is never overwritten. A failed or interrupted import leaves no file
+    behind, nor a folder it made.
     """
-    from .provenance import collect, sha256_file
-    from .runfile import RunWriter, SignalSpec
+    from .interrupts import deferred
 
     name = _motor_name(name_text)
     _positive(rate_hz, "--rate")
@@ -879,37 +902,45 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
     src = open_source(Path(src_path))
     folder = _Folder(Path(out_dir))
     try:
-        ch = choose_channel(src, channel)
-        rate = rate_hz or ch.rate_hz
-        if rate is None:
-            raise ImportProblem(f"{src.path}: the file does not say the sample rate of {ch.name!r}; "
-                                f"give it with --rate HZ")
-        k_n = rpm_per_volt or ch.rpm_per_volt or DEFAULT_RPM_PER_VOLT
-        k_from = "--rpm-per-volt" if rpm_per_volt else ("the file" if ch.rpm_per_volt else
-                                                        "the lab's generator (default)")
-        factor, canonical = _to_volts(src, ch, units, k_n)
-        name, path = _new_run_path(Path(out_dir), name)
-        source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
-                  "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
-        parameters = {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
-        rate_from = "--rate" if rate_hz else ch.rate_from
-        config = {"import": {"format": src.format, "channel": ch.name, "rate_hz": rate,
-                             "rate_from": rate_from,
-                             "units": canonical, "units_from": "--units" if units else
-                             ("the file" if ch.units else "assumed (the file does not say)"),
-                             "rpm_per_volt": k_n, "rpm_per_volt_from": k_from}}
-        writer = RunWriter(path, name=name.format(), protocol=name.protocol, rig="motor", backend="import",
-                           parameters=parameters, config=config,
-                           signals=[SignalSpec("tacho_v", "V", rate, attrs=(("rpm_per_volt", k_n),))],
-                           pamrig_version=_version(), provenance=collect(source=source))
-        n = _write_samples(writer, path, src, ch, factor)
-    except ImportProblem:
+        plan = _plan(src, channel, rate_hz, units, rpm_per_volt)
+        # a Ctrl-C is acted on between chunks (raised inside h5py it could be lost)
+        with deferred() as ctrl_c:
+            name, path, n = _write_run(src, plan, name, Path(out_dir), ctrl_c.check)
+    except BaseException:
         folder.remove_if_made()
         raise
     finally:
         src.close()
-    return Imported(path, name.format(), src.format, ch.name, rate, rate_from,
-                    canonical, k_n, n)
+    return Imported(path, name.format(), src.format, plan.ch.name, plan.rate, plan.rate_from,
+                    plan.canonical, plan.k_n, n)
+
+
+def _plan(src: Source, channel: str | None, rate_hz: float | None, units: str | None,
+          rpm_per_volt: float | None) -> _Plan:
+    """The channel and how to store it, from the file and the options; one line if they do not fit."""
+    ch = choose_channel(src, channel)
+    rate = rate_hz or ch.rate_hz
+    if rate is None:
+        raise ImportProblem(f"{src.path}: the file does not say the sample rate of {ch.name!r}; "
+                            f"give it with --rate HZ")
+    rate_from = "--rate" if rate_hz else ch.rate_from
+    _check_rate(src.path, rate, rate_from)
+    k_n = rpm_per_volt or ch.rpm_per_volt or DEFAULT_RPM_PER_VOLT
+    k_from = "--rpm-per-volt" if rpm_per_volt else ("the file" if ch.rpm_per_volt else
+                                                    "the lab's generator (default)")
+    factor, canonical = _to_volts(src, ch, units, k_n)
+    units_from = "--units" if units else ("the file" if ch.units else "assumed (the file does not say)")
+    return _Plan(ch, rate, rate_from, factor, canonical, units_from, k_n, k_from)
+
+
+def _check_rate(path: Path, rate: float, rate_from: str) -> None:
+    """Refuse a sample rate no run file may declare (pamrig.validate's range)."""
+    from .validate import MAX_RATE_HZ, MIN_RATE_HZ
+
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        where = "--rate" if rate_from == "--rate" else f"{path}: the file's {rate_from}"
+        raise ImportProblem(f"{where} gives a sample rate of {rate:g} Hz (a sample every {1.0 / rate:g} s); "
+                            f"allowed: {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} Hz; nothing imported")
 
 
 def _to_volts(src: Source, ch: Channel, units: str | None, k_n: float) -> tuple[float, str]:
@@ -966,36 +997,153 @@ def _new_run_path(out_dir: Path, name):
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ImportProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
+        raise ImportWriteError(f"cannot create the output folder {out_dir}: {exc.strerror or exc}; "
+                               f"nothing imported") from None
     try:
         return run_file_path(out_dir, name)
     except FileExistsError as exc:
         raise ImportProblem(str(exc)) from None
 
 
-def _write_samples(writer, path: Path, src: Source, ch: Channel, factor: float) -> int:
-    """Every sample of the channel into the run file, in volts; on any failure the file is
-    closed as failed and removed (one line says why)."""
+def _partial_path(path: Path) -> Path:
+    """The hidden name an import is written under (runfile's ``.NAME.h5.PID-XXXX.part``: a
+    run or import in the folder removes it once its process is gone)."""
+    from .runfile import PART_SUFFIX
+    return path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}{PART_SUFFIX}")
+
+
+def _write_run(src: Source, plan: _Plan, name, out_dir: Path, check: Callable[[], None]):
+    """``(name, path, samples)`` of the run file written whole under a hidden name, then
+    given its name (the next free version if another took it meanwhile); ``check`` raises
+    a Ctrl-C that came meanwhile."""
+    given = name.version is not None
+    name, path = _new_run_path(out_dir, name)
+    partial = _partial_path(path)
+    writer = _open_writer(src, plan, name, partial)
+    n = _write_samples(writer, partial, src, plan.ch, plan.factor, check)
+    try:
+        check()
+        name, path = _publish_run(partial, name, path, given)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    return name, path, n
+
+
+def _open_writer(src: Source, plan: _Plan, name, partial: Path):
+    from .provenance import collect, sha256_file
+    from .runfile import RunWriter, SignalSpec
+
+    source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
+              "sha256": sha256_file(src.path), "channel": plan.ch.name, "units": plan.canonical}
+    config = {"import": {"format": src.format, "channel": plan.ch.name, "rate_hz": plan.rate,
+                         "rate_from": plan.rate_from, "units": plan.canonical, "units_from": plan.units_from,
+                         "rpm_per_volt": plan.k_n, "rpm_per_volt_from": plan.k_from}}
+    try:
+        return RunWriter(partial, name=name.format(), protocol=name.protocol, rig="motor", backend="import",
+                         parameters=_parameters(name), config=config,
+                         signals=[SignalSpec("tacho_v", "V", plan.rate, attrs=(("rpm_per_volt", plan.k_n),))],
+                         pamrig_version=_version(), provenance=collect(source=source))
+    except (OSError, RuntimeError) as exc:   # h5py: a read-only folder, a full disk
+        raise ImportWriteError(f"cannot write the run file in {partial.parent}: {_os_reason(exc)}; "
+                               f"nothing imported") from None
+
+
+def _parameters(name) -> dict:
+    return {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
+
+
+def _os_reason(exc: BaseException) -> str:
+    """What the OS said (h5py puts it in a long message: ``error message = '...'``)."""
+    m = re.search(r"error message = '([^']*)'", str(exc))
+    return m.group(1) if m else (getattr(exc, "strerror", None) or _short(exc))
+
+
+def _publish_run(partial: Path, name, path: Path, given: bool):
+    """Give the complete file its name in one step that never replaces a file; if the
+    version was taken meanwhile (another import or run), the next free one, unless the
+    name gave its version."""
+    from .names import next_version
+    from .runfile import _publish
+
+    for _ in range(1000):
+        try:
+            _publish(partial, path)
+            return name, path
+        except FileExistsError:
+            if given:
+                raise ImportProblem(f"{path} was written by another run meanwhile, and a run file is never "
+                                    f"overwritten; nothing imported") from None
+            name = name.with_version(next_version(path.parent, name.base))
+            path = path.with_name(f"{name.format()}.h5")
+            _rename_run(partial, name)
+        except OSError as exc:
+            raise ImportWriteError(f"cannot give the run file its name {path}: {_os_reason(exc)}; "
+                                   f"nothing imported") from None
+    raise ImportProblem(f"{path}: no free version found; nothing imported")
+
+
+def _rename_run(partial: Path, name) -> None:
+    """The run's name (and version) inside its file, for another version."""
+    import h5py
+
+    from .runfile import to_json
+    with h5py.File(partial, "r+") as f:
+        f.attrs["name"] = name.format()
+        f.attrs["parameters"] = to_json(_parameters(name))
+        if "entry/speed" in f:
+            f["entry/speed"].attrs["title"] = name.format()
+
+
+def _write_samples(writer, partial: Path, src: Source, ch: Channel, factor: float,
+                   check: Callable[[], None] = lambda: None) -> int:
+    """Every sample of the channel into the run file, in volts; on any failure (or a
+    Ctrl-C) the file is thrown away and one line says why."""
     n = 0
     try:
         for chunk in ch.chunks():
             volts = np.asarray(chunk, dtype=float) * factor
             _check_readings(volts, n, src, ch)
-            writer.append_block(volts.astype(np.float32)[None, :])
+            _writing(lambda: writer.append_block(volts.astype(np.float32)[None, :]), partial, n)
             n += len(chunk)
+            check()
         if n < MIN_SAMPLES:
             raise ImportProblem(f"{src.path}: channel {ch.name!r} holds {n} samples; nothing to analyze")
-        writer.close("complete")
+        _writing(lambda: writer.close("complete"), partial, n)
     except BaseException as exc:
-        try:
-            writer.close("failed")
-        finally:
-            path.unlink(missing_ok=True)
-        if isinstance(exc, (ImportProblem, KeyboardInterrupt)):
+        _discard(writer, partial)
+        if isinstance(exc, (ImportProblem, ImportWriteError, KeyboardInterrupt)):
             raise
         raise ImportProblem(f"{src.path}: reading {ch.name!r} failed after {n} samples "
                             f"({_short(exc)}); nothing imported") from None
     return n
+
+
+def _writing(step: Callable[[], None], partial: Path, n: int) -> None:
+    """A write to the run file; what the OS refuses (a full disk) as one line."""
+    try:
+        step()
+    except (OSError, RuntimeError) as exc:   # h5py raises either for a failed write
+        final = partial.parent / partial.name[1:].rsplit(".", 2)[0]   # the name it was to get
+        raise ImportWriteError(f"writing the run file {final} stopped after {n} samples "
+                               f"({_os_reason(exc)}); nothing imported") from None
+
+
+def _discard(writer, partial: Path) -> None:
+    """Close and remove the file of an import that failed. Its data are cut off first: on a
+    full disk that frees the room HDF5 needs to close the file (a close that fails leaves
+    HDF5's objects half closed, and freeing them later crashes the process)."""
+    try:
+        os.truncate(partial, 0)
+    except OSError:
+        pass
+    f = writer._f   # the writer's HDF5 file: closed without recording a status, as it goes
+    if f.id.valid:
+        try:
+            f.close()
+        except Exception:   # nothing more can be done for it; the file goes all the same
+            pass
+    partial.unlink(missing_ok=True)
 
 
 def _check_readings(volts: np.ndarray, first: int, src: Source, ch: Channel) -> None:
