@@ -17,7 +17,9 @@ import bisect
 import io
 import logging
 import math
+import os
 import re
+import secrets
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +37,8 @@ CHUNK = 1 << 20
 DEFAULT_RPM_PER_VOLT = RPM_PER_VOLT
 #: a channel shorter than this is a setting, not a signal
 MIN_SAMPLES = 16
+#: a rate read from written times snaps to a rounder one at most this far away (relative)
+SNAP_REL = 1e-4
 #: the widest input range of the supported devices (the USB-6009's +-20 V): a sample beyond
 #: it, or not a number, is not a reading, and pamrig's reader refuses a file that holds one
 MAX_INPUT_V = 20.0
@@ -233,11 +237,7 @@ def open_lvm(path: Path) -> Source:
     channels = []
     for i, col in enumerate(y_cols):
         label = names[col] if col < len(names) and names[col] else f"channel {i + 1}"
-        try:
-            dx = float(deltas[i].replace(decimal, ".")) if deltas[i] else None
-        except ValueError:
-            dx = None
-        rate = 1.0 / dx if dx and dx > 0 else None
+        rate = _step_rate(deltas[i], decimal)
         try:
             expected = int((seg.get("Samples") or [""])[i if i < len(seg.get("Samples", [])) else 0])
         except (ValueError, IndexError):
@@ -485,9 +485,16 @@ class _CsvLayout:
         return line.split(self.delimiter) if self.delimiter else line.split()
 
 
+#: the byte order mark a UTF-8 file may begin with (Excel's "CSV UTF-8"), read as latin-1
+_BOM = "\xef\xbb\xbf"
+
+
 def _csv_layout(path: Path) -> _CsvLayout:
     with open(path, "r", encoding="latin-1", newline="") as fh:
         sample = fh.read(65536)
+    bom = sample.startswith(_BOM)
+    if bom:   # not part of the first column's name; the names are UTF-8
+        sample = _utf8(sample[len(_BOM):])
     lines = [ln for ln in sample.splitlines() if ln.strip()]
     if not lines:
         raise ImportProblem(f"{path}: empty file")
@@ -508,8 +515,8 @@ def _csv_layout(path: Path) -> _CsvLayout:
         raise ImportProblem(f"{path}: row {2 if has_header else 1} is not numbers: {body[0][:60]!r}")
     n_cols = len(first)
     names = header if has_header and len(header) == n_cols else [f"column {i + 1}" for i in range(n_cols)]
-    # skip the header line (and any blank lines before it) exactly, in bytes
-    offset = 0
+    # skip the byte order mark and the header line (and any blank lines before it) exactly, in bytes
+    offset = len(_BOM) if bom and not has_header else 0
     with open(path, "rb") as raw:
         for line in raw if has_header else ():
             offset += len(line)
@@ -518,14 +525,20 @@ def _csv_layout(path: Path) -> _CsvLayout:
     return _CsvLayout(delimiter, decimal, has_header, names, body, offset)
 
 
+def _utf8(text: str) -> str:
+    """Text read as latin-1 that is UTF-8 (a file with a byte order mark), as UTF-8."""
+    return text.encode("latin-1").decode("utf-8", errors="replace")
+
+
 def _csv_time_column(path: Path, csv: _CsvLayout) -> tuple[int | None, float | None, float | None]:
     """The time column (named so, or without a header a first column rising evenly), the
     sample rate [Hz] and the rate in the column's own unit; None each if there is none."""
     n_cols = len(csv.names)
-    # a row that is not numbers is left out here: reading the file refuses it, naming its line
-    head_rows = [v for v in (_numbers(csv.split(r), csv.decimal) for r in csv.body[:200])
-                 if v is not None and len(v) == n_cols]
-    arr = np.array(head_rows)
+    # a row that is not numbers is left out here: reading the file refuses it, naming its line;
+    # the last row read may be cut by the end of what was read
+    rows = [(v, r) for v, r in ((_numbers(csv.split(r), csv.decimal), r) for r in csv.body[:-1] or csv.body)
+            if v is not None and len(v) == n_cols]
+    arr = np.array([v for v, _ in rows])
     time_col = None
     for i, name in enumerate(csv.names):
         key = _ident(re.sub(r"\[.*?\]|\(.*?\)", "", name))
@@ -543,10 +556,52 @@ def _csv_time_column(path: Path, csv: _CsvLayout) -> tuple[int | None, float | N
     steps = np.diff(arr[:, time_col])
     if not np.all(steps > 0):
         raise ImportProblem(f"{path}: the time column {csv.names[time_col]!r} does not rise")
-    rate_file = float((len(arr) - 1) / (arr[-1, time_col] - arr[0, time_col]))
+    written = [csv.split(r)[time_col] for _, r in rows]
+    rate_file = written_rate(arr[:, time_col], np.array([_resolution(c, csv.decimal) for c in written]))
     # the time column in seconds, unless its header says ms
     t_scale = 1e-3 if re.search(r"\bms\b|\[ms\]|\(ms\)", csv.names[time_col]) else 1.0
     return time_col, rate_file / t_scale, rate_file
+
+
+def _resolution(cell: str, decimal: str) -> float:
+    """The step of the last digit a number is written with (``0.000021277`` -> 1e-9,
+    ``2.1276596E-05`` -> 1e-12); 0 if it cannot tell."""
+    m = re.fullmatch(r"[-+]?\d*(?:[.,](\d*))?(?:[eE]([-+]?\d+))?", cell.strip().strip('"'))
+    if not m:
+        return 0.0
+    return 10.0 ** (int(m.group(2) or 0) - len(m.group(1) or ""))
+
+
+def _step_rate(text: str, decimal: str) -> float | None:
+    """The sample rate of a sample interval as written (LVM ``Delta_X``): the rate of fewest
+    significant digits whose interval rounds to the written one (``2.1276596E-5`` -> 47000
+    Hz); None if it is not a positive number."""
+    try:
+        dx = float(text.replace(decimal, ".")) if text else None
+    except ValueError:
+        return None
+    if dx is None or not (math.isfinite(dx) and dx > 0):
+        return None
+    t = np.array([0.0, dx])
+    return written_rate(t, np.array([0.0, _resolution(text, decimal)]))
+
+
+def written_rate(t: np.ndarray, resolution: np.ndarray) -> float:
+    """The sample rate of evenly spaced times ``t`` as written (each to its ``resolution``):
+    the rate of fewest significant digits whose sample times ``t[0] + i / rate`` round to
+    the written ones, i.e. within half a last digit of each (and of ``t[0]``), and within
+    :data:`SNAP_REL` of the mean step's rate. So a time column of 47000 Hz written with 9
+    decimals gives 47000 Hz, not the 46999.995 Hz its rounded times span. Times that no
+    such rate reproduces (a clock's jitter, times too coarse to tell): the mean step's rate."""
+    span = t - t[0]
+    raw = float((len(t) - 1) / span[-1])
+    tol = (resolution + resolution[0]) / 2 * (1 + 1e-6) + 8 * np.finfo(float).eps * np.abs(t)
+    i = np.arange(len(t))
+    for digits in range(1, 16):
+        rate = float(f"{raw:.{digits}g}")
+        if abs(rate - raw) <= SNAP_REL * raw and np.all(np.abs(span - i / rate) <= tol):
+            return rate
+    return raw
 
 
 # ------------------------------------------------------------------ MAT
@@ -599,6 +654,11 @@ def _scalar_of(d: dict, key: str) -> float | None:
         return None
 
 
+#: a MATLAB matrix of at most this many columns (samples along its longer side) is taken
+#: as that many channels, ``name(:,1)``, ``name(:,2)``, ... (as a CSV's columns)
+MAX_MATRIX_COLUMNS = 64
+
+
 def _mat_candidates(tree: dict, make_chunks, prefix: str = "", parents: tuple = ()) -> list[Channel]:
     out = []
     for key, v in tree.items():
@@ -609,22 +669,61 @@ def _mat_candidates(tree: dict, make_chunks, prefix: str = "", parents: tuple = 
             continue
         shape = getattr(v, "shape", ())
         kind = getattr(getattr(v, "dtype", None), "kind", "")
-        if kind not in "fiu" or not shape or len([s for s in shape if s > 1]) != 1:
+        if kind not in "fiu" or not shape or _ident(key) in _TIME_KEYS or max(shape) < MIN_SAMPLES:
+            continue
+        if len(shape) == 2 and 1 < min(shape) <= MAX_MATRIX_COLUMNS:
+            out += _matrix_channels(tree, key, v, prefix, parents)
+            continue
+        if len([s for s in shape if s > 1]) != 1:
             continue
         n = int(max(shape))
-        if n < MIN_SAMPLES or _ident(key) in _TIME_KEYS:
-            continue
         name = prefix.rstrip(".") if key == "data" and prefix else f"{prefix}{key}"
-        rate, rate_from = _rate_of(tree, n, prefix)
-        for p in reversed(parents):   # a rate at an outer level applies to what it holds
-            if rate is None:
-                rate, rate_from = _rate_of(p, n)
-        units = next((_text_of(tree[k]) for k in tree if _ident(k) in _UNIT_KEYS and _text_of(tree[k])), None)
-        if units is None and f"{key}_units" in tree:
-            units = _text_of(tree[f"{key}_units"])
-        k_n = _scalar_of(tree, "rpm_per_volt")
+        rate, rate_from, units, k_n = _mat_meta(tree, key, n, prefix, parents)
         out.append(Channel(name, make_chunks(v, n), n, rate, rate_from, units, k_n))
     return out
+
+
+def _mat_meta(tree: dict, key: str, n: int, prefix: str, parents: tuple):
+    """``(rate, rate_from, units, rpm_per_volt)`` of the variable ``key`` of ``n`` samples,
+    from what is beside it (or, for the rate, at an outer level)."""
+    rate, rate_from = _rate_of(tree, n, prefix)
+    for p in reversed(parents):   # a rate at an outer level applies to what it holds
+        if rate is None:
+            rate, rate_from = _rate_of(p, n)
+    units = next((_text_of(tree[k]) for k in tree if _ident(k) in _UNIT_KEYS and _text_of(tree[k])), None)
+    if units is None and f"{key}_units" in tree:
+        units = _text_of(tree[f"{key}_units"])
+    return rate, rate_from, units, _scalar_of(tree, "rpm_per_volt")
+
+
+def _matrix_channels(tree: dict, key: str, v, prefix: str, parents: tuple) -> list[Channel]:
+    """The columns of a matrix of samples as channels ``key(:,k)``; a first column that
+    rises evenly is its time (the rate), not a channel."""
+    n, cols = int(max(v.shape)), int(min(v.shape))
+    rate, rate_from, units, k_n = _mat_meta(tree, key, n, prefix, parents)
+    first = 0
+    head = _matrix_column(v, 0, 0, min(n, 100000))
+    steps = np.diff(head)
+    if rate is None and np.all(steps > 0) and np.ptp(steps) <= 0.01 * np.mean(steps):
+        rate, rate_from, first = float((len(head) - 1) / (head[-1] - head[0])), f"time column {prefix}{key}(:,1)", 1
+    return [Channel(f"{prefix}{key}(:,{c + 1})", _matrix_chunks(v, c, n), n, rate, rate_from, units, k_n)
+            for c in range(first, cols)]
+
+
+def _matrix_column(v, col: int, a: int, b: int) -> np.ndarray:
+    """Samples ``a:b`` of column ``col`` (from 0) of a matrix whose longer side is the samples'."""
+    if isinstance(v, _Lazy):   # HDF5 holds a MATLAB matrix transposed
+        ds = v.ds
+        return np.asarray(ds[col, a:b] if ds.shape[1] >= ds.shape[0] else ds[a:b, col], dtype=float)
+    arr = np.asarray(v)
+    return np.asarray(arr[a:b, col] if arr.shape[0] >= arr.shape[1] else arr[col, a:b], dtype=float)
+
+
+def _matrix_chunks(v, col: int, n: int):
+    def gen():
+        for a in range(0, n, CHUNK):
+            yield _matrix_column(v, col, a, min(n, a + CHUNK))
+    return gen
 
 
 def _open_mat5(path: Path) -> Source:
@@ -730,8 +829,15 @@ def choose_channel(src: Source, channel: str | None) -> Channel:
         raise ImportProblem(f"{src.path} has {len(src.channels)} channels; choose one with --channel: "
                             + "; ".join(c.describe() for c in src.channels))
     for c in src.channels:
-        if channel in (c.name, c.name.rsplit("/", 1)[-1]):
+        if channel == c.name:
             return c
+    bare = [c for c in src.channels if channel == c.name.rsplit("/", 1)[-1]]
+    if len(bare) > 1:   # a TDMS channel's name in several groups
+        raise ImportProblem(f"--channel {channel!r} is in {len(bare)} groups of {src.path}: "
+                            + "; ".join(c.describe() for c in bare) + f"; give its group too "
+                            f"(--channel {bare[0].name})")
+    if bare:
+        return bare[0]
     if channel.isdigit() and 1 <= int(channel) <= len(src.channels):
         return src.channels[int(channel) - 1]
     raise ImportProblem(f"--channel {channel!r} is not in {src.path}; it has: "
@@ -739,6 +845,11 @@ def choose_channel(src: Source, channel: str | None) -> Channel:
 
 
 # ------------------------------------------------------------------ into a run file
+class ImportWriteError(Exception):
+    """The run file could not be written (a read-only folder, a full disk): one line, exit 1;
+    nothing is left behind."""
+
+
 @dataclass
 class Imported:
     path: Path
@@ -750,6 +861,21 @@ class Imported:
     units: str
     rpm_per_volt: float
     n_samples: int
+
+
+@dataclass
+class _Plan:
+    """What goes into the run file: the channel, its rate, units and tacho constant, and
+    where each came from."""
+
+    ch: Channel
+    rate: float
+    rate_from: str
+    factor: float          # samples -> volts
+    canonical: str         # the channel's units, as pamrig names them
+    units_from: str
+    k_n: float
+    k_from: str
 
 
 def _positive(value: float | None, option: str) -> None:
@@ -764,10 +890,11 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
 
     The tacho signal is stored in volts (rpm divided by ``rpm_per_volt``); the rate,
     channel and units come from the file where it says them, the options win. The run
-    file is never overwritten; a failed import leaves no file behind.
+    file is written under a hidden name (``.NAME.h5.PID-XXXX.part``) and given its name
+    once complete; it is never overwritten. A failed or interrupted import leaves no file
+    behind, nor a folder it made.
     """
-    from .provenance import collect, sha256_file
-    from .runfile import RunWriter, SignalSpec
+    from .interrupts import deferred
 
     name = _motor_name(name_text)
     _positive(rate_hz, "--rate")
@@ -775,37 +902,45 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
     src = open_source(Path(src_path))
     folder = _Folder(Path(out_dir))
     try:
-        ch = choose_channel(src, channel)
-        rate = rate_hz or ch.rate_hz
-        if rate is None:
-            raise ImportProblem(f"{src.path}: the file does not say the sample rate of {ch.name!r}; "
-                                f"give it with --rate HZ")
-        k_n = rpm_per_volt or ch.rpm_per_volt or DEFAULT_RPM_PER_VOLT
-        k_from = "--rpm-per-volt" if rpm_per_volt else ("the file" if ch.rpm_per_volt else
-                                                        "the lab's generator (default)")
-        factor, canonical = _to_volts(src, ch, units, k_n)
-        name, path = _new_run_path(Path(out_dir), name)
-        source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
-                  "sha256": sha256_file(src.path), "channel": ch.name, "units": canonical}
-        parameters = {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
-        rate_from = "--rate" if rate_hz else ch.rate_from
-        config = {"import": {"format": src.format, "channel": ch.name, "rate_hz": rate,
-                             "rate_from": rate_from,
-                             "units": canonical, "units_from": "--units" if units else
-                             ("the file" if ch.units else "assumed (the file does not say)"),
-                             "rpm_per_volt": k_n, "rpm_per_volt_from": k_from}}
-        writer = RunWriter(path, name=name.format(), protocol=name.protocol, rig="motor", backend="import",
-                           parameters=parameters, config=config,
-                           signals=[SignalSpec("tacho_v", "V", rate, attrs=(("rpm_per_volt", k_n),))],
-                           pamrig_version=_version(), provenance=collect(source=source))
-        n = _write_samples(writer, path, src, ch, factor)
-    except ImportProblem:
+        plan = _plan(src, channel, rate_hz, units, rpm_per_volt)
+        # a Ctrl-C is acted on between chunks (raised inside h5py it could be lost)
+        with deferred() as ctrl_c:
+            name, path, n = _write_run(src, plan, name, Path(out_dir), ctrl_c.check)
+    except BaseException:
         folder.remove_if_made()
         raise
     finally:
         src.close()
-    return Imported(path, name.format(), src.format, ch.name, rate, rate_from,
-                    canonical, k_n, n)
+    return Imported(path, name.format(), src.format, plan.ch.name, plan.rate, plan.rate_from,
+                    plan.canonical, plan.k_n, n)
+
+
+def _plan(src: Source, channel: str | None, rate_hz: float | None, units: str | None,
+          rpm_per_volt: float | None) -> _Plan:
+    """The channel and how to store it, from the file and the options; one line if they do not fit."""
+    ch = choose_channel(src, channel)
+    rate = rate_hz or ch.rate_hz
+    if rate is None:
+        raise ImportProblem(f"{src.path}: the file does not say the sample rate of {ch.name!r}; "
+                            f"give it with --rate HZ")
+    rate_from = "--rate" if rate_hz else ch.rate_from
+    _check_rate(src.path, rate, rate_from)
+    k_n = rpm_per_volt or ch.rpm_per_volt or DEFAULT_RPM_PER_VOLT
+    k_from = "--rpm-per-volt" if rpm_per_volt else ("the file" if ch.rpm_per_volt else
+                                                    "the lab's generator (default)")
+    factor, canonical = _to_volts(src, ch, units, k_n)
+    units_from = "--units" if units else ("the file" if ch.units else "assumed (the file does not say)")
+    return _Plan(ch, rate, rate_from, factor, canonical, units_from, k_n, k_from)
+
+
+def _check_rate(path: Path, rate: float, rate_from: str) -> None:
+    """Refuse a sample rate no run file may declare (pamrig.validate's range)."""
+    from .validate import MAX_RATE_HZ, MIN_RATE_HZ
+
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        where = "--rate" if rate_from == "--rate" else f"{path}: the file's {rate_from}"
+        raise ImportProblem(f"{where} gives a sample rate of {rate:g} Hz (a sample every {1.0 / rate:g} s); "
+                            f"allowed: {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} Hz; nothing imported")
 
 
 def _to_volts(src: Source, ch: Channel, units: str | None, k_n: float) -> tuple[float, str]:
@@ -824,21 +959,34 @@ class _Folder:
         self.path, self.existed = path, path.exists()
 
     def remove_if_made(self) -> None:
-        if not self.existed and self.path.is_dir() and not any(self.path.iterdir()):
-            self.path.rmdir()
+        try:
+            if not self.existed and self.path.is_dir() and not any(self.path.iterdir()):
+                self.path.rmdir()
+        except OSError:   # taken over meanwhile, or a file system gone: leave it
+            pass
+
+
+#: how the messages call the rigs (drivers.rigs)
+_RIG_WORDS = {"motor": "the 5/2 motor", "motor-2v": "the two-valve motor", "arm": "the arm"}
 
 
 def _motor_name(name_text: str):
-    """The parsed name of a motor experiment (what pamrig import brings in), or one line."""
+    """The parsed name of an experiment on the 5/2 motor (what pamrig import brings in), or one line."""
+    from .kinds import get
     from .names import NameError_, parse
 
     try:
         name = parse(name_text)
     except NameError_ as exc:
         raise ImportProblem(str(exc)) from None
-    if getattr(name, "rig", None) != "motor":
-        raise ImportProblem(f"{name_text}: pamrig import brings in the motor's tacho recordings "
-                            f"(running and vibration tests); {name.protocol} is an arm experiment")
+    kind = get(name.protocol)
+    rigs = kind.runs_on if kind is not None else (getattr(name, "rig", ""),)
+    if "motor" not in rigs:
+        rig = rigs[0] if rigs else "?"
+        what = kind.title[0].lower() + kind.title[1:] if kind is not None else f"a {name.protocol} experiment"
+        raise ImportProblem(f"{name_text}: pamrig import brings in the 5/2 motor's tacho recordings (running "
+                            f"and vibration tests); {name_text} is a {what}, an experiment of "
+                            f"{_RIG_WORDS.get(rig, 'the rig')} ({rig})")
     return name
 
 
@@ -849,36 +997,153 @@ def _new_run_path(out_dir: Path, name):
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ImportProblem(f"cannot create the output folder {out_dir}: {exc.strerror}") from None
+        raise ImportWriteError(f"cannot create the output folder {out_dir}: {exc.strerror or exc}; "
+                               f"nothing imported") from None
     try:
         return run_file_path(out_dir, name)
     except FileExistsError as exc:
         raise ImportProblem(str(exc)) from None
 
 
-def _write_samples(writer, path: Path, src: Source, ch: Channel, factor: float) -> int:
-    """Every sample of the channel into the run file, in volts; on any failure the file is
-    closed as failed and removed (one line says why)."""
+def _partial_path(path: Path) -> Path:
+    """The hidden name an import is written under (runfile's ``.NAME.h5.PID-XXXX.part``: a
+    run or import in the folder removes it once its process is gone)."""
+    from .runfile import PART_SUFFIX
+    return path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}{PART_SUFFIX}")
+
+
+def _write_run(src: Source, plan: _Plan, name, out_dir: Path, check: Callable[[], None]):
+    """``(name, path, samples)`` of the run file written whole under a hidden name, then
+    given its name (the next free version if another took it meanwhile); ``check`` raises
+    a Ctrl-C that came meanwhile."""
+    given = name.version is not None
+    name, path = _new_run_path(out_dir, name)
+    partial = _partial_path(path)
+    writer = _open_writer(src, plan, name, partial)
+    n = _write_samples(writer, partial, src, plan.ch, plan.factor, check)
+    try:
+        check()
+        name, path = _publish_run(partial, name, path, given)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    return name, path, n
+
+
+def _open_writer(src: Source, plan: _Plan, name, partial: Path):
+    from .provenance import collect, sha256_file
+    from .runfile import RunWriter, SignalSpec
+
+    source = {"file": str(src.path.resolve()), "size": src.path.stat().st_size,
+              "sha256": sha256_file(src.path), "channel": plan.ch.name, "units": plan.canonical}
+    config = {"import": {"format": src.format, "channel": plan.ch.name, "rate_hz": plan.rate,
+                         "rate_from": plan.rate_from, "units": plan.canonical, "units_from": plan.units_from,
+                         "rpm_per_volt": plan.k_n, "rpm_per_volt_from": plan.k_from}}
+    try:
+        return RunWriter(partial, name=name.format(), protocol=name.protocol, rig="motor", backend="import",
+                         parameters=_parameters(name), config=config,
+                         signals=[SignalSpec("tacho_v", "V", plan.rate, attrs=(("rpm_per_volt", plan.k_n),))],
+                         pamrig_version=_version(), provenance=collect(source=source))
+    except (OSError, RuntimeError) as exc:   # h5py: a read-only folder, a full disk
+        raise ImportWriteError(f"cannot write the run file in {partial.parent}: {_os_reason(exc)}; "
+                               f"nothing imported") from None
+
+
+def _parameters(name) -> dict:
+    return {**name.parameters(), **({"suffix": name.suffix} if name.suffix else {})}
+
+
+def _os_reason(exc: BaseException) -> str:
+    """What the OS said (h5py puts it in a long message: ``error message = '...'``)."""
+    m = re.search(r"error message = '([^']*)'", str(exc))
+    return m.group(1) if m else (getattr(exc, "strerror", None) or _short(exc))
+
+
+def _publish_run(partial: Path, name, path: Path, given: bool):
+    """Give the complete file its name in one step that never replaces a file; if the
+    version was taken meanwhile (another import or run), the next free one, unless the
+    name gave its version."""
+    from .names import next_version
+    from .runfile import _publish
+
+    for _ in range(1000):
+        try:
+            _publish(partial, path)
+            return name, path
+        except FileExistsError:
+            if given:
+                raise ImportProblem(f"{path} was written by another run meanwhile, and a run file is never "
+                                    f"overwritten; nothing imported") from None
+            name = name.with_version(next_version(path.parent, name.base))
+            path = path.with_name(f"{name.format()}.h5")
+            _rename_run(partial, name)
+        except OSError as exc:
+            raise ImportWriteError(f"cannot give the run file its name {path}: {_os_reason(exc)}; "
+                                   f"nothing imported") from None
+    raise ImportProblem(f"{path}: no free version found; nothing imported")
+
+
+def _rename_run(partial: Path, name) -> None:
+    """The run's name (and version) inside its file, for another version."""
+    import h5py
+
+    from .runfile import to_json
+    with h5py.File(partial, "r+") as f:
+        f.attrs["name"] = name.format()
+        f.attrs["parameters"] = to_json(_parameters(name))
+        if "entry/speed" in f:
+            f["entry/speed"].attrs["title"] = name.format()
+
+
+def _write_samples(writer, partial: Path, src: Source, ch: Channel, factor: float,
+                   check: Callable[[], None] = lambda: None) -> int:
+    """Every sample of the channel into the run file, in volts; on any failure (or a
+    Ctrl-C) the file is thrown away and one line says why."""
     n = 0
     try:
         for chunk in ch.chunks():
             volts = np.asarray(chunk, dtype=float) * factor
             _check_readings(volts, n, src, ch)
-            writer.append_block(volts.astype(np.float32)[None, :])
+            _writing(lambda: writer.append_block(volts.astype(np.float32)[None, :]), partial, n)
             n += len(chunk)
+            check()
         if n < MIN_SAMPLES:
             raise ImportProblem(f"{src.path}: channel {ch.name!r} holds {n} samples; nothing to analyze")
-        writer.close("complete")
+        _writing(lambda: writer.close("complete"), partial, n)
     except BaseException as exc:
-        try:
-            writer.close("failed")
-        finally:
-            path.unlink(missing_ok=True)
-        if isinstance(exc, (ImportProblem, KeyboardInterrupt)):
+        _discard(writer, partial)
+        if isinstance(exc, (ImportProblem, ImportWriteError, KeyboardInterrupt)):
             raise
         raise ImportProblem(f"{src.path}: reading {ch.name!r} failed after {n} samples "
                             f"({_short(exc)}); nothing imported") from None
     return n
+
+
+def _writing(step: Callable[[], None], partial: Path, n: int) -> None:
+    """A write to the run file; what the OS refuses (a full disk) as one line."""
+    try:
+        step()
+    except (OSError, RuntimeError) as exc:   # h5py raises either for a failed write
+        final = partial.parent / partial.name[1:].rsplit(".", 2)[0]   # the name it was to get
+        raise ImportWriteError(f"writing the run file {final} stopped after {n} samples "
+                               f"({_os_reason(exc)}); nothing imported") from None
+
+
+def _discard(writer, partial: Path) -> None:
+    """Close and remove the file of an import that failed. Its data are cut off first: on a
+    full disk that frees the room HDF5 needs to close the file (a close that fails leaves
+    HDF5's objects half closed, and freeing them later crashes the process)."""
+    try:
+        os.truncate(partial, 0)
+    except OSError:
+        pass
+    f = writer._f   # the writer's HDF5 file: closed without recording a status, as it goes
+    if f.id.valid:
+        try:
+            f.close()
+        except Exception:   # nothing more can be done for it; the file goes all the same
+            pass
+    partial.unlink(missing_ok=True)
 
 
 def _check_readings(volts: np.ndarray, first: int, src: Source, ch: Channel) -> None:
