@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import h5py
 import numpy as np
 
+from .h5write import abandon, discard, errno_of, reason, write_error
 from .validate import FORMAT, FORMAT_VERSION, STATUSES, RunFileError, check_structure, damaged, open_h5
 
 KIND_LEN = 32
@@ -145,8 +146,7 @@ class RunWriter:
         # header, and two runs never get the same version
         _remove_stale_parts(self.path.parent)
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}-{secrets.token_hex(4)}{PART_SUFFIX}")
-        self._f = h5py.File(tmp, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
-        f = self._f
+        self._f = f = _create_part(tmp)
         try:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
@@ -175,13 +175,23 @@ class RunWriter:
             f.swmr_mode = True
             f.flush()
             _publish(tmp, self.path)
-        except BaseException:
-            f.close()
-            tmp.unlink(missing_ok=True)
-            raise
+        except BaseException as exc:
+            err = _give_up_set_up(f, tmp, exc)
+            if err is None:
+                raise
+            raise err from None
+        self._start_stream()
+
+    def _start_stream(self) -> None:
         self.samples_written = 0
         self.sim_samples_written = 0
         self._closed = False
+        #: the first write that failed (then nothing more is written but the final status)
+        self.failure: OSError | None = None
+        #: samples, simulated samples and events on disk: what the last flush wrote
+        self._flushed = (0, 0, 0)
+        #: events not yet on disk (written again if a write fails before they are)
+        self._unflushed: list[np.ndarray] = []
 
     @staticmethod
     def _create(group: h5py.Group, s: SignalSpec) -> h5py.Dataset:
@@ -200,7 +210,20 @@ class RunWriter:
         ds[start:start + n] = values
 
     def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None:
-        """Append one block: ``data[i]`` is signal ``i``'s samples; ``sim_states`` by name."""
+        """Append one block: ``data[i]`` is signal ``i``'s samples; ``sim_states`` by name.
+        A write that fails raises the ``OSError`` it is (:attr:`failure`); the file then
+        takes no more samples."""
+        if self.failure is not None:
+            raise self.failure
+        try:
+            self._write_block(data, sim_states)
+            self._f.flush()
+        except Exception as exc:
+            raise self._failed(exc) from None
+        self._flushed = (self.samples_written, self.sim_samples_written, self._events.shape[0])
+        self._unflushed.clear()
+
+    def _write_block(self, data: np.ndarray, sim_states: dict | None) -> None:
         n = data.shape[1]
         for ds, row in zip(self._signals, data):
             self._append(ds, self.samples_written, row)
@@ -212,35 +235,181 @@ class RunWriter:
                 self._append(ds, self.sim_samples_written, values)
                 m = values.shape[0]
             self.sim_samples_written += m or 0
-        self._f.flush()
+
+    def _failed(self, exc: BaseException) -> BaseException:
+        """Note the first write that failed; the error to raise for ``exc``."""
+        err = write_error(exc)
+        if err is None:
+            return exc
+        if self.failure is None:
+            self.failure = err
+        return self.failure
 
     def append_event(self, t_s: float, kind: str, detail: str = "") -> None:
         row = np.array([(t_s, _fixed(kind, KIND_LEN), _fixed(detail, DETAIL_LEN))], dtype=EVENT_DTYPE)
-        n = self._events.shape[0]
-        self._events.resize((n + 1,))
-        self._events[n:n + 1] = row  # flushed with the next block (or on close)
+        self._unflushed.append(row)
+        if self.failure is None:   # after a failed write it is written with the final status
+            try:
+                self._write_events([row])   # flushed with the next block (or on close)
+            except Exception as exc:
+                raise self._failed(exc) from None
+
+    def _write_events(self, rows: list[np.ndarray]) -> None:
+        for row in rows:
+            n = self._events.shape[0]
+            self._events.resize((n + 1,))
+            self._events[n:n + 1] = row
 
     def close(self, status: str) -> None:
-        """End the stream and record the final status (``complete``, ``aborted``, ``failed``)."""
+        """End the stream and record the final status (``complete``, ``aborted``, ``failed``).
+
+        After a failed write the file keeps what the disk holds; its status is set if that
+        can still be written, else :class:`OSError` says so (the file says ``running``)."""
         if self._closed:
             return
         if status not in STATUSES:
             raise ValueError(f"status {status!r}; allowed: {', '.join(STATUSES)}")
         self._closed = True
-        try:
-            self._f.flush()
-        finally:
-            self._f.close()
-        with h5py.File(self.path, "r+", libver="latest") as f:
-            f.attrs["status"] = status
-            f.attrs["finished_utc"] = utc_now()
-            f.flush()
+        in_place = False
+        if self.failure is None:
             try:
-                from .nexus import write_default_plot
-                write_default_plot(f)
-            except Exception as exc:  # a viewer's quick look; the run is recorded without it
-                import logging
-                logging.getLogger(__name__).warning("%s: no NeXus default plot: %s", self.path, exc)
+                self._f.flush()
+                in_place = self._set_status(status)
+            except Exception as exc:
+                if self._failed(exc) is not self.failure:
+                    raise
+        if self.failure is not None:
+            self._close_after_failure(status)
+            return
+        self._f.close()
+        self._finish(status, in_place)
+
+    def _set_status(self, status: str) -> bool:
+        """Write the final status in place, in the SWMR session (a full disk cannot stop
+        that); False if this HDF5 does not modify attributes there."""
+        try:
+            self._f.attrs.modify("status", status)
+            self._f.attrs.modify("finished_utc", utc_now())
+        except Exception as exc:
+            if errno_of(exc) is not None:   # the disk refused it
+                raise
+            return False
+        self._f.flush()
+        return True
+
+    def _close_after_failure(self, status: str) -> None:
+        """Drop what the disk did not take, then write the events and the status in place;
+        if even that cannot be written, let the file go as the disk holds it."""
+        f = self._f
+        samples, sim_samples, events = self._flushed
+        try:
+            for ds in self._signals:
+                ds.resize((samples, *ds.shape[1:]))
+            for ds in self._sim:
+                ds.resize((sim_samples, *ds.shape[1:]))
+            self._events.resize((events,))
+            f.flush()   # nothing but chunks already on disk left to write
+            self.samples_written, self.sim_samples_written = samples, sim_samples
+            self._write_events(self._unflushed)
+            f.attrs.modify("status", status)
+            f.attrs.modify("finished_utc", utc_now())
+            f.flush()
+        except Exception:
+            abandon(f)
+            err = self.failure or OSError(errno.EIO, "write failed")
+            raise OSError(err.errno, f"the file's status could not be written (it says running); the "
+                                     f"{samples} samples on disk are kept") from None
+        f.close()
+
+    def _finish(self, status: str, in_place: bool) -> None:
+        """The final status (unless written in place), and the viewers' quick look if the
+        disk has room for it (else the file is not opened again)."""
+        room = _room_for_plot(self.path, self.samples_written)
+        if in_place and not room:
+            _no_plot(self.path, "the disk is nearly full")
+            return
+        try:
+            with h5py.File(self.path, "r+", libver="latest") as f:
+                if not in_place:
+                    f.attrs["status"] = status
+                    f.attrs["finished_utc"] = utc_now()
+                    f.flush()
+                if room:
+                    _write_plot(f)
+        except Exception as exc:
+            err = write_error(exc)
+            if err is None:
+                raise
+            raise OSError(err.errno, f"{reason(err)}: the file's status could not be written") from None
+
+
+def _no_plot(path: Path, why: object) -> None:
+    import logging
+    text = str(why)
+    logging.getLogger(__name__).warning("%s: no NeXus default plot: %s", path,
+                                        text.splitlines()[0] if text else repr(why))
+
+
+def _write_plot(f: h5py.File) -> None:
+    """The viewers' quick look; the run is recorded without it if it cannot be written."""
+    try:
+        from .nexus import write_default_plot
+        write_default_plot(f)
+        f.flush()
+    except Exception as exc:
+        _drop_plot(f)
+        _no_plot(Path(f.filename), exc)
+
+
+#: free space the quick look leaves on the disk at the least [bytes]
+PLOT_MARGIN_BYTES = 1 << 20
+
+
+def _room_for_plot(path: Path, samples: int) -> bool:
+    """Whether the disk has room for the quick look and a margin."""
+    from .nexus import MAX_POINTS
+    need = 2 * 4 * min(samples, MAX_POINTS) + PLOT_MARGIN_BYTES
+    try:
+        st = os.statvfs(path)
+    except (OSError, AttributeError):   # no statvfs: try
+        return True
+    return st.f_bavail * st.f_frsize >= need
+
+
+def _drop_plot(f: h5py.File) -> None:
+    """Remove a quick look that could not be written whole (the file closes without it)."""
+    try:
+        if "entry" in f:
+            del f["entry"]
+        f.flush()
+    except Exception:
+        pass
+
+
+def _create_part(tmp: Path) -> h5py.File:
+    """The hidden file a run file is set up in; a write error (e.g. no room for the
+    superblock) is the ``OSError`` it is, and leaves nothing behind."""
+    try:
+        return h5py.File(tmp, "x", libver="latest", rdcc_nbytes=CHUNK_CACHE_BYTES)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        err = write_error(exc)
+        if err is None:
+            raise
+        raise err from None
+
+
+def _give_up_set_up(f: h5py.File, tmp: Path, exc: BaseException) -> OSError | None:
+    """A run file whose set-up failed: closed and removed; one that cannot be written is
+    let go (closing it could crash) and its space freed. The write error, if it is one."""
+    err = write_error(exc)
+    if err is None or isinstance(exc, FileExistsError):
+        f.close()
+        tmp.unlink(missing_ok=True)
+        return None
+    abandon(f)
+    discard(tmp)
+    return err
 
 
 # ---------------------------------------------------------------- reading

@@ -7,7 +7,6 @@ Every exit path leaves the rig in its safe state and the file with a true
 
 from __future__ import annotations
 
-import errno
 import os
 import signal
 from collections.abc import Callable, Iterator
@@ -31,6 +30,7 @@ from .interrupts import deferred
 from .kinds import Kind, NameError_, ParameterError, kind_of, parse
 from .kinds.base import ExperimentName
 from .names import next_version, run_file_path
+from .h5write import reason
 from .runfile import RunWriter, SignalSpec
 
 #: exit statuses (a bad name or option exits 2, through click)
@@ -210,18 +210,26 @@ def _check_parameter_set(request: RunRequest, cfg: Config, rig: str) -> None:
 
 
 class _DescribedSink:
-    """Records each row as its stream describes it: the reading, or ``scale * reading + offset``."""
+    """Records each row as its stream describes it: the reading, or ``scale * reading + offset``.
+    A block the file cannot take puts the rig in its safe state at once, before anything
+    else is tried: the run cannot go on unrecorded."""
 
-    def __init__(self, writer: RunWriter, described: list[DataDescriptor]):
+    def __init__(self, writer: RunWriter, described: list[DataDescriptor], rig: Rig | None = None):
         self.writer = writer
         self.described = described
         self.identity = all(d.identity for d in described)
+        self.rig = rig
 
     def append_block(self, data: np.ndarray, sim_states: dict | None = None) -> None:
         if not self.identity:
             data = np.stack([row if d.identity else row * d.scale + d.offset
                              for d, row in zip(self.described, data)])
-        self.writer.append_block(data, sim_states)
+        try:
+            self.writer.append_block(data, sim_states)
+        except OSError:
+            if self.rig is not None:
+                _safe_state(self.rig, _Result())   # a failure is said again by the run's own
+            raise
 
     def append_event(self, t_s: float, kind: str, detail: str = "") -> None:
         self.writer.append_event(t_s, kind, detail)
@@ -254,8 +262,7 @@ def _failure(exc: BaseException, path: Path) -> tuple[str, int, str]:
     if isinstance(exc, DriverError):
         return "failed", EXIT_FAILED, str(exc)
     if isinstance(exc, OSError):
-        reason = "the disk is full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
-        return "failed", EXIT_FAILED, f"writing {path} failed: {reason}"
+        return "failed", EXIT_FAILED, f"writing {path} failed: {reason(exc)}"
     return "failed", EXIT_FAILED, f"{type(exc).__name__}: {exc}"
 
 
@@ -280,7 +287,10 @@ class _Record:
         try:
             self.writer.close(result.status)
         except Exception as exc:  # e.g. disk full: the SWMR file stays readable
-            result.fail(f"closing {self.path} failed: {exc}")
+            text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            if self.writer.failure is not None and result.message:   # the reason is said: add the file's fate
+                result.message = f"{result.message}; {text}"
+            result.fail(f"closing {self.path} failed: {text}")
 
 
 #: the signal (SIGTERM or SIGHUP) that asked this process to end during a run, once one did
@@ -408,6 +418,8 @@ def _open_writer(plan: Plan, rig: Rig, seed: int | None, explicit: bool) -> tupl
             folder = plan.path.parent
             plan.name = plan.name.with_version(max((plan.name.version or 0) + 1, next_version(folder, plan.name.base)))
             plan.path = folder / f"{plan.name.format()}.h5"
+        except OSError as exc:   # e.g. no room for the file's header: nothing recorded, no file left
+            raise RunFailed(f"cannot create {plan.path}: {reason(exc)}; nothing recorded") from None
     raise RunFailed(f"no free version of {plan.name.base} in {plan.path.parent} after {VERSION_ATTEMPTS} attempts")
 
 
@@ -425,7 +437,7 @@ def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed
     with deferred() as creating:   # h5py, and the rig's first compiled calls: until the session exists
         record.writer, described = _open_writer(plan, rig, seed, explicit=parse(request.name).version is not None)
         record.path = plan.path
-        session = Session(rig, _DescribedSink(record.writer, described), progress)
+        session = Session(rig, _DescribedSink(record.writer, described, rig), progress)
     record.session = session
     creating.check()
     plan.experiment.run(session)
