@@ -633,7 +633,7 @@ def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):
 @click.option("--with-sim", is_flag=True, help="CSV: add a simulated run's true states as columns.")
 def export(file, to, out, mat_version, with_sim):
     """Export a run FILE to MATLAB (.mat, for load) or CSV (signals, and events beside)."""
-    from .export import ExportProblem, export_run
+    from .export import ExportFailed, ExportProblem, export_run
     from .runfile import RunFileError
 
     into_folder = out is not None and out.endswith(("/", os.sep))   # a folder, as the trailing slash says
@@ -642,6 +642,9 @@ def export(file, to, out, mat_version, with_sim):
                                    into_folder)
     except (ExportProblem, RunFileError) as exc:
         raise click.UsageError(str(exc)) from None
+    except ExportFailed as exc:   # stopped on the way (a full disk): nothing left, exit 1
+        _echo_err(f"Error: pamrig export: {one_line(str(exc))}")
+        sys.exit(1)
     for p in written:
         click.echo(f"wrote {p}  ({what})")
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .h5write import abandon, discard, reason, write_error
 from .runfile import RunFile, _plain
 
 #: largest run (all its arrays, as stored) written as a format-5 .mat; above: v7.3
@@ -35,6 +36,10 @@ CHUNK = 1 << 20
 
 class ExportProblem(ValueError):
     """The export cannot be done as asked (exit 2)."""
+
+
+class ExportFailed(RuntimeError):
+    """The export stopped on the way, e.g. the disk is full; none of its files is left (exit 1)."""
 
 
 def _field(key: str) -> str:
@@ -143,9 +148,10 @@ def _h5_class(dtype) -> str:
     return "logical" if dt.kind == "b" else _MATLAB_CLASS[f"{dt.kind}{dt.itemsize}"]
 
 
-def _h5_struct(parent, name: str):
+def _h5_struct(parent, name: str, keep: list):
     import h5py
     g = parent.create_group(name)
+    keep.append(g)
     g.attrs["MATLAB_class"] = np.bytes_("struct")
     return g, h5py
 
@@ -160,35 +166,36 @@ def _h5_finish_struct(g) -> None:
     g.attrs.create("MATLAB_fields", arr, dtype=dt)
 
 
-def _h5_value(g, name: str, v) -> None:
-    """A MATLAB value in MATLAB's v7.3 layout (arrays stored transposed)."""
+def _h5_value(g, name: str, v, keep: list) -> None:
+    """A MATLAB value in MATLAB's v7.3 layout (arrays stored transposed); every object made
+    is added to ``keep`` (see :func:`_export_mat73`)."""
     if isinstance(v, dict):
-        sub, _ = _h5_struct(g, name)
+        sub, _ = _h5_struct(g, name, keep)
         for k, x in v.items():
-            _h5_value(sub, k, x)
+            _h5_value(sub, k, x, keep)
         _h5_finish_struct(sub)
         return
     if isinstance(v, str):
         codes = np.array([ord(c) for c in v], dtype=np.uint16)
         if not codes.size:
-            _h5_empty(g, name, "char")
+            _h5_empty(g, name, "char", keep)
             return
-        ds = g.create_dataset(name, data=codes[:, None])   # a 1 x L row, transposed
+        ds = _h5_dataset(g, name, codes[:, None], keep)   # a 1 x L row, transposed
         ds.attrs["MATLAB_class"] = np.bytes_("char")
         ds.attrs["MATLAB_int_decode"] = np.int32(2)
         return
     a = np.asarray(v)
     if a.dtype.kind == "U":   # a char matrix, one row per string
         if a.size == 0:
-            _h5_empty(g, name, "char")
+            _h5_empty(g, name, "char", keep)
             return
         codes = np.array([[ord(c) for c in row] for row in a], dtype=np.uint16)
-        ds = g.create_dataset(name, data=codes.T)
+        ds = _h5_dataset(g, name, codes.T, keep)
         ds.attrs["MATLAB_class"] = np.bytes_("char")
         ds.attrs["MATLAB_int_decode"] = np.int32(2)
         return
     if a.size == 0:
-        _h5_empty(g, name, _h5_class(a.dtype if a.dtype.kind in "fiub" else np.float64))
+        _h5_empty(g, name, _h5_class(a.dtype if a.dtype.kind in "fiub" else np.float64), keep)
         return
     if a.dtype.kind == "b":
         a = a.astype(np.uint8)
@@ -196,42 +203,77 @@ def _h5_value(g, name: str, v) -> None:
     else:
         cls = _h5_class(a.dtype)
     a2 = a.reshape(1, 1) if a.ndim == 0 else (a[:, None] if a.ndim == 1 else a)
-    ds = g.create_dataset(name, data=a2.T)
+    ds = _h5_dataset(g, name, a2.T, keep)
     ds.attrs["MATLAB_class"] = np.bytes_(cls)
     if cls == "logical":
         ds.attrs["MATLAB_int_decode"] = np.int32(1)
 
 
-def _h5_empty(g, name: str, cls: str) -> None:
-    ds = g.create_dataset(name, data=np.zeros(2, dtype=np.uint64))
+def _h5_dataset(g, name: str, data: np.ndarray, keep: list):
+    """A dataset holding ``data``, made first and written then: kept open (in ``keep``)
+    even if the write fails."""
+    ds = g.create_dataset(name, shape=data.shape, dtype=data.dtype)
+    keep.append(ds)
+    ds[...] = data
+    return ds
+
+
+def _h5_empty(g, name: str, cls: str, keep: list) -> None:
+    ds = _h5_dataset(g, name, np.zeros(2, dtype=np.uint64), keep)
     ds.attrs["MATLAB_class"] = np.bytes_(cls)
     ds.attrs["MATLAB_empty"] = np.uint8(1)
 
 
 def _export_mat73(run: RunFile, out: Path) -> None:
+    """The v7.3 file. Every object stays open until all is flushed: HDF5 crashes later
+    if one it cannot write (a full disk) is closed. A write that fails is the ``OSError``
+    it is; the file is then let go unclosed, and emptied."""
     import h5py
-    with h5py.File(out, "w", userblock_size=512, libver="earliest") as f:
-        _h5_value(f, "run", _run_struct(run))
-        _h5_value(f, "parameters", _matlab_value(run.parameters) or {"none": np.zeros((0, 0))})
-        _h5_value(f, "events", _events_struct(run))
-        for group, var, names in _groups(run):
-            g, _ = _h5_struct(f, var)
-            for n in names:
-                src = run.dataset(n, group=group)
-                sg, _ = _h5_struct(g, _field(n))
-                length = src.shape[0]
-                ds = sg.create_dataset("data", shape=(1, length), dtype=src.dtype,
-                                       chunks=(1, min(max(1, length), 65536)))
-                ds.attrs["MATLAB_class"] = np.bytes_(_h5_class(src.dtype))
-                for a in range(0, length, CHUNK):
-                    b = min(length, a + CHUNK)
-                    ds[0, a:b] = src[a:b]
-                for k, v in _signal_meta(src).items():
-                    _h5_value(sg, k, v)
-                _h5_finish_struct(sg)
-            _h5_finish_struct(g)
+    try:
+        f = h5py.File(out, "w", userblock_size=512, libver="earliest")
+    except (OSError, RuntimeError) as exc:
+        raise (write_error(exc) or exc) from None
+    keep: list = []
+    try:
+        _mat73_body(f, run, keep)
+        f.flush()   # all written: closing writes nothing more
+    except BaseException as exc:
+        err = write_error(exc)
+        if err is None:
+            f.close()
+            raise
+        abandon(f)
+        discard(out)
+        raise err from None
+    finally:
+        keep.clear()
+    f.close()
     with open(out, "r+b") as fh:
         fh.write(_mat73_header())
+
+
+def _mat73_body(f, run: RunFile, keep: list) -> None:
+    _h5_value(f, "run", _run_struct(run), keep)
+    _h5_value(f, "parameters", _matlab_value(run.parameters) or {"none": np.zeros((0, 0))}, keep)
+    _h5_value(f, "events", _events_struct(run), keep)
+    for group, var, names in _groups(run):
+        g, _ = _h5_struct(f, var, keep)
+        for n in names:
+            src = run.dataset(n, group=group)
+            sg, _ = _h5_struct(g, _field(n), keep)
+            length = src.shape[0]
+            ds = sg.create_dataset("data", shape=(1, length), dtype=src.dtype,
+                                   chunks=(1, min(max(1, length), 65536)))
+            keep.append(ds)
+            ds.attrs["MATLAB_class"] = np.bytes_(_h5_class(src.dtype))
+            for a in range(0, length, CHUNK):
+                b = min(length, a + CHUNK)
+                ds[0, a:b] = src[a:b]
+                f.flush()   # a full disk is an error here, not later in a close
+            for k, v in _signal_meta(src).items():
+                _h5_value(sg, k, v, keep)
+            _h5_finish_struct(sg)
+        _h5_finish_struct(g)
 
 
 # ---------------------------------------------------------------- CSV
@@ -351,8 +393,8 @@ def _new_files(files: list[Path], folder: Path | None) -> Iterator[None]:
             else:
                 p.unlink(missing_ok=True)
         if isinstance(exc, OSError):   # a full disk, a file system gone, a read the file refuses
-            raise ExportProblem(f"the export to {files[0]} stopped ({exc.strerror or exc}); nothing "
-                                f"written") from None
+            raise ExportFailed(f"the export to {files[0]} stopped ({reason(exc)}); nothing "
+                               f"written") from None
         raise
 
 
