@@ -344,13 +344,23 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
     for name, code, message in failed:
         _echo_err(f"{name}: exit {code} {one_line(message)}")
     if report:
-        import matplotlib
-        matplotlib.use("Agg")
-        from .report import campaign_report
-        path, csvs, skipped = campaign_report(out_dir, out_dir / "report.html")
-        _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
+        _sweep_report(out_dir)
     if failed:
         sys.exit(1)
+
+
+def _sweep_report(out_dir: Path) -> None:
+    """The campaign report of the sweep's folder, or one line and exit 1 (e.g. the disk is
+    full: the runs are recorded all the same)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from .report import campaign_report
+    try:
+        path, csvs, skipped = campaign_report(out_dir, out_dir / "report.html")
+    except OSError as exc:
+        _echo_err(f"Error: cannot write the campaign report {out_dir / 'report.html'}: {exc.strerror or exc}")
+        sys.exit(1)
+    _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
 
 
 def _make_folder(out_dir: Path) -> None:
