@@ -349,13 +349,23 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
     for name, code, message in failed:
         _echo_err(f"{name}: exit {code} {one_line(message)}")
     if report:
-        import matplotlib
-        matplotlib.use("Agg")
-        from .report import campaign_report
-        path, csvs, skipped = campaign_report(out_dir, out_dir / "report.html")
-        _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
+        _sweep_report(out_dir)
     if failed:
         sys.exit(1)
+
+
+def _sweep_report(out_dir: Path) -> None:
+    """The campaign report of the sweep's folder, or one line and exit 1 (e.g. the disk is
+    full: the runs are recorded all the same)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from .report import campaign_report
+    try:
+        path, csvs, skipped = campaign_report(out_dir, out_dir / "report.html")
+    except OSError as exc:
+        _echo_err(f"Error: cannot write the campaign report {out_dir / 'report.html'}: {exc.strerror or exc}")
+        sys.exit(1)
+    _echo_out(f"campaign report: {path}" + (f" ({len(skipped)} file(s) not read)" if skipped else ""))
 
 
 def _make_folder(out_dir: Path) -> bool:
@@ -671,7 +681,7 @@ def import_(src, name, channel, rate_hz, units, rpm_per_volt, out_dir):
 @click.option("--with-sim", is_flag=True, help="CSV: add a simulated run's true states as columns.")
 def export(file, to, out, mat_version, with_sim):
     """Export a run FILE to MATLAB (.mat, for load) or CSV (signals, and events beside)."""
-    from .export import ExportProblem, export_run
+    from .export import ExportFailed, ExportProblem, export_run
     from .runfile import RunFileError
 
     into_folder = out is not None and out.endswith(("/", os.sep))   # a folder, as the trailing slash says
@@ -680,6 +690,9 @@ def export(file, to, out, mat_version, with_sim):
                                    into_folder)
     except (ExportProblem, RunFileError) as exc:
         raise click.UsageError(str(exc)) from None
+    except ExportFailed as exc:   # stopped on the way (a full disk): nothing left, exit 1
+        _echo_err(f"Error: pamrig export: {one_line(str(exc))}")
+        sys.exit(1)
     for p in written:
         click.echo(f"wrote {p}  ({what})")
 
