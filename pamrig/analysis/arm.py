@@ -12,12 +12,14 @@ class StepResponse:
     """Figures of a step from the angle at ``t_step`` to ``target_deg``.
 
     ``rise_time_s``: 10 % to 90 % of the step; ``overshoot_deg``: the largest excursion
-    beyond the target in the step's direction (0 if none); ``steady_state_error_deg``:
-    the mean absolute error over the last ``tail_s``; ``settling_time_s``: after the step,
-    from when the error stays within ``band_deg``; ``valve_switches_per_s``: valve
+    beyond the target in the step's direction (0 if none); ``settling_time_s``: after the
+    step, from when the error stays within ``band_deg`` to the end, which has to be at
+    least ``min_held_s`` later (an arm inside the band only for the last moments has not
+    settled); ``steady_state_error_deg``: the mean absolute error over the last
+    ``tail_s`` of the recording, but never before the settling time (None if the arm
+    never settled: the transient is no steady state); ``valve_switches_per_s``: valve
     commands per second after the step; ``hold_switches_per_s``: valve commands per second
-    over the hold, from the settling time to the end (None if the arm never settled or
-    the hold is empty).
+    over the hold, from the settling time to the end (None if the arm never settled).
     """
 
     rise_time_s: float | None
@@ -28,9 +30,18 @@ class StepResponse:
     hold_switches_per_s: float | None = None
 
 
+#: how long the arm has to stay inside the band, to the end of the recording, to count as
+#: settled (one inside it only for its last moments has not shown that it holds), and so the
+#: shortest window of the steady-state error and the hold's switching rate (chosen: with a
+#: step settled in under 0.5 s, docs/arm.md's target, the shortest hold of 1 s keeps it) [s]
+MIN_HELD_S = 0.5
+#: the steady-state error is the mean over at most this last part of the hold [s]
+TAIL_S = 1.0
+
+
 def step_response(t: np.ndarray, angle_deg: np.ndarray, t_step: float, target_deg: float,
-                  switch_times_s: np.ndarray | None = None, tail_s: float = 1.0,
-                  band_deg: float = 1.0) -> StepResponse:
+                  switch_times_s: np.ndarray | None = None, tail_s: float = TAIL_S,
+                  band_deg: float = 1.0, min_held_s: float = MIN_HELD_S) -> StepResponse:
     i0 = int(np.searchsorted(t, t_step))
     if i0 >= len(t) - 2:
         return StepResponse(None, None, None, None, None)
@@ -43,22 +54,28 @@ def step_response(t: np.ndarray, angle_deg: np.ndarray, t_step: float, target_de
     i10, i90 = np.flatnonzero(frac >= 0.1), np.flatnonzero(frac >= 0.9)
     rise = float(ts[i90[0]] - ts[i10[0]]) if i10.size and i90.size else None
     overshoot = float(max(0.0, np.max((a - target_deg) * np.sign(span))))
-    tail = ts >= ts[-1] - tail_s
-    sse = float(np.mean(np.abs(a[tail] - target_deg)))
-    outside = np.flatnonzero(np.abs(a - target_deg) > band_deg)
-    if not outside.size:
-        settle = 0.0
-    elif outside[-1] < len(a) - 1:
-        settle = float(ts[outside[-1] + 1] - t_step)
-    else:
-        settle = None
-    rate = hold_rate = None
+    settle = _settling_time(ts, a, t_step, target_deg, band_deg, min_held_s)
+    sse = rate = hold_rate = None
+    if settle is not None:
+        tail = ts >= max(ts[-1] - tail_s, t_step + settle)
+        sse = float(np.mean(np.abs(a[tail] - target_deg)))
     if switch_times_s is not None:
         times = np.asarray(switch_times_s, dtype=float)
         rate = _rate(times, t_step, float(ts[-1]))
         if settle is not None:
             hold_rate = _rate(times, t_step + settle, float(ts[-1]))
     return StepResponse(rise, overshoot, sse, settle, rate, hold_rate)
+
+
+def _settling_time(ts: np.ndarray, a: np.ndarray, t_step: float, target_deg: float, band_deg: float,
+                   min_held_s: float) -> float | None:
+    """From the step to when ``a`` enters the band for good, at least ``min_held_s`` before
+    the end of ``ts``; None when it does not."""
+    outside = np.flatnonzero(np.abs(a - target_deg) > band_deg)
+    settle = 0.0 if not outside.size else float(ts[outside[-1] + 1] - t_step) if outside[-1] < len(a) - 1 else None
+    if settle is None or float(ts[-1]) - (t_step + settle) < min_held_s - 1e-9:
+        return None
+    return settle
 
 
 def _rate(times: np.ndarray, t0: float, t1: float) -> float | None:
