@@ -182,6 +182,7 @@ class RunWriter:
         self.samples_written = 0
         self.sim_samples_written = 0
         self._closed = False
+        self._streaming = True
 
     @staticmethod
     def _create(group: h5py.Group, s: SignalSpec) -> h5py.Dataset:
@@ -215,23 +216,50 @@ class RunWriter:
         self._f.flush()
 
     def append_event(self, t_s: float, kind: str, detail: str = "") -> None:
-        row = np.array([(t_s, _fixed(kind, KIND_LEN), _fixed(detail, DETAIL_LEN))], dtype=EVENT_DTYPE)
-        n = self._events.shape[0]
-        self._events.resize((n + 1,))
-        self._events[n:n + 1] = row  # flushed with the next block (or on close)
+        self._add_event((t_s, kind, detail))  # flushed with the next block (or on close)
 
-    def close(self, status: str) -> None:
-        """End the stream and record the final status (``complete``, ``aborted``, ``failed``)."""
+    def _add_event(self, event: tuple[float, str, str], events: h5py.Dataset | None = None) -> None:
+        """Append one row to ``/events`` (the stream's, or ``events`` of the file reopened)."""
+        t_s, kind, detail = event
+        ds = self._events if events is None else events
+        row = np.array([(t_s, _fixed(kind, KIND_LEN), _fixed(detail, DETAIL_LEN))], dtype=EVENT_DTYPE)
+        n = ds.shape[0]
+        ds.resize((n + 1,))
+        ds[n:n + 1] = row
+
+    def _note(self, event: tuple[float, str, str], events: h5py.Dataset | None = None) -> None:
+        """The last event, if it can be written: the status that follows it matters more."""
+        try:
+            self._add_event(event, events)
+        except Exception:
+            pass
+
+    def end_stream(self) -> None:
+        """Close the stream: the file can then be read whole (its status still ``running``)
+        before :meth:`close` records how the run ended. Nothing can be appended after it."""
+        if not self._streaming:
+            return
+        self._streaming = False
+        try:
+            self._f.flush()
+        finally:
+            self._f.close()
+
+    def close(self, status: str, event: tuple[float, str, str] | None = None) -> None:
+        """End the stream and record the final status (``complete``, ``aborted``, ``failed``);
+        ``event`` (``t_s, kind, detail``), the last event, is added even after :meth:`end_stream`."""
         if self._closed:
             return
         if status not in STATUSES:
             raise ValueError(f"status {status!r}; allowed: {', '.join(STATUSES)}")
         self._closed = True
-        try:
-            self._f.flush()
-        finally:
-            self._f.close()
+        if event is not None and self._streaming:
+            self._note(event)
+            event = None
+        self.end_stream()
         with h5py.File(self.path, "r+", libver="latest") as f:
+            if event is not None:
+                self._note(event, f["events"])
             f.attrs["status"] = status
             f.attrs["finished_utc"] = utc_now()
             f.flush()

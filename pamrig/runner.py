@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import signal
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
@@ -266,21 +267,41 @@ class _Record:
     path: Path
     writer: RunWriter | None = None
     session: Session | None = None
+    #: the run's kind: a run that ends complete without its required figures is failed
+    kind: Kind | None = None
 
     def finish(self, result: _Result) -> None:
-        """Note why the run ended and close the file with its final status (last of all)."""
+        """Check the figures of a complete run, note why the run ended and close the file
+        with its final status (last of all)."""
         if self.writer is None:
             return
         try:
+            if result.status == "complete" and self.kind is not None and self.kind.required_figures:
+                self.writer.end_stream()
+                missing = figures_missing(self.kind, self.path)
+                if missing:
+                    result.fail(missing)
+            event = None
             if result.message and result.status != "complete":
-                self.writer.append_event(self.session.t_s if self.session else 0.0,
-                                         "abort" if result.status == "aborted" else "error", result.message)
-        except Exception:
-            pass
-        try:
-            self.writer.close(result.status)
+                event = (self.session.t_s if self.session else 0.0,
+                         "abort" if result.status == "aborted" else "error", result.message)
+            self.writer.close(result.status, event)
         except Exception as exc:  # e.g. disk full: the SWMR file stays readable
             result.fail(f"closing {self.path} failed: {exc}")
+
+
+def figures_missing(kind: Kind, path: Path) -> str:
+    """Why the run file at ``path`` lacks figures ``kind`` requires (empty when it has them all):
+    the labels of the missing ones and the analysis's reasons."""
+    from .analyze import analyze_path
+
+    fa = analyze_path(path)
+    missing = [k for k in kind.required_figures if fa.metrics.get(k) is None]
+    if not missing:
+        return ""
+    reasons = dict.fromkeys(fa.reasons.get(k, "not found in the recording") for k in missing)
+    labels = ", ".join(re.sub(r" \[[^]]*\]$", "", kind.figures.get(k, k)) for k in missing)   # no units
+    return f"the run has no {labels}: {'; '.join(reasons)}"
 
 
 #: the signal (SIGTERM or SIGHUP) that asked this process to end during a run, once one did
@@ -472,7 +493,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         options = _run_options(request, plan.cfg)
         rig = _open_rig(plan, options)
         result = _Result()
-        record = _Record(plan.path)
+        record = _Record(plan.path, kind=plan.kind)
         stack.callback(record.finish, result)
         stack.callback(_close_rig, rig, result)
         stack.enter_context(_signal_handlers(record, echo))

@@ -6,6 +6,7 @@ The toy kind below lives in a temporary module that registers itself by entry po
 
 import json
 import os
+import re
 import subprocess
 import textwrap
 
@@ -205,9 +206,10 @@ def test_prompts_come_from_the_declarations():
 
 def test_run_options_are_generated_with_their_kinds(in_tmp):
     res = CliRunner().invoke(main, ["run", "--help"])
-    text = " ".join(res.output.split())
-    assert ("arm-step/arm-sine: time on the target [s] (4); Speed-controlled running test: time at the set "
-            "speed [s] (3).") in text
+    text = re.sub(r"(\w)- (\w)", r"\1-\2", " ".join(res.output.split()))   # help wraps after a hyphen too
+    assert ("arm-step/arm-sine: time on the target (a step's figures need the arm settled, then 0.5 s held; a "
+            "sine's, one period) [s] (4); Speed-controlled running test: time at the set speed (at least 2 turns "
+            "of it: its figures are over whole revolutions) [s] (3).") in text
     assert "Running test: steady recording window [s] (2)." in text
     res = CliRunner().invoke(main, ["run", "arm-step20", "--period-s", "2"])
     assert res.exit_code == 2 and "does not apply to an arm-step test" in res.output

@@ -221,7 +221,7 @@ def test_a_serial_board_runs_at_its_own_rate_and_refuses_one_above_it(tmp_path):
 # -- the speed-controlled test starts a low set speed at the strongest windows, as docs/control.md says
 def test_a_low_set_speed_starts_the_motor_and_is_held_or_refused_for_what_it_is(tmp_path):
     (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
-    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.5", "--runout-s", "0.5"]
+    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.6", "--runout-s", "0.5"]   # two turns at 200 rpm
     held = run_pamrig(["run", "p5sp43n200", *short], tmp_path)
     assert held.returncode == 0, held.stderr               # before: "the motor did not start ... 0 rpm"
     assert held.stdout.splitlines()[1].startswith("set 200 rpm: error ")

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from .arm import SWITCHES, TARGET
 from .arm_step import CONTROLLER, HOLD, PRE, ArmStepKind
-from .base import Parameter
+from .base import ExperimentName, Parameter, ParameterError
 
 if TYPE_CHECKING:  # pragma: no cover
     from pamrig.analyze import Figures
@@ -19,7 +19,12 @@ if TYPE_CHECKING:  # pragma: no cover
     from .base import Formatter
 
 DEFAULT_PERIOD_S = 4.0
-PERIOD = Parameter("period_s", "s", DEFAULT_PERIOD_S, "period of the sine", 0.2, 600.0)
+#: the shortest period whose figures hold (chosen): the tracking figures leave out the first
+#: half period as the start-up, which has to hold the arm's settling from rest (under 0.5 s,
+#: docs/arm.md's target); measured at 15 deg: 0.72 deg rms at 1 s, 8.2 deg at 0.5 s [s]
+MIN_PERIOD_S = 1.0
+PERIOD = Parameter("period_s", "s", DEFAULT_PERIOD_S, "period of the sine (the first half period is the "
+                   "start-up, left out of the figures)", MIN_PERIOD_S, 600.0)
 
 
 class ArmSineKind(ArmStepKind):
@@ -31,6 +36,20 @@ class ArmSineKind(ArmStepKind):
     parameters = (TARGET, PRE, HOLD, PERIOD, CONTROLLER)
     figures = {"tracking_rms_deg": "tracking error rms [deg]", "tracking_max_error_deg": "tracking error max [deg]",
                **SWITCHES}
+
+    required_figures = ("tracking_rms_deg", "tracking_max_error_deg")
+
+    def values(self, name: ExperimentName, given: dict) -> dict:
+        """As every kind's, and the hold at least one period: the figures are taken after the
+        first half period and need the next one, a whole swing (at 4 s and 15 deg: 0.10 deg
+        rms over a quarter period, 0.115 over a half, 0.110 over 1.5 periods)."""
+        values = super().values(name, given)
+        if values["hold_s"] < values["period_s"]:
+            default = " (the default)" if given.get("period_s") is None else ""
+            raise ParameterError(f"--hold-s {values['hold_s']:g}: allowed {values['period_s']:g} to "
+                                 f"{HOLD.maximum:g} with --period-s {values['period_s']:g}{default} (the tracking "
+                                 f"figures start after the first half period and need the next half period)")
+        return values
 
     def _period(self, run: "Recording") -> float:
         return float(run.parameters.get("period_s", DEFAULT_PERIOD_S))

@@ -221,6 +221,10 @@ class Kind(ABC):
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     #: the figures it computes, in the order they are shown: key -> label
     figures: ClassVar[dict[str, str]] = {}
+    #: those of ``figures`` without which a run did not do its experiment: a run whose protocol
+    #: ends normally but whose file lacks one of them is recorded ``failed``, with the reason
+    #: the analysis gives (e.g. an arm step that never settled)
+    required_figures: ClassVar[tuple[str, ...]] = ()
     #: those of ``figures`` only a simulated run's true states give (``--source sim``): no
     #: measurement has them, so a twin does not compare them (e.g. the air use)
     sim_figures: ClassVar[tuple[str, ...]] = ()

@@ -17,7 +17,8 @@ from drivers.rigs import motor as facts
 from drivers.rigs import motor2v
 from drivers.rigs.motor2v import COUNTS_PER_REV
 
-from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
+from .base import (ExperimentName, Kind, NameError_, Parameter, ParameterError, VersionedName,
+                   check_version, fmt_number)
 from .running import KIND as RUNNING
 from .running import AIR_KEYS, NUM, PRESSURE, RO_KEYS, SS_KEYS, check_pressure
 
@@ -39,6 +40,16 @@ SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MA
 #: the running test's own declarations, shared
 SPINDLE, REST, RUNOUT = (RUNNING.parameter(k) for k in ("spindle_pct", "rest_s", "runout_s"))
 
+#: the hold's figures (the speed error, omega0, the ripple, lambda) are taken over its whole
+#: revolutions, so it lasts at least this many turns at the set speed: a window of two turns
+#: holds a whole one wherever it starts
+HOLD_TURNS = 2
+#: the shortest hold: two turns at 600 rpm (docs/control.md's example; at 7 bar and 86 % a
+#: 0.1 s hold had no whole revolution and none of the hold's figures, measured); a slower set
+#: speed needs more [s]
+MIN_HOLD_S = HOLD_TURNS * 60.0 / 600
+HOLD = Parameter("hold_s", "s", 3.0, f"time at the set speed (at least {HOLD_TURNS} turns of it: its figures "
+                 "are over whole revolutions)", MIN_HOLD_S, 600.0)
 
 #: the names of ``experiments.speed_control.SCHEDULES`` (a test keeps them equal; this module stays light)
 WINDOWS = Parameter("windows", "", "short-fill", "the fill windows' path (docs/control.md): short fills along the "
@@ -79,7 +90,7 @@ class SpeedKind(Kind):
         PRESSURE, SPINDLE, SETPOINT,
         REST,
         Parameter("max_reach_s", "s", 10.0, "longest time to reach the set speed", 0.5, 120.0),
-        Parameter("hold_s", "s", 3.0, "time at the set speed", 0.1, 600.0),
+        HOLD,
         RUNOUT,
         Parameter("speed_tolerance_pct", "%", 2.0, "band around the set speed that counts as reached",
                   0.1, 20.0),
@@ -94,6 +105,7 @@ class SpeedKind(Kind):
         **{k: RUNNING.figures[k] for k in (*SS_KEYS, *AIR_KEYS, *RO_KEYS)},
     }
     sim_figures = AIR_KEYS
+    required_figures = ("speed_error_rpm", "settling_time_s", *SS_KEYS)
 
     # -- names
     def claims(self, text: str) -> bool:
@@ -116,6 +128,16 @@ class SpeedKind(Kind):
             raise NameError_(f"{text}: set speed n{m['n'][:8]} rpm is not one the motor can be held at; "
                              f"allowed: n{MIN_RPM} to n{MAX_RPM} rpm")
         return SpeedName(p, sp, n, check_version(m["v"], text))
+
+    def values(self, name: ExperimentName, given: dict) -> dict:
+        """As every kind's, and the hold at least :data:`HOLD_TURNS` turns at the set speed."""
+        values = super().values(name, given)
+        need = HOLD_TURNS * 60.0 / values["speed_setpoint_rpm"]
+        if values["hold_s"] < need - 1e-9:
+            raise ParameterError(f"--hold-s {values['hold_s']:g}: allowed {need:.3g} to {HOLD.maximum:g} at "
+                                 f"{values['speed_setpoint_rpm']:g} rpm (the hold's figures need {HOLD_TURNS} "
+                                 f"whole turns at the set speed)")
+        return values
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "SpeedControlledRun":
