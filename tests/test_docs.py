@@ -46,3 +46,45 @@ def test_no_file_holds_a_merge_conflict():
     assert len(texts) > 50
     conflicted = [str(p.relative_to(ROOT)) for p in texts if marker.search(p.read_text(errors="replace"))]
     assert not conflicted
+
+
+# ---------------------------------------------------------------- docs/file-format.md against the code
+def _file_format_section(start: str, end: str) -> str:
+    text = (DOCS / "file-format.md").read_text()
+    return text[text.index(start):text.index(end, text.index(start))]
+
+
+def test_file_format_names_every_protocol_and_rig():
+    from drivers.rigs import RIGS
+    from pamrig.kinds import kinds
+
+    rows = {line.split("|")[1].strip(): line for line in (DOCS / "file-format.md").read_text().splitlines()
+            if line.startswith("| `")}
+    for kind in kinds():
+        assert f'`"{kind.name}"`' in rows["`protocol`"], kind.name
+    for rig in RIGS:
+        assert f'`"{rig}"`' in rows["`rig`"], rig
+
+
+def test_file_format_lists_every_event_kind_and_phase_the_protocols_record():
+    code = "".join(p.read_text() for p in [*sorted((ROOT / "experiments").glob("*.py")), ROOT / "pamrig" / "runner.py"])
+    kinds = set(re.findall(r'\bevent\("(\w+)"', code)) | set(re.findall(r', kind="(\w+)"', code))
+    phases = set(re.findall(r'\benter\("([\w-]+)"', code))
+    phases |= {p for pair in re.findall(r'\benter\("([\w-]+)" if [^)]* else "([\w-]+)"\)', code) for p in pair}
+    assert {"valve", "target", "control", "phase"} <= kinds and {"settle", "step", "track", "hold"} <= phases
+    listed = set(re.findall(r"`([\w-]+)`", _file_format_section("Event kinds:", "Readers accept")))
+    assert kinds - listed == set() and phases - listed == set()
+
+
+def test_file_format_lists_every_signal_the_rigs_record():
+    from drivers.rigs import RIGS
+
+    table = _file_format_section("## Datasets", "Event kinds:")
+    for rig, facts in RIGS.items():
+        named = getattr(facts, "SIGNAL_NAMES", {})
+        for role, ch in facts.DEFAULT_CHANNELS.items():
+            if ch["kind"] in ("ai", "ci"):
+                name = named.get(role, f"{role}_{ch.get('units', 'V').lower()}")
+                assert f"`/signals/{name}`" in table, (rig, name)
+        for name in named.values():
+            assert f"`/signals/{name}`" in table, (rig, name)
