@@ -424,3 +424,27 @@ def test_the_page_in_a_headless_browser_follows_a_paced_run(tmp_path):
             run.communicate()
         stop_process(watcher)
         watcher.communicate()
+
+
+def test_a_run_the_page_computes_no_figures_for_says_so(tmp_path):
+    """An arm run (or a speed-controlled one) has no live figures: the state and the page say why."""
+    notes = {}
+    for protocol, rig, signal, units in (("arm-step", "arm", "angle_deg", "deg"), ("running", "motor", "tacho_v", "V")):
+        path = tmp_path / f"{protocol}.h5"
+        attrs = (("rpm_per_volt", 713.0),) if signal == "tacho_v" else ()
+        w = RunWriter(path, name=path.stem, protocol=protocol, rig=rig, backend="sim", parameters={}, config={},
+                      signals=[SignalSpec(signal, units, 1000.0, attrs=attrs)])
+        w.append_block(np.zeros((1, 100), dtype=np.float32))
+        w.close("complete")
+        tr = RunTracker(path, tmp_path)
+        tr.poll()
+        notes[protocol] = tr.state()
+        tr.close()
+    arm = notes["arm-step"]
+    assert arm["figures"] == {} and arm["figures_note"] == (
+        "the page computes live figures for the running and vibration tests only, not for arm-step: "
+        "`pamrig analyze arm-step.h5` gives this run's figures")
+    assert notes["running"]["figures_note"] == ""
+    page = (Path(live.__file__).parent / "static")
+    assert 'id="figures-note"' in (page / "index.html").read_text()
+    assert "s.figures_note" in (page / "watch.js").read_text()

@@ -193,6 +193,11 @@ def preload_analysis() -> None:
             t.start()
 
 
+#: the protocols whose figures the page computes while the run goes (from the tacho); the
+#: others' (the arm's, the speed-controlled test's) come from ``pamrig analyze``
+LIVE_FIGURES = ("running", "vibration")
+
+
 class RunTracker:
     """The live state of one run file."""
 
@@ -479,6 +484,14 @@ class RunTracker:
         return float(exp.target_at(t_s))
 
     # ------------------------------------------------------------ what the page gets
+    def figures_note(self) -> str:
+        """Why the page shows no figures of this run's protocol (empty when it computes them)."""
+        protocol = self.meta.get("protocol")
+        if not protocol or protocol in LIVE_FIGURES:
+            return ""
+        return (f"the page computes live figures for the {' and '.join(LIVE_FIGURES)} tests only, not for "
+                f"{protocol}: `pamrig analyze {self.path.name}` gives this run's figures")
+
     def shown_status(self) -> str:
         if not self.meta:
             return "unreadable"
@@ -533,7 +546,7 @@ class RunTracker:
             "sample_rate_hz": fs, "recorded_s": (self.read_upto / fs) if fs else 0.0,
             "lost": lost, "lost_note": lost_note,
             "figures": dict(self.figures), "figures_pending": dict(self.pending),
-            "figures_provisional": sorted(self.provisional),
+            "figures_provisional": sorted(self.provisional), "figures_note": self.figures_note(),
             "events": [{"t_s": e.t_s, "kind": e.kind, "detail": e.detail} for e in shown_events[-60:]],
             "events_total": len(self.events),
             "messages": [f"{e.kind}: {e.detail}" for e in self.error_events()],

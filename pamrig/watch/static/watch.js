@@ -84,6 +84,7 @@ function render(s) {
     const [label, unit, digits] = LABELS[k] || [k, "", 4];
     row(figures, [[label], [fmt(v, digits), "v"], [unit], [provisional.has(k) ? "so far" : "", "note"]], k);
   });
+  setText("figures-note", s.figures_note || "");
   const pending = $("pending");
   pending.replaceChildren();
   Object.entries(s.figures_pending || {}).forEach(([k, why]) => {
