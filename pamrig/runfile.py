@@ -192,6 +192,8 @@ class RunWriter:
         self._flushed = (0, 0, 0)
         #: events not yet on disk (written again if a write fails before they are)
         self._unflushed: list[np.ndarray] = []
+        #: the SWMR session is open (until :meth:`end_stream` or :meth:`close`)
+        self._streaming = True
 
     @staticmethod
     def _create(group: h5py.Group, s: SignalSpec) -> h5py.Dataset:
@@ -260,8 +262,25 @@ class RunWriter:
             self._events.resize((n + 1,))
             self._events[n:n + 1] = row
 
-    def close(self, status: str) -> None:
-        """End the stream and record the final status (``complete``, ``aborted``, ``failed``).
+    def end_stream(self) -> None:
+        """Close the stream: the file can then be read whole (its status still ``running``)
+        before :meth:`close` records how the run ended. Nothing can be appended after it.
+        After a failed write the stream stays for :meth:`close` to end (closing it could crash)."""
+        if not self._streaming or self.failure is not None:
+            return
+        try:
+            self._f.flush()
+        except Exception as exc:
+            if self._failed(exc) is not self.failure:
+                raise
+            return
+        self._streaming = False
+        self._f.close()
+
+    def close(self, status: str, event: tuple[float, str, str] | None = None) -> None:
+        """End the stream and record the final status (``complete``, ``aborted``, ``failed``);
+        ``event`` (``t_s, kind, detail``), the last event, is added if it can be, also after
+        :meth:`end_stream` (the status matters more).
 
         After a failed write the file keeps what the disk holds; its status is set if that
         can still be written, else :class:`OSError` says so (the file says ``running``)."""
@@ -270,6 +289,14 @@ class RunWriter:
         if status not in STATUSES:
             raise ValueError(f"status {status!r}; allowed: {', '.join(STATUSES)}")
         self._closed = True
+        if not self._streaming:   # after end_stream: the file is opened again for the rest
+            self._finish(status, in_place=False, event=event)
+            return
+        if event is not None:
+            try:
+                self.append_event(*event)
+            except Exception:
+                pass
         in_place = False
         if self.failure is None:
             try:
@@ -321,15 +348,17 @@ class RunWriter:
                                      f"{samples} samples on disk are kept") from None
         f.close()
 
-    def _finish(self, status: str, in_place: bool) -> None:
-        """The final status (unless written in place), and the viewers' quick look if the
-        disk has room for it (else the file is not opened again)."""
+    def _finish(self, status: str, in_place: bool, event: tuple[float, str, str] | None = None) -> None:
+        """The final status (unless written in place), after ``event`` if it can be written,
+        and the viewers' quick look if the disk has room for it (else the file is not opened again)."""
         room = _room_for_plot(self.path, self.samples_written)
         if in_place and not room:
             _no_plot(self.path, "the disk is nearly full")
             return
         try:
             with h5py.File(self.path, "r+", libver="latest") as f:
+                if event is not None:
+                    _last_event(f["events"], event)
                 if not in_place:
                     f.attrs["status"] = status
                     f.attrs["finished_utc"] = utc_now()
@@ -341,6 +370,17 @@ class RunWriter:
             if err is None:
                 raise
             raise OSError(err.errno, f"{reason(err)}: the file's status could not be written") from None
+
+
+def _last_event(events: h5py.Dataset, event: tuple[float, str, str]) -> None:
+    """Append the last event to a file opened again, if it can be: the status matters more."""
+    t_s, kind, detail = event
+    try:
+        n = events.shape[0]
+        events.resize((n + 1,))
+        events[n:n + 1] = np.array([(t_s, _fixed(kind, KIND_LEN), _fixed(detail, DETAIL_LEN))], dtype=EVENT_DTYPE)
+    except Exception:
+        pass
 
 
 def _no_plot(path: Path, why: object) -> None:
