@@ -156,7 +156,8 @@ def test_the_rig_is_safe_before_the_file_is_closed(in_tmp, monkeypatch):
         return original_append(self, data, sim_states)
 
     monkeypatch.setattr(runfile.RunWriter, "append_block", append)
-    monkeypatch.setattr(runfile.RunWriter, "close", lambda self, s: (order.append("close"), original_close(self, s))[1])
+    monkeypatch.setattr(runfile.RunWriter, "close",
+                        lambda self, s, event=None: (order.append("close"), original_close(self, s, event))[1])
     outcome = run(RunRequest(name="p7a15sp86", durations={"steady_s": 0.5}))
     assert outcome.status == "failed" and "the disk is full" in outcome.message
     assert order and order[0] == "safe" and "close" in order and order.index("safe") < order.index("close")
