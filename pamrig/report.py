@@ -23,8 +23,9 @@ from drivers.rigs.arm import VALVES
 
 from . import analysis as an
 from .analyze import FileAnalysis, analyze_run, speed_source
+from .campaign import campaign_lines, name_parameter_sets, run_settings
 from .instants import describe_detected
-from .kinds import figure_labels, get
+from .kinds import Kind, figure_labels, get
 from .runfile import RunFile, RunFileError
 from .validate import damaged
 
@@ -304,27 +305,36 @@ def _sort_key(fa: FileAnalysis, params: dict):
             params.get("spindle_pct", 0), params.get("version") or 0, fa.name)
 
 
-def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str]]:
-    """Write ``out`` (HTML) and one CSV per protocol beside it; returns (html, csvs, skipped)."""
+def _read_campaign(folder: Path) -> tuple[dict[str, list[tuple[FileAnalysis, dict]]], list[str]]:
+    """Every run file of ``folder`` analysed, by protocol, with its settings
+    (:func:`pamrig.campaign.run_settings`); and a line for each file that could not be read."""
     results: dict[str, list[tuple[FileAnalysis, dict]]] = {}
     skipped: list[str] = []
     for path in sorted(folder.glob("*.h5")):
         try:
             with RunFile(path) as run:
                 fa = analyze_run(run)
-                params = dict(run.parameters)
+                settings = run_settings(run)
         except RunFileError as exc:
             skipped.append(" ".join(str(exc).split()))
             continue
         except Exception as exc:  # one damaged file never stops the campaign's report
             skipped.append(" ".join(str(damaged(path, f"{type(exc).__name__}: {exc}")).split()))
             continue
-        results.setdefault(fa.protocol, []).append((fa, params))
+        results.setdefault(fa.protocol, []).append((fa, settings))
+    for rows in results.values():
+        name_parameter_sets([s for _, s in rows])
+        rows.sort(key=lambda r: _sort_key(*r))
+    return results, skipped
+
+
+def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str]]:
+    """Write ``out`` (HTML) and one CSV per protocol beside it; returns (html, csvs, skipped)."""
+    results, skipped = _read_campaign(folder)
     parts = [f"<h1>Campaign {esc(folder.name or folder.resolve().name)}</h1>",
              f"<p>{sum(len(v) for v in results.values())} run files in <code>{esc(folder)}</code>.</p>"]
     csvs = []
     for protocol, rows in sorted(results.items()):
-        rows.sort(key=lambda r: _sort_key(*r))
         kind = get(protocol)
         keys = tuple(kind.figures) if kind is not None else ()
         labels = figure_labels()
@@ -355,23 +365,26 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
     return out, csvs, skipped
 
 
-def campaign_plot(rows, group_key: str, x_key: str, keys: tuple[str, str], xlabel: str,
-                   ylabels: tuple[str, str], label) -> str:
-    """Two panels of figures against ``x_key``, one line per value of ``group_key``."""
+def campaign_plot(rows, kind: Kind, x_key: str, keys: tuple[str, str], xlabel: str,
+                  ylabels: tuple[str, str]) -> str:
+    """Two panels of figures against ``x_key``: one line per combination of the other
+    settings that differ between the runs (:func:`pamrig.campaign.campaign_lines`), a marker
+    per run, the line through the mean of the runs at each x."""
     fig = Figure(figsize=(10, 3.6))
     axes = fig.subplots(1, 2)
-    groups: dict = {}
-    for fa, params in rows:
-        groups.setdefault(params.get(group_key), []).append((params.get(x_key), fa.metrics))
-    for g, pts in sorted(groups.items(), key=lambda kv: kv[0] or 0):
-        pts.sort(key=lambda x: x[0] or 0)
-        xs = [x for x, _ in pts]
+    lines = campaign_lines(rows, kind, x_key)
+    for i, line in enumerate(lines):
+        colour = f"C{i % 10}"
         for ax, key in zip(axes, keys):
-            ax.plot(xs, [np.nan if m[key] is None else m[key] for _, m in pts], "o-", label=label(g))
+            ax.plot(*line.points(x_key, key), "o", color=colour, ms=4, alpha=0.7)
+            # a label is drawn as text, never as mathtext (a "$" from a file is a dollar sign)
+            ax.plot(*line.means(x_key, key), "-", color=colour, label=line.label.replace("$", r"\$") or None)
     for ax, ylabel in zip(axes, ylabels):
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    return _png(fig)
-
+        if any(line.label for line in lines):
+            ax.legend(fontsize=8)
+    return (_png(fig) + "<p>A line per combination of the settings that differ between the runs (the legend), "
+            "a marker per run; where runs share every setting and the x (v1, v2), the line goes through "
+            "their mean.</p>")

@@ -67,6 +67,9 @@ class Parameter:
     prompt: str = ""
     #: the allowed values of a ``choice`` parameter (the default among them)
     choices: tuple[str, ...] = ()
+    #: how a value reads in a campaign plot's legend (``"{:g} bar"`` -> ``7 bar``); empty:
+    #: ``name=value`` (``rest_s=0.5``)
+    legend: str = ""
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -321,3 +324,15 @@ class Kind(ABC):
     def campaign_plot(self, rows: list) -> str | None:
         """An HTML plot of a campaign's runs of this kind, or None."""
         return None
+
+    def setting_label(self, key: str, value: Any) -> str:
+        """How a setting of a run reads in a campaign plot's legend: by its parameter's
+        ``legend`` (``7 bar``), else ``key=value`` (``rest_s=0.5``); a word as it is
+        (a parameter set ``lab``, a rig ``motor-2v``)."""
+        if isinstance(value, str):
+            return value
+        legend = next((p.legend for p in self.parameters if p.name == key), "")
+        try:
+            return legend.format(value) if legend else f"{key}={value:g}"
+        except (TypeError, ValueError):   # not a number: as it is
+            return f"{key}={value}"

@@ -33,7 +33,7 @@ _NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)sp(?P<sp>\d+)(?:v(?P<v>\d+))?(?P<
 
 #: the supply pressure of a motor run, named by ``p<bar>``
 PRESSURE = Parameter("pressure_bar", "bar", None, "supply pressure (relative)", 0.0, MAX_PRESSURE_BAR,
-                     option=False, exclusive_minimum=True,
+                     option=False, exclusive_minimum=True, legend="{:g} bar",
                      prompt="Set the supply pressure to {pressure_bar:g} bar (relative).")
 
 
@@ -108,6 +108,7 @@ class RunningKind(Kind):
     parameters = (
         PRESSURE,
         Parameter("spindle_pct", "%", None, "throttle spindle opening", 0, 100, type="int", option=False,
+                  legend="sp{:g}",
                   prompt="Set the throttle spindle to {spindle_pct:g} % = {spindle_turns:.1f} turns open "
                          f"({facts.SPINDLE_TURNS:g} turns = 100 %)."),
         Parameter("setting", "1", None, "half-disc setting a (beta = a x "
@@ -217,8 +218,14 @@ class RunningKind(Kind):
 
     def campaign_plot(self, rows: list) -> str | None:
         from pamrig import report as rp
-        return rp.campaign_plot(rows, "pressure_bar", "spindle_pct", ("omega0_rpm", "non_uniformity"),
-                                "throttle opening [%]", ("omega0 [rpm]", "lambda"), lambda p: f"{p:g} bar")
+        return rp.campaign_plot(rows, self, "spindle_pct", ("omega0_rpm", "non_uniformity"),
+                                "throttle opening [%]", ("omega0 [rpm]", "lambda"))
+
+    def setting_label(self, key: str, value) -> str:
+        """The half-disc setting as the name writes it (``a05``, ``a2``); the others as declared."""
+        if key == "setting" and isinstance(value, (int, float)):
+            return "a" + fmt_number(value).replace(".", "")
+        return super().setting_label(key, value)
 
 
 KIND = RunningKind()

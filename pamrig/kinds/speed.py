@@ -35,7 +35,8 @@ _NAME = re.compile(rf"^p(?P<p>{NUM})sp(?P<sp>\d+)n(?P<n>\d+)(?:v(?P<v>\d+))?$", 
 #: turns the motor at 3000 rpm (the simulated rig's strongest windows: 2144 rpm at 7 bar
 #: and 86 %, 2407 rpm at 8 bar and 100 %, lab set)
 MIN_RPM, MAX_RPM = 100, 3000
-SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MAX_RPM, type="int", option=False)
+SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MAX_RPM, type="int", option=False,
+                     legend="n{:g}")
 #: the running test's own declarations, shared
 SPINDLE, REST, RUNOUT = (RUNNING.parameter(k) for k in ("spindle_pct", "rest_s", "runout_s"))
 
@@ -161,9 +162,8 @@ class SpeedKind(Kind):
 
     def campaign_plot(self, rows: list) -> str | None:
         from pamrig import report as rp
-        return rp.campaign_plot(rows, "pressure_bar", "speed_setpoint_rpm", ("speed_error_rpm", "settling_time_s"),
-                                "set speed [rpm]", ("speed error [rpm]", "settling time [s]"),
-                                lambda p: f"{p:g} bar")
+        return rp.campaign_plot(rows, self, "speed_setpoint_rpm", ("speed_error_rpm", "settling_time_s"),
+                                "set speed [rpm]", ("speed error [rpm]", "settling time [s]"))
 
 
 KIND = SpeedKind()

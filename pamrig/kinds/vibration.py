@@ -62,7 +62,7 @@ class VibrationKind(Kind):
     parameters = (
         PRESSURE,
         Parameter("displacement_deg", "deg", None, "initial displacement of the shaft", 1, 179, type="int",
-                  option=False, prompt="Turn the shaft by {displacement_deg:g} deg and hold it; "
+                  option=False, legend="a{:g}", prompt="Turn the shaft by {displacement_deg:g} deg and hold it; "
                                        "let go once the trigger is armed."),
         Parameter("pre_trigger_s", "s", 0.1, "kept before the trigger", 0.0, 5.0),
         Parameter("ringdown_s", "s", 1.5, "recorded after the trigger", 0.1, 60.0),
@@ -143,8 +143,8 @@ class VibrationKind(Kind):
 
     def campaign_plot(self, rows: list) -> str | None:
         from pamrig import report as rp
-        return rp.campaign_plot(rows, "displacement_deg", "pressure_bar", ("frequency_hz", "damping_ratio"),
-                                "pressure [bar]", ("f [Hz]", "D"), lambda d: f"a{d}")
+        return rp.campaign_plot(rows, self, "pressure_bar", ("frequency_hz", "damping_ratio"),
+                                "pressure [bar]", ("f [Hz]", "D"))
 
 
 KIND = VibrationKind()
