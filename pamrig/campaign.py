@@ -57,6 +57,12 @@ def setting_keys(kind: Kind | None, x_key: str | None = None) -> tuple[str, ...]
     return tuple(k for k in (*declared, *RUN_SETTINGS) if k != x_key)
 
 
+def table_keys(kind: Kind | None) -> tuple[str, ...]:
+    """The settings a campaign table shows where they differ: :func:`setting_keys` and the
+    ``seed`` (it tells repeats apart; a plot draws repeats on one line)."""
+    return (*setting_keys(kind), "seed")
+
+
 def _value(v: Any) -> Any:
     """A setting's value as a dictionary key (an array or list as a tuple)."""
     if isinstance(v, np.ndarray):

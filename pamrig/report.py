@@ -23,7 +23,13 @@ from drivers.rigs.arm import VALVES
 
 from . import analysis as an
 from .analyze import FileAnalysis, analyze_run, speed_source
-from .campaign import campaign_lines, name_parameter_sets, run_settings
+from .campaign import (
+    campaign_lines,
+    differing,
+    name_parameter_sets,
+    run_settings,
+    table_keys,
+)
 from .instants import describe_detected
 from .kinds import Kind, figure_labels, get
 from .runfile import RunFile, RunFileError
@@ -337,23 +343,13 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
     for protocol, rows in sorted(results.items()):
         kind = get(protocol)
         keys = tuple(kind.figures) if kind is not None else ()
-        labels = figure_labels()
-        header = "".join(f"<th>{esc(fa.name)}</th>" for fa, _ in rows)
-        body = "".join("<tr><th class='l'>" + esc(labels[k]) + "</th>"
-                       + "".join(f"<td title='{esc(fa.reasons.get(k, ''))}'>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows)
-                       + "</tr>" for k in keys)
-        status = "<tr><th class='l'>status</th>" + "".join(f"<td>{esc(fa.status)}</td>" for fa, _ in rows) + "</tr>"
-        parts.append(f"<h2>{esc(protocol)} tests</h2><table><tr><th class='l'>figure</th>{header}</tr>{body}{status}</table>")
+        settings, shared = differing(rows, table_keys(kind))
+        parts.append(f"<h2>{esc(protocol)} tests</h2>" + _campaign_table(rows, keys, settings))
+        if shared:
+            parts.append("<p>The same in every run: "
+                         + esc(", ".join(f"{k}={_setting_text(v)}" for k, v in shared.items())) + ".</p>")
         csv_path = out.with_name(f"{out.stem}_{protocol}.csv")
-        with open(csv_path, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(["figure", *[fa.name for fa, _ in rows]])
-            for k in keys:
-                w.writerow([k, *["" if fa.metrics[k] is None else fa.metrics[k] for fa, _ in rows]])
-                if any(fa.metrics[k] is None for fa, _ in rows):   # a blank figure says why, as the page does
-                    w.writerow([f"why {k} is n/a",
-                                *["" if fa.metrics[k] is not None else fa.reasons.get(k, "") for fa, _ in rows]])
-            w.writerow(["status", *[fa.status for fa, _ in rows]])
+        _campaign_csv(csv_path, rows, keys, settings)
         csvs.append(csv_path)
         parts.append(f"<p>Table as CSV: <code>{esc(csv_path.name)}</code></p>")
         plot = kind.campaign_plot(rows) if kind is not None else None
@@ -363,6 +359,48 @@ def campaign_report(folder: Path, out: Path) -> tuple[Path, list[Path], list[str
         parts.append("<h2>Files not read</h2><ul>" + "".join(f"<li>{esc(s)}</li>" for s in skipped) + "</ul>")
     out.write_text(_page(esc(f"campaign {folder}"), parts), encoding="utf-8")
     return out, csvs, skipped
+
+
+def _setting_text(v) -> str:
+    """A setting's value in a table or a sentence: a number by ``:g``, blank when the run has none."""
+    if v is None:
+        return ""
+    try:
+        return f"{v:g}"
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def _campaign_table(rows, keys: tuple[str, ...], settings: list[str]) -> str:
+    """The protocol's table: a column per run; the settings that differ between the runs,
+    the figures, the status."""
+    labels = figure_labels()
+    header = "".join(f"<th>{esc(fa.name)}</th>" for fa, _ in rows)
+    given = "".join("<tr><th class='l'>" + esc(k) + "</th>"
+                    + "".join(f"<td>{esc(_setting_text(s.get(k)))}</td>" for _, s in rows) + "</tr>"
+                    for k in settings)
+    body = "".join("<tr><th class='l'>" + esc(labels[k]) + "</th>"
+                   + "".join(f"<td title='{esc(fa.reasons.get(k, ''))}'>{_fmt(fa.metrics[k])}</td>" for fa, _ in rows)
+                   + "</tr>" for k in keys)
+    status = "<tr><th class='l'>status</th>" + "".join(f"<td>{esc(fa.status)}</td>" for fa, _ in rows) + "</tr>"
+    return f"<table><tr><th class='l'>figure</th>{header}</tr>{given}{body}{status}</table>"
+
+
+def _campaign_csv(path: Path, rows, keys: tuple[str, ...], settings: list[str]) -> None:
+    """The table as CSV: a row per setting that differs between the runs (by its key), per
+    figure (a blank figure followed by ``why KEY is n/a``), and the status."""
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["figure", *[fa.name for fa, _ in rows]])
+        for k in settings:
+            w.writerow([k, *[_setting_text(s.get(k)) if isinstance(s.get(k), str) or s.get(k) is None
+                             else s.get(k) for _, s in rows]])
+        for k in keys:
+            w.writerow([k, *["" if fa.metrics[k] is None else fa.metrics[k] for fa, _ in rows]])
+            if any(fa.metrics[k] is None for fa, _ in rows):   # a blank figure says why, as the page does
+                w.writerow([f"why {k} is n/a",
+                            *["" if fa.metrics[k] is not None else fa.reasons.get(k, "") for fa, _ in rows]])
+        w.writerow(["status", *[fa.status for fa, _ in rows]])
 
 
 def campaign_plot(rows, kind: Kind, x_key: str, keys: tuple[str, str], xlabel: str,

@@ -1,5 +1,7 @@
-"""A campaign's plot tells its runs apart: one line per combination of every
+"""A campaign's plot and tables tell its runs apart: one line per combination of every
 setting but the x axis, labelled by the settings that differ; repeats on one line."""
+
+import csv
 
 import numpy as np
 import pytest
@@ -75,6 +77,21 @@ def test_vibration_tests_are_one_line_per_displacement_against_the_pressure(mixe
     lines = campaign_lines(rows, VIBRATION, "pressure_bar")
     assert [line.label for line in lines] == ["a20", "a40"]
     assert [list(line.points("pressure_bar", "frequency_hz")[0]) for line in lines] == [[6, 8], [6, 8]]
+
+
+def test_the_tables_name_the_settings_that_differ(mixed, tmp_path):
+    out = tmp_path / "c.html"
+    res = CliRunner().invoke(main, ["report", str(mixed), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = {r[0]: r[1:] for r in csv.reader((tmp_path / "c_running.csv").read_text().splitlines())}
+    assert rows["figure"] == ["p7a05sp57v1", "p7a05sp57v2", "p7a05sp86v1", "p7a2sp57v1", "p7a2sp57v2", "p7a2sp86v1"]
+    assert rows["parameter_set"] == ["lab", "prior", "lab", "lab", "lab", "lab"]
+    assert [float(x) for x in rows["setting"]] == [0.5, 0.5, 0.5, 2, 2, 2]
+    assert rows["seed"] == ["1", "1", "1", "1", "2", "1"]
+    assert "pressure_bar" not in rows and "rest_s" not in rows     # the same in every run
+    page = out.read_text()
+    assert "<th class='l'>parameter_set</th>" in page
+    assert "The same in every run: pressure_bar=7, rest_s=0.1" in page
 
 
 # -- the grouping itself, on made-up rows
