@@ -34,7 +34,7 @@ import numpy as np
 from .twin import FIGURE_KEYS, Setup, SetupError, setup_from_name, setup_from_run, twin_figures
 
 if TYPE_CHECKING:
-    from sim_backend.params import Spec
+    from sim_backend.params import Spec, _Parameters
 
 #: figures of a run file used as targets (cycles to 500 rpm is an integer, with no gradient;
 #: theta and lambda repeat D and the ripple)
@@ -170,15 +170,20 @@ def _run_targets(path: Path) -> list[Target]:
 
 
 # ---------------------------------------------------------------- free parameters
-def default_free(cls) -> list[str]:
-    from sim_backend.params import specs
-    return [s.dotted for s in specs(cls) if s.fit]
+def default_free(params: _Parameters) -> list[str]:
+    """The keys fitted without ``--free``: those declared ``fit`` that the starting set uses
+    (its throttle model's own keys, not another model's)."""
+    return params.default_fit()
 
 
-def free_specs(keys: list[str], cls) -> list[Spec]:
+def free_specs(keys: list[str], of: _Parameters | type[_Parameters]) -> list[Spec]:
     """The declarations of the free keys, or one line naming the key that cannot be fitted. A
-    key may narrow its bounds for the fit, ``KEY=LOW..HIGH`` (within the declared ones)."""
+    key may narrow its bounds for the fit, ``KEY=LOW..HIGH`` (within the declared ones).
+    ``of``: the starting set's values (a key its throttle model does not use is refused), or
+    the parameter class (the declarations only)."""
     from sim_backend.params import _suggest, spec_map, specs
+    cls = of if isinstance(of, type) else type(of)
+    start = None if isinstance(of, type) else of
     m = spec_map(cls)
     out: list[Spec] = []
     for item in keys:
@@ -192,11 +197,15 @@ def free_specs(keys: list[str], cls) -> list[Spec]:
         if not s.fittable:
             raise CalibrationInput(f"--free: {s.dotted} has no numeric bounds to fit within "
                                    f"({s.bounds_text()}); a fit varies numbers only")
+        unused = start.why_unused(s) if start is not None else None
+        if unused:
+            raise CalibrationInput(f"--free: {unused}, so it changes no figure")
         if any(x.dotted == s.dotted for x in out):
             raise CalibrationInput(f"--free: {s.dotted} is given twice")
         out.append(_narrowed(s, fit_range) if fit_range else s)
     if not out:
-        raise CalibrationInput(f"--free: no keys; allowed: any of {', '.join(x.dotted for x in specs(cls) if x.fittable)}")
+        allowed = [x.dotted for x in specs(cls) if x.fittable and (start is None or start.why_unused(x) is None)]
+        raise CalibrationInput(f"--free: no keys; allowed: any of {', '.join(allowed)}")
     return out
 
 
@@ -589,11 +598,12 @@ def table_lines(result: Result) -> list[str]:
     widths = [max(len(r[i]) for r in rows) for i in range(6)]
     lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
     lines.append("")
-    lines.append("parameter" + " " * 32 + "before        after")
+    width = max([40, *(len(fr.spec.dotted) for fr in result.free)])
+    lines.append("parameter".ljust(width + 1) + "before        after")
     for fr in result.free:
         k = fr.spec.dotted
         mark = "" if k in result.fitted else "   (not fitted: no influence)"
-        lines.append(f"{k:<40} {fr.start:<13.6g} {result.values[k]:<13.6g}{mark}")
+        lines.append(f"{k:<{width}} {fr.start:<13.6g} {result.values[k]:<13.6g}{mark}")
     return lines
 
 

@@ -793,7 +793,8 @@ def _writable(path: Path | None, option: str, force: bool = False) -> None:
               help="Parameter set to start from: a name or a .toml path (default: the one pamrig run uses).")
 @click.option("--free", default=None,
               help="Comma-separated keys to fit, e.g. losses.viscous_n_m_s_per_rad, each may narrow its bounds "
-                   "for the fit: KEY=LOW..HIGH (default: the declared list).")
+                   "for the fit: KEY=LOW..HIGH (default: the declared list for the starting set's throttle "
+                   "model).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("calibrated.toml"),
               show_default=True, help="Parameter file to write.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
@@ -822,8 +823,8 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
     _writable(report_path, "--report", force)
     try:
         target_list = cal.read_targets(list(targets))
-        keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(type(base.values))
-        free_specs = cal.free_specs(keys, type(base.values))
+        keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(base.values)
+        free_specs = cal.free_specs(keys, base.values)
         for spec in free_specs:   # each start inside its fit's bounds
             cal.Free.of(spec, float(getattr(base.values, spec.key)))
     except cal.CalibrationInput as exc:

@@ -71,11 +71,23 @@ class Spec:
     doc: str
     choices: tuple[str, ...] = ()
     default: object = None
-    fit: bool = False
+    #: in the default list of ``pamrig calibrate --free``: True whenever the set uses it, or the
+    #: throttle models for whose sets it is (``("spindle",)``)
+    fit: bool | tuple[str, ...] = False
+    #: the throttle models (``throttle.model``) that use it; () for a parameter every model uses
+    models: tuple[str, ...] = ()
 
     @property
     def dotted(self) -> str:
         return f"{self.section}.{self.key}"
+
+    def used_by(self, model: str | None) -> bool:
+        """Whether a set with this throttle model (None: a rig without one) uses the parameter."""
+        return not self.models or model in self.models
+
+    def fits_by_default(self, model: str | None) -> bool:
+        """In the default list of ``pamrig calibrate --free`` for a set with this throttle model."""
+        return self.used_by(model) and (self.fit is True or (isinstance(self.fit, tuple) and model in self.fit))
 
     @property
     def numeric(self) -> bool:
@@ -121,17 +133,24 @@ class Spec:
 
 
 def declare(section: str, unit: str, low: float, high: float, kind: str, doc: str,
-            default: float | None = None, fit: bool = False):
+            default: float | None = None, fit: bool | tuple[str, ...] = False, models: tuple[str, ...] = ()):
     """A dataclass field declaring a numeric parameter: TOML table, unit, physical
     bounds (inclusive), provenance kind, one line of meaning. ``default``: the value a
     file without this key gets (for keys added after files were written). ``fit``: in
-    the default list of ``pamrig calibrate --free``."""
+    the default list of ``pamrig calibrate --free`` (True: whenever the set uses it; a
+    tuple: for sets with those throttle models). ``models``: the throttle models that
+    use it (none given: every one)."""
     if kind not in KINDS:
         raise ValueError(f"provenance kind {kind!r}; allowed: {', '.join(KINDS)}")
     if not low <= high:
         raise ValueError(f"bounds {low} .. {high}")
+    named = set(models) | set(fit if isinstance(fit, tuple) else ())
+    if not named <= set(THROTTLE_MODELS):
+        raise ValueError(f"throttle models {sorted(named)}; allowed: {', '.join(THROTTLE_MODELS)}")
+    if isinstance(fit, tuple) and models and not set(fit) <= set(models):
+        raise ValueError(f"fit for {fit}: a model that does not use it (used by {models})")
     return field(metadata={"spec": dict(section=section, unit=unit, low=float(low), high=float(high),
-                                        kind=kind, doc=doc, default=default, fit=fit)})
+                                        kind=kind, doc=doc, default=default, fit=fit, models=tuple(models))})
 
 
 def declare_choice(section: str, choices: tuple[str, ...], kind: str, doc: str, default: str | None = None):
@@ -198,6 +217,27 @@ class _Parameters:
     def check_relations(self) -> None:
         """Constraints between values that no single bound states (overridden)."""
 
+    def throttle_model(self) -> str | None:
+        """The set's throttle model (``throttle.model``), which decides the keys only some
+        models use (:attr:`Spec.models`); None for a rig without a throttle (overridden)."""
+        return None
+
+    def why_unused(self, spec: Spec) -> str | None:
+        """Why the model does not read this parameter with these values (a throttle model's
+        own key in a set with another throttle model), or None when it does."""
+        model = self.throttle_model()
+        if spec.used_by(model):
+            return None
+        users = " and ".join(f"{m!r}" for m in spec.models)
+        return (f"{spec.dotted} is used by the {users} throttle model{'s' if len(spec.models) > 1 else ''} only; "
+                f"the {self.name} set's throttle.model is {model!r}")
+
+    def default_fit(self) -> list[str]:
+        """The dotted keys ``pamrig calibrate`` fits without ``--free``: those declared ``fit``
+        for this set (its throttle model's own keys, not another model's)."""
+        model = self.throttle_model()
+        return [s.dotted for s in specs(type(self)) if s.fits_by_default(model)]
+
 
 @dataclass(frozen=True)
 class MotorParameters(_Parameters):
@@ -250,22 +290,30 @@ class MotorParameters(_Parameters):
     laminar_ratio: float = declare("valve", "1", 0.5, 0.99999, "standard",
                                    "pressure ratio above which the flow is linear (laminar branch)")
     # throttle
+    # (which model uses which key: motor.set_inputs; the factor model uses none of the numbers)
     model: str = declare_choice("throttle", THROTTLE_MODELS, "chosen",
                                 "throttle model: spindle or needle conductance in series, or the report's factor")
     needle_conductance_max_m3_per_s_pa: float = declare("throttle", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
-                                                        "needle valve's conductance fully open")
+                                                        "needle valve's conductance fully open",
+                                                        fit=("spindle",), models=("needle", "spindle"))
     needle_opening_scale: float = declare("throttle", "1", 0.05, 2.0, "chosen",
-                                          "opening (0..1) at which the needle's conductance is 63 % of its maximum", fit=True)
-    needle_exponent: float = declare("throttle", "1", 0.5, 20.0, "chosen", "steepness of the needle's rise with the opening", fit=True)
+                                          "opening (0..1) at which the needle's conductance is 63 % of its maximum",
+                                          fit=True, models=("needle",))
+    needle_exponent: float = declare("throttle", "1", 0.5, 20.0, "chosen", "steepness of the needle's rise with the opening",
+                                     fit=True, models=("needle",))
     spindle_dead_opening: float = declare("throttle", "1", 0.0, 0.9, "chosen",
                                           "spindle model: opening (0..1) at which the needle leaves its seat",
-                                          default=0.0)
+                                          default=0.0, fit=True, models=("spindle",))
     spindle_exponent: float = declare("throttle", "1", 0.5, 5.0, "chosen",
-                                      "spindle model: power of the conductance's rise with the lift", default=1.0)
+                                      "spindle model: power of the conductance's rise with the lift", default=1.0,
+                                      models=("spindle",))
     # tacho
     rpm_per_volt: float = declare("tacho", "rpm/V", 100.0, 5000.0, "published", "tachogenerator constant k_n")
     noise_v: float = declare("tacho", "V", 0.0, 0.5, "chosen", "rms noise of the tacho signal")
     offset_v: float = declare("tacho", "V", -0.5, 0.5, "chosen", "offset of the tacho signal")
+
+    def throttle_model(self) -> str | None:
+        return self.model
 
     def check_relations(self) -> None:
         if not max(self.inlet_critical_ratio, self.outlet_critical_ratio) < self.laminar_ratio < 1:

@@ -161,17 +161,18 @@ def test_bad_targets_and_keys_exit_2_in_one_line_and_write_nothing(in_tmp, args,
 
 
 def test_a_parameter_without_influence_is_reported_not_fitted(in_tmp):
-    # the vibration test runs with the throttle fully open, where the needle's exponent does nothing;
-    # one damping figure cannot tell the viscous loss from the Coulomb friction
+    # the vibration test runs with the throttle fully open, where the spindle's exponent does nothing
+    # (C_max at 100 % whatever the power); one damping figure cannot tell the viscous loss from the
+    # Coulomb friction
     (in_tmp / "t.csv").write_text("p7a20,damping_ratio,0.09\np7a20,frequency_hz,19.0\n")
     res = CliRunner().invoke(main, ["calibrate", "t.csv", "-j", "1", "--free",
-                                    "throttle.needle_exponent,losses.viscous_n_m_s_per_rad,losses.coulomb_n_m"])
+                                    "throttle.spindle_exponent,losses.viscous_n_m_s_per_rad,losses.coulomb_n_m"])
     assert res.exit_code in (0, 1), res.output
-    assert "throttle.needle_exponent: no influence" in res.output
+    assert "throttle.spindle_exponent: no influence" in res.output
     assert "losses.viscous_n_m_s_per_rad and losses.coulomb_n_m trade off" in res.output
     written = load_set(in_tmp / "calibrated.toml")
-    assert written.values.needle_exponent == DEFAULT.values.needle_exponent
-    assert written.kind("throttle.needle_exponent") == DEFAULT.kind("throttle.needle_exponent")
+    assert written.values.spindle_exponent == DEFAULT.values.spindle_exponent
+    assert written.kind("throttle.spindle_exponent") == DEFAULT.kind("throttle.spindle_exponent")
 
 
 def test_recovery_from_a_table_and_a_fit_that_stops_early_says_so(tmp_path):
@@ -192,7 +193,7 @@ def test_recovery_from_a_table_and_a_fit_that_stops_early_says_so(tmp_path):
 
 
 def test_the_default_free_list_is_declared_and_fittable():
-    keys = cal.default_free(type(DEFAULT.values))
+    keys = cal.default_free(DEFAULT.values)
     assert "losses.viscous_n_m_s_per_rad" in keys and len(keys) >= 4
     assert all(s.fittable for s in specs(type(DEFAULT.values)) if s.dotted in keys)
 
@@ -244,3 +245,73 @@ def test_an_existing_out_file_is_kept_unless_forced(tmp_path):
                       "--force"], tmp_path, timeout=240)
     assert res.returncode in (0, 1), res.stderr
     assert "fitted" in (tmp_path / "fit.toml").read_text()
+
+
+# ---------------------------------------------------------------- the free list and the throttle model
+def _other_value(spec, value: float) -> float:
+    """A value within the declared bounds away from ``value`` (a perturbation motor.py must see)."""
+    low, high = spec.limits
+    mid = 0.5 * (low + high)
+    return mid if abs(mid - value) > 1e-3 * (high - low) else low + 0.25 * (high - low)
+
+
+def _sets_of_every_model():
+    lab = DEFAULT.values
+    return {"lab": lab, "prior": load_set("prior").values, "report": load_set("report").values,
+            "needle": lab.replace(name="needle", model="needle")}
+
+
+@pytest.mark.parametrize("name", ["lab", "prior", "report", "needle"])
+def test_the_default_free_list_holds_only_keys_the_sets_throttle_model_reads(name):
+    """Every key of the default list changes what the compiled model reads (motor.pack_parameters)
+    for a throttled running test of that set; a throttle key is declared used by exactly the
+    models whose packed vector it changes."""
+    from sim_backend.motor import MotorSettings, pack_parameters
+
+    p = _sets_of_every_model()[name]
+    settings = MotorSettings("running", 7.0, 57.0, 15.0)
+    base = pack_parameters(p, settings)
+    keys = cal.default_free(p)
+    for s in specs(type(p)):
+        if not s.fittable or (s.dotted not in keys and s.section != "throttle"):
+            continue
+        read = not np.array_equal(pack_parameters(p.replace(**{s.key: _other_value(s, getattr(p, s.key))}),
+                                                  settings), base)
+        if s.dotted in keys:
+            assert read, f"{s.dotted} is in the {name} set's default list but the model does not read it"
+        if s.section == "throttle":
+            assert (p.why_unused(s) is None) == read, s.dotted
+
+
+def test_the_default_free_list_follows_the_throttle_model():
+    sets = _sets_of_every_model()
+    throttle = {n: {k for k in cal.default_free(p) if k.startswith("throttle.")} for n, p in sets.items()}
+    assert throttle == {"lab": {"throttle.spindle_dead_opening", "throttle.needle_conductance_max_m3_per_s_pa"},
+                        "prior": {"throttle.spindle_dead_opening", "throttle.needle_conductance_max_m3_per_s_pa"},
+                        "report": set(),
+                        "needle": {"throttle.needle_opening_scale", "throttle.needle_exponent"}}
+    common = {"losses.viscous_n_m_s_per_rad", "losses.coulomb_n_m", "valve.inlet_conductance_m3_per_s_pa",
+              "valve.outlet_conductance_m3_per_s_pa"}
+    assert all(common <= set(cal.default_free(p)) for p in sets.values())
+
+
+UNUSED = [
+    ([], "throttle.needle_exponent", "the 'needle' throttle model only", "lab set's throttle.model is 'spindle'"),
+    ([], "throttle.needle_opening_scale", "the 'needle' throttle model only", "'spindle'"),
+    (["--params", "report"], "throttle.needle_conductance_max_m3_per_s_pa",
+     "the 'needle' and 'spindle' throttle models only", "report set's throttle.model is 'factor'"),
+    (["--params", "report"], "throttle.spindle_dead_opening", "the 'spindle' throttle model only", "'factor'"),
+]
+
+
+@pytest.mark.parametrize("params,key,users,model", UNUSED, ids=[f"{u[1]}-{u[3][-9:]}" for u in UNUSED])
+def test_a_free_key_the_sets_throttle_model_does_not_use_is_refused_in_one_line(tmp_path, params, key, users,
+                                                                                model):
+    (tmp_path / "t.csv").write_text("p8a05sp57v1,omega0_rpm,819,2\np8a05sp100,omega0_rpm,548\n")
+    res = run_pamrig(["calibrate", "t.csv", *params, "--free", f"losses.coulomb_n_m,{key}", "--out", "rd.toml",
+                      "-j", "1"], tmp_path, timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0] and users in lines[0] and model in lines[0], res.stderr
+    assert res.stdout == "" and sorted(p.name for p in tmp_path.iterdir() if p.name != "xdg") == ["t.csv"]
+
