@@ -46,3 +46,34 @@ def test_no_file_holds_a_merge_conflict():
     assert len(texts) > 50
     conflicted = [str(p.relative_to(ROOT)) for p in texts if marker.search(p.read_text(errors="replace"))]
     assert not conflicted
+
+
+def _keys(text: str) -> set[str]:
+    return set(re.findall(r"`([a-z]+\.[a-z0-9_]+)`", text))
+
+
+def test_cli_docs_give_calibrates_default_free_list_per_throttle_model():
+    from pamrig.calibrate import default_free
+    from sim_backend.params import load_set
+
+    text = (DOCS / "cli.md").read_text()
+    part = text[text.index("`--free` lists the parameters"):text.index("A key the starting set's throttle model")]
+    common = _keys(part.split("\n- ")[0]) - {"throttle.model"}
+    bullets = {line.split()[2]: _keys(line) for line in part.replace("\n  ", " ").splitlines()
+               if line.startswith("- the ")}
+    lab = load_set("lab").values
+    assert set(bullets) == {"spindle", "needle", "factor"}
+    for model, keys in bullets.items():
+        assert common | keys == set(default_free(lab.replace(model=model))), model
+
+
+def test_model_docs_give_the_throttle_the_default_set_uses_and_the_needles_exponent_as_a_parameter():
+    from sim_backend.params import load_set
+
+    text = (DOCS / "model.md").read_text()
+    bullet = text[text.index("- Inlet path:"):].split("\n- ")[0]
+    bullet = " ".join(bullet.split())
+    default_sentence = next(s for s in bullet.split(". ") if "default" in s)
+    assert f"the {load_set('default').values.model} model" in default_sentence, default_sentence
+    assert "`throttle.needle_exponent`" in bullet and "`throttle.needle_opening_scale`" in bullet
+    assert not re.search(r"\(o/[0-9.]+\)\^[0-9]", bullet), "the needle's scale and exponent are a set's parameters"
