@@ -796,7 +796,7 @@ def _writable(path: Path | None, option: str, force: bool = False) -> None:
                    "for the fit: KEY=LOW..HIGH (default: the declared list for the starting set's throttle "
                    "model).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("calibrated.toml"),
-              show_default=True, help="Parameter file to write.")
+              show_default=True, help="Parameter file to write (.toml).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write an HTML page of the calibration.")
@@ -819,6 +819,8 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
     from . import calibrate as cal
 
     base = _motor_set(parameters)
+    if out.suffix.lower() != ".toml":
+        raise click.UsageError(f"--out {out}: a parameter set is a .toml file (give NAME.toml)")
     _writable(out, "--out", force)
     _writable(report_path, "--report", force)
     try:

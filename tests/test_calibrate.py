@@ -315,3 +315,12 @@ def test_a_free_key_the_sets_throttle_model_does_not_use_is_refused_in_one_line(
     assert len(lines) == 1 and key in lines[0] and users in lines[0] and model in lines[0], res.stderr
     assert res.stdout == "" and sorted(p.name for p in tmp_path.iterdir() if p.name != "xdg") == ["t.csv"]
 
+
+@pytest.mark.parametrize("out", ["out.csv", "out.toml.bak", "out"])
+def test_an_out_that_is_not_a_toml_file_is_refused_in_one_line(tmp_path, out):
+    (tmp_path / "t.csv").write_text("p7a20,frequency_hz,14.6\n")
+    res = run_pamrig(["calibrate", "t.csv", "--out", out, "-j", "1"], tmp_path, timeout=60)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"--out {out}" in lines[0] and ".toml" in lines[0], res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "xdg") == ["t.csv"]
