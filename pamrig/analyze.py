@@ -33,11 +33,23 @@ class FileAnalysis:
     #: why a figure of this protocol is missing, by key (never a bare n/a)
     reasons: dict = field(default_factory=dict)
 
-    def as_json(self) -> dict:
-        return {"name": self.name, "protocol": self.protocol, "status": self.status,
-                **{k: _clean(v) for k, v in self.metrics.items()},
-                "detected": {k: _clean_instant(v) for k, v in self.detected.items()},
-                "reasons": {k: self.reasons[k] for k in self.reasons if self.metrics.get(k) is None}}
+    def as_json(self, peaks: bool = False) -> dict:
+        """``pamrig analyze --json``'s object; with ``peaks``, also :meth:`peaks` under ``"peaks"``."""
+        doc = {"name": self.name, "protocol": self.protocol, "status": self.status,
+               **{k: _clean(v) for k, v in self.metrics.items()},
+               "detected": {k: _clean_instant(v) for k, v in self.detected.items()},
+               "reasons": {k: self.reasons[k] for k in self.reasons if self.metrics.get(k) is None}}
+        if peaks:
+            doc["peaks"] = self.peaks()
+        return doc
+
+    def peaks(self) -> dict[str, list[dict]]:
+        """The peaks of each ring-down the figures came from (``ringdown``, ``runout``), as
+        ``--peaks`` lists them: ``{"t_s", "rpm" (the speed less the ring-down's offset), "used"}``;
+        an empty list where none was found."""
+        return {label: [{"t_s": float(t), "rpm": float(v), "used": bool(u)}
+                        for t, v, u in zip(r.peak_times_s, r.peak_values, r.used)]
+                for label, r in self.details.items() if hasattr(r, "peak_times_s")}
 
 
 def _clean_instant(v):

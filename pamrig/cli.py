@@ -532,7 +532,8 @@ def _sweep_on_workers(names, out_dir, scheduler, jobs, config, options, progress
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
 @click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
               help="Analyze the tacho signal (default) or a simulated run's true speed.")
-@click.option("--peaks", is_flag=True, help="Also list the ring-down peaks (for computing by hand).")
+@click.option("--peaks", is_flag=True,
+              help="Also list the ring-down peaks (for computing by hand); with --json under \"peaks\".")
 def analyze(files, as_json, source, peaks):
     """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration.
 
@@ -557,7 +558,7 @@ def analyze(files, as_json, source, peaks):
             failed = True
             continue
         if as_json:
-            click.echo(json.dumps(fa.as_json()))
+            click.echo(json.dumps(fa.as_json(peaks=peaks)))
         else:
             _echo_analysis(fa, peaks)
     if failed:

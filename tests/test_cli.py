@@ -208,3 +208,40 @@ def test_cycles_to_500rpm_from_the_recorded_optocoupler(in_tmp):
         t, v, fs = speed_rpm(r)
         start = r.event_times("start")[0]
     assert acceleration(t, v, start, fs).cycles_to_500rpm == 1   # from the integrated angle
+
+
+def _listed_peaks(text: str) -> dict:
+    """``pamrig analyze --peaks``' text: {label: [(t, rpm, used), ...]}."""
+    out: dict = {}
+    label = None
+    for line in text.splitlines():
+        if line.strip().startswith("peaks of the "):
+            label = line.strip().removeprefix("peaks of the ").split(" (")[0]
+            out[label] = []
+        elif label and line.startswith("    "):
+            t, v, used = line.split()
+            out[label].append((float(t), float(v), used == "yes"))
+        else:
+            label = None
+    return out
+
+
+def test_analyze_json_with_peaks_holds_the_peaks_the_text_lists(tmp_path):
+    """``--peaks --json``: each file's object holds its ring-downs' peaks under ``peaks``, the
+    same the text lists (worksheet 1 computes from them); without ``--peaks`` there are none."""
+    from .conftest import run_pamrig
+
+    for args in (["p7a20"], ["p8a05sp100", *SHORT]):
+        assert run_pamrig(["run", *args, "--seed", "1"], tmp_path).returncode == 0
+    for path, label in (("runs/p7a20v1.h5", "ringdown"), ("runs/p8a05sp100v1.h5", "runout")):
+        text = run_pamrig(["analyze", path, "--peaks"], tmp_path)
+        with_peaks = run_pamrig(["analyze", path, "--peaks", "--json"], tmp_path)
+        plain = run_pamrig(["analyze", path, "--json"], tmp_path)
+        assert text.returncode == with_peaks.returncode == plain.returncode == 0, text.stderr + with_peaks.stderr
+        listed = _listed_peaks(text.stdout)[label]
+        peaks = json.loads(with_peaks.stdout)["peaks"]
+        assert set(peaks) == {label} and len(listed) >= 3 and len(peaks[label]) == len(listed)
+        for p, (t, v, used) in zip(peaks[label], listed):
+            assert set(p) == {"t_s", "rpm", "used"} and p["used"] is used
+            assert p["t_s"] == pytest.approx(t, abs=1e-5) and p["rpm"] == pytest.approx(v, abs=0.01)
+        assert "peaks" not in json.loads(plain.stdout)
