@@ -741,8 +741,7 @@ def params_list():
 
     for rig, name in shipped_sets():
         ps = load_set(name, rig)
-        first = ps.header.splitlines()[0] if ps.header else ""
-        click.echo(f"{rig:<6} {name:<10} {first.removeprefix('pamrig: ').rstrip(':')}")
+        click.echo(f"{rig:<6} {name:<10} {ps.description}")
 
 
 @params.command("show")

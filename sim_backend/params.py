@@ -584,6 +584,13 @@ class ParameterSet:
     def name(self) -> str:
         return self.values.name
 
+    @property
+    def description(self) -> str:
+        """The header's first sentence, whole (its lines joined), without the ``pamrig:`` prefix."""
+        text = " ".join(line.strip() for line in self.header.splitlines() if line.strip())
+        end = _SENTENCE_END.search(text)
+        return (text[:end.end()] if end else text).removeprefix("pamrig: ")
+
     def spec(self, key: str) -> Spec:
         m = spec_map(type(self.values))
         if key not in m:
@@ -629,6 +636,10 @@ class ParameterSet:
                 note = self.notes.get(s.dotted) or f"{s.kind} (declared): {s.doc}"
                 lines.append(f"{assign:<44} # {note}  [{s.bounds_text()}]")
         return "\n".join(lines) + "\n"
+
+
+#: a sentence's end: a full stop (not of e.g. or i.e.), ! or ? before a space or the text's end
+_SENTENCE_END = re.compile(r"(?<!e\.g)(?<!i\.e)[.!?](?=\s|$)")
 
 
 def _toml_value(v) -> str:

@@ -148,3 +148,31 @@ def test_params_list_and_show_round_trip(in_tmp):
     assert again.exit_code == 0 and again.output == res.output
     bad = CliRunner().invoke(main, ["params", "show", "nonsense"])
     assert bad.exit_code == 2 and "no parameter set 'nonsense'" in bad.output
+
+
+def _first_sentence_of_header(rig: str, name: str) -> str:
+    """The shipped file's header comment up to its first full stop before a space or the end."""
+    text = resources.files("sim_backend").joinpath("data", f"{rig}_{name}.toml").read_text(encoding="utf-8")
+    header = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        header.append(line[1:].strip())
+    joined = " ".join(header)
+    end = joined.find(". ")
+    return joined if end < 0 else joined[:end + 1]
+
+
+def test_params_list_prints_each_sets_description_to_its_sentences_end(tmp_path):
+    from .conftest import run_pamrig
+
+    res = run_pamrig(["params", "list"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    lines = {tuple(ln.split()[:2]): ln.split(None, 2)[2] for ln in res.stdout.splitlines()}
+    assert set(lines) == set(shipped_sets())
+    for (rig, name), description in lines.items():
+        assert description.endswith("."), description
+        assert "pamrig: " + description == _first_sentence_of_header(rig, name)
+    assert lines[("motor", "prior")].endswith("prior set: the model's whole structure with engineering "
+                                              "estimates, before calibration.")
+
