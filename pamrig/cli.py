@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from drivers.rigs.motor import RPM_PER_VOLT
+from sim_backend.params import shipped_listing
 
 from . import __version__
 from .streams import guard_streams, isatty, restore_streams
@@ -175,7 +176,8 @@ def main() -> None:
 @click.option("--realtime", is_flag=True, help="Simulated rig: deliver blocks at the DAQ's pace.")
 @click.option("--seed", type=SEED, default=None, help="Seed of the simulated sensor noise (0 or more).")
 @click.option("--params", "parameters", default=None,
-              help="Simulated rig's parameter set: default, report, or a .toml path.")
+              help=f"Simulated rig's parameter set: a shipped one, {shipped_listing()} (pamrig params list; "
+                   f"the name default is the rig's default), or a .toml path.")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
 @click.option("--watch", is_flag=True, help="Start `pamrig watch` beside the run: a live page in the browser.")
 @click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")

@@ -176,3 +176,14 @@ def test_params_list_prints_each_sets_description_to_its_sentences_end(tmp_path)
     assert lines[("motor", "prior")].endswith("prior set: the model's whole structure with engineering "
                                               "estimates, before calibration.")
 
+
+def test_run_params_help_names_every_shipped_set(tmp_path):
+    from .conftest import run_pamrig
+
+    res = run_pamrig(["run", "--help"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    text = " ".join(res.stdout.split())
+    help_text = text[text.index("--params TEXT"):text.index("--port")]
+    for rig, name in shipped_sets():
+        assert f" {name}" in help_text, (name, help_text)
+    assert ".toml" in help_text and "report" in help_text and "prior" in help_text and "lab" in help_text
