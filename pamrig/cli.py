@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from drivers.rigs.motor import RPM_PER_VOLT
+from sim_backend.params import shipped_listing
 
 from . import __version__
 from .streams import guard_streams, isatty, restore_streams
@@ -176,7 +177,8 @@ def main() -> None:
 @click.option("--realtime", is_flag=True, help="Simulated rig: deliver blocks at the DAQ's pace.")
 @click.option("--seed", type=SEED, default=None, help="Seed of the simulated sensor noise (0 or more).")
 @click.option("--params", "parameters", default=None,
-              help="Simulated rig's parameter set: default, report, or a .toml path.")
+              help=f"Simulated rig's parameter set: a shipped one, {shipped_listing()} (pamrig params list; "
+                   f"the name default is the rig's default), or a .toml path.")
 @click.option("--port", default=None, help="Serial backend: the board's port (e.g. /dev/ttyACM0).")
 @click.option("--watch", is_flag=True, help="Start `pamrig watch` beside the run: a live page in the browser.")
 @click.option("--no-browser", is_flag=True, help="With --watch: print the page's URL, do not open a browser.")
@@ -575,7 +577,8 @@ def _sweep_on_workers(names, out_dir, scheduler, jobs, config, options, progress
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per file, one per line.")
 @click.option("--source", type=click.Choice(["tacho", "sim"]), default="tacho",
               help="Analyze the tacho signal (default) or a simulated run's true speed.")
-@click.option("--peaks", is_flag=True, help="Also list the ring-down peaks (for computing by hand).")
+@click.option("--peaks", is_flag=True,
+              help="Also list the ring-down peaks (for computing by hand); with --json under \"peaks\".")
 def analyze(files, as_json, source, peaks):
     """Figures of run files: damping, frequency, omega0, ripple, lambda, acceleration.
 
@@ -600,7 +603,7 @@ def analyze(files, as_json, source, peaks):
             failed = True
             continue
         if as_json:
-            click.echo(json.dumps(fa.as_json()))
+            click.echo(json.dumps(fa.as_json(peaks=peaks)))
         else:
             _echo_analysis(fa, peaks)
     if failed:
@@ -827,8 +830,7 @@ def params_list():
 
     for rig, name in shipped_sets():
         ps = load_set(name, rig)
-        first = ps.header.splitlines()[0] if ps.header else ""
-        click.echo(f"{rig:<6} {name:<10} {first.removeprefix('pamrig: ').rstrip(':')}")
+        click.echo(f"{rig:<6} {name:<10} {ps.description}")
 
 
 @params.command("show")
@@ -873,9 +875,10 @@ def _motor_set(parameters: str | None):
               help="Parameter set to start from: a name or a .toml path (default: the one pamrig run uses).")
 @click.option("--free", default=None,
               help="Comma-separated keys to fit, e.g. losses.viscous_n_m_s_per_rad, each may narrow its bounds "
-                   "for the fit: KEY=LOW..HIGH (default: the declared list).")
+                   "for the fit: KEY=LOW..HIGH (default: the declared list for the starting set's throttle "
+                   "model).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=Path("calibrated.toml"),
-              show_default=True, help="Parameter file to write.")
+              show_default=True, help="Parameter file to write (.toml).")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as one JSON object.")
 @click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write an HTML page of the calibration.")
@@ -902,8 +905,8 @@ def calibrate(targets, parameters, free, out, as_json, report_path, jobs, schedu
     _output_file(report_path, "--report", HTML, targets, force)
     try:
         target_list = cal.read_targets(list(targets))
-        keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(type(base.values))
-        free_specs = cal.free_specs(keys, type(base.values))
+        keys = [k.strip() for k in free.split(",")] if free is not None else cal.default_free(base.values)
+        free_specs = cal.free_specs(keys, base.values)
         for spec in free_specs:   # each start inside its fit's bounds
             cal.Free.of(spec, float(getattr(base.values, spec.key)))
     except cal.CalibrationInput as exc:
