@@ -168,11 +168,30 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, name="pamrig-parent-watch", daemon=True).start()
 
 
+#: in a pool worker: a task is running, and the SIGTERM or SIGHUP that came meanwhile
+_in_task = False
+_ended_by: int | None = None
+
+
+def _on_terminate(signum: int, frame: Any) -> None:
+    """SIGTERM or SIGHUP to a pool worker outside a run's own handlers: an idle worker ends
+    at once; one in a task ends once the task is done, so that a run's file, closed after
+    its handlers are gone, is never left half-closed (the pool's shutdown and a broken pool
+    both send SIGTERM, and several may come)."""
+    global _ended_by
+    if not _in_task:
+        os._exit(128 + signum)
+    _ended_by = signum
+
+
 def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
     _die_with_parent()
     # Ctrl-C reaches every process of the terminal: an idle worker ignores it; a worker
     # in a simulation run handles it the runner's way (end gracefully, keep the file).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, _on_terminate)
     if initializer is not None:
         try:
             initializer()
@@ -185,8 +204,15 @@ def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
 def _tracked(start_file: str, fn: Callable, args: tuple) -> Any:
     # the mark that this task reached a worker: a task lost with a worker counts a failure
     # only if it had started (the others were waiting in the queue)
+    global _in_task
     Path(start_file).write_text(str(os.getpid()))
-    return fn(*args)
+    _in_task = True
+    try:
+        return fn(*args)
+    finally:
+        _in_task = False
+        if _ended_by is not None:   # terminated during the task: end, take no other
+            os._exit(128 + _ended_by)
 
 
 def _processes_of(pool: cf.ProcessPoolExecutor) -> list:
