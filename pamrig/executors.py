@@ -201,11 +201,24 @@ def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
             os._exit(1)
 
 
+def _claim(start_file: str, who: str) -> bool:
+    """Take a task: True for the first to take it, the worker that starts it or the client
+    that cancels it (a task already in the pool's queue cannot be cancelled there)."""
+    try:
+        fd = os.open(start_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+    except OSError:   # taken already, or the pool is closed (its folder gone)
+        return False
+    with os.fdopen(fd, "w") as f:
+        f.write(who)
+    return True
+
+
 def _tracked(start_file: str, fn: Callable, args: tuple) -> Any:
     # the mark that this task reached a worker: a task lost with a worker counts a failure
     # only if it had started (the others were waiting in the queue)
     global _in_task
-    Path(start_file).write_text(str(os.getpid()))
+    if not _claim(start_file, str(os.getpid())):
+        return None   # cancelled before a worker took it: its future is cancelled already
     _in_task = True
     try:
         return fn(*args)
@@ -334,7 +347,7 @@ class LocalPool(_Common):
                     return
                 # a pool breaks once, but its lost tasks may come in more than one batch
                 old = self._pool if any(t.pool is self._pool for t in lost) else None
-                running = [t for t in lost if os.path.exists(t.start_file)]
+                running = [t for t in lost if not t.outer.done() and os.path.exists(t.start_file)]
                 for t in running:
                     t.failures += 1
                     os.remove(t.start_file)
@@ -394,6 +407,7 @@ class LocalPool(_Common):
                 task = self._tasks.get(f)
                 if task is not None and task.inner is not None:
                     task.inner.cancel()  # a task already running goes on to its end
+                    _claim(task.start_file, "cancelled")   # one in the pool's queue never starts
                 f.cancel()
 
     def release(self, future) -> None:
@@ -404,6 +418,9 @@ class LocalPool(_Common):
         with self._lock:
             self._closed = True
             pool = self._pool
+            for task in self._tasks.values():
+                if not task.outer.done() and _claim(task.start_file, "cancelled"):
+                    task.outer.cancel()
         self._lost.put(None)
         pool.shutdown(wait=True, cancel_futures=True)
         self._supervisor.join(timeout=5)
