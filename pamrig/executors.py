@@ -312,7 +312,9 @@ class LocalPool(_Common):
             task.outer.cancel()
             return
         exc = inner.exception()
-        if isinstance(exc, cf.process.BrokenProcessPool):
+        if isinstance(exc, cf.process.BrokenProcessPool) and self._closed:   # its workers were stopped
+            task.outer.set_exception(WorkerLost("its worker process was stopped as the pool closed"))
+        elif isinstance(exc, cf.process.BrokenProcessPool):
             self._lost.put(task)
         elif exc is not None:
             task.outer.set_exception(exc)
@@ -377,7 +379,7 @@ class LocalPool(_Common):
                 threading.Thread(target=self._reap, args=(stragglers,), name="pamrig-pool-reaper",
                                  daemon=True).start()
 
-    def _reap(self, processes: list) -> None:
+    def _reap(self, processes: list, whose: str = "the broken pool") -> None:
         """Kill what is left of a broken pool once :data:`TERMINATE_GRACE_S` have passed:
         the pool joins its old workers (and Python joins the pool at exit), so one that
         outlives its SIGTERM would hold the sweep open forever."""
@@ -390,7 +392,7 @@ class LocalPool(_Common):
                 waiting.pop(ended)
         for p in waiting.values():
             p.kill()
-            self._say(f"a worker of the broken pool (pid {p.pid}) was still running "
+            self._say(f"a worker of {whose} (pid {p.pid}) was still running "
                       f"{TERMINATE_GRACE_S:.0f} s after its SIGTERM: killed")
 
     def as_completed(self, futures: Iterable) -> Iterator:
@@ -415,16 +417,35 @@ class LocalPool(_Common):
             self._tasks.pop(future, None)
 
     def close(self) -> None:
-        with self._lock:
-            self._closed = True
-            pool = self._pool
-            for task in self._tasks.values():
-                if not task.outer.done() and _claim(task.start_file, "cancelled"):
-                    task.outer.cancel()
-        self._lost.put(None)
-        pool.shutdown(wait=True, cancel_futures=True)
-        self._supervisor.join(timeout=5)
-        shutil.rmtree(self._marks, ignore_errors=True)
+        """No task starts any more; wait for those running to end. A Ctrl-C, SIGTERM or
+        SIGHUP meanwhile (a second Ctrl-C of a sweep) stops the workers (SIGTERM: a run
+        closes its file and ends; killed :data:`TERMINATE_GRACE_S` later), then raises
+        KeyboardInterrupt. Signals never cut the shutdown short: an interrupted one
+        leaves the workers running, and Python waits for them at exit."""
+        from .interrupts import held
+
+        with held() as interrupted:
+            with self._lock:
+                self._closed = True
+                pool = self._pool
+                for task in self._tasks.values():
+                    if not task.outer.done() and _claim(task.start_file, "cancelled"):
+                        task.outer.cancel()
+            self._lost.put(None)
+            processes = _processes_of(pool)
+            manager = getattr(pool, "_executor_manager_thread", None)
+            pool.shutdown(wait=False, cancel_futures=True)
+            while manager is not None and manager.is_alive() and not interrupted.noted:
+                manager.join(0.1)
+            if interrupted.noted:
+                for p in processes:
+                    p.terminate()
+                self._reap(processes, "the pool")
+                if manager is not None:
+                    manager.join(5)
+            self._supervisor.join(timeout=5)
+            shutil.rmtree(self._marks, ignore_errors=True)
+        interrupted.check()
 
 
 # --- Dask distributed ----------------------------------------------------------------
@@ -527,8 +548,14 @@ class DaskExecutor(_Common):
         future.release()
 
     def close(self) -> None:
-        try:
-            self.client.unsubscribe_topic("all")
-            self.client.close()
-        finally:
-            self._close_cluster()
+        """Close the client (and the local cluster); a Ctrl-C, SIGTERM or SIGHUP meanwhile
+        (a second Ctrl-C of a sweep) is raised once they are closed, never half-way."""
+        from .interrupts import held
+
+        with held() as interrupted:
+            try:
+                self.client.unsubscribe_topic("all")
+                self.client.close()
+            finally:
+                self._close_cluster()
+        interrupted.check()

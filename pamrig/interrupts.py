@@ -55,3 +55,30 @@ def deferred() -> Iterator[Deferred]:
         yield state
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def held() -> Iterator[Deferred]:
+    """Within the block SIGINT, SIGTERM and SIGHUP only set ``noted`` of the
+    :class:`Deferred` it yields, however many come; the handlers before them come back at
+    the end. For a block that must not be cut short (the shutdown of a process pool: a
+    KeyboardInterrupt inside ``Thread.join`` leaves Python believing the thread has ended,
+    and at exit it then waits for workers nothing will ever stop). A signal ignored stays
+    ignored; in a worker thread it changes nothing."""
+    state = Deferred()
+    if threading.current_thread() is not threading.main_thread():
+        yield state
+        return
+
+    def note(signum, frame) -> None:
+        state.noted = True
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None and signal.getsignal(sig) not in (signal.SIG_IGN, None):
+            previous[sig] = signal.signal(sig, note)
+    try:
+        yield state
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -4,10 +4,14 @@ import os
 import signal
 import subprocess
 import time
+from datetime import datetime, timezone
+from functools import partial
+from pathlib import Path
 
 import h5py
 import pytest
 
+from pamrig.executors import TERMINATE_GRACE_S
 from pamrig.resume import Wanted, plan_runs
 from pamrig.runfile import RunFile
 from pamrig.sweep import default_wanted
@@ -127,6 +131,50 @@ def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
     assert err.strip().splitlines()[-1] == "interrupted" and "Traceback" not in err and "leaked" not in err, err
     assert not (out / "report.html").exists()
     assert set(statuses(out).values()) <= {"complete", "aborted"}, statuses(out)
+
+
+def _alive_in_group(pgid: int) -> list[int]:
+    """The processes of process group ``pgid`` still running (not zombies)."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            state, _ppid, group = stat.read_text().rsplit(")", 1)[1].split()[:3]
+        except OSError:
+            continue
+        if int(group) == pgid and state != "Z":
+            alive.append(int(stat.parent.name))
+    return alive
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("to", ["group", "client"])
+def test_a_second_ctrl_c_ends_a_sweep_at_once_and_its_workers_with_it(tmp_path, to):
+    """Ctrl-C twice, as the terminal sends it (to every process of the sweep) or to the
+    client alone: exit 130 in one line within seconds, no worker left, the runs under way
+    closed aborted and none started after the first. (The second used to land in the
+    pool's shutdown: the sweep then waited at exit for workers nothing would stop.)"""
+    out = tmp_path / "c"
+    sweep = pamrig_process(["sweep", "p{7,8}a05sp{57,100}", "-j", "2", "--seed", "1", "--steady-s", "300",
+                            "--out", str(out), "--no-report"], tmp_path, start_new_session=True)
+    assert _wait_for(lambda: len(list(out.glob("*.h5"))) >= 2, 90), list(out.glob("*"))
+    time.sleep(1.0)                       # both runs in their experiment, the two others queued
+    signalled = datetime.now(timezone.utc)
+    send = partial(os.killpg, sweep.pid) if to == "group" else sweep.send_signal
+    send(signal.SIGINT)
+    time.sleep(0.3)
+    send(signal.SIGINT)
+    t0 = time.monotonic()
+    _out, err = sweep.communicate(timeout=60)
+    assert sweep.returncode == 130, err
+    assert time.monotonic() - t0 < TERMINATE_GRACE_S + 5, err
+    assert err.strip().splitlines() == ["interrupted"], err
+    assert _wait_for(lambda: not _alive_in_group(sweep.pid), 5), _alive_in_group(sweep.pid)
+    files = statuses(out)
+    assert sorted(files) == ["p7a05sp100v1.h5", "p7a05sp57v1.h5"], files     # the queued runs never started
+    assert set(files.values()) == {"aborted"}, files
+    for name in files:
+        with RunFile(out / name) as rf:
+            assert datetime.fromisoformat(rf.started_utc) < signalled, (name, rf.started_utc, signalled)
 
 
 @pytest.mark.timeout(60)

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from pamrig.interrupts import deferred
+from pamrig.interrupts import deferred, held
 
 
 def _deliver_sigint() -> None:
@@ -60,3 +60,23 @@ def test_where_sigint_is_ignored_it_stays_ignored():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_a_held_block_only_notes_every_ctrl_c_and_sigterm():
+    """Nothing cuts a held block short (a pool's shutdown), however many signals come;
+    check raises once it is over, and the handlers before it come back."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, lambda signum, frame: None)
+    try:
+        with held() as block:
+            _deliver_sigint()
+            _deliver_sigint()
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.1)
+            reached_the_end = True
+        assert reached_the_end and block.noted
+        assert signal.getsignal(signal.SIGINT) is before[signal.SIGINT]
+        with pytest.raises(KeyboardInterrupt):
+            block.check()
+    finally:
+        signal.signal(signal.SIGTERM, before[signal.SIGTERM])
