@@ -168,11 +168,30 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, name="pamrig-parent-watch", daemon=True).start()
 
 
+#: in a pool worker: a task is running, and the SIGTERM or SIGHUP that came meanwhile
+_in_task = False
+_ended_by: int | None = None
+
+
+def _on_terminate(signum: int, frame: Any) -> None:
+    """SIGTERM or SIGHUP to a pool worker outside a run's own handlers: an idle worker ends
+    at once; one in a task ends once the task is done, so that a run's file, closed after
+    its handlers are gone, is never left half-closed (the pool's shutdown and a broken pool
+    both send SIGTERM, and several may come)."""
+    global _ended_by
+    if not _in_task:
+        os._exit(128 + signum)
+    _ended_by = signum
+
+
 def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
     _die_with_parent()
     # Ctrl-C reaches every process of the terminal: an idle worker ignores it; a worker
     # in a simulation run handles it the runner's way (end gracefully, keep the file).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, _on_terminate)
     if initializer is not None:
         try:
             initializer()
@@ -182,11 +201,31 @@ def _pool_worker_init(initializer: Callable[[], None] | None) -> None:
             os._exit(1)
 
 
+def _claim(start_file: str, who: str) -> bool:
+    """Take a task: True for the first to take it, the worker that starts it or the client
+    that cancels it (a task already in the pool's queue cannot be cancelled there)."""
+    try:
+        fd = os.open(start_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+    except OSError:   # taken already, or the pool is closed (its folder gone)
+        return False
+    with os.fdopen(fd, "w") as f:
+        f.write(who)
+    return True
+
+
 def _tracked(start_file: str, fn: Callable, args: tuple) -> Any:
     # the mark that this task reached a worker: a task lost with a worker counts a failure
     # only if it had started (the others were waiting in the queue)
-    Path(start_file).write_text(str(os.getpid()))
-    return fn(*args)
+    global _in_task
+    if not _claim(start_file, str(os.getpid())):
+        return None   # cancelled before a worker took it: its future is cancelled already
+    _in_task = True
+    try:
+        return fn(*args)
+    finally:
+        _in_task = False
+        if _ended_by is not None:   # terminated during the task: end, take no other
+            os._exit(128 + _ended_by)
 
 
 def _processes_of(pool: cf.ProcessPoolExecutor) -> list:
@@ -273,7 +312,9 @@ class LocalPool(_Common):
             task.outer.cancel()
             return
         exc = inner.exception()
-        if isinstance(exc, cf.process.BrokenProcessPool):
+        if isinstance(exc, cf.process.BrokenProcessPool) and self._closed:   # its workers were stopped
+            task.outer.set_exception(WorkerLost("its worker process was stopped as the pool closed"))
+        elif isinstance(exc, cf.process.BrokenProcessPool):
             self._lost.put(task)
         elif exc is not None:
             task.outer.set_exception(exc)
@@ -308,7 +349,7 @@ class LocalPool(_Common):
                     return
                 # a pool breaks once, but its lost tasks may come in more than one batch
                 old = self._pool if any(t.pool is self._pool for t in lost) else None
-                running = [t for t in lost if os.path.exists(t.start_file)]
+                running = [t for t in lost if not t.outer.done() and os.path.exists(t.start_file)]
                 for t in running:
                     t.failures += 1
                     os.remove(t.start_file)
@@ -338,7 +379,7 @@ class LocalPool(_Common):
                 threading.Thread(target=self._reap, args=(stragglers,), name="pamrig-pool-reaper",
                                  daemon=True).start()
 
-    def _reap(self, processes: list) -> None:
+    def _reap(self, processes: list, whose: str = "the broken pool") -> None:
         """Kill what is left of a broken pool once :data:`TERMINATE_GRACE_S` have passed:
         the pool joins its old workers (and Python joins the pool at exit), so one that
         outlives its SIGTERM would hold the sweep open forever."""
@@ -351,7 +392,7 @@ class LocalPool(_Common):
                 waiting.pop(ended)
         for p in waiting.values():
             p.kill()
-            self._say(f"a worker of the broken pool (pid {p.pid}) was still running "
+            self._say(f"a worker of {whose} (pid {p.pid}) was still running "
                       f"{TERMINATE_GRACE_S:.0f} s after its SIGTERM: killed")
 
     def as_completed(self, futures: Iterable) -> Iterator:
@@ -368,6 +409,7 @@ class LocalPool(_Common):
                 task = self._tasks.get(f)
                 if task is not None and task.inner is not None:
                     task.inner.cancel()  # a task already running goes on to its end
+                    _claim(task.start_file, "cancelled")   # one in the pool's queue never starts
                 f.cancel()
 
     def release(self, future) -> None:
@@ -375,13 +417,35 @@ class LocalPool(_Common):
             self._tasks.pop(future, None)
 
     def close(self) -> None:
-        with self._lock:
-            self._closed = True
-            pool = self._pool
-        self._lost.put(None)
-        pool.shutdown(wait=True, cancel_futures=True)
-        self._supervisor.join(timeout=5)
-        shutil.rmtree(self._marks, ignore_errors=True)
+        """No task starts any more; wait for those running to end. A Ctrl-C, SIGTERM or
+        SIGHUP meanwhile (a second Ctrl-C of a sweep) stops the workers (SIGTERM: a run
+        closes its file and ends; killed :data:`TERMINATE_GRACE_S` later), then raises
+        KeyboardInterrupt. Signals never cut the shutdown short: an interrupted one
+        leaves the workers running, and Python waits for them at exit."""
+        from .interrupts import held
+
+        with held() as interrupted:
+            with self._lock:
+                self._closed = True
+                pool = self._pool
+                for task in self._tasks.values():
+                    if not task.outer.done() and _claim(task.start_file, "cancelled"):
+                        task.outer.cancel()
+            self._lost.put(None)
+            processes = _processes_of(pool)
+            manager = getattr(pool, "_executor_manager_thread", None)
+            pool.shutdown(wait=False, cancel_futures=True)
+            while manager is not None and manager.is_alive() and not interrupted.noted:
+                manager.join(0.1)
+            if interrupted.noted:
+                for p in processes:
+                    p.terminate()
+                self._reap(processes, "the pool")
+                if manager is not None:
+                    manager.join(5)
+            self._supervisor.join(timeout=5)
+            shutil.rmtree(self._marks, ignore_errors=True)
+        interrupted.check()
 
 
 # --- Dask distributed ----------------------------------------------------------------
@@ -488,8 +552,14 @@ class DaskExecutor(_Common):
         future.release()
 
     def close(self) -> None:
-        try:
-            self.client.unsubscribe_topic("all")
-            self.client.close()
-        finally:
-            self._close_cluster()
+        """Close the client (and the local cluster); a Ctrl-C, SIGTERM or SIGHUP meanwhile
+        (a second Ctrl-C of a sweep) is raised once they are closed, never half-way."""
+        from .interrupts import held
+
+        with held() as interrupted:
+            try:
+                self.client.unsubscribe_topic("all")
+                self.client.close()
+            finally:
+                self._close_cluster()
+        interrupted.check()
