@@ -140,7 +140,8 @@ def spectrum_plot(run: RunFile, t_from: float, t_to: float) -> tuple[str, np.nda
         ax.axvline(f, color="r", lw=0.6, ls="--")
     ax.set_xlabel("f [Hz]")
     ax.set_ylabel("amplitude [rpm]")
-    ax.set_title("spectrum of the ring-down; harmonic peaks: " + ", ".join(f"{f:.1f} Hz" for f in sp.peak_freqs_hz))
+    ax.set_title("spectrum of the ring-down; harmonic peaks: "
+                 + (", ".join(f"{f:.1f} Hz" for f in sp.peak_freqs_hz) or "none above the noise floor"))
     ax.grid(alpha=0.3)
     return _png(fig), sp.peak_freqs_hz
 
@@ -205,8 +206,10 @@ def internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
 
 
 def peaks_line(peaks: np.ndarray) -> str:
-    listed = ", ".join(f"{f:.1f} Hz" for f in peaks) or "none found"
-    return f"<p>Spectrum: harmonic peaks at {listed}.</p>"
+    if not len(peaks):
+        return (f"<p>Spectrum: no peak stands {an.PEAK_OVER_FLOOR:g} times above the noise floor (the "
+                f"spectrum's median): no ring to speak of.</p>")
+    return f"<p>Spectrum: harmonic peaks at {', '.join(f'{f:.1f} Hz' for f in peaks)}.</p>"
 
 
 def arm_plot(run: RunFile, target=None) -> str:

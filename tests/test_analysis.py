@@ -179,3 +179,30 @@ def test_rest_level_only_of_a_shaft_at_rest():
     assert rest_level(np.full(n, 300.0), fs) is None                    # running
     assert rest_level(np.linspace(0.0, 200.0, n), fs) is None          # accelerating
     assert rest_level(np.full(10, 0.0), fs) is None                     # too short to tell
+
+
+def test_the_spectrum_finds_no_peaks_in_noise_alone():
+    """A ring-down that never rang (noise only) has no harmonic peaks to list: the strongest bins
+    of white noise stand about 3 times above its median, under the floor."""
+    from pamrig.analysis import PEAK_OVER_FLOOR, spectrum
+    for seed in range(5):
+        x = np.random.default_rng(seed).normal(0, 2.0, 47000)
+        sp = spectrum(x, 47000.0)
+        assert len(sp.peak_freqs_hz) == 0, sp.peak_freqs_hz
+        assert sp.amplitude.max() < PEAK_OVER_FLOOR * np.median(sp.amplitude)
+
+
+def test_the_spectrum_finds_a_ringing_fundamental_and_its_harmonic_above_the_noise():
+    from pamrig.analysis import spectrum
+    fs = 47000.0
+    t = np.arange(int(fs)) / fs
+    ring = np.exp(-3.0 * t) * (300 * np.sin(2 * np.pi * 14.0 * t) + 60 * np.sin(2 * np.pi * 28.0 * t))
+    sp = spectrum(ring + np.random.default_rng(3).normal(0, 2.0, t.size), fs)
+    assert any(abs(f - 14.0) < 1.5 for f in sp.peak_freqs_hz), sp.peak_freqs_hz
+    assert any(abs(f - 28.0) < 1.5 for f in sp.peak_freqs_hz), sp.peak_freqs_hz
+
+
+def test_the_report_says_when_no_spectral_peak_stands_above_the_noise():
+    from pamrig.report import peaks_line
+    assert "no peak stands" in peaks_line(np.empty(0)) and "harmonic peaks at" not in peaks_line(np.empty(0))
+    assert "harmonic peaks at 14.0 Hz" in peaks_line(np.array([14.0]))

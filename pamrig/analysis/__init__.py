@@ -9,7 +9,7 @@ Usable from a notebook on any recording::
 
 from .arm import StepResponse, Tracking, sine_tracking, step_response, tracking_rms_deg
 from .detect import RunningEvents, VibrationEvents, detect_running, detect_vibration
-from .ringdown import (CLEAR, MIN_PEAKS, REST_S, RingDown, Spectrum, analyze_ringdown, damping_ratio,
+from .ringdown import (CLEAR, MIN_PEAKS, PEAK_OVER_FLOOR, REST_S, RingDown, Spectrum, analyze_ringdown, damping_ratio,
                        dominant_frequency,
                        log_decrement, lowpass, natural_frequency, noise_rms, rest_level, spectrum)
 from .running import Acceleration, SteadyState, acceleration, runout, steady_state
@@ -17,7 +17,7 @@ from .running import Acceleration, SteadyState, acceleration, runout, steady_sta
 __all__ = [
     "StepResponse", "Tracking", "sine_tracking", "step_response", "tracking_rms_deg",
     "RunningEvents", "VibrationEvents", "detect_running", "detect_vibration",
-    "CLEAR", "MIN_PEAKS", "REST_S",
+    "CLEAR", "MIN_PEAKS", "PEAK_OVER_FLOOR", "REST_S",
     "Acceleration", "RingDown", "Spectrum", "SteadyState", "acceleration", "analyze_ringdown",
     "damping_ratio", "dominant_frequency", "log_decrement", "lowpass", "natural_frequency",
     "noise_rms", "rest_level", "runout", "spectrum", "steady_state",

@@ -85,8 +85,15 @@ class Spectrum:
     peak_freqs_hz: np.ndarray
 
 
+#: a spectral peak counts if it stands this many times above the spectrum's median (the noise
+#: floor): white noise's highest bin is about 3 times its median over a few thousand bins, a
+#: ring-down's fundamental 30 to 500 times (p5a20 to p8a40 on the simulated rig)
+PEAK_OVER_FLOOR = 6.0
+
+
 def spectrum(x: np.ndarray, fs: float, n_peaks: int = 5, fmax_hz: float = 200.0) -> Spectrum:
-    """Amplitude spectrum (Hann window) with its strongest peaks below ``fmax_hz``."""
+    """Amplitude spectrum (Hann window) with its strongest peaks below ``fmax_hz`` that stand
+    :data:`PEAK_OVER_FLOOR` times above its median (none in a signal of noise alone)."""
     n = len(x)
     w = np.hanning(n)
     amp = 2.0 * np.abs(np.fft.rfft((x - np.mean(x)) * w)) / max(w.sum(), 1e-300)
@@ -95,7 +102,7 @@ def spectrum(x: np.ndarray, fs: float, n_peaks: int = 5, fmax_hz: float = 200.0)
     freqs, amp = freqs[keep], amp[keep]
     if len(amp) < 3:
         return Spectrum(freqs, amp, np.empty(0))
-    idx, props = signal.find_peaks(amp, prominence=0.05 * amp.max())
+    idx, props = signal.find_peaks(amp, prominence=0.05 * amp.max(), height=PEAK_OVER_FLOOR * np.median(amp))
     order = np.argsort(props["prominences"])[::-1][:n_peaks]
     return Spectrum(freqs, amp, np.sort(freqs[idx[order]]))
 
