@@ -982,7 +982,7 @@ def compare(measured, parameters, output, as_json):
     """
     import json
 
-    from .compare import compare_html, compare_run, failure, text_lines
+    from .compare import compare_html, compare_run, text_lines
     from .runfile import RunFile
     from .twin import SetupError
 
@@ -991,8 +991,6 @@ def compare(measured, parameters, output, as_json):
 
     def one(path):
         with RunFile(path) as run:
-            if failure(run):   # one line, exit 1, as a file that cannot be read
-                return f"{path}: {failure(run)}: it did not do its experiment, so it has no figures to compare"
             try:
                 c = compare_run(run, ps)
             except SetupError as exc:   # the file says too little to set the twin up

@@ -28,6 +28,8 @@ class Comparison:
     measured: FileAnalysis
     simulated: FileAnalysis
     twin: TwinRun
+    #: "the run failed (REASON)" for a recording that did not do its experiment, else ""
+    recording_failed: str = ""
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -45,7 +47,7 @@ class Comparison:
         return out
 
     def as_json(self) -> dict:
-        return {"name": self.name, "figures": self.rows()}
+        return {"name": self.name, "figures": self.rows(), "recording_failed": self.recording_failed or None}
 
 
 def _num(v):
@@ -68,7 +70,8 @@ def compare_run(run: RunFile, parameter_set) -> Comparison:
     setup = setup_from_run(run)
     measured = analyze_run(run)
     twin, simulated = twin_analysis(setup, parameter_set.values)
-    return Comparison(run.name, run.protocol, setup, parameter_set.name, measured, simulated, twin)
+    return Comparison(run.name, run.protocol, setup, parameter_set.name, measured, simulated, twin,
+                      failure(run) or "")
 
 
 def text_lines(c: Comparison) -> list[str]:
@@ -81,6 +84,8 @@ def text_lines(c: Comparison) -> list[str]:
     failure = twin_failure(c)
     if failure:
         lines.insert(1, f"  {failure}")
+    if c.recording_failed:
+        lines.insert(1, f"  the recording: {c.recording_failed}: its figures are those of what it holds")
     if c.setup.rig == "motor-2v":
         lines.insert(1, f"  twin: {_described(c.setup)}")
     if c.setup.assumed:
@@ -146,6 +151,8 @@ def compare_html(path: Path, run: RunFile, c: Comparison) -> str:
              f"<p>File <code>{esc(path.name)}</code>; twin: parameter set <code>{esc(c.parameter_set)}</code>, "
              f"{esc(_described(s))}.</p>"
              + (f"<p>Not in the file, so the twin assumes: {esc(s.assumed)}.</p>" if s.assumed else "")
+             + (f"<p>The recording: {esc(c.recording_failed)}: its figures are those of what it holds.</p>"
+                if c.recording_failed else "")
              + (f"<p>{esc(failure[:1].upper() + failure[1:])}.</p>" if failure else ""),
              "<h2>Figures</h2><table><tr><th class='l'>figure</th><th>measured</th><th>simulated</th>"
              "<th>relative error</th></tr>" + rows + "</table>",

@@ -58,6 +58,15 @@ MOTOR_PINS, ARM_PINS = PINS["motor"], PINS["arm"]
 VERSIONS = sp.VERSIONS
 
 
+def _transfer(rig_name: str, role: str) -> dict:
+    """The sensor's volts-to-physical transfer of a role (``scale``, ``offset``, ``units``), as
+    the rig's wiring has it: the board's ADC sees the sensor's volts, so the emulated sensor
+    must put out what the host's wiring reads back (the arm's angle sensor gives 10 deg/V:
+    without it the host read ten times the angle)."""
+    facts = RIGS[rig_name].DEFAULT_CHANNELS.get(role, {})
+    return {k: facts[k] for k in ("scale", "offset", "units") if k in facts}
+
+
 @dataclass
 class _Session:
     """What the board holds between frames: its configuration, the rig, the stream's clock."""
@@ -181,7 +190,8 @@ class BoardEmulator:
 
     def _make_rig(self, cfg: sp.Config):
         adc_roles = [self.pins["adc"][p] for p in cfg.adc_pins]
-        channels = {r: Channel(r, "ai", f"adc{self.pins['adc'].index(r)}", range_v=ADC_RANGE_V, terminal="rse")
+        channels = {r: Channel(r, "ai", f"adc{self.pins['adc'].index(r)}", range_v=ADC_RANGE_V, terminal="rse",
+                               **_transfer(self.rig_name, r))
                     for r in adc_roles}
         for p in cfg.enc_pins:
             channels[self.pins["enc"][p]] = Channel(self.pins["enc"][p], "ci", f"enc{p}", units="count")

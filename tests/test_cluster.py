@@ -111,7 +111,7 @@ def test_scheduler_without_the_cluster_extra_says_which_to_install(tmp_path):
     code = ("import sys\n"
             "sys.modules['distributed'] = None  # as if pamrig[cluster] were not installed\n"
             "from pamrig.cli import main\n"
-            "main(['sweep', 'p6a20', '--out', 'c', '--scheduler', 'local'])\n")
+            "main(['sweep', 'p6a20', '--out', 'c', '--scheduler', 'local'], prog_name='pamrig')\n")
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=tree_env(tmp_path),
                          capture_output=True, text=True, timeout=50)
     assert res.returncode == 2

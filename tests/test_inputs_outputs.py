@@ -1,6 +1,7 @@
 """Inputs and outputs of every command: a page or a table never lands on a recording, and a
 file a command reads that is not a regular file (a named pipe, a device) is one line, never a hang."""
 
+import json
 import os
 import shutil
 
@@ -63,13 +64,17 @@ def test_compare_of_a_folder_is_exit_1(tmp_path):
 
 
 def test_compare_of_a_failed_run_says_it_failed(tmp_path):
-    """A run that did not do its experiment has no figures to compare: one line with its reason,
-    exit 1 (it went on and printed a table of n/a, exit 0)."""
+    """A run that did not do its experiment is compared with its twin (which may fail alike),
+    and the comparison says first that the recording failed and why (it did not say)."""
     res = run_pamrig(["run", "p3a15sp20", "--seed", "1", "--out", "."], tmp_path)
     assert res.returncode == 1, res.stderr
-    res = run_pamrig(["compare", "p3a15sp20v1.h5"], tmp_path, timeout=60)
-    _one_line_exit(res, 1, "the run failed (the motor did not start", "no figures to compare")
-    assert res.stdout == ""
+    res = run_pamrig(["compare", "p3a15sp20v1.h5", "-o", "c.html"], tmp_path, timeout=90)
+    assert res.returncode == 0, res.stderr
+    said = "the recording: the run failed (the motor did not start"
+    assert res.stdout.splitlines()[1].strip().startswith(said), res.stdout
+    assert "The recording: the run failed (the motor did not start" in (tmp_path / "c.html").read_text()
+    res = run_pamrig(["compare", "p3a15sp20v1.h5", "--json"], tmp_path, timeout=90)
+    assert json.loads(res.stdout)["recording_failed"].startswith("the run failed (the motor did not start")
 
 
 @pytest.fixture

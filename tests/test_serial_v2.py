@@ -312,6 +312,9 @@ def test_a_version_1_board_still_runs_the_5_2_motor_and_the_arm(in_tmp, rig_name
     path = next((in_tmp / "runs").glob("*.h5"))
     with RunFile(path) as r:
         assert r.status == "complete" and r.backend == "serial"
+        if rig_name == "arm":   # the board's angle is read as the sensor puts it out (10 deg/V)
+            angle = r.signal("angle_deg")[:]
+            assert abs(float(np.mean(angle[-500:])) - 10.0) < 1.0, angle[-500:]
 
 
 def test_the_emulator_refuses_an_unknown_version():
