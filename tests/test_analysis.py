@@ -50,6 +50,19 @@ def test_coulomb_stick_is_detected_and_its_peaks_not_used():
     assert r.damping_ratio == pytest.approx(d, rel=0.05)
 
 
+def test_the_noise_of_a_stick_does_not_set_the_period():
+    """A run-out that sticks, its noise crossing zero for seconds, and a small creep that
+    lifts the signal above the threshold later (seen at 5 kS/s in a p5a05sp43 run-out: the
+    noise's crossings made the period 10 ms, f 97 Hz instead of 2.9)."""
+    f, d, fs = 3.0, 0.06, 5000.0
+    t, x = _ringdown(d, f, fs=fs, noise=0.0, offset=0.0, amp=200.0, duration=5.0)
+    x = np.where(t < 2.0, x, 0.0) + np.random.default_rng(2).normal(0, 1.0, t.size)
+    x += 12.0 * np.exp(-0.5 * ((t - 4.5) / 0.01) ** 2)   # a creep, above 8x the noise
+    r = analyze_ringdown(t, x, fs=fs)
+    assert r.frequency_hz == pytest.approx(f, rel=0.02)
+    assert r.damping_ratio == pytest.approx(d, rel=0.1)
+
+
 def _release(d, f, fs=47000.0, amp=300.0, noise=0.3, sign=-1.0, duration=1.0):
     """A release from rest: flat, then a swing of sign ``sign`` first (the speed of a shaft let go)."""
     wn = 2 * math.pi * f / math.sqrt(1 - d * d)

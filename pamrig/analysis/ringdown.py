@@ -101,15 +101,20 @@ def spectrum(x: np.ndarray, fs: float, n_peaks: int = 5, fmax_hz: float = 200.0)
 
 
 def _crossing_frequency(y: np.ndarray, fs: float, threshold: float) -> float | None:
-    """Frequency from the upward zero crossings while the oscillation is above ``threshold``."""
+    """Frequency from the upward zero crossings of the swings that run from below ``-threshold``
+    to above ``threshold`` (a Schmitt trigger): the noise about zero while the shaft sticks
+    crosses zero many times, but never both thresholds, so it does not count as a period."""
     loud = np.flatnonzero(np.abs(y) > threshold)
     if loud.size < 2:
         return None
-    seg = y[loud[0]:loud[-1] + 1]
-    up = np.flatnonzero((seg[:-1] < 0) & (seg[1:] >= 0))
-    if up.size < 2:
+    side = y[loud] > 0
+    rise = np.flatnonzero(~side[:-1] & side[1:])   # below -threshold, next above +threshold
+    if rise.size < 2:
         return None
-    return float(fs / np.median(np.diff(up)))
+    up = np.flatnonzero((y[:-1] < 0) & (y[1:] >= 0))
+    # each such swing's last upward zero crossing before it is above the threshold
+    cross = up[np.searchsorted(up, loud[rise + 1]) - 1]
+    return float(fs / np.median(np.diff(cross)))
 
 
 @dataclass(frozen=True)
