@@ -440,6 +440,7 @@ class CrankPlant:
         self.samples_per_step = int(samples_per_step)
         self.samples = 0
         self._buf = np.empty((0, len(self.columns)))
+        self._edges = np.empty(0)
 
     @property
     def time_s(self) -> float:
@@ -456,6 +457,14 @@ class CrankPlant:
         elif derived.shape != (n, 4):
             raise ValueError(f"derived must have shape ({n}, 4), got {derived.shape}")
         return out, derived
+
+    def _edge_log(self, n: int, edges_per_rev: int, columns: int = 0) -> np.ndarray:
+        """The reused log the stepper writes ``n`` samples' coil edges to: room for every edge the
+        shaft makes at :data:`MAX_SPEED_RPM` in ``n`` sample periods (:func:`edge_capacity`)."""
+        need = edge_capacity(n, self.dt, edges_per_rev)
+        if self._edges.shape[0] < need:
+            self._edges = np.empty((need, columns) if columns else need)
+        return self._edges
 
     def _tick(self, n: int) -> None:
         """``n`` samples done: the stepper's clock is t0 + n dt; keep it exact in samples to avoid drift."""
@@ -480,7 +489,6 @@ class MotorPlant(CrankPlant):
         super().__init__(parameters, settings, sample_rate_hz, samples_per_step)
         self.x, self.d = initial_state(self.P, self.settings)
         _compile_now(self.P, self.dt)
-        self._edges = np.empty(0)
         self.edge_times_s: list[float] = []
 
     @property
@@ -511,16 +519,38 @@ class MotorPlant(CrankPlant):
         sample are written there too, ``(m1, m2, F1, F2)``.
         """
         out, derived = self._buffers(n, out, derived)
-        edges = self._edges
-        if edges.shape[0] < 16 + n // 100:
-            edges = self._edges = np.empty(16 + n // 100)
+        edges = self._edge_log(n, EDGES_PER_REV)
         ne = advance(self.x, self.d, self.P, n, self.dt, self.samples_per_step, self.h_max, out,
                      derived, edges)
         if ne > edges.shape[0]:
-            raise RuntimeError(f"{ne} optocoupler edges in {n} samples: the shaft turns faster than the model allows")
+            raise RuntimeError(too_many_edges(ne, "optocoupler edges", n, self.dt))
         self.edge_times_s.extend(edges[:ne].tolist())
         self._tick(n)
         return out
+
+
+#: the fastest the model turns the shaft, which sizes the stepper's edge logs: four times the
+#: fastest any shipped parameter set reaches (the two-valve motor at 8 bar, lab set: 2306 rpm; the
+#: 5/2 motor: 1349 rpm), and above all the tacho reads on its largest range (10 V x 713 rpm/V)
+#: (chosen) [rpm]
+MAX_SPEED_RPM = 10_000.0
+#: optocoupler edges per turn of the 5/2 motor: the half-disc lights it for half a turn
+EDGES_PER_REV = 2
+#: edge-log slots beyond the turns: part-turns at a block's ends, a shaft at rest on a switch point
+EDGE_SLACK = 16
+
+
+def edge_capacity(n: int, dt: float, edges_per_rev: int) -> int:
+    """The most coil edges ``n`` sample periods of ``dt`` [s] hold: the turns the shaft makes at
+    :data:`MAX_SPEED_RPM` in that time, ``edges_per_rev`` edges each, and :data:`EDGE_SLACK`. It
+    follows the time the block spans, so no sample rate (47 kS/s or 1 S/s) can overflow it."""
+    return EDGE_SLACK + math.ceil(MAX_SPEED_RPM / 60.0 * n * dt * edges_per_rev)
+
+
+def too_many_edges(count: int, what: str, n: int, dt: float) -> str:
+    """Why a block with more edges than :func:`edge_capacity` allows was refused."""
+    return (f"{count} {what} in {n} samples ({n * dt:.3g} s): the shaft turned faster than the model's "
+            f"{MAX_SPEED_RPM:g} rpm (check the parameter set)")
 
 
 #: longest RK4 grid in sample periods, whatever the stability bound allows

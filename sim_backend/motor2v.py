@@ -41,6 +41,8 @@ from .params import MotorParameters
 
 #: encoder counts per radian of crank angle
 COUNTS_PER_RAD = COUNTS_PER_REV / (2.0 * math.pi)
+#: coil edges per turn: each valve's fill window opens and closes once a turn
+EDGES_PER_REV = 4
 
 # ---------------------------------------------------------------- discrete state
 # per valve k (0, 1): coil, spool, pending switch, its time and value (stride 5)
@@ -315,7 +317,6 @@ class Motor2VPlant(CrankPlant):
                  samples_per_step: int | None = None, commutation: Commutation | None = None):
         super().__init__(parameters, settings, sample_rate_hz, samples_per_step)
         self.x, self.d = initial_state_2v(self.P, self.settings)
-        self._edges = np.empty((0, len(EDGE_COLUMNS)))
         self.edges: list[tuple[float, int, int, int]] = []
         self.set_commutation(commutation or Commutation.half_disc(0.0))
         _compile_now(self.P, self.dt)
@@ -356,13 +357,12 @@ class Motor2VPlant(CrankPlant):
         """True states of the next ``n`` samples, shape ``(n, 6)``; with ``derived``
         (shape ``(n, 4)``) the flows and pulls ``(m1, m2, F1, F2)`` of every sample too."""
         out, derived = self._buffers(n, out, derived)
-        if self._edges.shape[0] < 16 + n // 10:
-            self._edges = np.empty((16 + n // 10, len(EDGE_COLUMNS)))
+        log = self._edge_log(n, EDGES_PER_REV, len(EDGE_COLUMNS))
         ne = advance_2v(self.x, self.d, self.P, n, self.dt, self.samples_per_step, self.h_max, out,
-                        derived, self._edges)
-        if ne > self._edges.shape[0]:
-            raise RuntimeError(f"{ne} valve switches in {n} samples: the shaft turns faster than the model allows")
-        self.edges.extend((float(r[0]), int(r[1]), int(r[2]), int(r[3])) for r in self._edges[:ne])
+                        derived, log)
+        if ne > log.shape[0]:
+            raise RuntimeError(mo.too_many_edges(ne, "valve switches", n, self.dt))
+        self.edges.extend((float(r[0]), int(r[1]), int(r[2]), int(r[3])) for r in log[:ne])
         self._tick(n)
         return out
 

@@ -229,3 +229,24 @@ def test_opening_the_throttle_further_makes_the_motor_slower():
         speed[sp] = run.speed_rpm[-47000:].mean()
     assert speed[57] > 1.08 * speed[43]
     assert speed[100] < 0.99 * speed[57]
+
+
+def _edges_in_3_s(rate_hz: float, block: int) -> tuple[int, float]:
+    """The optocoupler edges of a 5/2 motor at full throttle (8 bar, beta 80 deg: its fastest)
+    over its first 3 s, read in blocks of ``block`` samples at ``rate_hz``; its speed then [rpm]."""
+    plant = MotorPlant("default", MotorSettings(supply_pressure_bar=8.0, spindle_pct=100.0, beta_deg=80.0),
+                       rate_hz)
+    plant.set_optocoupler_supply(True)
+    for _ in range(round(3.0 * rate_hz) // block):
+        plant.advance(block)
+    return len(plant.edge_times_s), float(plant.x[1]) * 30.0 / math.pi
+
+
+def test_the_edge_log_holds_every_edge_of_a_block_at_any_rate():
+    """A block's edge log is sized from the time it spans at the model's top speed: one sample
+    at 1 S/s holds its 45 edges at 1340 rpm (a log of 16 + n // 100 slots, sized for 47 kS/s,
+    overflowed) and the shaft makes the edges it makes at 47 kS/s."""
+    n_slow, rpm = _edges_in_3_s(1.0, 1)
+    n_fast, _ = _edges_in_3_s(47_000.0, 4_700)
+    assert rpm > 1300
+    assert n_slow == n_fast > 100

@@ -211,3 +211,19 @@ def test_the_half_disc_windows_make_the_two_valves_the_5_2_valve():
     assert np.all(two.valve_1[on] + two.valve_2[on] == 1)
     supply = np.where(five.valve < 0.5, five.mdot1_kg_s, five.mdot2_kg_s)
     assert np.max(np.abs(supply - two.mdot_supply_kg_s)[after]) < 1e-9
+
+
+def test_the_valve_switch_log_holds_a_fast_shaft_at_one_sample_a_second():
+    """The two-valve motor near its top speed (8 bar, lab set, about 2200 rpm): one-sample
+    blocks at 1 S/s hold their 140 valve switches each (the log had 16 + n // 10 slots)."""
+    from sim_backend.motor import MotorSettings
+    from sim_backend.motor2v import Motor2VPlant
+
+    c = Commutation(on_1_deg=120, off_1_deg=240, on_2_deg=300, off_2_deg=60)
+    plant = Motor2VPlant("default", MotorSettings(supply_pressure_bar=8.0), 1.0, commutation=c)
+    plant.set_valve(1, True)
+    plant.commutate(True)
+    for _ in range(3):
+        plant.advance(1)
+    assert float(plant.x[1]) * 30.0 / math.pi > 2000
+    assert len(plant.edges) > 300   # 4 a turn, about 110 turns in 3 s
