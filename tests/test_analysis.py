@@ -63,6 +63,21 @@ def test_the_noise_of_a_stick_does_not_set_the_period():
     assert r.damping_ratio == pytest.approx(d, rel=0.1)
 
 
+def test_the_filters_ends_do_not_set_the_period():
+    """A two-swing release at 5 kS/s whose last raw samples stand out of the noise: there the
+    zero-phase filter follows them above the threshold, which made one swing of the whole
+    record (a period of 1.5 s: the second peak out of reach, no figures; seen in a p5a18 run)."""
+    d, f, fs = 0.232, 9.7, 5000.0
+    t, x = _release(d, f, fs=fs, amp=150.0, noise=0.0, duration=1.6)
+    stick = 0.05 + 1.5 / f   # the shaft stops after its second swing back
+    x = np.where(t < stick, x, 0.0) + np.random.default_rng(8).normal(0, 1.4, t.size)
+    x[-2:] += 8.0
+    t, x = t[t >= 0.05], x[t >= 0.05]
+    r = analyze_ringdown(t, x, fs=fs, first_swing=True)
+    assert r.frequency_hz == pytest.approx(f, rel=0.05)
+    assert r.theta == pytest.approx(2 * math.pi * d / math.sqrt(1 - d * d), rel=0.1)
+
+
 def _release(d, f, fs=47000.0, amp=300.0, noise=0.3, sign=-1.0, duration=1.0):
     """A release from rest: flat, then a swing of sign ``sign`` first (the speed of a shaft let go)."""
     wn = 2 * math.pi * f / math.sqrt(1 - d * d)

@@ -100,6 +100,17 @@ def spectrum(x: np.ndarray, fs: float, n_peaks: int = 5, fmax_hz: float = 200.0)
     return Spectrum(freqs, amp, np.sort(freqs[idx[order]]))
 
 
+def _frequency_estimate(y: np.ndarray, fs: float, threshold: float, cutoff_hz: float | None) -> float | None:
+    """The ring's frequency, roughly (it spaces the peaks): from its swings' zero crossings
+    without the low-pass's ends, where the zero-phase filter follows the raw samples, noise and
+    all; else the spectrum's peak."""
+    ends = min(len(y) // 4, int(FILTER_EDGE_PERIODS * fs / cutoff_hz)) if cutoff_hz else 0
+    f_est = _crossing_frequency(y[ends:len(y) - ends], fs, threshold)
+    if f_est is None:
+        f_est = dominant_frequency(y, fs, fmin=max(0.5, 3.0 * fs / len(y)))
+    return f_est
+
+
 def _crossing_frequency(y: np.ndarray, fs: float, threshold: float) -> float | None:
     """Frequency from the upward zero crossings of the swings that run from below ``-threshold``
     to above ``threshold`` (a Schmitt trigger): the noise about zero while the shaft sticks
@@ -146,6 +157,9 @@ MIN_PEAKS = 2
 CLEAR = 3.0
 #: how much of a period a peak must have after it before the recording's end [periods]
 EDGE_PERIODS = 0.25
+#: how much of each end of a filtered recording the period estimate leaves out, in periods of the
+#: low-pass's cut-off (10 ms at 200 Hz): there the zero-phase filter follows the raw samples [1]
+FILTER_EDGE_PERIODS = 2.0
 #: the span at a recording's beginning its rest level is taken from [s]
 REST_S = 0.05
 
@@ -179,9 +193,7 @@ def analyze_ringdown(t: np.ndarray, x: np.ndarray, *, fs: float | None = None,
     # the filter lowers white noise by sqrt(bandwidth ratio)
     noise_f = noise * math.sqrt(min(1.0, 2.0 * (cutoff_hz or fs / 2) / fs)) if cutoff_hz else noise
     threshold = max(min_snr * noise_f, 1e-12)
-    f_est = _crossing_frequency(y - baseline, fs, threshold)
-    if f_est is None:
-        f_est = dominant_frequency(y - baseline, fs, fmin=max(0.5, 3.0 * fs / len(y)))
+    f_est = _frequency_estimate(y - baseline, fs, threshold, cutoff_hz)
     if f_est is None or f_est <= 0:
         return RingDown(None, None, None, None, 0, baseline=baseline)
     # the offset: mean over the last whole periods (or the flat tail after a stick)
