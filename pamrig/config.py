@@ -14,7 +14,7 @@ import click
 
 from drivers import registry, usb6009
 from drivers import serial_protocol as sp
-from drivers.rigs import MAX_PRESSURE_BAR, MOTOR_RIGS, arm, motor, motor2v
+from drivers.rigs import MAX_PRESSURE_BAR, MOTOR_RIGS, RIGS, arm, motor, motor2v
 from drivers.wiring import KINDS, RIG_ROLES, TERMINALS, Channel, Wiring, default_wiring
 
 if sys.version_info >= (3, 11):
@@ -191,16 +191,21 @@ def _config_from_dict(doc: dict, source: str, backend_override: str | None) -> C
     return cfg
 
 
-def _check_rate(where: str, rate: float, backend: str) -> None:
-    """The sample rate against the device's limit: a serial board's own maximum is only known
-    from its HELLO_ACK (checked when it is opened), so here only what the protocol can carry."""
+def _check_rate(where: str, rate: float, backend: str, rig: str = "motor") -> None:
+    """The sample rate against what the rig's analysis needs (its facts' ``MIN_SAMPLE_RATE_HZ``)
+    and the device's limit: a serial board's own maximum is only known from its HELLO_ACK
+    (checked when it is opened), so here only what the protocol can carry."""
+    facts = RIGS[rig]
+    low = facts.MIN_SAMPLE_RATE_HZ
+    why = f"below {low:g} {facts.MIN_SAMPLE_RATE_WHY}"
     if backend == "serial":
-        if not (rate.is_integer() and 1 <= rate <= sp.MAX_RATE_HZ):
-            raise ConfigError(f"{where} = {rate:g}; allowed: a whole number 1 to {sp.MAX_RATE_HZ} S/s (the serial "
-                              f"protocol's CONFIGURE; the board's own maximum is checked against its HELLO_ACK "
-                              f"when it is opened)")
-    elif not 1 <= rate <= usb6009.MAX_AGGREGATE_RATE_HZ:
-        raise ConfigError(f"{where} = {rate:g}; allowed: 1 to {usb6009.MAX_AGGREGATE_RATE_HZ:g} (USB-6009)")
+        if not (rate.is_integer() and low <= rate <= sp.MAX_RATE_HZ):
+            raise ConfigError(f"{where} = {rate:g}; allowed: a whole number {low:g} to {sp.MAX_RATE_HZ} S/s ({why}; "
+                              f"the serial protocol's CONFIGURE carries {sp.MAX_RATE_HZ} at most, the board's own "
+                              f"maximum is checked against its HELLO_ACK when it is opened)")
+    elif not low <= rate <= usb6009.MAX_AGGREGATE_RATE_HZ:
+        raise ConfigError(f"{where} = {rate:g}; allowed: {low:g} to {usb6009.MAX_AGGREGATE_RATE_HZ:g} S/s ({why}; "
+                          f"the USB-6009 samples {usb6009.MAX_AGGREGATE_RATE_HZ:g} S/s at most)")
 
 
 def _check_range(where: str, range_v, backend: str) -> None:
@@ -222,7 +227,7 @@ def _wiring(rig: str, doc: dict, source: str, backend: str = "sim") -> Wiring:
     if unknown:
         raise ConfigError(f"{source}: {rig}.{unknown[0]} is unknown; allowed: {', '.join(sorted(allowed))}")
     rate = float(_get(doc, "sample_rate_hz", (int, float), f"{rig}.", base.sample_rate_hz))
-    _check_rate(f"{source}: {rig}.sample_rate_hz", rate, backend)
+    _check_rate(f"{source}: {rig}.sample_rate_hz", rate, backend, rig)
     block_s = float(_get(doc, "block_s", (int, float), f"{rig}.", base.block_s))
     if not 0.001 <= block_s <= 1.0:
         raise ConfigError(f"{source}: {rig}.block_s = {block_s:g}; allowed: 0.001 to 1 s (about 0.1 s is advised for the motor)")
@@ -297,7 +302,8 @@ baud = 115200
 
 _MOTOR = '''
 [motor]
-sample_rate_hz = {rate:.0f}      # the lab sampled the tacho at {rate_k:g} kHz (USB-6009: {max_k:g} kS/s at most)
+sample_rate_hz = {rate:.0f}      # the lab sampled the tacho at {rate_k:g} kHz (USB-6009: {max_k:g} kS/s at most;
+                            # the analysis needs {min_k:g} kS/s at least)
 block_s = {block_s:g}               # read about ten blocks a second (NI's advice)
 rpm_per_volt = {kn:.1f}        # tachogenerator constant k_n
 
@@ -327,6 +333,7 @@ _MOTOR_2V = '''
 # table mounts it ([motor] and [motor-2v] are never both in one file).
 [motor-2v]
 sample_rate_hz = {rate:.0f}      # the tacho and the encoder count, sampled together by the board
+                            # ({min_k:g} kS/s at least: the tacho's analysis needs it)
 block_s = {block_2v:g}              # {blocks_2v:.0f} blocks a second: the speed controller's update rate
 rpm_per_volt = {kn:.1f}        # tachogenerator constant k_n
 
@@ -350,7 +357,7 @@ _ARM = '''
 # The antagonistic arm (docs/arm.md, docs/wiring.md): angle and both pressures on
 # single-ended inputs, the four on/off valves on P0.0 to P0.3.
 [arm]
-sample_rate_hz = {arm_rate:.0f}      # 1 kS/s
+sample_rate_hz = {arm_rate:.0f}      # 1 kS/s (at least: the controller is tuned at it)
 block_s = {arm_block:g}             # 5 ms blocks: the controller's update rate
 
 [arm.angle]
@@ -386,7 +393,8 @@ channel = "Dev1/port0/line3"   # outlet valve of muscle 2
 '''
 
 _VALUES = dict(max_bar=MAX_PRESSURE_BAR, rate=motor.TACHO_RATE_HZ, rate_k=motor.TACHO_RATE_HZ / 1000,
-               max_k=usb6009.MAX_AGGREGATE_RATE_HZ / 1000, block_s=motor.BLOCK_S, kn=motor.RPM_PER_VOLT,
+               max_k=usb6009.MAX_AGGREGATE_RATE_HZ / 1000,
+               min_k=motor.MIN_SAMPLE_RATE_HZ / 1000, block_s=motor.BLOCK_S, kn=motor.RPM_PER_VOLT,
                lines=motor2v.ENCODER_LINES, cpr=motor2v.COUNTS_PER_REV, block_2v=motor2v.BLOCK_S,
                blocks_2v=1.0 / motor2v.BLOCK_S, arm_rate=arm.SAMPLE_RATE_HZ, arm_block=arm.BLOCK_S)
 

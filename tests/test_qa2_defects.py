@@ -169,7 +169,8 @@ SERIAL_WIRING = ('[motor]\nsample_rate_hz = {rate}\n[motor.tacho]\nchannel = "ad
 def test_the_usb6009s_limits_are_said_as_the_usb6009s(tmp_path):
     (tmp_path / "daq.toml").write_text('backend = "daqmx"\n' + SERIAL_WIRING.format(rate=50000))
     line = _one_line(run_pamrig(["run", "p7a15sp86", "--config", "daq.toml"], tmp_path))
-    assert line.endswith("motor.sample_rate_hz = 50000; allowed: 1 to 48000 (USB-6009)"), line
+    assert "motor.sample_rate_hz = 50000; allowed: 5000 to 48000 S/s (below 5000 " in line, line
+    assert line.endswith("; the USB-6009 samples 48000 S/s at most)"), line
 
 
 def test_a_serial_boards_wiring_is_not_held_to_the_usb6009s_limits():
@@ -180,15 +181,16 @@ def test_a_serial_boards_wiring_is_not_held_to_the_usb6009s_limits():
     doc = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=50000))
     cfg = config_from_dict(doc, "b.toml")
     assert cfg.wiring["motor"].sample_rate_hz == 50000 and cfg.wiring["motor"].channels["tacho"].range_v == 3.3
-    with pytest.raises(ConfigError, match=r"\(USB-6009\)"):
+    with pytest.raises(ConfigError, match="the USB-6009 samples 48000 S/s at most"):
         config_from_dict(doc | {"backend": "daqmx"}, "b.toml")
-    with pytest.raises(ConfigError, match=r"\(USB-6009\)"):                 # the file's board, --backend daqmx
+    with pytest.raises(ConfigError, match="the USB-6009 samples 48000 S/s at most"):   # the file's board, --backend daqmx
         config_from_dict(doc, "b.toml", backend_override="daqmx")
     config_from_dict(doc | {"backend": "sim"}, "b.toml", backend_override="serial")
     bad = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=47000.5))
     with pytest.raises(ConfigError) as e:
         config_from_dict(bad, "b.toml")
-    assert "USB-6009" not in str(e.value) and "a whole number 1 to 4294967295 S/s (the serial protocol's" in str(e.value)
+    assert "USB-6009" not in str(e.value) and "a whole number 5000 to 4294967295 S/s (" in str(e.value)
+    assert "the serial protocol's CONFIGURE carries 4294967295 at most" in str(e.value)
     neg = tomllib.loads('backend = "serial"\n' + SERIAL_WIRING.format(rate=47000).replace("3.3", "-1"))
     with pytest.raises(ConfigError, match="range_v = -1; allowed: above 0 V .a serial board reads with its own"):
         config_from_dict(neg, "b.toml")

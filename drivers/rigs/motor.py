@@ -39,6 +39,15 @@ BOARD_OUT = ("optocoupler_supply", "valve")
 #: the lab sampled the tacho at 47 kHz (measured setup; USB-6009: 48 kS/s at most) [Hz]
 TACHO_RATE_HZ = 47_000.0
 SAMPLE_RATE_HZ = TACHO_RATE_HZ
+#: the slowest tacho rate the analysis honours: its figures come after a 200 Hz low-pass, and
+#: the noise that leaves grows as the rate falls (fewer samples to average). At 5 kS/s every
+#: figure of the running and vibration tests stays within 4 % of 47 kS/s's (the slowest run's
+#: ripple, p5a05sp43, reads 4 % high; D and f of a 16 deg release at 5 bar within 2 and 5 %); at
+#: 2 kS/s that ripple reads 8 % high and the second swing of a 14 deg release at 5 bar is lost in
+#: the noise; at 1 S/s the ripple reads 0 (simulated rig, 8 to 16 noise seeds each) [Hz]
+MIN_SAMPLE_RATE_HZ = 5_000.0
+#: why, for the message that refuses a slower rate
+MIN_SAMPLE_RATE_WHY = "the noise left after the tacho's 200 Hz low-pass changes its figures"
 #: the tachogenerator's constant k_n (datasheet of the lab's tacho) [rpm/V]
 RPM_PER_VOLT = 713.0
 #: read about ten blocks a second (NI's advice for the USB-6009) [s]

@@ -55,6 +55,9 @@ BOARD_ADC = ("tacho",)
 BOARD_OUT = ("valve_1", "valve_2")
 
 SAMPLE_RATE_HZ = motor.TACHO_RATE_HZ
+#: the tacho's figures as on the 5/2 motor's (at 2 kS/s the held speed's ripple grows by 6 %, p7sp86n600) [Hz]
+MIN_SAMPLE_RATE_HZ = motor.MIN_SAMPLE_RATE_HZ
+MIN_SAMPLE_RATE_WHY = motor.MIN_SAMPLE_RATE_WHY
 RPM_PER_VOLT = motor.RPM_PER_VOLT
 #: the host reads 20 blocks a second: the speed controller's update rate [s]
 BLOCK_S = 0.05
