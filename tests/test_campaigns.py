@@ -131,7 +131,7 @@ def test_sigterm_ends_a_sweep_as_ctrl_c_does(tmp_path):
 
 @pytest.mark.timeout(60)
 def test_a_large_campaign_asks_first(tmp_path):
-    res = subprocess.run([*PAMRIG, "sweep", "p{1..8}a{10..20}", "--out", "big", "--no-report"], cwd=tmp_path,
+    res = subprocess.run([*PAMRIG, "sweep", "p{1..8}a{20..30}", "--out", "big", "--no-report"], cwd=tmp_path,
                          env=tree_env(tmp_path), input="n\n", capture_output=True, text=True, timeout=60)
     assert res.returncode == 1
     assert "88 runs: about" in res.stdout and "GB" in res.stdout and "go on?" in res.stdout

@@ -28,7 +28,8 @@ def test_vibration_names():
     ("p9a15sp86", "above 0 up to 8 bar"), ("p0a15sp86", "above 0 up to 8 bar"),
     ("p7a3sp86", "a0 to a25"), ("p7a15sp101", "sp0 to sp100"), ("p7a15sp86v0", "v1 to v99999"), ("p7a15sp86v100000", "v1 to v99999"),
     ("p７a15sp86", "plain ASCII"), ("arm-sine0", "moves nothing"),
-    ("p8a180", "1 to 179"), ("p8a0", "1 to 179"), ("x7a15sp86", "allowed"),
+    ("p8a180", "16 to 179"), ("p8a0", "16 to 179"), ("p8a1", "16 to 179 deg .below 16 deg the swing back"),
+    ("p8a15", "16 to 179"), ("x7a15sp86", "allowed"),
     ("p7a15sp86xx", "unknown suffix"), ("", "empty"),
 ])
 def test_bad_names_say_what_is_allowed(bad, says):
@@ -49,7 +50,7 @@ def test_format_parse_roundtrip_running(p, a, sp, v, suffix):
     assert parse(text).format() == text
 
 
-@given(pressures, st.integers(1, 179), versions)
+@given(pressures, st.integers(16, 179), versions)
 def test_format_parse_roundtrip_vibration(p, d, v):
     name = VibrationName(p, d, v)
     assert parse(name.format()) == name

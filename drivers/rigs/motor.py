@@ -61,6 +61,17 @@ RUNOUT_FIGURES_S = 2.0
 #: the shortest ring-down after a vibration test's trigger that holds its figures: the lab's
 #: worked example reads 8 periods, 0.86 s of the slowest ring (9.3 Hz at 5 bar) (chosen) [s]
 RINGDOWN_FIGURES_S = 1.0
+#: the pressures the lab rings the shaft down at; below them the muscle's spring is weak against
+#: the shaft's dry friction (simulated: at 4 bar a 20 deg release gives no decrement, at 3 bar
+#: not even a 90 deg one reaches a decrement, at 2 bar the shaft does not move) [bar]
+VIBRATION_PRESSURES_BAR = (5.0, 8.0)
+#: the smallest initial displacement of a vibration test whose ring-down gives its figures at
+#: 5 to 8 bar. At 5 bar the friction takes the largest share of each swing: a 12 deg release has
+#: no second swing above the tacho's noise at 47 kS/s, a 14 deg one loses it in 2 of 16 runs at
+#: 5 kS/s (MIN_SAMPLE_RATE_HZ); from 16 deg every run at 5 to 8 bar and 5 to 47 kS/s has it, its
+#: second swing (22 rpm at 5 bar) twice what a decrement needs at 5 kS/s. At 1 deg even the
+#: release swing at 8 bar stays under the 20 rpm trigger (5 rpm) (simulated rig, lab set) [deg]
+MIN_DISPLACEMENT_DEG = 16
 #: the half-disc setting a = 0 to 2.5 spans the pre-shift beta = 0 to 80 deg [deg per unit]
 BETA_DEG_PER_SETTING = 32.0
 #: the half-disc scale's largest setting (beta = 80 deg)

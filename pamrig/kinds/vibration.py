@@ -11,12 +11,14 @@ import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from drivers.rigs import motor as facts
+
 from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
 from .running import NUM, PRESSURE, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.vibration import VibrationTest
-    from pamrig.analyze import FileAnalysis, Figures
+    from pamrig.analyze import Figures, FileAnalysis
     from pamrig.runfile import Recording, RunFile
 
     from .base import Formatter
@@ -24,6 +26,15 @@ if TYPE_CHECKING:  # pragma: no cover
 _NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$", re.ASCII)
 #: how much of a recording the ring-down analysis reads at most [s]
 RINGDOWN_S = 20.0
+#: the largest initial displacement: at 180 deg the crank is at its other dead point [deg]
+MAX_DISPLACEMENT_DEG = 179
+#: the initial displacement, from the name: its floor is what the ring-down needs (drivers.rigs.motor)
+DISPLACEMENT = Parameter(
+    "displacement_deg", "deg", None,
+    f"initial displacement of the shaft (below {facts.MIN_DISPLACEMENT_DEG} deg the swing back of a "
+    f"release at {facts.VIBRATION_PRESSURES_BAR[0]:g} bar is lost in the tacho's noise: no decrement)",
+    facts.MIN_DISPLACEMENT_DEG, MAX_DISPLACEMENT_DEG, type="int", option=False,
+    prompt="Turn the shaft by {displacement_deg:g} deg and hold it; let go once the trigger is armed.")
 
 
 @dataclass(frozen=True)
@@ -61,9 +72,7 @@ class VibrationKind(Kind):
                                       "(the run puts muscle 1 on supply through valve 1).",)}
     parameters = (
         PRESSURE,
-        Parameter("displacement_deg", "deg", None, "initial displacement of the shaft", 1, 179, type="int",
-                  option=False, prompt="Turn the shaft by {displacement_deg:g} deg and hold it; "
-                                       "let go once the trigger is armed."),
+        DISPLACEMENT,
         Parameter("pre_trigger_s", "s", 0.1, "kept before the trigger", 0.0, 5.0),
         Parameter("ringdown_s", "s", 1.5, "recorded after the trigger", 0.1, 60.0),
         Parameter("wait_s", "s", 120.0, "longest wait for the release", 0.1, 3600.0),
@@ -82,9 +91,11 @@ class VibrationKind(Kind):
             raise NameError_(f"not a vibration-test name: {text!r}; allowed: {self.grammar} (e.g. {self.example})")
         p = check_pressure(m["p"], text)
         d = int(m["a"])
-        if not 0 < d < 180:
-            raise NameError_(f"{text}: displacement a{m['a']} deg; allowed: 1 to 179 deg "
-                             f"(at 180 deg the crank is at its other dead point)")
+        if not facts.MIN_DISPLACEMENT_DEG <= d <= MAX_DISPLACEMENT_DEG:
+            raise NameError_(f"{text}: displacement a{m['a']} deg; allowed: {DISPLACEMENT.allowed()} deg "
+                             f"(below {facts.MIN_DISPLACEMENT_DEG} deg the swing back of a release at "
+                             f"{facts.VIBRATION_PRESSURES_BAR[0]:g} bar is lost in the tacho's noise; at 180 deg "
+                             f"the crank is at its other dead point)")
         return VibrationName(p, d, check_version(m["v"], text))
 
     # -- the protocol

@@ -1,0 +1,55 @@
+"""What a vibration test can measure, and what it says when it could not."""
+
+import pytest
+
+from .conftest import run_pamrig
+
+
+def _one_line(res):
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+def _error(res):
+    """The one error line of a run that was recorded (the progress lines before it aside)."""
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("Error:")]
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+# -- the smallest displacement
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("name", ["p8a1", "p8a2", "p8a3", "p8a15"])
+def test_a_displacement_below_16_deg_is_one_line_naming_the_range(tmp_path, name):
+    """p8a1 waited 120 s and failed blaming the operator; p8a2 and p8a3 were complete with
+    theta, D and f all n/a."""
+    res = run_pamrig(["run", name, "--out", "runs"], tmp_path)
+    assert res.returncode == 2, res.stderr
+    line = _one_line(res)
+    assert f"{name}: displacement a{name[3:]} deg; allowed: 16 to 179 deg (below 16 deg the swing back" in line, line
+    assert not (tmp_path / "runs").exists()
+
+
+def _ring(tmp_path, name: str, seed: int, rate: int = 47000, **durations):
+    from pamrig.analyze import analyze_path
+    from pamrig.runner import RunRequest, run
+
+    folder = tmp_path / f"{name}-{seed}-{rate}"
+    folder.mkdir()
+    (folder / "pamrig.toml").write_text(f"[motor]\nsample_rate_hz = {rate}\n")
+    out = run(RunRequest(name=name, out_dir=folder, seed=seed, config=folder / "pamrig.toml",
+                         durations=durations), echo=lambda m: None)
+    return out, analyze_path(out.path)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("rate", [47000, 5000])
+def test_16_deg_at_5_bar_gives_the_figures_at_every_allowed_rate(tmp_path, rate):
+    """5 bar is the slowest ring with the largest share of friction; 5 kS/s the noisiest
+    allowed rate. (12 deg has no second swing even at 47 kS/s.)"""
+    for seed in range(4):
+        out, fa = _ring(tmp_path, "p5a16", seed, rate)
+        assert out.status == "complete", out.message
+        assert fa.metrics["damping_ratio"] == pytest.approx(0.273, rel=0.03), seed
+        assert fa.metrics["frequency_hz"] == pytest.approx(9.7, rel=0.06), seed
