@@ -53,3 +53,31 @@ def test_16_deg_at_5_bar_gives_the_figures_at_every_allowed_rate(tmp_path, rate)
         assert out.status == "complete", out.message
         assert fa.metrics["damping_ratio"] == pytest.approx(0.273, rel=0.03), seed
         assert fa.metrics["frequency_hz"] == pytest.approx(9.7, rel=0.06), seed
+
+
+# -- a release never seen
+@pytest.mark.timeout(120)
+def test_no_release_says_the_trigger_was_never_passed_and_what_was_seen(tmp_path):
+    """At 3 bar the muscle does not turn the shaft back against its friction; the reason said
+    'was the shaft let go?' alone, and '20 rpm' without saying it is the trigger."""
+    res = run_pamrig(["run", "p3a40", "--wait-s", "2", "--seed", "1", "--out", "runs"], tmp_path)
+    assert res.returncode == 1, res.stderr
+    line = _error(res)
+    assert line.startswith("Error: no release within 2 s: the speed never passed the 20 rpm trigger (its fastest "
+                           "reading: "), line
+    assert "was the shaft let go? Below 5 bar the muscle may not turn it back against its friction, or a 40 deg " \
+           "release swing too little to be seen" in line, line
+
+
+@pytest.mark.parametrize("bar, deg, says", [
+    (8.0, 20, "was the shaft let go? A 20 deg release may also swing too little to be seen"),
+    (8.0, 90, "trigger (its fastest reading: 3.0 rpm): was the shaft let go?"),
+])
+def test_no_release_names_a_small_release_as_a_cause(bar, deg, says):
+    from experiments.vibration import VibrationTest
+
+    test = VibrationTest(bar, deg, pre_trigger_s=0.1, ringdown_s=1.5, wait_s=120.0, trigger_rpm=20.0,
+                         release_after_s=0.5)
+    why = test._no_release(3.0)
+    assert why.startswith("no release within 120 s: the speed never passed the 20 rpm trigger"), why
+    assert why.endswith(says), why
