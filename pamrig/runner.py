@@ -430,7 +430,7 @@ def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed
     creating.check()
     plan.experiment.run(session)
     session.event("end", f"{session.samples - session.record_origin} samples acquired")
-    return _verdict(session)
+    return _figures_verdict(plan, _verdict(session))
 
 
 #: the last phase of an experiment that a first Ctrl-C cuts short, once it holds its figures:
@@ -450,6 +450,21 @@ def _verdict(session: Session) -> _Result:
     if session.stop_requested:
         return _Result("aborted", EXIT_INTERRUPTED)
     return _Result("complete", EXIT_OK)
+
+
+def _figures_verdict(plan: Plan, result: _Result) -> _Result:
+    """A complete run whose kind's essential figures all failed did not do its experiment
+    (:meth:`pamrig.kinds.base.Kind.unfinished`): ``failed``, with the figures' reason."""
+    if result.status != "complete" or not plan.kind.essential_figures:
+        return result
+    from .analyze import analyze_path
+
+    try:
+        fa = analyze_path(plan.path)   # the file as written so far: everything the run recorded
+    except Exception:  # noqa: BLE001 - the run is recorded; `pamrig analyze` says what keeps its figures
+        return result
+    why = plan.kind.unfinished(fa, plan.values)
+    return result if why is None else _Result("failed", EXIT_FAILED, why)
 
 
 def run(request: RunRequest, *, echo: Callable[[str], None] = print,

@@ -81,3 +81,40 @@ def test_no_release_names_a_small_release_as_a_cause(bar, deg, says):
     why = test._no_release(3.0)
     assert why.startswith("no release within 120 s: the speed never passed the 20 rpm trigger"), why
     assert why.endswith(says), why
+
+
+# -- a ring-down without figures is no vibration test
+@pytest.mark.timeout(120)
+def test_a_ring_down_without_figures_fails_with_the_reason(tmp_path):
+    """At 4 bar a 20 deg release swings back within the noise: the run was complete, every
+    figure n/a."""
+    import h5py
+
+    res = run_pamrig(["run", "p4a20", "--seed", "1", "--out", "runs"], tmp_path)
+    assert res.returncode == 1, res.stderr
+    path = tmp_path / "runs" / "p4a20v1.h5"
+    assert res.stdout.splitlines() == [f"{path.relative_to(tmp_path)}  (failed)"]
+    line = _error(res)
+    assert line.startswith("Error: the ring-down gave no theta, D nor f: the ring-down holds 1 usable peak(s)"), line
+    assert line.endswith("(below 5 bar the muscle's spring is weak against the shaft's friction: the lab rings it "
+                         "down at 5 to 8 bar)"), line
+    with h5py.File(path) as f:
+        assert f.attrs["status"] == "failed"
+        kinds = [k.decode().rstrip("\0") for k in f["events"]["kind"]]
+        assert "trigger" in kinds and kinds[-1] == "error"
+
+
+def test_the_verdict_reads_only_the_kinds_essential_figures():
+    from pamrig.analyze import FileAnalysis
+    from pamrig.kinds import kind_of
+    from pamrig.names import parse
+
+    vib, running = kind_of(parse("p8a40")), kind_of(parse("p7a15sp86"))
+    none = FileAnalysis("p8a40v1", "vibration", "running", {k: None for k in vib.figures},
+                        reasons={k: "why" for k in vib.figures})
+    assert vib.unfinished(none, {"pressure_bar": 8.0}) == "the ring-down gave no theta, D nor f: why"
+    some = FileAnalysis("p8a40v1", "vibration", "running", {**none.metrics, "frequency_hz": 16.0})
+    assert vib.unfinished(some, {"pressure_bar": 8.0}) is None
+    # the running test's protocol decides: a short run-out's n/a figures leave it complete
+    assert running.essential_figures == ()
+    assert running.unfinished(none, {}) is None

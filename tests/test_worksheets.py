@@ -15,6 +15,7 @@ LABS = Path(__file__).resolve().parents[1] / "docs" / "labs"
 SHEETS = sorted(LABS.glob("0*.md"))
 CHECK = re.compile(r"<!-- check: (\S+) (\S+) (\S+) -->")
 OUTPUT = re.compile(r"<!-- output: (.+?) -->")
+EXIT = re.compile(r"#\s*exit (\d+)")
 
 
 def commands(text: str) -> list[str]:
@@ -44,13 +45,14 @@ def test_worksheet(sheet, in_tmp):
     text = sheet.read_text()
     output = []
     for cmd in commands(text):
-        args = shlex.split(cmd)
+        args = shlex.split(cmd, comments=True)
         assert args[0] == "pamrig", cmd
         expanded = []
         for a in args[1:]:
             expanded += sorted(glob.glob(a)) if "*" in a else [a]
         res = CliRunner().invoke(main, expanded)
-        assert res.exit_code == 0, f"{cmd}\n{res.output}"
+        exit_code = EXIT.search(cmd)   # a command the sheet says fails: "# exit 1: ..."
+        assert res.exit_code == (int(exit_code[1]) if exit_code else 0), f"{cmd}\n{res.output}"
         output.append(res.output)
     out = "\n".join(output)
     for strings in OUTPUT.findall(text):

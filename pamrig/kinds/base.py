@@ -221,6 +221,10 @@ class Kind(ABC):
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     #: the figures it computes, in the order they are shown: key -> label
     figures: ClassVar[dict[str, str]] = {}
+    #: the figures without which a run did not do its experiment: when every one of them is
+    #: missing after the protocol ended normally, the run is ``failed`` with their reason
+    #: (:meth:`unfinished`; the vibration test: its ring-down's). Empty: the protocol decides
+    essential_figures: ClassVar[tuple[str, ...]] = ()
     #: those of ``figures`` only a simulated run's true states give (``--source sim``): no
     #: measurement has them, so a twin does not compare them (e.g. the air use)
     sim_figures: ClassVar[tuple[str, ...]] = ()
@@ -308,6 +312,15 @@ class Kind(ABC):
         for each figure that cannot be found, ``fig.attempt(keys, fn)`` around a step that
         may fail. ``source="sim"``: the simulated true speed instead of the tacho."""
         fig.why(fig.keys, f"the {self.name} kind computes no figures")
+
+    def unfinished(self, fa: FileAnalysis, values: dict) -> str | None:
+        """Why a run whose protocol ended normally did not do its experiment, judged by its
+        figures ``fa``: none of :attr:`essential_figures` could be computed. None: it did."""
+        keys = self.essential_figures
+        if not keys or any(fa.metrics.get(k) is not None for k in keys):
+            return None
+        reasons = dict.fromkeys(fa.reasons.get(k, "not found") for k in keys)
+        return f"no {', '.join(self.figures.get(k, k) for k in keys)}: {'; '.join(reasons)}"
 
     def headline(self, f: "Formatter") -> str:
         """One line of the figures that matter most; ``f(key, format)`` formats a figure

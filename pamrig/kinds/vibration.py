@@ -80,6 +80,8 @@ class VibrationKind(Kind):
         Parameter("trigger_rpm", "rpm", 20.0, "trigger level of the speed's magnitude", 0.0, 1000.0, option=False),
     )
     figures = {"theta": "theta (log decrement)", "damping_ratio": "D (Lehr)", "frequency_hz": "f [Hz]"}
+    #: a ring-down without its figures is no vibration test: the run is failed, with the reason
+    essential_figures = ("theta", "damping_ratio", "frequency_hz")
 
     # -- names
     def claims(self, text: str) -> bool:
@@ -133,6 +135,18 @@ class VibrationKind(Kind):
             fig.details["ringdown"] = r
             fig.why(RING_KEYS, ring_reason(r, "ring-down"))
         fig.attempt(RING_KEYS, ring)
+
+    def unfinished(self, fa: FileAnalysis, values: dict) -> str | None:
+        """A ring-down that gave none of its figures: why, and below the lab's pressures that the
+        muscle's spring may be too weak against the shaft's friction."""
+        if super().unfinished(fa, values) is None:
+            return None
+        why = "; ".join(dict.fromkeys(fa.reasons.get(k, "not found") for k in self.essential_figures))
+        low = facts.VIBRATION_PRESSURES_BAR[0]
+        weak = (f" (below {low:g} bar the muscle's spring is weak against the shaft's friction: the lab rings "
+                f"it down at {low:g} to {facts.VIBRATION_PRESSURES_BAR[1]:g} bar)"
+                if values.get("pressure_bar", low) < low else "")
+        return f"the ring-down gave no theta, D nor f: {why}{weak}"
 
     def headline(self, f: "Formatter") -> str:
         return f"theta {f('theta', '.3f')}, D {f('damping_ratio', '.4f')}, f {f('frequency_hz', '.2f')} Hz"
