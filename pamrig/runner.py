@@ -96,12 +96,16 @@ class Plan:
         self.rig = self.rig or self.kind.rig
 
 
-def build_experiment(name: ExperimentName, given: dict, rig: str | None = None) -> tuple[Kind, dict, Experiment]:
+def build_experiment(name: ExperimentName, given: dict, rig: str | None = None,
+                     simulated: bool = True) -> tuple[Kind, dict, Experiment]:
     """The kind of a parsed name, every parameter of the run (checked against the kind's
-    declarations) and the protocol object for ``rig`` (the kind's own when None)."""
+    declarations, and on the ``simulated`` rig against each other) and the protocol object
+    for ``rig`` (the kind's own when None)."""
     kind = kind_of(name)
     try:
         values = kind.values(name, given)
+        if simulated:
+            kind.check_simulated(values)
         return kind, values, kind.protocol_on(rig or kind.rig, name, values)
     except ParameterError as exc:
         raise UsageProblem(str(exc)) from None
@@ -184,7 +188,7 @@ def prepare(request: RunRequest) -> Plan:
     if rig not in cfg.wiring:
         raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {rig!r} that is not "
                            f"configured; rigs: {', '.join(cfg.wiring)}")
-    kind, values, experiment = build_experiment(name, request.durations, rig)
+    kind, values, experiment = build_experiment(name, request.durations, rig, simulated=cfg.backend == "sim")
     _check_parameter_set(request, cfg, rig)
     out_dir = _out_dir(request, cfg)
     try:

@@ -63,10 +63,12 @@ def _run(args):
 
 
 def test_no_release_in_time_is_failed_with_its_reason(in_tmp):
-    res = _run(["p8a40", "--wait-s", "0.5", "--release-after-s", "2"])
+    # at 2 bar the muscle does not turn the shaft back against its friction: nothing to see
+    # (a simulated operator who lets go after the wait is refused up front)
+    res = _run(["p2a40", "--wait-s", "0.5", "--release-after-s", "0.2"])
     assert res.exit_code == 1, res.output
-    assert "Error: no release within 0.5 s" in res.output
-    with RunFile(in_tmp / "runs" / "p8a40v1.h5") as r:
+    assert "Error: no release within 0.5 s: the speed never passed the 20 rpm trigger" in res.output
+    with RunFile(in_tmp / "runs" / "p2a40v1.h5") as r:
         assert r.status == "failed"
         assert [e.detail for e in r.events if e.kind == "error"][0].startswith("no release within 0.5 s")
 

@@ -118,3 +118,34 @@ def test_the_verdict_reads_only_the_kinds_essential_figures():
     # the running test's protocol decides: a short run-out's n/a figures leave it complete
     assert running.essential_figures == ()
     assert running.unfinished(none, {}) is None
+
+
+# -- the simulated operator lets go within the wait
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("args, says", [
+    (["--release-after-s", "200"], "--release-after-s 200 with --wait-s 120: "),
+    (["--wait-s", "0.5"], "--release-after-s 0.5 with --wait-s 0.5: "),
+    (["--wait-s", "10", "--release-after-s", "9.95"], "--release-after-s 9.95 with --wait-s 10: "),
+])
+def test_a_release_after_the_wait_is_refused_up_front(tmp_path, args, says):
+    """p8a40 --release-after-s 200 was accepted and failed 120 s later."""
+    res = run_pamrig(["run", "p8a40", *args, "--out", "runs"], tmp_path)
+    assert res.returncode == 2, res.stderr
+    line = _one_line(res)
+    assert says + "the simulated operator lets go too late for the wait for the release; allowed: " \
+                  "--release-after-s up to --wait-s minus 0.1 s" in line, line
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_release_within_the_wait_runs_and_real_hardware_has_no_simulated_operator(tmp_path):
+    from pamrig.names import parse
+    from pamrig.runner import UsageProblem, build_experiment
+
+    _, values, _ = build_experiment(parse("p8a40"), {"wait_s": 10.0, "release_after_s": 9.9})
+    assert values["release_after_s"] == 9.9
+    with pytest.raises(UsageProblem):
+        build_experiment(parse("p8a40"), {"wait_s": 0.3})
+    # on hardware the operator lets go; the simulated one's default does not bound --wait-s
+    assert build_experiment(parse("p8a40"), {"wait_s": 0.3}, simulated=False)[1]["wait_s"] == 0.3
+    out, fa = _ring(tmp_path, "p8a40", 1, wait_s=1.0, release_after_s=0.9)
+    assert out.status == "complete" and fa.metrics["frequency_hz"] == pytest.approx(16.3, rel=0.02)

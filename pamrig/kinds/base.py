@@ -278,6 +278,10 @@ class Kind(ABC):
                 values[p.name] = p.default
         return values
 
+    def check_simulated(self, values: dict) -> None:
+        """Checks across the parameters of a run on the simulated rig (its simulated operator's
+        timing, say): :class:`ParameterError` with one line. By default none."""
+
     def prompts(self, values: dict, rig: str = "") -> list[str]:
         """What the operator sets by hand on real hardware for a run on ``rig`` (by default
         the kind's own), from the declarations."""

@@ -13,7 +13,15 @@ from typing import TYPE_CHECKING
 
 from drivers.rigs import motor as facts
 
-from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
+from .base import (
+    Kind,
+    NameError_,
+    Parameter,
+    ParameterError,
+    VersionedName,
+    check_version,
+    fmt_number,
+)
 from .running import NUM, PRESSURE, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -26,6 +34,10 @@ if TYPE_CHECKING:  # pragma: no cover
 _NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$", re.ASCII)
 #: how much of a recording the ring-down analysis reads at most [s]
 RINGDOWN_S = 20.0
+#: how long before the wait for the release ends the simulated operator must let go: the slowest
+#: release the test takes (16 deg at 4 bar) passes the trigger 7 ms after it (chosen) [s]
+RELEASE_MARGIN_S = 0.1
+
 #: the largest initial displacement: at 180 deg the crank is at its other dead point [deg]
 MAX_DISPLACEMENT_DEG = 179
 #: the initial displacement, from the name: its floor is what the ring-down needs (drivers.rigs.motor)
@@ -99,6 +111,15 @@ class VibrationKind(Kind):
                              f"{facts.VIBRATION_PRESSURES_BAR[0]:g} bar is lost in the tacho's noise; at 180 deg "
                              f"the crank is at its other dead point)")
         return VibrationName(p, d, check_version(m["v"], text))
+
+    def check_simulated(self, values: dict) -> None:
+        """The simulated operator lets go before the wait for the release ends, with time for
+        the swing to pass the trigger (:data:`RELEASE_MARGIN_S`)."""
+        release, wait = values["release_after_s"], values["wait_s"]
+        if release > wait - RELEASE_MARGIN_S:
+            raise ParameterError(f"--release-after-s {release:g} with --wait-s {wait:g}: the simulated operator "
+                                 f"lets go too late for the wait for the release; allowed: --release-after-s "
+                                 f"up to --wait-s minus {RELEASE_MARGIN_S:g} s ({max(0.0, wait - RELEASE_MARGIN_S):g})")
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "VibrationTest":
