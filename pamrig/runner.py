@@ -8,7 +8,6 @@ Every exit path leaves the rig in its safe state and the file with a true
 from __future__ import annotations
 
 import os
-import re
 import signal
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
@@ -97,12 +96,16 @@ class Plan:
         self.rig = self.rig or self.kind.rig
 
 
-def build_experiment(name: ExperimentName, given: dict, rig: str | None = None) -> tuple[Kind, dict, Experiment]:
+def build_experiment(name: ExperimentName, given: dict, rig: str | None = None,
+                     simulated: bool = True) -> tuple[Kind, dict, Experiment]:
     """The kind of a parsed name, every parameter of the run (checked against the kind's
-    declarations) and the protocol object for ``rig`` (the kind's own when None)."""
+    declarations, and on the ``simulated`` rig against each other) and the protocol object
+    for ``rig`` (the kind's own when None)."""
     kind = kind_of(name)
     try:
         values = kind.values(name, given)
+        if simulated:
+            kind.check_simulated(values)
         return kind, values, kind.protocol_on(rig or kind.rig, name, values)
     except ParameterError as exc:
         raise UsageProblem(str(exc)) from None
@@ -185,7 +188,7 @@ def prepare(request: RunRequest) -> Plan:
     if rig not in cfg.wiring:
         raise UsageProblem(f"{request.name}: the {kind.name} kind runs on a rig {rig!r} that is not "
                            f"configured; rigs: {', '.join(cfg.wiring)}")
-    kind, values, experiment = build_experiment(name, request.durations, rig)
+    kind, values, experiment = build_experiment(name, request.durations, rig, simulated=cfg.backend == "sim")
     _check_parameter_set(request, cfg, rig)
     out_dir = _out_dir(request, cfg)
     try:
@@ -274,8 +277,9 @@ class _Record:
     path: Path
     writer: RunWriter | None = None
     session: Session | None = None
-    #: the run's kind: a run that ends complete without its required figures is failed
+    #: the run's kind and parameters: a run that ends complete without its figures is failed
     kind: Kind | None = None
+    values: dict = field(default_factory=dict)
 
     def finish(self, result: _Result) -> None:
         """Check the figures of a complete run, note why the run ended and close the file
@@ -283,11 +287,12 @@ class _Record:
         if self.writer is None:
             return
         try:
-            if result.status == "complete" and self.kind is not None and self.kind.required_figures:
-                self.writer.end_stream()
-                missing = figures_missing(self.kind, self.path)
-                if missing:
-                    result.fail(missing)
+            if result.status == "complete" and self.kind is not None and (self.kind.required_figures
+                                                                           or self.kind.essential_figures):
+                self.writer.end_stream()   # the file read whole, its status still running
+                why = unfinished(self.kind, self.values, self.path)
+                if why:   # a complete run's note (a run-out cut short) no longer holds
+                    result.status, result.code, result.message = "failed", EXIT_FAILED, why
             event = None
             if result.message and result.status != "complete":
                 event = (self.session.t_s if self.session else 0.0,
@@ -300,21 +305,16 @@ class _Record:
             result.fail(f"closing {self.path} failed: {text}")
 
 
-def figures_missing(kind: Kind, path: Path) -> str:
-    """Why the run file at ``path`` lacks figures ``kind`` requires (empty when it has them all):
-    the labels of the missing ones and the analysis's reasons."""
+def unfinished(kind: Kind, values: dict, path: Path) -> str | None:
+    """Why the run at ``path``, whose protocol ended normally, did not do its experiment by
+    its figures (:meth:`pamrig.kinds.base.Kind.unfinished`), or None."""
     from .analyze import analyze_path
 
     try:
         fa = analyze_path(path)
     except Exception as exc:   # the file is closed all the same, failed with this reason
         return f"its figures could not be computed: {exc}"
-    missing = [k for k in kind.required_figures if fa.metrics.get(k) is None]
-    if not missing:
-        return ""
-    reasons = dict.fromkeys(fa.reasons.get(k, "not found in the recording") for k in missing)
-    labels = ", ".join(re.sub(r" \[[^]]*\]$", "", kind.figures.get(k, k)) for k in missing)   # no units
-    return f"the run has no {labels}: {'; '.join(reasons)}"
+    return kind.unfinished(fa, values)
 
 
 #: the signal (SIGTERM or SIGHUP) that asked this process to end during a run, once one did
@@ -508,7 +508,7 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         options = _run_options(request, plan.cfg)
         rig = _open_rig(plan, options)
         result = _Result()
-        record = _Record(plan.path, kind=plan.kind)
+        record = _Record(plan.path, kind=plan.kind, values=plan.values)
         stack.callback(record.finish, result)
         stack.callback(_close_rig, rig, result)
         stack.enter_context(_signal_handlers(record, echo))

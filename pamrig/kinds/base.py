@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -232,6 +233,10 @@ class Kind(ABC):
     #: ends normally but whose file lacks one of them is recorded ``failed``, with the reason
     #: the analysis gives (e.g. an arm step that never settled)
     required_figures: ClassVar[tuple[str, ...]] = ()
+    #: figures of which one at least must come out: when every one of them is missing once the
+    #: protocol ended normally, the run is ``failed`` with their reason (:meth:`unfinished`;
+    #: the vibration test: its ring-down's theta, D and f)
+    essential_figures: ClassVar[tuple[str, ...]] = ()
     #: those of ``figures`` only a simulated run's true states give (``--source sim``): no
     #: measurement has them, so a twin does not compare them (e.g. the air use)
     sim_figures: ClassVar[tuple[str, ...]] = ()
@@ -285,6 +290,10 @@ class Kind(ABC):
                 values[p.name] = p.default
         return values
 
+    def check_simulated(self, values: dict) -> None:
+        """Checks across the parameters of a run on the simulated rig (its simulated operator's
+        timing, say): :class:`ParameterError` with one line. By default none."""
+
     def prompts(self, values: dict, rig: str = "") -> list[str]:
         """What the operator sets by hand on real hardware for a run on ``rig`` (by default
         the kind's own), from the declarations."""
@@ -319,6 +328,21 @@ class Kind(ABC):
         for each figure that cannot be found, ``fig.attempt(keys, fn)`` around a step that
         may fail. ``source="sim"``: the simulated true speed instead of the tacho."""
         fig.why(fig.keys, f"the {self.name} kind computes no figures")
+
+    def unfinished(self, fa: FileAnalysis, values: dict) -> str | None:
+        """Why a run whose protocol ended normally did not do its experiment, judged by its
+        figures ``fa``: one of :attr:`required_figures` is missing, or every one of
+        :attr:`essential_figures`; with the labels of those missing and the analysis's reasons.
+        None: it did."""
+        missing = [k for k in self.required_figures if fa.metrics.get(k) is None]
+        keys = self.essential_figures
+        if not missing and keys and all(fa.metrics.get(k) is None for k in keys):
+            missing = list(keys)
+        if not missing:
+            return None
+        reasons = dict.fromkeys(fa.reasons.get(k, "not found in the recording") for k in missing)
+        labels = ", ".join(re.sub(r" \[[^]]*\]$", "", self.figures.get(k, k)) for k in missing)   # no units
+        return f"the run has no {labels}: {'; '.join(reasons)}"
 
     def headline(self, f: "Formatter") -> str:
         """One line of the figures that matter most; ``f(key, format)`` formats a figure

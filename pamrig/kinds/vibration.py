@@ -11,12 +11,22 @@ import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from .base import Kind, NameError_, Parameter, VersionedName, check_version, fmt_number
+from drivers.rigs import motor as facts
+
+from .base import (
+    Kind,
+    NameError_,
+    Parameter,
+    ParameterError,
+    VersionedName,
+    check_version,
+    fmt_number,
+)
 from .running import NUM, PRESSURE, check_pressure
 
 if TYPE_CHECKING:  # pragma: no cover
     from experiments.vibration import VibrationTest
-    from pamrig.analyze import FileAnalysis, Figures
+    from pamrig.analyze import Figures, FileAnalysis
     from pamrig.runfile import Recording, RunFile
 
     from .base import Formatter
@@ -24,6 +34,19 @@ if TYPE_CHECKING:  # pragma: no cover
 _NAME = re.compile(rf"^p(?P<p>{NUM})a(?P<a>\d+)(?:v(?P<v>\d+))?$", re.ASCII)
 #: how much of a recording the ring-down analysis reads at most [s]
 RINGDOWN_S = 20.0
+#: how long before the wait for the release ends the simulated operator must let go: the slowest
+#: release the test takes (16 deg at 4 bar) passes the trigger 7 ms after it (chosen) [s]
+RELEASE_MARGIN_S = 0.1
+
+#: the largest initial displacement: at 180 deg the crank is at its other dead point [deg]
+MAX_DISPLACEMENT_DEG = 179
+#: the initial displacement, from the name: its floor is what the ring-down needs (drivers.rigs.motor)
+DISPLACEMENT = Parameter(
+    "displacement_deg", "deg", None,
+    f"initial displacement of the shaft (below {facts.MIN_DISPLACEMENT_DEG} deg the swing back of a "
+    f"release at {facts.VIBRATION_PRESSURES_BAR[0]:g} bar is lost in the tacho's noise: no decrement)",
+    facts.MIN_DISPLACEMENT_DEG, MAX_DISPLACEMENT_DEG, type="int", option=False, legend="a{:g}",
+    prompt="Turn the shaft by {displacement_deg:g} deg and hold it; let go once the trigger is armed.")
 
 
 @dataclass(frozen=True)
@@ -61,9 +84,7 @@ class VibrationKind(Kind):
                                       "(the run puts muscle 1 on supply through valve 1).",)}
     parameters = (
         PRESSURE,
-        Parameter("displacement_deg", "deg", None, "initial displacement of the shaft", 1, 179, type="int",
-                  option=False, legend="a{:g}", prompt="Turn the shaft by {displacement_deg:g} deg and hold it; "
-                                       "let go once the trigger is armed."),
+        DISPLACEMENT,
         Parameter("pre_trigger_s", "s", 0.1, "kept before the trigger", 0.0, 5.0),
         Parameter("ringdown_s", "s", 1.5, "recorded after the trigger", 0.1, 60.0),
         Parameter("wait_s", "s", 120.0, "longest wait for the release", 0.1, 3600.0),
@@ -71,6 +92,8 @@ class VibrationKind(Kind):
         Parameter("trigger_rpm", "rpm", 20.0, "trigger level of the speed's magnitude", 0.0, 1000.0, option=False),
     )
     figures = {"theta": "theta (log decrement)", "damping_ratio": "D (Lehr)", "frequency_hz": "f [Hz]"}
+    #: a ring-down without its figures is no vibration test: the run is failed, with the reason
+    essential_figures = ("theta", "damping_ratio", "frequency_hz")
 
     # -- names
     def claims(self, text: str) -> bool:
@@ -82,10 +105,21 @@ class VibrationKind(Kind):
             raise NameError_(f"not a vibration-test name: {text!r}; allowed: {self.grammar} (e.g. {self.example})")
         p = check_pressure(m["p"], text)
         d = int(m["a"])
-        if not 0 < d < 180:
-            raise NameError_(f"{text}: displacement a{m['a']} deg; allowed: 1 to 179 deg "
-                             f"(at 180 deg the crank is at its other dead point)")
+        if not facts.MIN_DISPLACEMENT_DEG <= d <= MAX_DISPLACEMENT_DEG:
+            raise NameError_(f"{text}: displacement a{m['a']} deg; allowed: {DISPLACEMENT.allowed()} deg "
+                             f"(below {facts.MIN_DISPLACEMENT_DEG} deg the swing back of a release at "
+                             f"{facts.VIBRATION_PRESSURES_BAR[0]:g} bar is lost in the tacho's noise; at 180 deg "
+                             f"the crank is at its other dead point)")
         return VibrationName(p, d, check_version(m["v"], text))
+
+    def check_simulated(self, values: dict) -> None:
+        """The simulated operator lets go before the wait for the release ends, with time for
+        the swing to pass the trigger (:data:`RELEASE_MARGIN_S`)."""
+        release, wait = values["release_after_s"], values["wait_s"]
+        if release > wait - RELEASE_MARGIN_S:
+            raise ParameterError(f"--release-after-s {release:g} with --wait-s {wait:g}: the simulated operator "
+                                 f"lets go too late for the wait for the release; allowed: --release-after-s "
+                                 f"up to --wait-s minus {RELEASE_MARGIN_S:g} s ({max(0.0, wait - RELEASE_MARGIN_S):g})")
 
     # -- the protocol
     def protocol(self, name, values: dict) -> "VibrationTest":
@@ -122,6 +156,18 @@ class VibrationKind(Kind):
             fig.details["ringdown"] = r
             fig.why(RING_KEYS, ring_reason(r, "ring-down"))
         fig.attempt(RING_KEYS, ring)
+
+    def unfinished(self, fa: FileAnalysis, values: dict) -> str | None:
+        """A ring-down that gave none of its figures: why, and below the lab's pressures that the
+        muscle's spring may be too weak against the shaft's friction."""
+        if super().unfinished(fa, values) is None:
+            return None
+        why = "; ".join(dict.fromkeys(fa.reasons.get(k, "not found") for k in self.essential_figures))
+        low = facts.VIBRATION_PRESSURES_BAR[0]
+        weak = (f" (below {low:g} bar the muscle's spring is weak against the shaft's friction: the lab rings "
+                f"it down at {low:g} to {facts.VIBRATION_PRESSURES_BAR[1]:g} bar)"
+                if values.get("pressure_bar", low) < low else "")
+        return f"the ring-down gave no theta, D nor f: {why}{weak}"
 
     def headline(self, f: "Formatter") -> str:
         return f"theta {f('theta', '.3f')}, D {f('damping_ratio', '.4f')}, f {f('frequency_hz', '.2f')} Hz"
