@@ -27,19 +27,11 @@ from pamrig.runfile import RunFile
 from . import legacy_files as lf
 from .conftest import pamrig_process, run_pamrig
 from .knowns import running
+from .test_import_export import _one_line_exit_2
 
 
 def _import(args):
     return CliRunner().invoke(main, ["import", *map(str, args)])
-
-
-def _one_line_exit_2(res, *needles) -> str:
-    assert res.exit_code == 2, res.output
-    errors = [ln for ln in res.output.splitlines() if ln.startswith("Error:")]
-    assert len(errors) == 1 and "Traceback" not in res.output, res.output
-    for n in needles:
-        assert n in errors[0], errors[0]
-    return errors[0]
 
 
 def _one_line(res: subprocess.CompletedProcess, code: int, *needles) -> str:
