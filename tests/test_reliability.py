@@ -141,10 +141,10 @@ def test_sigint_during_start_up_exits_130_in_one_line(tmp_path, after_s):
     assert "Traceback" not in err and "Exception ignored" not in err and "Aborted!" not in err, err
     lines = [line for line in err.splitlines() if line.strip()]
     files = sorted((tmp_path / "runs").glob("*.h5"))
-    if lines == ["interrupted"]:
+    if lines == ["interrupted"]:   # before the file existed: nothing recorded
         assert not files
-    else:
-        assert "Ctrl-C: ending the experiment gracefully" in err, err
+    else:   # while the file was created (acted on once it was: kept) or once the run had begun
+        assert lines == ["Note: interrupted"] or "Ctrl-C: ending the experiment gracefully" in err, err
         with RunFile(files[0]) as rf:
             assert rf.status == "aborted"
 
@@ -220,6 +220,7 @@ def test_ctrl_c_at_start_up_is_not_lost_in_a_del(tmp_path, target):
         assert res.stderr.strip() == "interrupted", res.stderr
         assert not files
     else:
+        assert res.stderr.strip() == "Note: interrupted", res.stderr
         with RunFile(files[0]) as rf:
             assert rf.status == "aborted"
 
