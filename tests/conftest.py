@@ -1,10 +1,18 @@
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import settings
+
+# A test run started in the background of a non-interactive shell (``cmd &`` in a script)
+# inherits SIGINT ignored, and so would every pamrig it starts: the tests of Ctrl-C are of a
+# pamrig started from a terminal, where SIGINT is delivered, so it is delivered here too (a
+# Python handler is reset to the default in the processes the tests start).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # the same examples on every run: a property test must not make main flaky
 settings.register_profile("pamrig", derandomize=True, deadline=None)
