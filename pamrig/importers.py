@@ -890,7 +890,7 @@ def import_recording(src_path, name_text: str, *, channel: str | None = None, ra
 
     The tacho signal is stored in volts (rpm divided by ``rpm_per_volt``); the rate,
     channel and units come from the file where it says them, the options win. The run
-    file is written under a hidden name (``.NAME.h5.PID-XXXX.part``) and given its name
+    file is written under a hidden name (``.NAME.h5.PID-RANDOM.part``) and given its name
     once complete; it is never overwritten. A failed or interrupted import leaves no file
     behind, nor a folder it made.
     """
@@ -1006,7 +1006,7 @@ def _new_run_path(out_dir: Path, name):
 
 
 def _partial_path(path: Path) -> Path:
-    """The hidden name an import is written under (runfile's ``.NAME.h5.PID-XXXX.part``: a
+    """The hidden name an import is written under (runfile's ``.NAME.h5.PID-RANDOM.part``: a
     run or import in the folder removes it once its process is gone)."""
     from .runfile import PART_SUFFIX
     return path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}{PART_SUFFIX}")

@@ -140,7 +140,7 @@ def test_a_run_file_the_analysis_cannot_read_is_no_traceback(tmp_path, monkeypat
 
 # ------------------------------------------------------------------ killed, interrupted, raced
 def _wait_for_part(folder: Path, proc, timeout: float = 60.0) -> None:
-    """Until the import writes its samples (into ``.NAME.h5.PID-XXXX.part``; the run file's
+    """Until the import writes its samples (into ``.NAME.h5.PID-RANDOM.part``; the run file's
     own set-up file before it has one more dot in front)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
