@@ -2,7 +2,7 @@
 
 The report's example (compared at p8a15sp100, docs/model.md "What the lab observed on the rig")
 covers the last 50 deg before 180 deg in 24.5 ms after the first switch (about 340 rpm); the
-``lab`` set in about 12.4 ms (about 650 rpm at the switch). This script prints, for the ``lab``
+``lab`` set in about 12.7 ms (about 640 rpm at the switch). This script prints, for the ``lab``
 set (or ``--params``):
 
 1. the energy budget of the model's first stroke at p8a15sp100 (muscle 2's work, muscle 1's,
@@ -50,17 +50,19 @@ def start(params, bar, spindle_pct, beta_deg, rest_deg=None, tau_supply_s=0.0, t
     ``tau_spool_s`` > 0: until the first optocoupler edge, the 5/2 valve's inlet and outlet
     conductances are scaled by ``1 - exp(-t / tau)`` (a spool that opens slowly on its first stroke:
     muscle 2 fills and muscle 1 vents through the same, slowly opening spool)."""
-    from sim_backend.motor import C_IN_FWD, C_IN_REV, C_OUT, PAMB, PSUP, MotorPlant, MotorSettings
+    from sim_backend.motor import C_IN_FWD, C_IN_REV, C_OUT, PAMB, PSUP, STATE_COLUMNS, MotorPlant, MotorSettings
 
     plant = MotorPlant(params, MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg))
     if rest_deg is not None:
         plant.x[0] = math.radians(rest_deg)
     p_set, p_amb = plant.P[PSUP], plant.P[PAMB]
+    if tau_supply_s > 0:
+        plant.x[4] = p_amb   # the supply line rises with the supply
     valve = [C_IN_FWD, C_IN_REV, C_OUT]
     full = plant.P[valve].copy()
     block = int(RATE / 1000)
     blocks = int(round(duration_s * 1000))
-    out = np.empty((blocks * block, 5))
+    out = np.empty((blocks * block, len(STATE_COLUMNS)))
     plant.set_optocoupler_supply(True)
     for k in range(blocks):
         t_mid = (k + 0.5) * 1e-3
@@ -191,8 +193,8 @@ def regulator(params) -> None:
           " [rpm], cycles p5-8; mean speed 1.1-1.4 s at p8a05sp57 / sp100 [rpm] with the line's mean pressure [bar]"
           " (an ideal supply first, the baseline of this integrator)")
     pa = params.ambient_pa
-    for vl, creg, tau in ((1.0, 1e-6, 0.0), (3e-5, 3e-8, 0.1), (1e-5, 1e-8, 0.15), (1e-5, 5e-9, 0.3)):
-        label = "ideal supply" if vl == 1.0 else f"V_L {vl * 1e6:.0f} cm^3, C_reg {creg * 1e8:.1f} l/(s bar), {tau:g} s"
+    for vl, creg, tau in ((0.0, 3e-8, 0.0), (3e-5, 3e-8, 0.1), (1e-5, 1e-8, 0.15), (1e-5, 5e-9, 0.3)):
+        label = "ideal supply" if vl == 0.0 else f"V_L {vl * 1e6:.0f} cm^3, C_reg {creg * 1e8:.1f} l/(s bar), {tau:g} s"
         e, t, n, _pl, a = with_supply_line(params, 8, 100, 48, vl, creg, 0.35, opening_s=tau)
         k = int(np.flatnonzero(a - a[0] >= math.pi)[0])
         i = int(np.searchsorted(t, e[0]))

@@ -1,22 +1,25 @@
-"""How fast the run-out can ring with the published inertias, against the lab's run-out table.
+"""How fast the run-out can ring with the published inertias and an ideal supply, against the lab's table.
 
 The run-out and the vibration test ring on the same spring: muscle 1 pulling the crank towards
 its dead point. The vibration test has the shaft alone, the run-out the shaft with flywheel
 (docs/model.md). This script takes the model's own equations (the crank's strokes, the fitted
-MuscleSim force, the shaft inertia of the ``lab`` set or ``--params``) and gives muscle 1 the
-stiffest spring it can be: held at the supply pressure (an open line; a closed muscle loses
-pressure as it lengthens), no losses (damping this light changes the frequency by < 0.1 %).
-It prints, per pressure, the frequency of the free swing against its amplitude:
+MuscleSim force, the shaft inertia of the ``lab`` set or ``--params``) and holds muscle 1 at the
+set pressure: an ideal supply, which takes back at once whatever air the swing pushes out of
+the muscle. No losses (damping this light changes the frequency by < 0.1 %). It prints, per
+pressure, the frequency of the free swing against its amplitude:
 
 1. the vibration test (shaft alone) at the lab's 20 and 40 deg, beside the lab's table: this
    checks the spring;
 2. the run-out (flywheel on) from 5 to 150 deg, its highest value over all amplitudes, the
-   lab's figure and the set's own (simulated, as ``pamrig calibrate`` computes it), and the
-   run-out inertia at which the highest frequency would be the lab's.
+   lab's figure and the set's own (simulated, as ``pamrig calibrate`` computes it, with the
+   set's supply line), and the run-out inertia at which the highest frequency would be the lab's.
 
-A run-out's peaks come at every amplitude from about 120 deg down, so its frequency lies below
-the highest one. Where the lab's figure is above it, no amplitude and no damping gives it with
-the published flywheel: the run-out's inertia would have to be smaller.
+A run-out's peaks come at every amplitude from about 120 deg down, so with an ideal supply its
+frequency lies below the highest one. Where the lab's figure is above it, no amplitude and no
+damping gives it with the published flywheel and an ideal supply. A supply line that the
+regulator does not take air back into (``supply.line_volume_m3``) does: the muscle, stretched by
+the swing, pushes air into a closed volume, its pressure rises above the set pressure and the
+spring stiffens with the amplitude (the set's column).
 
     PYTHONPATH=. nice -n 5 python benchmarks/runout_bound.py [--params NAME|FILE]
 """
@@ -81,7 +84,7 @@ def main() -> None:
     j_vib = ph.shaft_inertia(p.shaft_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 1.0)
     j_run = ph.shaft_inertia(p.running_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 2.0)
     print(f"parameter set {args.params!r}: inertia {j_vib * 1e4:.3f} kg cm^2 in the vibration test, "
-          f"{j_run * 1e4:.2f} kg cm^2 in the run-out; muscle 1 held at the supply pressure, no losses\n")
+          f"{j_run * 1e4:.2f} kg cm^2 in the run-out; muscle 1 held at the set pressure, no losses\n")
 
     print("vibration test (shaft alone): f [Hz] at 20 / 40 deg, model and lab")
     for bar, (lab20, lab40) in LAB_VIBRATION_HZ.items():

@@ -6,12 +6,11 @@ Prints, for the ``lab`` set (or ``--params``):
    p8a05sp100 (the start at t = 0);
 2. the first and second switch after the start at p8a1sp100 and the speed 0.16 s after
    the start, with one parameter changed at a time (compiled plant);
-3. a what-if: the same plant with a supply line between the regulator and the throttle
-   (a volume ``V_L`` filled by the regulator through a sonic conductance ``C_reg``), on a
-   plain fixed-step RK4 in Python (slow; it is not part of the model). Its equations are
-   physics.py's own: the line's pressure is ``pressure_rate`` with ``V' = 0``, the
-   regulator's flow ``iso6358_mass_flow`` from the set pressure. It prints the first
-   switch and the steady speed at sp57 and sp100 (no refit of the other parameters).
+3. a what-if: the model's supply line between the regulator and the throttle (a volume
+   ``V_L`` filled by the regulator through a sonic conductance ``C_reg``, docs/model.md)
+   with other volumes and regulators than the set's, on a plain fixed-step RK4 in Python
+   (slow). It prints the first switch and the steady speed at sp57 and sp100 (no refit of
+   the other parameters).
 
     nice -n 5 python benchmarks/start_physics.py [--params NAME|FILE] [--quick]
 """
@@ -66,7 +65,9 @@ def sensitivity(params) -> None:
 
 def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, line_volume_m3: float,
                      regulator_conductance: float, duration_s: float, h: float = 4e-5, opening_s: float = 0.0):
-    """The plant with a supply line (what-if, Python RK4): ``(edge times, t, speed_rpm, p_line, alpha)``.
+    """The plant with the model's supply line (``supply.line_volume_m3`` = ``line_volume_m3``, 0 for an
+    ideal supply; the regulator's conductance ``regulator_conductance``), on a Python RK4 so that the
+    regulator can do what no parameter set says (``(edge times, t, speed_rpm, p_line, alpha)``).
 
     ``opening_s`` > 0: the regulator is shut at rest (no flow) and opens after the start,
     its conductance ``C_reg u`` with ``u' = (1 - u) / opening_s`` from ``u = 0``."""
@@ -74,20 +75,15 @@ def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, li
     from sim_backend import physics as ph
 
     s = M.MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg)
-    P = M.pack_parameters(params, s)
-    p_set = P[M.PSUP]
+    P = M.pack_parameters(params.replace(line_volume_m3=line_volume_m3,
+                                         regulator_conductance_m3_per_s_pa=regulator_conductance), s)
     x, _d = M.initial_state(P, s)
-    y = np.array([*x, p_set, 0.0 if opening_s > 0 else 1.0])
-    P_line = P.copy()
+    y = np.array([*x, 0.0 if opening_s > 0 else 1.0])
+    P_open = P.copy()
 
     def rhs(y, spool):
-        P_line[M.PSUP] = y[4]
-        da, dw, dp1, dp2 = M.motor_derivatives(y[0], y[1], y[2], y[3], spool, 0.0, P_line)
-        m1, m2 = M.muscle_flows(y[2], y[3], spool, P_line)
-        m_valve = m1 if spool < 0.5 else m2
-        m_reg = ph.iso6358_mass_flow(p_set, y[4], regulator_conductance * max(y[5], 0.0), P[M.B_IN], P[M.TEMP],
-                                     P[M.LAM])
-        dpl = ph.pressure_rate(y[4], line_volume_m3, 0.0, m_reg - m_valve, P[M.CHI], P[M.RGAS], P[M.TEMP])
+        P_open[M.C_REG] = P[M.C_REG] * max(y[5], 0.0)
+        da, dw, dp1, dp2, dpl = M.motor_derivatives(y[0], y[1], y[2], y[3], y[4], spool, 0.0, P_open)
         du = (1.0 - y[5]) / opening_s if opening_s > 0 else 0.0
         return np.array([da, dw, dp1, dp2, dpl, du])
 
@@ -116,19 +112,21 @@ def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, li
 def supply_line(params, quick: bool) -> None:
     print("\n3. what-if supply line (V_L, C_reg), no refit: p8a1sp100 first switch [s]; p8a05 n(0.16 s), "
           "steady mean speed (1.1-1.4 s) and the line's mean pressure there, at sp57 / sp100")
-    cases = [(0.0, 0.0), (3e-5, 1e-8), (3e-5, 4e-9), (3e-5, 2e-9)] if not quick else [(0.0, 0.0), (3e-5, 4e-9)]
+    own = (params.line_volume_m3, params.regulator_conductance_m3_per_s_pa)
+    cases = [(0.0, 0.0), own, (own[0], 4e-9), (own[0], 2e-9)] if not quick else [(0.0, 0.0), own]
     pa = params.ambient_pa
     for vl, creg in cases:
         label = "ideal supply" if vl == 0 else f"V_L {vl * 1e6:.0f} cm^3, C_reg {creg * 1e8:.1f} l/(s bar)"
+        label += " (the set's)" if (vl, creg) == own else ""
         if vl == 0:
-            vl, creg = 1.0, 1e-6   # a line so large and a regulator so wide that the supply stays ideal
+            creg = 3e-8   # unused without a line
         e, *_ = with_supply_line(params, 8, 100, 32, vl, creg, 0.2)
         cols = []
         for sp in (57, 100):
             _e, t, n, pl, _a = with_supply_line(params, 8, sp, 16, vl, creg, 1.4)
             late = t > 1.1
             cols.append(f"{np.interp(0.16, t, n):.0f} rpm, {n[late].mean():.0f} rpm, {(pl[late].mean() - pa) / 1e5:.1f} bar")
-        print(f"  {label:<38}{e[0]:>7.3f}   {' / '.join(cols)}", flush=True)
+        print(f"  {label:<48}{e[0]:>7.3f}   {' / '.join(cols)}", flush=True)
 
 
 def main() -> None:

@@ -46,7 +46,8 @@ CONFIGURATIONS = MOTOR_CONFIGURATIONS
 # ---------------------------------------------------------------- parameter vector
 (R, E, L0, INERTIA, VISC, COUL, WS, CHI, RGAS, TEMP, PAMB, PSUP,
  C_IN_FWD, C_IN_REV, B_IN, FACTOR, C_OUT, B_OUT, LAM, TD, BETA, M2,
- C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, VH, LAT, N_PARAMS) = range(40)
+ C12, C11, C22, C21, C32, C31, C4, V1, V2, V3, V4, COS_E, SIN_E, KF, VS, VH, LAT, VL, C_REG, C_REL,
+ N_PARAMS) = range(43)
 
 # ---------------------------------------------------------------- discrete state
 (D_T, D_SPOOL, D_COIL, D_PENDING, D_T_PENDING, D_PENDING_VALUE, D_SUPPLY, D_HELD,
@@ -55,7 +56,7 @@ CONFIGURATIONS = MOTOR_CONFIGURATIONS
 _NO_DERIVED = np.empty((0, 4))
 
 #: columns of the true-state block written by the stepper
-STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve")
+STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve", "p_line_pa")
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,28 @@ class MotorSettings:
             raise ValueError(f"displacement {self.displacement_deg} deg; allowed: -180 to 180 deg")
 
 
+def _pack_inlet(v: np.ndarray, p: MotorParameters, s: MotorSettings) -> None:
+    """The inlet path's conductances into ``v``: the 5/2 valve's inlet with the throttle at its
+    opening in series (or the report's factor of reduction); back-flow passes the throttle's
+    check valve freely."""
+    opening = s.spindle_pct / 100.0
+    if s.configuration == "vibration":
+        opening = 1.0  # the vibration test has no throttle setting: spindle fully open
+    v[C_IN_REV] = p.inlet_conductance_m3_per_s_pa
+    if p.model in ("needle", "spindle"):
+        if p.model == "needle":
+            c_thr = ph.needle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
+                                          p.needle_opening_scale, p.needle_exponent)
+        else:
+            c_thr = ph.spindle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
+                                           p.spindle_dead_opening, p.spindle_exponent)
+        v[C_IN_FWD] = ph.series_conductance(p.inlet_conductance_m3_per_s_pa, c_thr)
+        v[FACTOR] = 1.0
+    else:  # the report's factor of reduction
+        v[C_IN_FWD] = p.inlet_conductance_m3_per_s_pa
+        v[FACTOR] = opening
+
+
 def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     """The flat float64 vector the compiled functions read (indices above)."""
     v = np.zeros(N_PARAMS)
@@ -105,22 +128,7 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[TEMP] = p.temperature_k
     v[PAMB] = p.ambient_pa
     v[PSUP] = p.ambient_pa + s.supply_pressure_bar * BAR
-    opening = s.spindle_pct / 100.0
-    if s.configuration == "vibration":
-        opening = 1.0  # the vibration test has no throttle setting: spindle fully open
-    v[C_IN_REV] = p.inlet_conductance_m3_per_s_pa  # back-flow passes the throttle's check valve freely
-    if p.model in ("needle", "spindle"):
-        if p.model == "needle":
-            c_thr = ph.needle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
-                                          p.needle_opening_scale, p.needle_exponent)
-        else:
-            c_thr = ph.spindle_conductance(opening, p.needle_conductance_max_m3_per_s_pa,
-                                           p.spindle_dead_opening, p.spindle_exponent)
-        v[C_IN_FWD] = ph.series_conductance(p.inlet_conductance_m3_per_s_pa, c_thr)
-        v[FACTOR] = 1.0
-    else:  # the report's factor of reduction
-        v[C_IN_FWD] = p.inlet_conductance_m3_per_s_pa
-        v[FACTOR] = opening
+    _pack_inlet(v, p, s)
     v[B_IN] = p.inlet_critical_ratio
     v[C_OUT] = p.outlet_conductance_m3_per_s_pa
     v[B_OUT] = p.outlet_critical_ratio
@@ -136,27 +144,31 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[VS] = p.braid_friction_smoothing_m_per_s
     v[VH] = p.hose_volume_m3
     v[LAT] = p.start_latency_s
+    v[VL] = p.line_volume_m3
+    v[C_REG] = p.regulator_conductance_m3_per_s_pa
+    v[C_REL] = p.regulator_relief_conductance_m3_per_s_pa
     return v
 
 
 # ---------------------------------------------------------------- equations
 @register_jitable
-def muscle_flows(p1, p2, spool, P):
-    """Net mass flows into muscle 1 and 2 [kg/s] for the 5/2 valve's position ``spool``.
+def muscle_flows(p1, p2, pl, spool, P):
+    """Net mass flows into muscle 1 and 2 [kg/s] for the 5/2 valve's position ``spool``,
+    the supply line at ``pl``.
 
     Spool 0 (coil de-energised): muscle 1 on supply through the throttle, muscle 2
     vented to ambient. Spool 1: the other way round. A 5/2 valve is two 3/2 valves
     (:func:`valve_flows`) switched together by one spool.
     """
-    return valve_flows(p1, p2, spool < 0.5, spool >= 0.5, P)
+    return valve_flows(p1, p2, pl, spool < 0.5, spool >= 0.5, P)
 
 
 @register_jitable
-def supply_flow(p, P):
-    """Mass flow [kg/s] from the supply into a muscle at ``p`` through the valve's inlet
-    path and the throttle. The one-way throttle limits the flow *into* the muscle only;
-    back-flow to the supply passes its check valve."""
-    psup = P[PSUP]
+def supply_flow(p, pl, P):
+    """Mass flow [kg/s] from the supply line at ``pl`` into a muscle at ``p`` through the
+    valve's inlet path and the throttle. The one-way throttle limits the flow *into* the
+    muscle only; back-flow to the supply passes its check valve."""
+    psup = pl
     if psup >= p:
         return P[FACTOR] * ph.iso6358_mass_flow(psup, p, P[C_IN_FWD], P[B_IN], P[TEMP], P[LAM])
     return ph.iso6358_mass_flow(psup, p, P[C_IN_REV], P[B_IN], P[TEMP], P[LAM])
@@ -169,15 +181,33 @@ def vent_flow(p, P):
 
 
 @register_jitable
-def valve_flows(p1, p2, on1, on2, P):
+def valve_flows(p1, p2, pl, on1, on2, P):
     """Net mass flows into muscle 1 and 2 [kg/s], each muscle on its own 3/2 valve:
-    ``on`` (energised) on supply (:func:`supply_flow`), otherwise vented
+    ``on`` (energised) on the supply line at ``pl`` (:func:`supply_flow`), otherwise vented
     (:func:`vent_flow`). Muscle 2 removed (vibration test): no flow."""
-    m1 = supply_flow(p1, P) if on1 else vent_flow(p1, P)
+    m1 = supply_flow(p1, pl, P) if on1 else vent_flow(p1, P)
     if P[M2] < 0.5:
         return m1, 0.0
-    m2 = supply_flow(p2, P) if on2 else vent_flow(p2, P)
+    m2 = supply_flow(p2, pl, P) if on2 else vent_flow(p2, P)
     return m1, m2
+
+
+@register_jitable
+def line_rate(pl, m1, m2, on1, on2, P):
+    """``p_L'`` [Pa/s] of the supply line between the regulator and the valves: the regulator's
+    flow in (:func:`sim_backend.physics.regulator_flow`, from the set pressure ``P[PSUP]``) less
+    the muscles' flows ``m1``, ``m2`` of those on supply (``on``), in a volume that does not
+    change (:func:`sim_backend.physics.pressure_rate` with ``V' = 0``). Without a line
+    (``supply.line_volume_m3`` = 0) the supply is ideal: the set pressure at the valve, rate 0."""
+    if P[VL] <= 0.0:
+        return 0.0
+    out = 0.0
+    if on1:
+        out += m1
+    if on2 and P[M2] > 0.5:
+        out += m2
+    m_in = ph.regulator_flow(P[PSUP], pl, P[C_REG], P[C_REL], P[B_IN], P[TEMP], P[LAM])
+    return ph.pressure_rate(pl, P[VL], 0.0, m_in - out, P[CHI], P[RGAS], P[TEMP])
 
 
 @register_jitable
@@ -207,16 +237,18 @@ def muscle_forces_cs(ca, sa, omega, p1, p2, P):
 
 
 @register_jitable
-def motor_derivatives(alpha, omega, p1, p2, spool, held, P):
-    """``(alpha', omega', p1', p2')`` of the crank motor.
+def motor_derivatives(alpha, omega, p1, p2, pl, spool, held, P):
+    """``(alpha', omega', p1', p2', p_L')`` of the crank motor (``pl``: the supply line's
+    pressure, :func:`line_rate`).
 
     ``I alpha'' = F1 ds1/dalpha + F2 ds2/dalpha - T_loss(alpha')`` (virtual work,
     docs/model.md) and the polytropic pressure equation for each muscle with
     ``V' = dV/dl * dl/dt``, ``l = l0 - s``, ``dl/dt = -ds/dalpha * omega``.
     While the operator holds the shaft (``held``) it does not move.
     """
-    m1, m2 = muscle_flows(p1, p2, spool, P)
-    return derivatives_with_flows(alpha, omega, p1, p2, m1, m2, held, P)
+    m1, m2 = muscle_flows(p1, p2, pl, spool, P)
+    a, w, q1, q2 = derivatives_with_flows(alpha, omega, p1, p2, m1, m2, held, P)
+    return a, w, q1, q2, line_rate(pl, m1, m2, spool < 0.5, spool >= 0.5, P)
 
 
 @register_jitable
@@ -288,7 +320,7 @@ def set_inputs(x, d, supply, direct, P):
 def advance(x, d, P, n, dt, m, h_max, out, der, edges):
     """Advance the plant by ``n`` sample periods of ``dt``; write the true states.
 
-    ``out[j] = (alpha, omega, p1, p2, spool)`` at ``t0 + j dt`` for ``j < n``
+    ``out[j] = (alpha, omega, p1, p2, spool, p_L)`` at ``t0 + j dt`` for ``j < n``
     (right-continuous: a switch at a sample instant shows in that sample), and,
     unless ``der`` has no rows, ``der[j] = (m1, m2, F1, F2)`` of that sample.
     The RK4 grid is ``m`` sample periods; no step is longer than ``h_max``. ``edges`` receives the times of the
@@ -299,9 +331,9 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
     t0 = d[D_T]
     t = t0
     n_edges = 0
-    f = np.empty(4)
-    xs = np.empty(4)
-    k1 = np.empty(4)
+    f = np.empty(5)
+    xs = np.empty(5)
+    k1 = np.empty(5)
     f_valid = False
     j = 0
     first = 0
@@ -328,24 +360,25 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
             spool = d[D_SPOOL]
             held = d[D_HELD]
             if not f_valid:
-                a, b, c, e = motor_derivatives(x[0], x[1], x[2], x[3], spool, held, P)
-                f[0] = a; f[1] = b; f[2] = c; f[3] = e
+                a, b, c, e, l = motor_derivatives(x[0], x[1], x[2], x[3], x[4], spool, held, P)
+                f[0] = a; f[1] = b; f[2] = c; f[3] = e; f[4] = l
             # RK4
-            for i in range(4):
+            for i in range(5):
                 k1[i] = f[i]
                 xs[i] = x[i] + 0.5 * h * f[i]
-            a2, b2, c2, e2 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], spool, held, P)
+            a2, b2, c2, e2, l2 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], xs[4], spool, held, P)
             xs[0] = x[0] + 0.5 * h * a2; xs[1] = x[1] + 0.5 * h * b2
-            xs[2] = x[2] + 0.5 * h * c2; xs[3] = x[3] + 0.5 * h * e2
-            a3, b3, c3, e3 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], spool, held, P)
+            xs[2] = x[2] + 0.5 * h * c2; xs[3] = x[3] + 0.5 * h * e2; xs[4] = x[4] + 0.5 * h * l2
+            a3, b3, c3, e3, l3 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], xs[4], spool, held, P)
             xs[0] = x[0] + h * a3; xs[1] = x[1] + h * b3
-            xs[2] = x[2] + h * c3; xs[3] = x[3] + h * e3
-            a4, b4, c4, e4 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], spool, held, P)
+            xs[2] = x[2] + h * c3; xs[3] = x[3] + h * e3; xs[4] = x[4] + h * l3
+            a4, b4, c4, e4, l4 = motor_derivatives(xs[0], xs[1], xs[2], xs[3], xs[4], spool, held, P)
             x1a = x[0] + h / 6.0 * (k1[0] + 2.0 * a2 + 2.0 * a3 + a4)
             x1w = x[1] + h / 6.0 * (k1[1] + 2.0 * b2 + 2.0 * b3 + b4)
             x1p = x[2] + h / 6.0 * (k1[2] + 2.0 * c2 + 2.0 * c3 + c4)
             x1q = x[3] + h / 6.0 * (k1[3] + 2.0 * e2 + 2.0 * e3 + e4)
-            g0, g1, g2, g3 = motor_derivatives(x1a, x1w, x1p, x1q, spool, held, P)
+            x1l = x[4] + h / 6.0 * (k1[4] + 2.0 * l2 + 2.0 * l3 + l4)
+            g0, g1, g2, g3, g4 = motor_derivatives(x1a, x1w, x1p, x1q, x1l, spool, held, P)
             # optocoupler edge inside the step?
             if d[D_SUPPLY] > 0.5 and d[D_DIRECT] < 0.5:
                 coil = 1.0 if ph.optocoupler_lit(x1a, P[BETA]) else 0.0
@@ -390,6 +423,7 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
                 out[j, 2] = h00 * x[2] + h10 * k1[2] + h01 * x1p + h11 * g2
                 out[j, 3] = h00 * x[3] + h10 * k1[3] + h01 * x1q + h11 * g3
                 out[j, 4] = spool
+                out[j, 5] = h00 * x[4] + h10 * k1[4] + h01 * x1l + h11 * g4
                 if want_der:
                     delta = out[j, 0] - x[0]
                     if abs(delta) < 0.2:
@@ -397,7 +431,7 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
                     else:
                         ca = math.cos(out[j, 0])
                         sa = math.sin(out[j, 0])
-                    m1, m2 = muscle_flows(out[j, 2], out[j, 3], spool, P)
+                    m1, m2 = muscle_flows(out[j, 2], out[j, 3], out[j, 5], spool, P)
                     _a, f1, _b, f2, _c, _d = muscle_forces_cs(ca, sa, 0.0 if held > 0.5 else out[j, 1],
                                                                out[j, 2], out[j, 3], P)
                     der[j, 0] = m1
@@ -405,8 +439,8 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
                     der[j, 2] = f1
                     der[j, 3] = f2
                 j += 1
-            x[0] = x1a; x[1] = x1w; x[2] = x1p; x[3] = x1q
-            f[0] = g0; f[1] = g1; f[2] = g2; f[3] = g3
+            x[0] = x1a; x[1] = x1w; x[2] = x1p; x[3] = x1q; x[4] = x1l
+            f[0] = g0; f[1] = g1; f[2] = g2; f[3] = g3; f[4] = g4
             f_valid = True
             t = t + h
         first = last
@@ -513,7 +547,7 @@ class MotorPlant(CrankPlant):
 
     def advance(self, n: int, out: np.ndarray | None = None,
                 derived: np.ndarray | None = None) -> np.ndarray:
-        """True states of the next ``n`` samples, shape ``(n, 5)``, columns STATE_COLUMNS.
+        """True states of the next ``n`` samples, shape ``(n, 6)``, columns STATE_COLUMNS.
 
         With ``derived`` (shape ``(n, 4)``) the mass flows and forces of every
         sample are written there too, ``(m1, m2, F1, F2)``.
@@ -567,14 +601,18 @@ def stable_step_s(P: np.ndarray) -> float:
     sqrt(1 - x_l^2) / (1 - r_l)`` at the joint (independent of the pressure), the
     smallest muscle volume (full length) and the largest conductance. The Coulomb
     regularisation adds ``Tc / (w_s I)``, the braid friction's
-    ``k_f P_sup r^2 / (v_s I)`` (its largest slope against the speed, two muscles).
+    ``k_f P_sup r^2 / (v_s I)`` (its largest slope against the speed, two muscles). A supply
+    line of volume ``V_L`` joined to a muscle makes the pair's mode ``chi R T dm'/dp (1/V_min +
+    1/V_L)``, with the regulator's conductances among the largest.
     """
     c = max(P[C_IN_FWD] * P[FACTOR], P[C_IN_REV], P[C_OUT])
+    if P[VL] > 0.0:
+        c = max(c, P[C_REG], P[C_REL])
     b = max(P[B_IN], P[B_OUT])
     xl = (P[LAM] - b) / (1.0 - b)
     dm_dp = c * ph.RHO0_KG_M3 * math.sqrt(ph.T0_K / P[TEMP]) * math.sqrt(1.0 - xl * xl) / (1.0 - P[LAM])
     v_min = ph.chamber_volume(ph.muscle_volume(P[L0], P[V1], P[V2], P[V3], P[V4]), P[VH])
-    lam_gas = P[CHI] * P[RGAS] * P[TEMP] / v_min * dm_dp
+    lam_gas = P[CHI] * P[RGAS] * P[TEMP] * dm_dp * (1.0 / v_min + (1.0 / P[VL] if P[VL] > 0.0 else 0.0))
     lam_friction = P[COUL] / (P[WS] * P[INERTIA]) + P[VISC] / P[INERTIA]
     if P[KF] > 0.0:
         lam_friction += 2.0 * P[KF] * (P[PSUP] - P[PAMB]) * P[R] ** 2 / (P[VS] * P[INERTIA])
@@ -584,16 +622,16 @@ def stable_step_s(P: np.ndarray) -> float:
 def _compile_now(P: np.ndarray, dt: float) -> None:
     """Compile (or load from numba's cache) every kernel before a clock starts running:
     a first call must not stall a paced stream."""
-    x, d = np.zeros(4), np.zeros(N_DISC)
+    x, d = np.zeros(5), np.zeros(N_DISC)
     advance(x, d, P, 0, dt, 1, 1.0, np.empty((0, len(STATE_COLUMNS))), np.empty((0, 4)), np.empty(1))
     set_inputs(x, d, False, False, P)
 
 
 def initial_state(P: np.ndarray, s: MotorSettings) -> tuple[np.ndarray, np.ndarray]:
     """The rig at rest before a run: muscle 1 on supply holds the shaft at its rest angle
-    (``alpha = e``), muscle 2 at ambient; in the vibration test the operator holds
-    the shaft turned by the displacement."""
-    x = np.array([P[E], 0.0, P[PSUP], P[PAMB]])
+    (``alpha = e``), muscle 2 at ambient, the supply line at the set pressure; in the
+    vibration test the operator holds the shaft turned by the displacement."""
+    x = np.array([P[E], 0.0, P[PSUP], P[PAMB], P[PSUP]])
     d = np.zeros(N_DISC)
     d[D_T_RELEASE] = math.inf
     if s.configuration == "vibration":
@@ -620,6 +658,8 @@ class MotorRun:
     force1_n: np.ndarray
     force2_n: np.ndarray
     edge_times_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    #: the supply line's pressure (the set pressure throughout without a line)
+    p_line_pa: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def speed_rpm(self) -> np.ndarray:
@@ -659,4 +699,5 @@ def simulate(configuration: str = "running", *, parameters: MotorParameters | st
         der = np.broadcast_to(np.full(1, np.nan), (n_total, 4))
     return MotorRun(sample_rate_hz, np.arange(n_total) / sample_rate_hz,
                     states[:, 0], states[:, 1], states[:, 2], states[:, 3], states[:, 4],
-                    der[:, 0], der[:, 1], der[:, 2], der[:, 3], np.asarray(plant.edge_times_s))
+                    der[:, 0], der[:, 1], der[:, 2], der[:, 3], np.asarray(plant.edge_times_s),
+                    p_line_pa=states[:, 5])

@@ -35,8 +35,8 @@ from drivers.rigs.motor import TACHO_RATE_HZ
 from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 
 from . import motor as mo
-from .motor import (RAD_S_TO_RPM, TD, CrankPlant, MotorSettings, derivatives_with_flows, muscle_forces_cs,
-                    valve_flows)
+from .motor import (RAD_S_TO_RPM, TD, CrankPlant, MotorSettings, derivatives_with_flows, line_rate,
+                    muscle_forces_cs, valve_flows)
 from .params import MotorParameters
 
 #: encoder counts per radian of crank angle
@@ -53,7 +53,7 @@ D_DIRECT = D_COIL + 2 * VALVE_STRIDE          # direct drive of valve 1, then va
 N_DISC = D_DIRECT + 2
 
 #: columns of the true-state block written by the stepper (valves: the spools' positions)
-STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve_1", "valve_2")
+STATE_COLUMNS = ("alpha_rad", "omega_rad_s", "p1_pa", "p2_pa", "valve_1", "valve_2", "p_line_pa")
 #: columns of the coil-edge log: time [s], valve (1 or 2), new coil state, encoder count
 EDGE_COLUMNS = ("t_s", "valve", "coil", "count")
 
@@ -61,10 +61,12 @@ _NO_DERIVED = np.empty((0, 4))
 
 
 @register_jitable
-def derivatives_2v(alpha, omega, p1, p2, on1, on2, held, P):
-    """``(alpha', omega', p1', p2')`` with each muscle on its own valve (``on``: spool energised)."""
-    m1, m2 = valve_flows(p1, p2, on1 > 0.5, on2 > 0.5, P)
-    return derivatives_with_flows(alpha, omega, p1, p2, m1, m2, held, P)
+def derivatives_2v(alpha, omega, p1, p2, pl, on1, on2, held, P):
+    """``(alpha', omega', p1', p2', p_L')`` with each muscle on its own valve (``on``: spool
+    energised), both fed from the one supply line at ``pl`` (:func:`sim_backend.motor.line_rate`)."""
+    m1, m2 = valve_flows(p1, p2, pl, on1 > 0.5, on2 > 0.5, P)
+    a, w, q1, q2 = derivatives_with_flows(alpha, omega, p1, p2, m1, m2, held, P)
+    return a, w, q1, q2, line_rate(pl, m1, m2, on1 > 0.5, on2 > 0.5, P)
 
 
 @register_jitable
@@ -113,19 +115,19 @@ def apply_inputs(x, d, P):
 @register_jitable
 def _rk4(x, f, h, v1, v2, held, P, xs, k, x1, g):
     """One classical RK4 step of ``h`` from ``x`` (``f``: the derivatives at ``x``):
-    ``x1`` the new state, ``g`` its derivatives; ``k`` (3 x 4) and ``xs`` scratch."""
-    for i in range(4):
+    ``x1`` the new state, ``g`` its derivatives; ``k`` (3 x 5) and ``xs`` scratch."""
+    for i in range(5):
         xs[i] = x[i] + 0.5 * h * f[i]
     for stage in range(3):
-        a, b, c, e = derivatives_2v(xs[0], xs[1], xs[2], xs[3], v1, v2, held, P)
-        k[stage, 0] = a; k[stage, 1] = b; k[stage, 2] = c; k[stage, 3] = e
+        a, b, c, e, q = derivatives_2v(xs[0], xs[1], xs[2], xs[3], xs[4], v1, v2, held, P)
+        k[stage, 0] = a; k[stage, 1] = b; k[stage, 2] = c; k[stage, 3] = e; k[stage, 4] = q
         w = 0.5 * h if stage == 0 else h
-        for i in range(4):
+        for i in range(5):
             xs[i] = x[i] + w * k[stage, i]
-    for i in range(4):
+    for i in range(5):
         x1[i] = x[i] + h / 6.0 * (f[i] + 2.0 * k[0, i] + 2.0 * k[1, i] + k[2, i])
-    a, b, c, e = derivatives_2v(x1[0], x1[1], x1[2], x1[3], v1, v2, held, P)
-    g[0] = a; g[1] = b; g[2] = c; g[3] = e
+    a, b, c, e, q = derivatives_2v(x1[0], x1[1], x1[2], x1[3], x1[4], v1, v2, held, P)
+    g[0] = a; g[1] = b; g[2] = c; g[3] = e; g[4] = q
 
 
 @register_jitable
@@ -221,8 +223,9 @@ def _write_sample(out, der, j, s, h, x, f, x1, g, v1, v2, held, P):
         out[j, i] = (1.0 - h01) * x[i] + h10 * f[i] + h01 * x1[i] + h11 * g[i]
     out[j, 4] = v1
     out[j, 5] = v2
+    out[j, 6] = (1.0 - h01) * x[4] + h10 * f[4] + h01 * x1[4] + h11 * g[4]
     if der.shape[0] > 0:
-        m1, m2 = valve_flows(out[j, 2], out[j, 3], v1 > 0.5, v2 > 0.5, P)
+        m1, m2 = valve_flows(out[j, 2], out[j, 3], out[j, 6], v1 > 0.5, v2 > 0.5, P)
         omega = 0.0 if held > 0.5 else out[j, 1]
         _a, f1, _b, f2, _c, _d = muscle_forces_cs(math.cos(out[j, 0]), math.sin(out[j, 0]), omega,
                                                    out[j, 2], out[j, 3], P)
@@ -236,7 +239,7 @@ def _write_sample(out, der, j, s, h, x, f, x1, g, v1, v2, held, P):
 def advance_2v(x, d, P, n, dt, m, h_max, out, der, edges):
     """Advance the two-valve plant by ``n`` sample periods of ``dt``; write the true states.
 
-    ``out[j] = (alpha, omega, p1, p2, spool 1, spool 2)`` at ``t0 + j dt`` (right-continuous),
+    ``out[j] = (alpha, omega, p1, p2, spool 1, spool 2, p_L)`` at ``t0 + j dt`` (right-continuous),
     ``der[j] = (m1, m2, F1, F2)`` unless ``der`` has no rows. RK4 on a grid of ``m`` sample
     periods, no step longer than ``h_max``, cut at every spool switch and the release.
     ``edges`` receives the coil edges of the block (:data:`EDGE_COLUMNS`); returns their number.
@@ -245,11 +248,11 @@ def advance_2v(x, d, P, n, dt, m, h_max, out, der, edges):
     t0 = d[D_T]
     t = t0
     n_edges = 0
-    f = np.empty(4)
-    xs = np.empty(4)
-    x1 = np.empty(4)
-    g = np.empty(4)
-    k = np.empty((3, 4))
+    f = np.empty(5)
+    xs = np.empty(5)
+    x1 = np.empty(5)
+    g = np.empty(5)
+    k = np.empty((3, 5))
     f_valid = False
     j = 0
     first = 0
@@ -266,8 +269,8 @@ def advance_2v(x, d, P, n, dt, m, h_max, out, der, edges):
             v2 = d[D_SPOOL + VALVE_STRIDE]
             held = d[D_HELD]
             if not f_valid:
-                a, b, c, e = derivatives_2v(x[0], x[1], x[2], x[3], v1, v2, held, P)
-                f[0] = a; f[1] = b; f[2] = c; f[3] = e
+                a, b, c, e, q = derivatives_2v(x[0], x[1], x[2], x[3], x[4], v1, v2, held, P)
+                f[0] = a; f[1] = b; f[2] = c; f[3] = e; f[4] = q
             _rk4(x, f, h, v1, v2, held, P, xs, k, x1, g)
             if d[D_COMMUTATE] > 0.5:
                 n_edges, redo = _commutate_in_step(x, f, x1, g, t, h, d, P, edges, n_edges)
@@ -278,7 +281,7 @@ def advance_2v(x, d, P, n, dt, m, h_max, out, der, edges):
             while j < n and t0 + j * dt < t_next:
                 _write_sample(out, der, j, (t0 + j * dt - t) / h, h, x, f, x1, g, v1, v2, held, P)
                 j += 1
-            for i in range(4):
+            for i in range(5):
                 x[i] = x1[i]
                 f[i] = g[i]
             f_valid = True
@@ -369,7 +372,7 @@ class Motor2VPlant(CrankPlant):
 
 def _compile_now(P: np.ndarray, dt: float) -> None:
     """Compile (or load from numba's cache) the kernels before a clock starts running."""
-    x, d = np.zeros(4), np.zeros(N_DISC)
+    x, d = np.zeros(5), np.zeros(N_DISC)
     advance_2v(x, d, P, 0, dt, 1, 1.0, np.empty((0, len(STATE_COLUMNS))), _NO_DERIVED,
                np.empty((1, len(EDGE_COLUMNS))))
     apply_inputs(x, d, P)
@@ -400,6 +403,8 @@ class Motor2VRun:
     force2_n: np.ndarray
     #: the coil edges, rows of :data:`EDGE_COLUMNS`
     edges: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))
+    #: the supply line's pressure (the set pressure throughout without a line)
+    p_line_pa: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def speed_rpm(self) -> np.ndarray:
@@ -448,4 +453,4 @@ def simulate_2v(commutation: Commutation | None = None, *, parameters: MotorPara
     return Motor2VRun(sample_rate_hz, np.arange(n_total) / sample_rate_hz, alpha_rad=states[:, 0],
                       omega_rad_s=states[:, 1], p1_pa=states[:, 2], p2_pa=states[:, 3], valve_1=states[:, 4],
                       valve_2=states[:, 5], mdot1_kg_s=der[:, 0], mdot2_kg_s=der[:, 1], force1_n=der[:, 2],
-                      force2_n=der[:, 3], edges=edges)
+                      force2_n=der[:, 3], edges=edges, p_line_pa=states[:, 6])

@@ -277,6 +277,16 @@ class MotorParameters(_Parameters):
     gas_constant_j_per_kg_k: float = declare("gas", "J/(kg K)", 250.0, 320.0, "published", "specific gas constant of air R_s")
     temperature_k: float = declare("gas", "K", 250.0, 350.0, "published", "gas temperature T")
     ambient_pa: float = declare("gas", "Pa", 5e4, 1.2e5, "standard", "ambient pressure")
+    # supply line: regulator to the 5/2 valve
+    line_volume_m3: float = declare("supply", "m^3", 0.0, 5e-4, "chosen",
+                                    "volume of the supply line from the pressure regulator to the 5/2 valve "
+                                    "(0: an ideal supply, the set pressure at the valve)", default=0.0)
+    regulator_conductance_m3_per_s_pa: float = declare("supply", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
+                                                       "ISO 6358 sonic conductance of the regulator's main seat, "
+                                                       "into the line", default=3e-8)
+    regulator_relief_conductance_m3_per_s_pa: float = declare("supply", "m^3/(s Pa)", 0.0, 1e-6, "chosen",
+                                                              "the regulator's relief seat, from the line down to the "
+                                                              "set pressure (0: non-relieving)", default=0.0)
     # valve
     inlet_conductance_m3_per_s_pa: float = declare("valve", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
                                                    "ISO 6358 sonic conductance C of the 5/2 valve, supply to muscle", fit=True)

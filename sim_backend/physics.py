@@ -139,6 +139,24 @@ def iso6358_mass_flow(p_up, p_down, conductance, b, temperature, laminar_ratio):
 
 
 @register_jitable
+def regulator_flow(p_set, p_line, conductance, relief_conductance, b, temperature, laminar_ratio):
+    """Mass flow [kg/s] a pressure regulator set to ``p_set`` passes into its line at ``p_line``
+    (absolute Pa; negative: out of the line).
+
+    Below the set pressure the main seat opens and the line fills as through a restriction of
+    sonic conductance ``C`` from ``p_set`` (:func:`iso6358_mass_flow`; the regulator's droop
+    is left out). Above it the main seat is shut: a non-relieving regulator (``C_r = 0``) takes
+    nothing back, so air pushed back into the line by a muscle that is stretched stays there;
+    a relieving one vents the excess through its relief seat, ``C_r`` from the line down to
+    ``p_set``. A regulator passes air one way only, which is why the line and the muscle on
+    supply act as one closed air spring while the muscle is stretched (docs/model.md).
+    """
+    if p_line <= p_set:
+        return iso6358_mass_flow(p_set, p_line, conductance, b, temperature, laminar_ratio)
+    return iso6358_mass_flow(p_set, p_line, relief_conductance, b, temperature, laminar_ratio)
+
+
+@register_jitable
 def series_conductance(c1, c2):
     """Two restrictions in series, ``1/C^2 = 1/C1^2 + 1/C2^2`` (ISO 6358-3, approximate)."""
     if c1 <= 0.0 or c2 <= 0.0:
@@ -211,7 +229,8 @@ def shaft_inertia(base, attached, per_muscle, muscles):
 
 @register_jitable
 def pressure_rate(p, volume, volume_rate, mass_flow, chi, gas_constant, temperature):
-    """``p' = chi / V (R_s T m' - p V')``: polytropic pressure change of a muscle [Pa/s]."""
+    """``p' = chi / V (R_s T m' - p V')``: polytropic pressure change of a muscle [Pa/s]
+    (of the supply line too, whose volume does not change: ``V' = 0``)."""
     return chi / volume * (gas_constant * temperature * mass_flow - p * volume_rate)
 
 

@@ -23,7 +23,7 @@ from .motor import (BETA, LAT, STATE_COLUMNS, TD, MotorRun, MotorSettings, initi
 from .motor2v import COUNTS_PER_RAD, Motor2VRun, derivatives_2v, initial_state_2v
 from .params import MotorParameters, load_motor_parameters
 
-DEFAULT_ATOL = np.array([1e-9, 1e-7, 1e-3, 1e-3])
+DEFAULT_ATOL = np.array([1e-9, 1e-7, 1e-3, 1e-3, 1e-3])
 
 
 class _Crossing:
@@ -102,14 +102,15 @@ class HalfDiscReference:
         first = int(np.searchsorted(t_samples, self.t, "left"))
         last = int(np.searchsorted(t_samples, t_next, "left"))
         sp, hd, P = self.spool, self.held, self.P
-        sol = solve_ivp(lambda _t, y: motor_derivatives(y[0], y[1], y[2], y[3], sp, hd, P),
+        sol = solve_ivp(lambda _t, y: motor_derivatives(y[0], y[1], y[2], y[3], y[4], sp, hd, P),
                         (self.t, t_next), self.x, method="RK45", rtol=self.rtol, atol=self.atol,
                         t_eval=np.append(t_samples[first:last], t_next), events=self._events(), max_step=1e-3)
         if not sol.success:
             raise RuntimeError(f"reference integration failed at t = {self.t}: {sol.message}")
         m = min(sol.t.shape[0], last - first)
-        states[first:first + m, :4] = sol.y[:, :m].T
+        states[first:first + m, :4] = sol.y[:4, :m].T
         states[first:first + m, 4] = sp
+        states[first:first + m, 5] = sol.y[4, :m]
         if sol.status != 1:
             self.x = sol.y[:, -1]
             return False
@@ -162,7 +163,8 @@ def simulate_reference(configuration: str = "running", *, parameters: MotorParam
     ref.advance_to(duration_s, t_samples, states)
     nan = np.full(n, np.nan)
     return MotorRun(sample_rate_hz, t_samples, states[:, 0], states[:, 1], states[:, 2],
-                    states[:, 3], states[:, 4], nan, nan, nan, nan, edge_times_s=np.asarray(ref.edges))
+                    states[:, 3], states[:, 4], nan, nan, nan, nan, edge_times_s=np.asarray(ref.edges),
+                    p_line_pa=states[:, 5])
 
 
 # ---------------------------------------------------------------- the two-valve motor
@@ -275,15 +277,16 @@ class TwoValveReference:
             last = int(np.searchsorted(t_samples, t_next, "left"))
             v1, v2 = self.spool
             P = self.P
-            sol = solve_ivp(lambda _t, y: derivatives_2v(y[0], y[1], y[2], y[3], v1, v2, 0.0, P),
+            sol = solve_ivp(lambda _t, y: derivatives_2v(y[0], y[1], y[2], y[3], y[4], v1, v2, 0.0, P),
                             (self.t, t_next), self.x, method="RK45", rtol=self.rtol, atol=self.atol,
                             t_eval=np.append(t_samples[first:last], t_next), events=self._events() or None,
                             max_step=1e-3)
             if not sol.success:
                 raise RuntimeError(f"reference integration failed at t = {self.t}: {sol.message}")
             m = min(sol.t.shape[0], last - first)
-            states[first:first + m, :4] = sol.y[:, :m].T
+            states[first:first + m, :4] = sol.y[:4, :m].T
             states[first:first + m, 4:6] = (v1, v2)
+            states[first:first + m, 6] = sol.y[4, :m]
             if sol.status == 1:
                 up = bool(sol.t_events[0].size)
                 which = 0 if up else 1
@@ -307,7 +310,7 @@ def simulate_reference_2v(commutation: Commutation | None = None, *,
                             rtol, atol)
     n = int(round(duration_s * sample_rate_hz))
     t_samples = np.arange(n) / sample_rate_hz
-    states = np.empty((n, 6))
+    states = np.empty((n, 7))
     acts: list[tuple[float, int, Callable[[], None]]] = [
         (rest_s, 0, lambda: ref.set_valve(1, True)), (on_s, 1, lambda: ref.commutate(True))]
     if off_s is not None:
@@ -320,4 +323,4 @@ def simulate_reference_2v(commutation: Commutation | None = None, *,
     return Motor2VRun(sample_rate_hz, t_samples, alpha_rad=states[:, 0], omega_rad_s=states[:, 1],
                       p1_pa=states[:, 2], p2_pa=states[:, 3], valve_1=states[:, 4], valve_2=states[:, 5],
                       mdot1_kg_s=nan, mdot2_kg_s=nan, force1_n=nan, force2_n=nan,
-                      edges=np.array(ref.edges, dtype=float).reshape(-1, 4))
+                      edges=np.array(ref.edges, dtype=float).reshape(-1, 4), p_line_pa=states[:, 6])

@@ -1,7 +1,7 @@
 """The model's additions beyond the published one (docs/model.md "Model additions"):
 the inertia that turns with the shaft, the braid friction of the muscles, the hoses'
-dead volume and the spindle throttle, each against a hand case, and the fast path against the reference
-with all of them on."""
+dead volume, the spindle throttle and the supply line, each against a hand case, and the fast
+path against the reference with all of them on."""
 
 import math
 
@@ -22,7 +22,8 @@ def full():
         model="spindle", viscous_n_m_s_per_rad=0.004, coulomb_n_m=0.0, attached_kg_m2=1.8e-4,
         linkage_per_muscle_kg_m2=1e-5, braid_friction_n_per_pa=1.5e-5, inlet_conductance_m3_per_s_pa=2.5e-8,
         needle_conductance_max_m3_per_s_pa=2e-8, spindle_dead_opening=0.3, spindle_exponent=1.5,
-        outlet_conductance_m3_per_s_pa=0.6e-8, switching_delay_s=0.002, hose_volume_m3=1e-5)
+        outlet_conductance_m3_per_s_pa=0.6e-8, switching_delay_s=0.002, hose_volume_m3=1e-5,
+        line_volume_m3=2.5e-5, regulator_conductance_m3_per_s_pa=3e-8)
 
 
 def _crossing_frequency(run, after_s):
@@ -140,7 +141,7 @@ def test_hose_volume_slows_the_plant_s_filling_as_the_hand_case():
     muscle 2 fills choked, the same mass flow whatever the hose: p' = chi R T m' / (V + V_h),
     so its pressure first rises in the ratio of the chamber volumes."""
     from sim_backend import physics as ph
-    from sim_backend.motor import E, L0, R, V1, V2, V3, V4
+    from sim_backend.motor import L0, V1, V2, V3, V4, E, R
 
     base = load_motor_parameters("lab")
     slopes = {}
@@ -156,3 +157,74 @@ def test_hose_volume_slows_the_plant_s_filling_as_the_hand_case():
     muscle = ph.muscle_volume(P[L0] - s2, P[V1], P[V2], P[V3], P[V4])
     for hose in (1e-5, 3e-5):
         assert slopes[0.0] / slopes[hose] == pytest.approx((muscle + hose) / muscle, rel=0.01)
+
+
+# ---------------------------------------------------------------- the supply line
+def test_the_regulator_passes_air_one_way():
+    """Below its set pressure the regulator fills the line as a restriction from the set
+    pressure; above it a non-relieving one passes nothing, a relieving one vents the excess."""
+    from sim_backend import physics as ph
+
+    p_set, c, b, temp, lam = 7e5, 3e-8, 0.3, 293.15, 0.999
+    for p_line in (3e5, 6.5e5, 6.999e5):
+        want = ph.iso6358_mass_flow(p_set, p_line, c, b, temp, lam)
+        assert ph.regulator_flow(p_set, p_line, c, 0.0, b, temp, lam) == want > 0
+    assert ph.regulator_flow(p_set, 8e5, c, 0.0, b, temp, lam) == 0.0
+    relief = ph.regulator_flow(p_set, 8e5, c, 1e-9, b, temp, lam)
+    assert relief == pytest.approx(-ph.iso6358_mass_flow(8e5, p_set, 1e-9, b, temp, lam)) and relief < 0
+
+
+def _runout(params, bar=6.0):
+    return simulate("running", parameters=params, supply_pressure_bar=bar, spindle_pct=100, beta_deg=48,
+                    on_s=0.05, off_s=1.2, duration_s=3.0, sample_rate_hz=10000.0)
+
+
+def test_without_a_line_the_supply_stays_at_the_set_pressure():
+    lab = load_motor_parameters("lab")
+    run = _runout(lab.replace(line_volume_m3=0.0))
+    assert np.max(np.abs(run.p_line_pa - (lab.ambient_pa + 6e5))) < 1e-6
+
+
+def test_a_closed_line_keeps_the_air_a_stretched_muscle_pushes_back():
+    """Isothermal (chi = 1), the gas in a volume is m = p V / (R T). While the line is above the
+    set pressure a non-relieving regulator is shut, so the line and the muscle on supply
+    exchange air and lose none: their mass stays what it was. Muscle 1 is on supply all through
+    the run-out (the spool rests at 0) and the shaft swings it long and short."""
+    from sim_backend import physics as ph
+    from sim_backend.motor import L0, PSUP, V1, V2, V3, V4, VH, E, R
+
+    p = load_motor_parameters("lab").replace(polytropic_exponent=1.0, line_volume_m3=2.5e-5)
+    run = _runout(p)
+    P = pack_parameters(p, MotorSettings(supply_pressure_bar=6.0))
+    p_set = P[PSUP]
+    s1 = P[R] + P[R] * np.cos(run.alpha_rad - P[E])
+    v1 = ph.chamber_volume(ph.muscle_volume(P[L0] - s1, P[V1], P[V2], P[V3], P[V4]), P[VH])
+    mass = (run.p1_pa * v1 + run.p_line_pa * p.line_volume_m3) / (p.gas_constant_j_per_kg_k * p.temperature_k)
+    closed = (run.t_s > 1.3) & (run.valve == 0) & (run.p_line_pa > p_set * 1.002)
+    starts = np.flatnonzero(np.diff(closed.astype(int)) == 1) + 1
+    ends = np.flatnonzero(np.diff(closed.astype(int)) == -1)
+    spans = [(a, b) for a in starts for b in ends[ends > a][:1] if b - a > 20]
+    assert len(spans) >= 3
+    for a, b in spans:
+        assert run.p_line_pa[a:b].max() > p_set * 1.02          # the line was pressed above the set point
+        assert mass[b] == pytest.approx(mass[a], rel=1e-4)      # ... and no air left it
+
+
+def test_the_line_stiffens_the_run_out_the_more_the_smaller_it_is():
+    """The muscle on supply, stretched by the swing, pushes air back into a closed line: the
+    smaller the line, the higher the pressure and the faster the ring. A relieving regulator
+    with a wide relief seat lets it go and rings as the ideal supply does."""
+    from pamrig.twin import setup_from_name, twin_figures
+
+    lab = load_motor_parameters("lab")
+    setup = setup_from_name("p6a15sp100")
+
+    def f(**changes):
+        return twin_figures(setup, lab.replace(**changes))["runout_frequency_hz"]
+
+    ideal = f(line_volume_m3=0.0)
+    lines = [f(line_volume_m3=v) for v in (2e-4, 5e-5, 1.5e-5)]
+    assert ideal < lines[0] < lines[1] < lines[2]
+    assert lines[2] > 1.1 * ideal
+    relieved = f(line_volume_m3=1.5e-5, regulator_relief_conductance_m3_per_s_pa=1e-7)
+    assert relieved == pytest.approx(ideal, rel=0.02)

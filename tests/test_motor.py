@@ -177,8 +177,10 @@ def test_bad_parameters_are_refused():
 def test_stable_step_bound_follows_the_conductance():
     p = load_motor_parameters("default")
     base = MotorPlant(p)
-    # the bound follows the largest conductance (the check valve's back-flow passes the 5/2 valve's inlet)
-    c = max(p.inlet_conductance_m3_per_s_pa, p.outlet_conductance_m3_per_s_pa)
+    # the bound follows the largest conductance (the check valve's back-flow passes the 5/2 valve's inlet;
+    # the supply line's regulator fills it)
+    c = max(p.inlet_conductance_m3_per_s_pa, p.outlet_conductance_m3_per_s_pa,
+            p.regulator_conductance_m3_per_s_pa if p.line_volume_m3 > 0 else 0.0)
     big = MotorPlant(p.replace(outlet_conductance_m3_per_s_pa=4 * c))
     assert big.h_max == pytest.approx(base.h_max / 4, rel=1e-6)
     assert big.samples_per_step < base.samples_per_step
@@ -208,7 +210,7 @@ def test_logged_forces_and_flows_match_the_equations():
     assert np.allclose(run.force1_n, np.maximum(fit(s1, p1) - friction(rate1, p1), 0.0), atol=1e-6)
     assert np.allclose(run.force2_n, np.maximum(fit(s2, p2) - friction(rate2, p2), 0.0), atol=1e-6)
     for j in range(0, len(run.t_s), 997):
-        m1, m2 = muscle_flows(run.p1_pa[j], run.p2_pa[j], run.valve[j], P)
+        m1, m2 = muscle_flows(run.p1_pa[j], run.p2_pa[j], run.p_line_pa[j], run.valve[j], P)
         assert (run.mdot1_kg_s[j], run.mdot2_kg_s[j]) == pytest.approx((m1, m2), rel=1e-9, abs=1e-15)
 
 
