@@ -35,7 +35,7 @@ TARGETS = ROOT / "sim_backend" / "data" / "lab_targets.csv"
 LAB_FREE = ("inertia.attached_kg_m2,losses.viscous_n_m_s_per_rad,losses.coulomb_n_m,muscle.braid_friction_n_per_pa,"
             "muscle.hose_volume_m3,valve.inlet_conductance_m3_per_s_pa,valve.outlet_conductance_m3_per_s_pa,"
             "valve.switching_delay_s,throttle.needle_conductance_max_m3_per_s_pa,throttle.spindle_dead_opening,"
-            "geometry.crank_phase_error_deg=0.01..20")
+            "geometry.crank_phase_error_deg=0.01..20,supply.line_volume_m3")
 CALIBRATION = ["calibrate", "sim_backend/data/lab_targets.csv", "--params", "prior", "-j", "2", "--free", LAB_FREE]
 #: what each figure must meet (issue's targets): relative tolerance
 TOLERANCE = {"frequency_hz": 0.10, "runout_frequency_hz": 0.10, "damping_ratio": 0.25,

@@ -90,12 +90,14 @@ def test_show_lab_into_a_file_is_the_toml_alone(tmp_path):
 # -- a running motor that starts backwards: every message says so
 @pytest.fixture(scope="module")
 def backwards_run(tmp_path_factory):
-    """p7a25sp86 with muscle 1 resting 10 deg before the switch point: the shaft starts backwards."""
+    """p7a25sp86 with muscle 1 resting 10 deg before the switch point and an ideal supply: the
+    shaft starts backwards (with the lab set's supply line this one starts forwards)."""
     import re
 
     d = tmp_path_factory.mktemp("backwards")
     lab = run_pamrig(["params", "show", "lab"], d).stdout
-    (d / "neg.toml").write_text(re.sub(r"(?m)^crank_phase_error_deg = \S+", "crank_phase_error_deg = -10.0", lab))
+    neg = re.sub(r"(?m)^crank_phase_error_deg = \S+", "crank_phase_error_deg = -10.0", lab)
+    (d / "neg.toml").write_text(re.sub(r"(?m)^line_volume_m3 = \S+", "line_volume_m3 = 0.0", neg))
     res = run_pamrig(["run", "p7a25sp86", "--params", "neg.toml", "--seed", "1", "--runout-s", "0.5"], d)
     return d, res
 
@@ -223,14 +225,14 @@ def test_a_serial_board_runs_at_its_own_rate_and_refuses_one_above_it(tmp_path):
 # -- the speed-controlled test starts a low set speed at the strongest windows, as docs/control.md says
 def test_a_low_set_speed_starts_the_motor_and_is_held_or_refused_for_what_it_is(tmp_path):
     (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
-    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.6", "--runout-s", "0.5"]   # two turns at 200 rpm
+    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.7", "--runout-s", "0.5"]   # two turns at 180 rpm
     held = run_pamrig(["run", "p5sp43n200", *short], tmp_path)
     assert held.returncode == 0, held.stderr               # before: "the motor did not start ... 0 rpm"
     assert held.stdout.splitlines()[1].startswith("set 200 rpm: error ")
-    low = run_pamrig(["run", "p7sp86n200", *short], tmp_path)
+    low = run_pamrig(["run", "p7sp86n180", *short], tmp_path)   # the weakest windows hold 199 rpm there (docs/control.md)
     assert low.returncode == 1
     last = low.stderr.strip().splitlines()[-1]
-    assert "200 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 2" in last, last
+    assert "180 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 19" in last, last
 
 
 

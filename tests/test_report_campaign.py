@@ -19,7 +19,7 @@ from pamrig.cli import main
 from pamrig.kinds import get
 from pamrig.report import _read_campaign
 
-SHORT = ["--rest-s", "0.1", "--max-accel-s", "4", "--steady-s", "1", "--runout-s", "1.5"]
+SHORT = ["--rest-s", "0.1", "--max-accel-s", "5", "--steady-s", "1", "--runout-s", "1.5"]
 RUNNING, VIBRATION = get("running"), get("vibration")
 
 

@@ -17,8 +17,8 @@ def test_runout_peaks_are_the_same_whatever_the_runout_recorded():
     """A shorter run-out holds the longer one's first peaks, around the same level: its figures
     differ only by the peaks it has. (How much they differ is the ring-down's own physics: the
     dry friction makes the decrement grow as the swings shrink, the braid friction and the air
-    spring make it fall; with the lab set D is 0.0302 from the 1.5 s run-out's first 3 peaks
-    and 0.0319 from the 3 s one's 9.)"""
+    spring make it fall, and the supply line stiffens the large swings; with the lab set D is
+    0.0285 from the 1.5 s run-out's first 3 peaks and 0.0320 from the 3 s one's 9.)"""
     from pamrig.twin import twin_analysis
 
     params = load_motor_parameters("lab")
@@ -32,4 +32,4 @@ def test_runout_peaks_are_the_same_whatever_the_runout_recorded():
         n = len(r.peak_values)
         assert r.peak_values == pytest.approx(longest.peak_values[:n], abs=0.05), ro
         assert r.peak_times_s == pytest.approx(longest.peak_times_s[:n], abs=1e-4), ro
-        assert r.damping_ratio == pytest.approx(longest.damping_ratio, rel=0.1), ro
+        assert r.damping_ratio == pytest.approx(longest.damping_ratio, rel=0.15), ro

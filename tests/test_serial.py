@@ -187,7 +187,7 @@ def test_run_over_the_serial_link(in_tmp):
         rpm = r.signal("tacho_v") * 713.0
         t_off = r.event_times("switch_off")[0]
         steady = rpm[int((t_off - 0.4) * 47000):int(t_off * 47000)]
-        assert 870 < steady.mean() < 1080               # the simulated rig (lab set) runs p7a15sp86 at ~977 rpm
+        assert 1030 < steady.mean() < 1250              # the simulated rig (lab set) runs p7a15sp86 at ~1141 rpm
 
 
 @pytest.mark.parametrize("fault, says", [

@@ -428,7 +428,7 @@ def test_pamrig_emulate_runs_the_two_valve_motor_a_configuration_mounts(tmp_path
         rpm = r.signal("tacho_v") * 713.0
         t_off = r.event_times("switch_off")[0]
         steady = rpm[int((t_off - 0.3) * 47000):int(t_off * 47000)]
-        assert 850 < steady.mean() < 1100                               # the half-disc windows of beta = 48 deg
+        assert 1030 < steady.mean() < 1250                              # the half-disc windows of beta = 48 deg (~1140 rpm)
 
 
 @pytest.mark.timeout(240)

@@ -47,11 +47,17 @@ def _ring(tmp_path, name: str, seed: int, rate: int = 47000, **durations):
 @pytest.mark.parametrize("rate", [47000, 5000])
 def test_16_deg_at_5_bar_gives_the_figures_at_every_allowed_rate(tmp_path, rate):
     """5 bar is the slowest ring with the largest share of friction; 5 kS/s the noisiest
-    allowed rate. (12 deg has no second swing even at 47 kS/s.)"""
+    allowed rate. (12 deg has no second swing even at 47 kS/s.) Every noise seed at every rate
+    gives the damping ratio of the twin's run at 47 kS/s (the lab set's own figure)."""
+    from pamrig.twin import setup_from_name, twin_figures
+    from sim_backend.params import load_motor_parameters
+
+    want = twin_figures(setup_from_name("p5a16"), load_motor_parameters("lab"))["damping_ratio"]
+    assert 0.2 < want < 0.35     # friction dominates this ring (the lab's p5a20 has D 0.227)
     for seed in range(4):
         out, fa = _ring(tmp_path, "p5a16", seed, rate)
         assert out.status == "complete", out.message
-        assert fa.metrics["damping_ratio"] == pytest.approx(0.273, rel=0.03), seed
+        assert fa.metrics["damping_ratio"] == pytest.approx(want, rel=0.03), seed
         assert fa.metrics["frequency_hz"] == pytest.approx(9.7, rel=0.06), seed
 
 
