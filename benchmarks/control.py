@@ -143,6 +143,11 @@ def motor_run(name: str, out: Path, params: Path | None = None, **options) -> di
     return row
 
 
+#: how long the strongest windows run before their speed is the top [s]: the flywheel is still
+#: coming up after the steady maps' 4 s (lab set, 7 bar, 86 %: 2162 rpm after 4 s, 2204 after 10 s)
+TOP_S = 10.0
+
+
 def steady_windows(windows, parameters=None, spin_s: float = 1.5, each_s: float = 4.0, mean_s: float = 1.5):
     """Steady speed [rpm] and air per turn [NL] of fixed fill windows on the simulated plant,
     after ``each_s`` on a motor first spun up with the strongest short fills (so windows
@@ -277,7 +282,7 @@ def motor_robust(out: Path, quick: bool) -> list[str]:
 
     lines = []
     for label, path, values in plant_variants(out, quick):
-        top = steady_windows(SHORT_FILL.windows(1.0), values)[0]
+        top = steady_windows(SHORT_FILL.windows(1.0), values, each_s=TOP_S)[0]
         hold, above = _hold_and_above(top)
         cells, ok = [], True
         for n, want in ((400, "hold"), (600, "hold"), (hold, "hold"), (above, "refuse")):
@@ -298,7 +303,7 @@ def motor_main(quick: bool = False) -> None:
           f"{_f(air_half, '.3f')} NL/turn; top speed ratio {n_best / n_half:.2f} "
           f"({'faster' if n_best > n_half else 'NOT faster'})")
     from experiments.speed_control import SHORT_FILL
-    top = steady_windows(SHORT_FILL.windows(1.0))[0]
+    top = steady_windows(SHORT_FILL.windows(1.0), each_s=TOP_S)[0]
     print(f"the controller's strongest windows (short fills, u = 1): {top:.0f} rpm steady, the highest speed "
           f"{P_BAR:g} bar and {SP_PCT} % allow with its windows")
     with tempfile.TemporaryDirectory() as tmp:
