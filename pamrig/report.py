@@ -191,6 +191,8 @@ def internal_plot(run: RunFile, t_from: float, omega0_rpm: float | None) -> str:
     axs = fig.subplots(4, 1, sharex=True)
     axs[0].plot(t, (g["p1_pa"] - amb) / 1e5, label="p1")
     axs[0].plot(t, (g["p2_pa"] - amb) / 1e5, label="p2")
+    if "p_line_pa" in run.sim_names:   # files from before the supply line was in the model have none
+        axs[0].plot(t, (run.dataset("p_line_pa", "sim")[a:b] - amb) / 1e5, label="supply line", color="0.5", lw=0.8)
     axs[0].set_ylabel("pressure [bar rel]")
     axs[1].plot(t, g["mdot1_kg_s"] * 1e3, label="muscle 1")
     axs[1].plot(t, g["mdot2_kg_s"] * 1e3, label="muscle 2")

@@ -43,7 +43,7 @@ DEVICE_BUFFER_S = 1.0
 SIM_UNITS = {
     "crank_angle_rad": "rad", "speed_rad_s": "rad/s", "p1_pa": "Pa", "p2_pa": "Pa",
     "mdot1_kg_s": "kg/s", "mdot2_kg_s": "kg/s", "force1_n": "N", "force2_n": "N", "valve": "1",
-    "mdot_supply_kg_s": "kg/s",
+    "mdot_supply_kg_s": "kg/s", "p_line_pa": "Pa",
 }
 
 
@@ -352,7 +352,8 @@ class SimMotorRig(_SimCrankMotor):
     def true_states(self) -> dict[str, np.ndarray]:
         s, der, out = self._shaft_states()
         on_supply = s[:, 4] < 0.5   # spool 0: muscle 1 on supply; spool 1: muscle 2
-        return {**out, "valve": s[:, 4], "mdot_supply_kg_s": np.where(on_supply, der[:, 0], der[:, 1])}
+        return {**out, "valve": s[:, 4], "mdot_supply_kg_s": np.where(on_supply, der[:, 0], der[:, 1]),
+                "p_line_pa": s[:, 5]}
 
 
 # ---------------------------------------------------------------- the two-valve motor
@@ -435,7 +436,8 @@ class SimMotor2VRig(_SimCrankMotor):
 
     def true_states(self) -> dict[str, np.ndarray]:
         s, der, out = self._shaft_states()
-        return {**out, "valve_1": s[:, 4], "valve_2": s[:, 5], "mdot_supply_kg_s": supply_mass_flow(s, der)}
+        return {**out, "valve_1": s[:, 4], "valve_2": s[:, 5], "mdot_supply_kg_s": supply_mass_flow(s, der),
+                "p_line_pa": s[:, 6]}
 
 
 # ---------------------------------------------------------------- the arm

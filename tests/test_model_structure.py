@@ -228,3 +228,26 @@ def test_the_line_stiffens_the_run_out_the_more_the_smaller_it_is():
     assert lines[2] > 1.1 * ideal
     relieved = f(line_volume_m3=1.5e-5, regulator_relief_conductance_m3_per_s_pa=1e-7)
     assert relieved == pytest.approx(ideal, rel=0.02)
+
+
+def test_a_simulated_run_file_records_the_supply_line(tmp_path):
+    """The line's pressure is a true state in the file (docs/file-format.md): at the set pressure
+    at rest, pumped above it by the run-out's first swings (lab set)."""
+    import h5py
+
+    from pamrig.runfile import RunFile
+    from pamrig.runner import RunRequest, run
+
+    out = run(RunRequest(name="p8a15sp100", out_dir=tmp_path, seed=1,
+                         durations={"steady_s": 0.5, "runout_s": 1.0}), echo=lambda m: None)
+    assert out.status == "complete", out.message
+    with RunFile(out.path) as r:
+        line = r.sim("p_line_pa")
+        fs = r.sample_rate("p_line_pa", "sim")
+        assert len(line) == len(r.sim("p1_pa"))
+        t_start, t_off = r.event_times("start")[0], r.event_times("switch_off")[0]
+        set_pa = load_motor_parameters("lab").ambient_pa + 8e5
+        assert np.max(np.abs(line[:int(t_start * fs)] - set_pa)) < 1.0
+        assert line[int(t_off * fs):].max() > set_pa + 1e5
+    with h5py.File(out.path, "r") as f:
+        assert f["sim/p_line_pa"].attrs["units"] == "Pa"
