@@ -114,7 +114,7 @@ def main() -> None:
         warm_all.append(time.perf_counter() - t0)
     ws, wa = statistics.median(warm_states), statistics.median(warm_all)
     print(f"fast path, warm (median of {a.repeats}):")
-    print(f"  states (angle, speed, p1, p2, valve)      {ws * 1e3:8.1f} ms   {dur / ws:7.0f}x real time")
+    print(f"  states (angle, speed, p1, p2, valve, p_L) {ws * 1e3:8.1f} ms   {dur / ws:7.0f}x real time")
     print(f"  + flows and forces (all true states)      {wa * 1e3:8.1f} ms   {dur / wa:7.0f}x real time")
 
     imp, call = first_call(dur, None)

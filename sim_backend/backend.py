@@ -30,6 +30,8 @@ from drivers.wiring import Wiring
 
 from .arm import VALVES, ArmParameters, ArmPlant, load_arm_parameters
 from .motor import RAD_S_TO_RPM, MotorPlant, MotorSettings
+from .motor import STATE_COLUMNS as MOTOR_STATE_COLUMNS
+from .motor2v import STATE_COLUMNS as MOTOR2V_STATE_COLUMNS
 from .motor2v import Motor2VPlant, supply_mass_flow
 from .params import MotorParameters, load_motor_parameters
 
@@ -289,7 +291,7 @@ class _SimCrankMotor(_SimRig):
         super().__init__(wiring, seed, realtime)
         self.parameters = load_motor_parameters(parameters) if isinstance(parameters, str) else parameters
         self.settings = MotorSettings()
-        self._last_states = np.empty((0, 5))
+        self._last_states = np.empty((0, len(MOTOR_STATE_COLUMNS)))
         self._derived = np.empty((0, 4))
         self.analog = self.analog_stream(self)
         self.outputs = self.digital_outputs(self)
@@ -417,7 +419,7 @@ class SimMotor2VRig(_SimCrankMotor):
                  seed: int | None = None, realtime: bool = False):
         self.commutation = Commutation.half_disc(0.0)
         super().__init__(wiring, parameters, seed, realtime)
-        self._last_states = np.empty((0, 6))
+        self._last_states = np.empty((0, len(MOTOR2V_STATE_COLUMNS)))
 
     def _new_plant(self) -> Motor2VPlant:
         return Motor2VPlant(self.parameters, self.settings, self.wiring.sample_rate_hz,

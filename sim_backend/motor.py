@@ -164,11 +164,18 @@ def muscle_flows(p1, p2, pl, spool, P):
 
 
 @register_jitable
+def valve_supply_pressure(pl, P):
+    """The pressure [Pa] the valve's inlet sees: the supply line's ``pl``, or the set pressure
+    ``P[PSUP]`` itself without a line (an ideal supply, whatever sets ``P[PSUP]``)."""
+    return pl if P[VL] > 0.0 else P[PSUP]
+
+
+@register_jitable
 def supply_flow(p, pl, P):
     """Mass flow [kg/s] from the supply line at ``pl`` into a muscle at ``p`` through the
     valve's inlet path and the throttle. The one-way throttle limits the flow *into* the
     muscle only; back-flow to the supply passes its check valve."""
-    psup = pl
+    psup = valve_supply_pressure(pl, P)
     if psup >= p:
         return P[FACTOR] * ph.iso6358_mass_flow(psup, p, P[C_IN_FWD], P[B_IN], P[TEMP], P[LAM])
     return ph.iso6358_mass_flow(psup, p, P[C_IN_REV], P[B_IN], P[TEMP], P[LAM])
@@ -423,7 +430,7 @@ def advance(x, d, P, n, dt, m, h_max, out, der, edges):
                 out[j, 2] = h00 * x[2] + h10 * k1[2] + h01 * x1p + h11 * g2
                 out[j, 3] = h00 * x[3] + h10 * k1[3] + h01 * x1q + h11 * g3
                 out[j, 4] = spool
-                out[j, 5] = h00 * x[4] + h10 * k1[4] + h01 * x1l + h11 * g4
+                out[j, 5] = valve_supply_pressure(h00 * x[4] + h10 * k1[4] + h01 * x1l + h11 * g4, P)
                 if want_der:
                     delta = out[j, 0] - x[0]
                     if abs(delta) < 0.2:
@@ -456,6 +463,8 @@ class CrankPlant:
 
     #: columns of the true states the plant's ``advance`` returns
     columns: tuple[str, ...] = STATE_COLUMNS
+    #: the most muscles its valves put on the supply line at once (:func:`stable_step_s`)
+    muscles_on_line: int = 1
 
     def __init__(self, parameters: MotorParameters | str, settings: MotorSettings | None,
                  sample_rate_hz: float, samples_per_step: int | None):
@@ -466,7 +475,7 @@ class CrankPlant:
         self.sample_rate_hz = float(sample_rate_hz)
         self.dt = 1.0 / self.sample_rate_hz
         self.P = pack_parameters(parameters, self.settings)
-        self.h_max = stable_step_s(self.P)
+        self.h_max = stable_step_s(self.P, self.muscles_on_line)
         if samples_per_step is None:
             samples_per_step = max(1, min(MAX_SAMPLES_PER_STEP, int(self.h_max / self.dt)))
         if samples_per_step < 1:
@@ -563,10 +572,10 @@ class MotorPlant(CrankPlant):
         return out
 
 
-#: the fastest the model turns the shaft, which sizes the stepper's edge logs: four times the
-#: fastest any shipped parameter set reaches (the two-valve motor at 8 bar, lab set: 2306 rpm; the
-#: 5/2 motor: 1349 rpm), and above all the tacho reads on its largest range (10 V x 713 rpm/V)
-#: (chosen) [rpm]
+#: the fastest the model turns the shaft, which sizes the stepper's edge logs: about four times the
+#: fastest any shipped parameter set reaches (the two-valve motor at 8 bar and 100 %, lab set: 2519
+#: rpm; the 5/2 motor: 1766 rpm at 8 bar, 57 %, beta 80 deg), and above all the tacho reads on its
+#: largest range (10 V x 713 rpm/V) (chosen) [rpm]
 MAX_SPEED_RPM = 10_000.0
 #: optocoupler edges per turn of the 5/2 motor: the half-disc lights it for half a turn
 EDGES_PER_REV = 2
@@ -593,7 +602,7 @@ MAX_SAMPLES_PER_STEP = 32
 RK4_STABLE_LAMBDA_H = 2.0
 
 
-def stable_step_s(P: np.ndarray) -> float:
+def stable_step_s(P: np.ndarray, muscles_on_line: int = 1) -> float:
     """Longest stable RK4 step [s] for these parameters.
 
     The stiffest mode is a muscle settling in the laminar branch of the valve flow:
@@ -601,18 +610,31 @@ def stable_step_s(P: np.ndarray) -> float:
     sqrt(1 - x_l^2) / (1 - r_l)`` at the joint (independent of the pressure), the
     smallest muscle volume (full length) and the largest conductance. The Coulomb
     regularisation adds ``Tc / (w_s I)``, the braid friction's
-    ``k_f P_sup r^2 / (v_s I)`` (its largest slope against the speed, two muscles). A supply
-    line of volume ``V_L`` joined to a muscle makes the pair's mode ``chi R T dm'/dp (1/V_min +
-    1/V_L)``, with the regulator's conductances among the largest.
+    ``k_f P_sup r^2 / (v_s I)`` (its largest slope against the speed, two muscles).
+
+    With a supply line ``V_L``, ``n`` muscles on it (``muscles_on_line``: one through the 5/2
+    valve, up to two on the two-valve motor) settle together with the line while the regulator
+    feeds it: with ``k = chi R T``, the inlet's slope ``g_in`` and the regulator's ``g_reg``,
+    ``a = k g_in / V_min``, ``b = k g_in / V_L``, ``r = k g_reg / V_L``, the mode is the largest
+    eigenvalue of ``[[-a, a], [n b, -(n b + r)]]``, ``(T + sqrt(T^2 - 4 a r)) / 2`` with
+    ``T = a + n b + r`` (at least ``a``: the muscle's own mode); the step is also no longer than
+    the largest conductance on both volumes, ``chi R T dm'/dp (1/V_min + 1/V_L)``, allows.
     """
-    c = max(P[C_IN_FWD] * P[FACTOR], P[C_IN_REV], P[C_OUT])
-    if P[VL] > 0.0:
-        c = max(c, P[C_REG], P[C_REL])
     b = max(P[B_IN], P[B_OUT])
     xl = (P[LAM] - b) / (1.0 - b)
-    dm_dp = c * ph.RHO0_KG_M3 * math.sqrt(ph.T0_K / P[TEMP]) * math.sqrt(1.0 - xl * xl) / (1.0 - P[LAM])
+    slope = ph.RHO0_KG_M3 * math.sqrt(ph.T0_K / P[TEMP]) * math.sqrt(1.0 - xl * xl) / (1.0 - P[LAM])
+    k = P[CHI] * P[RGAS] * P[TEMP]
     v_min = ph.chamber_volume(ph.muscle_volume(P[L0], P[V1], P[V2], P[V3], P[V4]), P[VH])
-    lam_gas = P[CHI] * P[RGAS] * P[TEMP] * dm_dp * (1.0 / v_min + (1.0 / P[VL] if P[VL] > 0.0 else 0.0))
+    g_in = max(P[C_IN_FWD] * P[FACTOR], P[C_IN_REV]) * slope
+    lam_gas = k * max(g_in, P[C_OUT] * slope) / v_min
+    if P[VL] > 0.0:
+        g_reg = max(P[C_REG], P[C_REL]) * slope
+        a, b_line, r = k * g_in / v_min, muscles_on_line * k * g_in / P[VL], k * g_reg / P[VL]
+        trace = a + b_line + r
+        coupled = 0.5 * (trace + math.sqrt(max(trace * trace - 4.0 * a * r, 0.0)))
+        # and never longer than the largest conductance on both volumes allows, which keeps the
+        # grid of the sets fitted with it
+        lam_gas = max(lam_gas, coupled, k * max(g_in, P[C_OUT] * slope, g_reg) * (1.0 / v_min + 1.0 / P[VL]))
     lam_friction = P[COUL] / (P[WS] * P[INERTIA]) + P[VISC] / P[INERTIA]
     if P[KF] > 0.0:
         lam_friction += 2.0 * P[KF] * (P[PSUP] - P[PAMB]) * P[R] ** 2 / (P[VS] * P[INERTIA])

@@ -36,7 +36,7 @@ from drivers.rigs.motor2v import COUNTS_PER_REV, Commutation
 
 from . import motor as mo
 from .motor import (RAD_S_TO_RPM, TD, CrankPlant, MotorSettings, derivatives_with_flows, line_rate,
-                    muscle_forces_cs, valve_flows)
+                    muscle_forces_cs, valve_flows, valve_supply_pressure)
 from .params import MotorParameters
 
 #: encoder counts per radian of crank angle
@@ -223,7 +223,7 @@ def _write_sample(out, der, j, s, h, x, f, x1, g, v1, v2, held, P):
         out[j, i] = (1.0 - h01) * x[i] + h10 * f[i] + h01 * x1[i] + h11 * g[i]
     out[j, 4] = v1
     out[j, 5] = v2
-    out[j, 6] = (1.0 - h01) * x[4] + h10 * f[4] + h01 * x1[4] + h11 * g[4]
+    out[j, 6] = valve_supply_pressure((1.0 - h01) * x[4] + h10 * f[4] + h01 * x1[4] + h11 * g[4], P)
     if der.shape[0] > 0:
         m1, m2 = valve_flows(out[j, 2], out[j, 3], out[j, 6], v1 > 0.5, v2 > 0.5, P)
         omega = 0.0 if held > 0.5 else out[j, 1]
@@ -314,6 +314,7 @@ class Motor2VPlant(CrankPlant):
     """
 
     columns = STATE_COLUMNS
+    muscles_on_line = 2   # both valves may be energised at once
 
     def __init__(self, parameters: MotorParameters | str = "default",
                  settings: MotorSettings | None = None, sample_rate_hz: float = TACHO_RATE_HZ,
@@ -357,7 +358,7 @@ class Motor2VPlant(CrankPlant):
 
     def advance(self, n: int, out: np.ndarray | None = None,
                 derived: np.ndarray | None = None) -> np.ndarray:
-        """True states of the next ``n`` samples, shape ``(n, 6)``; with ``derived``
+        """True states of the next ``n`` samples, shape ``(n, 7)``; with ``derived``
         (shape ``(n, 4)``) the flows and pulls ``(m1, m2, F1, F2)`` of every sample too."""
         out, derived = self._buffers(n, out, derived)
         log = self._edge_log(n, EDGES_PER_REV, len(EDGE_COLUMNS))

@@ -251,3 +251,37 @@ def test_a_simulated_run_file_records_the_supply_line(tmp_path):
         assert line[int(t_off * fs):].max() > set_pa + 1e5
     with h5py.File(out.path, "r") as f:
         assert f["sim/p_line_pa"].attrs["units"] == "Pa"
+
+
+@pytest.mark.parametrize("set_name", ["lab", "prior"])
+@pytest.mark.parametrize("plant, changes", [
+    ("5/2", {}), ("2v", {}),
+    ("5/2", {"line_volume_m3": 2e-6, "regulator_relief_conductance_m3_per_s_pa": 3e-8}),
+    ("2v", {"line_volume_m3": 2e-6, "regulator_relief_conductance_m3_per_s_pa": 3e-8}),
+    ("2v", {"line_volume_m3": 0.0})])
+def test_the_step_is_stable_for_the_stiffest_pneumatic_mode(set_name, plant, changes):
+    """|lambda h| <= 2 (RK4's limit on the real axis is 2.785) for the pressures' Jacobian where
+    the flows are steepest: the pressures equal (the laminar branches), the shaft held at 0 with
+    muscle 2 at its full length (its smallest volume) on the line, and on the two-valve motor
+    muscle 1 on the line as well; the 5/2 valve vents muscle 1, at ambient."""
+    from sim_backend.motor import PAMB, PSUP, MotorPlant, motor_derivatives
+    from sim_backend.motor2v import Motor2VPlant, derivatives_2v
+
+    p = load_motor_parameters(set_name).replace(**changes)
+    made = (MotorPlant if plant == "5/2" else Motor2VPlant)(p, MotorSettings(supply_pressure_bar=6), FS)
+    P = made.P
+
+    def rates(y):
+        if plant == "5/2":
+            return np.array(motor_derivatives(0.0, 0.0, y[0], y[1], y[2], 1.0, 1.0, P)[2:])
+        return np.array(derivatives_2v(0.0, 0.0, y[0], y[1], y[2], 1.0, 1.0, 1.0, P)[2:])
+
+    y0 = np.array([P[PAMB] if plant == "5/2" else P[PSUP], P[PSUP], P[PSUP]])
+    jac = np.empty((3, 3))
+    for i in range(3):
+        dy = np.zeros(3)
+        dy[i] = 1.0   # Pa: well inside the laminar band (0.1 % of the pressure)
+        jac[:, i] = (rates(y0 + dy) - rates(y0 - dy)) / 2.0
+    lam = np.max(np.abs(np.linalg.eigvals(jac)))
+    assert lam > 0
+    assert lam * made.h_max <= 2.0 * 1.001

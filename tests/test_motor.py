@@ -175,12 +175,12 @@ def test_bad_parameters_are_refused():
 
 
 def test_stable_step_bound_follows_the_conductance():
-    p = load_motor_parameters("default")
+    # an ideal supply: with a line the bound is the line's coupled mode
+    # (tests/test_model_structure.py checks it against the Jacobian)
+    p = load_motor_parameters("default").replace(line_volume_m3=0.0)
     base = MotorPlant(p)
-    # the bound follows the largest conductance (the check valve's back-flow passes the 5/2 valve's inlet;
-    # the supply line's regulator fills it)
-    c = max(p.inlet_conductance_m3_per_s_pa, p.outlet_conductance_m3_per_s_pa,
-            p.regulator_conductance_m3_per_s_pa if p.line_volume_m3 > 0 else 0.0)
+    # the bound follows the largest conductance (the check valve's back-flow passes the 5/2 valve's inlet)
+    c = max(p.inlet_conductance_m3_per_s_pa, p.outlet_conductance_m3_per_s_pa)
     big = MotorPlant(p.replace(outlet_conductance_m3_per_s_pa=4 * c))
     assert big.h_max == pytest.approx(base.h_max / 4, rel=1e-6)
     assert big.samples_per_step < base.samples_per_step

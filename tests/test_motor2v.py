@@ -200,7 +200,9 @@ def test_the_half_disc_windows_make_the_two_valves_the_5_2_valve():
     c = Commutation.half_disc(48.0)
     beta_at_counts = 180.0 - c.counts()[0] * 360.0 / COUNTS_PER_REV
     assert beta_at_counts == pytest.approx(48.06)
-    kw = dict(supply_pressure_bar=7, spindle_pct=86, on_s=0.2, off_s=2.0, duration_s=3.0)
+    # on the same RK4 grid: the two-valve plant's stable step allows for both muscles on the
+    # supply line at once, the 5/2 plant's for one, so by default their grids differ
+    kw = dict(supply_pressure_bar=7, spindle_pct=86, on_s=0.2, off_s=2.0, duration_s=3.0, samples_per_step=4)
     five, two = simulate("running", beta_deg=beta_at_counts, **kw), simulate_2v(c, **kw)
     after = two.t_s >= 0.2   # before, valve 1 fills muscle 1 (the 5/2 motor's starts full)
     assert np.max(np.abs(five.speed_rpm - two.speed_rpm)[after]) < 1e-6
