@@ -16,7 +16,7 @@ set (or ``--params``):
 3. how far from muscle 1's dead point the shaft can stick after a run-out (the Coulomb band), and
    the first switch from either edge of it;
 4. (not with ``--quick``) a regulator shut at rest that opens after the start, on
-   ``start_physics.py``'s supply line (Python RK4).
+   ``start_physics.py``'s supply line.
 
 The start-only what-ifs that are not parameters of the model are done on the compiled plant from
 outside, changing it every millisecond: a rest angle off muscle 1's dead point (the plant's angle
@@ -188,10 +188,10 @@ def what_ifs(params) -> None:
 def regulator(params) -> None:
     from start_physics import with_supply_line   # benchmarks/, run as a script from the tree's root
 
-    print("\n4. what-if regulator shut at rest, opening after the start (start_physics.py's supply line, Python"
-          " RK4, no refit): line V_L, regulator C_reg, opening time; sw a1/a15 [s], stroke [ms], speed at the switch"
+    print("\n4. what-if regulator shut at rest, opening after the start (start_physics.py's supply line, compiled"
+          " plant, no refit): line V_L, regulator C_reg, opening time; sw a1/a15 [s], stroke [ms], speed at the switch"
           " [rpm], cycles p5-8; mean speed 1.1-1.4 s at p8a05sp57 / sp100 [rpm] with the line's mean pressure [bar]"
-          " (an ideal supply first, the baseline of this integrator)")
+          " (an ideal supply first)")
     pa = params.ambient_pa
     for vl, creg, tau in ((0.0, 3e-8, 0.0), (3e-5, 3e-8, 0.1), (1e-5, 1e-8, 0.15), (1e-5, 5e-9, 0.3)):
         label = "ideal supply" if vl == 0.0 else f"V_L {vl * 1e6:.0f} cm^3, C_reg {creg * 1e8:.1f} l/(s bar), {tau:g} s"

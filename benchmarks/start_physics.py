@@ -8,8 +8,7 @@ Prints, for the ``lab`` set (or ``--params``):
    the start, with one parameter changed at a time (compiled plant);
 3. a what-if: the model's supply line between the regulator and the throttle (a volume
    ``V_L`` filled by the regulator through a sonic conductance ``C_reg``, docs/model.md)
-   with other volumes and regulators than the set's, on a plain fixed-step RK4 in Python
-   (slow). It prints the first switch and the steady speed at sp57 and sp100 (no refit of
+   with other regulators than the set's, on the compiled plant. It prints the first switch and the steady speed at sp57 and sp100 (no refit of
    the other parameters).
 
     nice -n 5 python benchmarks/start_physics.py [--params NAME|FILE] [--quick]
@@ -64,49 +63,30 @@ def sensitivity(params) -> None:
 
 
 def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, line_volume_m3: float,
-                     regulator_conductance: float, duration_s: float, h: float = 4e-5, opening_s: float = 0.0):
-    """The plant with the model's supply line (``supply.line_volume_m3`` = ``line_volume_m3``, 0 for an
-    ideal supply; the regulator's conductance ``regulator_conductance``), on a Python RK4 so that the
-    regulator can do what no parameter set says (``(edge times, t, speed_rpm, p_line, alpha)``).
+                     regulator_conductance: float, duration_s: float, opening_s: float = 0.0):
+    """The compiled plant with the model's supply line (``supply.line_volume_m3`` = ``line_volume_m3``,
+    0 for an ideal supply; the regulator's conductance ``regulator_conductance``), started at t = 0:
+    ``(edge times, t, speed_rpm, p_line, alpha)`` at 47 kS/s.
 
-    ``opening_s`` > 0: the regulator is shut at rest (no flow) and opens after the start,
-    its conductance ``C_reg u`` with ``u' = (1 - u) / opening_s`` from ``u = 0``."""
+    ``opening_s`` > 0: the regulator is shut at rest and opens after the start, its conductance
+    ``C_reg (1 - exp(-t / opening_s))``, set every millisecond (no parameter set says this)."""
     from sim_backend import motor as M
-    from sim_backend import physics as ph
 
-    s = M.MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg)
-    P = M.pack_parameters(params.replace(line_volume_m3=line_volume_m3,
-                                         regulator_conductance_m3_per_s_pa=regulator_conductance), s)
-    x, _d = M.initial_state(P, s)
-    y = np.array([*x, 0.0 if opening_s > 0 else 1.0])
-    P_open = P.copy()
-
-    def rhs(y, spool):
-        P_open[M.C_REG] = P[M.C_REG] * max(y[5], 0.0)
-        da, dw, dp1, dp2, dpl = M.motor_derivatives(y[0], y[1], y[2], y[3], y[4], spool, 0.0, P_open)
-        du = (1.0 - y[5]) / opening_s if opening_s > 0 else 0.0
-        return np.array([da, dw, dp1, dp2, dpl, du])
-
-    lit = lambda a: 1.0 if ph.optocoupler_lit(a, P[M.BETA]) else 0.0  # noqa: E731
-    spool, coil = 0.0, lit(y[0])
-    pending: tuple[float, float] | None = (P[M.TD], coil)
-    t, edges, rows = 0.0, [], []
-    while t < duration_s:
-        if pending is not None and pending[0] <= t + 1e-12:
-            spool, pending = pending[1], None
-        k1 = rhs(y, spool)
-        k2 = rhs(y + h / 2 * k1, spool)
-        k3 = rhs(y + h / 2 * k2, spool)
-        k4 = rhs(y + h * k3, spool)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t += h
-        c = lit(y[0])
-        if c != coil:
-            coil, pending = c, (t + P[M.TD], c)
-            edges.append(t)
-        rows.append((t, y[1] * 30 / math.pi, y[4], y[0]))
-    out = np.array(rows)
-    return np.array(edges), out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+    rate = 47000.0
+    p = params.replace(line_volume_m3=line_volume_m3, regulator_conductance_m3_per_s_pa=regulator_conductance)
+    plant = M.MotorPlant(p, M.MotorSettings(supply_pressure_bar=bar, spindle_pct=spindle_pct, beta_deg=beta_deg),
+                         rate)
+    full = plant.P[M.C_REG]
+    block, blocks = int(rate / 1000), int(round(duration_s * 1000))
+    out = np.empty((blocks * block, len(M.STATE_COLUMNS)))
+    plant.set_optocoupler_supply(True)
+    for k in range(blocks):
+        if opening_s > 0:
+            plant.P[M.C_REG] = full * (1.0 - math.exp(-(k + 0.5) * 1e-3 / opening_s))
+        out[k * block:(k + 1) * block] = plant.advance(block)
+    t = np.arange(blocks * block) / rate
+    return (np.asarray(plant.edge_times_s), t, out[:, 1] * M.RAD_S_TO_RPM,
+            out[:, M.STATE_COLUMNS.index("p_line_pa")], out[:, 0])
 
 
 def supply_line(params, quick: bool) -> None:
