@@ -239,6 +239,10 @@ class Free:
     @classmethod
     def of(cls, spec: Spec, start: float) -> "Free":
         low, high = spec.limits
+        if start == spec.off:
+            raise CalibrationInput(f"--free: {spec.dotted} is {start:g} ({spec.off_means}) in the start set, and "
+                                   f"a fit does not switch it on; start from a --params file that gives it a "
+                                   f"value within {low:g} .. {high:g} {spec.unit}")
         if not low <= start <= high:
             raise CalibrationInput(f"--free: {spec.dotted} starts at {start:g}, outside the fit's bounds "
                                    f"({spec.bounds_text()})")

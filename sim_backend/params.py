@@ -77,6 +77,10 @@ class Spec:
     fit: bool | tuple[str, ...] = False
     #: the throttle models (``throttle.model``) that use it; () for a parameter every model uses
     models: tuple[str, ...] = ()
+    #: a value outside ``low .. high`` that is also allowed because it switches the element off
+    #: (``supply.line_volume_m3`` = 0: no line); a fit never varies a value into or out of it
+    off: float | None = None
+    off_means: str = ""
 
     @property
     def dotted(self) -> str:
@@ -111,7 +115,8 @@ class Spec:
         if self.choices:
             return "one of: " + ", ".join(self.choices)
         low, high = self.limits
-        return f"{self.unit}; {_num(low)} .. {_num(high)}"
+        off = "" if self.off is None else f"{_num(self.off)} ({self.off_means}) or "
+        return f"{self.unit}; {off}{_num(low)} .. {_num(high)}"
 
     def check(self, value, source: str = "parameters"):
         """The value as stored (a float, or one of the choices); one line if it is wrong."""
@@ -126,21 +131,26 @@ class Spec:
             raise ParameterError(f"{where} must be a number in {self.unit}, got {value!r}")
         v = float(value)
         low, high = self.limits
+        if v == self.off:
+            return v
         if not math.isfinite(v) or not low <= v <= high:
             unit = "" if self.unit == "1" else f" {self.unit}"
+            off = "" if self.off is None else f"{_num(self.off)} ({self.off_means}) or "
             raise ParameterError(f"{where} = {value!r} is out of its bounds; allowed: "
-                                 f"{_num(low)} to {_num(high)}{unit}")
+                                 f"{off}{_num(low)} to {_num(high)}{unit}")
         return v
 
 
 def declare(section: str, unit: str, low: float, high: float, kind: str, doc: str,
-            default: float | None = None, fit: bool | tuple[str, ...] = False, models: tuple[str, ...] = ()):
+            default: float | None = None, fit: bool | tuple[str, ...] = False, models: tuple[str, ...] = (),
+            off: tuple[float, str] | None = None):
     """A dataclass field declaring a numeric parameter: TOML table, unit, physical
     bounds (inclusive), provenance kind, one line of meaning. ``default``: the value a
     file without this key gets (for keys added after files were written). ``fit``: in
     the default list of ``pamrig calibrate --free`` (True: whenever the set uses it; a
     tuple: for sets with those throttle models). ``models``: the throttle models that
-    use it (none given: every one)."""
+    use it (none given: every one). ``off``: ``(value, what it means)``, a value outside the
+    bounds that is allowed too because it switches the element off (``(0.0, "no line")``)."""
     if kind not in KINDS:
         raise ValueError(f"provenance kind {kind!r}; allowed: {', '.join(KINDS)}")
     if not low <= high:
@@ -150,8 +160,12 @@ def declare(section: str, unit: str, low: float, high: float, kind: str, doc: st
         raise ValueError(f"throttle models {sorted(named)}; allowed: {', '.join(THROTTLE_MODELS)}")
     if isinstance(fit, tuple) and models and not set(fit) <= set(models):
         raise ValueError(f"fit for {fit}: a model that does not use it (used by {models})")
+    if off is not None and low <= off[0] <= high:
+        raise ValueError(f"off value {off[0]} inside the bounds {low} .. {high}")
+    off_value, off_means = (None, "") if off is None else (float(off[0]), off[1])
     return field(metadata={"spec": dict(section=section, unit=unit, low=float(low), high=float(high),
-                                        kind=kind, doc=doc, default=default, fit=fit, models=tuple(models))})
+                                        kind=kind, doc=doc, default=default, fit=fit, models=tuple(models),
+                                        off=off_value, off_means=off_means)})
 
 
 def declare_choice(section: str, choices: tuple[str, ...], kind: str, doc: str, default: str | None = None):
@@ -278,9 +292,14 @@ class MotorParameters(_Parameters):
     temperature_k: float = declare("gas", "K", 250.0, 350.0, "published", "gas temperature T")
     ambient_pa: float = declare("gas", "Pa", 5e4, 1.2e5, "standard", "ambient pressure")
     # supply line: regulator to the 5/2 valve
-    line_volume_m3: float = declare("supply", "m^3", 0.0, 5e-4, "chosen",
+    # Below 1 cm^3 a line is no line (the valve's own passages and one fitting hold about that),
+    # and its pneumatic mode needs steps far shorter than the sample interval (the lab set at
+    # 7 bar: 0.12 s per simulated second at 1 cm^3, 1 s at 0.1 cm^3, 12 s at 0.01 cm^3). 0 is the
+    # ideal supply.
+    line_volume_m3: float = declare("supply", "m^3", 1e-6, 5e-4, "chosen",
                                     "volume of the supply line from the pressure regulator to the 5/2 valve "
-                                    "(0: an ideal supply, the set pressure at the valve)", default=0.0)
+                                    "(0: an ideal supply, the set pressure at the valve)", default=0.0,
+                                    off=(0.0, "no line"))
     regulator_conductance_m3_per_s_pa: float = declare("supply", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
                                                        "ISO 6358 sonic conductance of the regulator's main seat, "
                                                        "into the line", default=3e-8)

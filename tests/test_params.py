@@ -9,7 +9,7 @@ from click.testing import CliRunner
 from pamrig.cli import main
 from sim_backend.arm import ArmParameters, load_arm_parameters
 from sim_backend.params import (KINDS, MotorParameters, ParameterError, load_motor_parameters, load_set,
-                                shipped_sets, specs)
+                                read_notes, shipped_sets, spec_map, specs)
 
 DEFAULT = load_set("default")
 
@@ -124,6 +124,32 @@ def test_replace_checks_the_declared_bounds():
         load_motor_parameters("default").replace(coulomb_n_m=-1.0)
     with pytest.raises(ParameterError, match="supply.supply_pressure_bar"):
         load_arm_parameters("default").replace(supply_pressure_bar=9.0)
+
+
+def test_a_line_smaller_than_a_cubic_centimetre_is_refused_and_none_is_allowed():
+    """Below 1 cm^3 the line's pneumatic mode would make a run many times slower than real
+    time (0.01 cm^3: about 12 s per simulated second); 0 is the ideal supply, no line."""
+    lab = load_motor_parameters("lab")
+    with pytest.raises(ParameterError) as info:
+        lab.replace(line_volume_m3=1e-8)
+    assert str(info.value) == ("supply.line_volume_m3 = 1e-08 is out of its bounds; allowed: "
+                               "0 (no line) or 1e-06 to 0.0005 m^3")
+    assert lab.replace(line_volume_m3=0.0).line_volume_m3 == 0.0
+    assert lab.replace(line_volume_m3=1e-6).line_volume_m3 == 1e-6
+    shown = load_set("lab").to_toml()
+    assert "[m^3; 0 (no line) or 1e-06 .. 0.0005]" in shown
+    # the written bounds are dropped again when the file is read back
+    assert read_notes(shown)[1]["supply.line_volume_m3"].endswith("(chosen, set prior)")
+
+
+def test_a_fit_does_not_switch_on_an_element_that_is_off():
+    from pamrig.calibrate import CalibrationInput, Free
+
+    spec = spec_map(MotorParameters)["supply.line_volume_m3"]
+    with pytest.raises(CalibrationInput, match=r"is 0 \(no line\) in the start set, and a fit does not switch it on"):
+        Free.of(spec, 0.0)
+    free = Free.of(spec, 2.5e-5)
+    assert free.log and free.value(free.bounds()[0]) == pytest.approx(1e-6)
 
 
 def test_run_refuses_a_parameter_file_out_of_bounds(in_tmp):
