@@ -229,11 +229,14 @@ class Session:
         if self.failure is None:
             self.failure = reason
 
-    def request_abort(self, reason: str = "aborted by the operator") -> None:
-        """Second Ctrl-C: safe state now; the protocol stops at the next block."""
+    def request_abort(self, reason: str = "aborted by the operator", *, elsewhere: bool = False) -> None:
+        """Second Ctrl-C: safe state now; the protocol stops at the next block. From another
+        thread than the run's (``elsewhere``) only the request: the run's own thread puts the
+        rig in its safe state at the next block, as it ends."""
         self.abort_requested = True
         self.abort_reason = reason
-        self.rig.outputs.safe_state()
+        if not elsewhere:
+            self.rig.outputs.safe_state()
 
     def _check_abort(self) -> None:
         if self.abort_requested:

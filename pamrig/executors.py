@@ -487,16 +487,20 @@ class DaskExecutor(_Common):
         self._say = say
         self._labels: dict[str, str] = {}
         self._cluster = None
+        self._stop_now = False   # a Ctrl-C came while the futures were cancelled
         try:
             if kind == "local":
-                self._cluster = distributed.LocalCluster(n_workers=max(1, jobs), threads_per_worker=1,
-                                                         processes=True, dashboard_address=None,
-                                                         silence_logs=logging.ERROR)
+                from .interrupts import unseen_by_children
+
+                with unseen_by_children():   # this process stops them, in order, on Ctrl-C
+                    self._cluster = distributed.LocalCluster(n_workers=max(1, jobs), threads_per_worker=1,
+                                                             processes=True, dashboard_address=None,
+                                                             silence_logs=logging.ERROR)
                 address = self._cluster.scheduler_address
             else:
                 address = scheduler if kind == "address" else scheduler_address(Path(scheduler))
             self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-        except ExecutorError:
+        except (ExecutorError, KeyboardInterrupt):   # a Ctrl-C while the cluster started comes here
             self._close_cluster()
             raise
         except (OSError, TimeoutError, ValueError) as exc:
@@ -545,7 +549,11 @@ class DaskExecutor(_Common):
         return self.client.run(fn, *args)
 
     def cancel(self, futures: Iterable) -> None:
-        self.client.cancel(list(futures))
+        from .interrupts import held
+
+        with held() as again:   # a sweep's second Ctrl-C may come while the scheduler cancels
+            self.client.cancel(list(futures))
+        self._stop_now = self._stop_now or again.noted
 
     def release(self, future) -> None:
         self._labels.pop(future.key, None)
@@ -558,8 +566,33 @@ class DaskExecutor(_Common):
 
         with held() as interrupted:
             try:
+                if self._cluster is not None:
+                    self._end_local_runs(interrupted)
                 self.client.unsubscribe_topic("all")
                 self.client.close()
             finally:
                 self._close_cluster()
         interrupted.check()
+
+    def _end_local_runs(self, interrupted) -> None:
+        """The runs still in progress on the local cluster's workers (a sweep stopped by
+        Ctrl-C) end as with ``-j``: the ``pamrig run`` way (run-out recorded, ``aborted``),
+        and this waits for them. Its workers ignore the terminal's Ctrl-C, so the client asks
+        them (:func:`pamrig.runner.stop_runs_here`). A second Ctrl-C meanwhile ends them at
+        once (safe state, file closed ``aborted``); one not ended :data:`TERMINATE_GRACE_S`
+        later goes with its worker when the cluster closes."""
+        from .runner import runs_here, stop_runs_here
+
+        try:
+            if not sum(self.client.run(stop_runs_here).values()):
+                return
+            deadline = None
+            while sum(self.client.run(runs_here).values()):
+                if (self._stop_now or interrupted.noted) and deadline is None:
+                    self.client.run(stop_runs_here, True)
+                    deadline = time.monotonic() + TERMINATE_GRACE_S
+                if deadline is not None and time.monotonic() > deadline:
+                    return
+                time.sleep(0.2)
+        except (OSError, TimeoutError):   # a worker gone (CommClosedError is an OSError): closed all the same
+            return

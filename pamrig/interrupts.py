@@ -82,3 +82,31 @@ def held() -> Iterator[Deferred]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+
+@contextmanager
+def unseen_by_children() -> Iterator[None]:
+    """Processes started within the block ignore SIGINT. The terminal sends Ctrl-C to the
+    whole process group, and a Dask worker that gets it dies printing tracebacks while this
+    process is still shutting the cluster down in order. An ignored signal stays ignored
+    across exec, and Python and asyncio leave it so (a blocked one does not: multiprocessing
+    clears the mask). So SIGINT is ignored meanwhile, and blocked in this thread so that a
+    Ctrl-C that comes in the block stays pending (Linux never discards a blocked signal) and
+    reaches the handler before it when the block ends; another thread of this process that
+    does not block it may take it instead, and it is then lost (press again). Not in a
+    worker thread, not where the handler was not set from Python, and not where there is no
+    signal mask (Windows)."""
+    previous = signal.getsignal(signal.SIGINT)
+    if (threading.current_thread() is not threading.main_thread() or previous is None
+            or not hasattr(signal, "pthread_sigmask")):
+        yield
+        return
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if signal.SIGINT not in blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
@@ -270,7 +271,7 @@ def _failure(exc: BaseException, path: Path) -> tuple[str, int, str]:
     return "failed", EXIT_FAILED, f"{type(exc).__name__}: {exc}"
 
 
-@dataclass
+@dataclass(eq=False)
 class _Record:
     """The run file and the session, once they exist, and how to close the file."""
 
@@ -280,6 +281,19 @@ class _Record:
     #: the run's kind and parameters: a run that ends complete without its figures is failed
     kind: Kind | None = None
     values: dict = field(default_factory=dict)
+    #: asked from outside (:func:`stop_runs_here`) before its session existed: "stop" or "abort"
+    asked: str | None = None
+
+    def ask(self, what: str) -> None:
+        """End the run as a first Ctrl-C does ("stop") or a second ("abort"); a run still
+        setting up acts on it once its session exists (call with :data:`_RUNS_LOCK` held)."""
+        self.asked = what
+        if self.session is None:
+            return
+        if what == "abort":
+            self.session.request_abort("interrupted: the sweep was stopped", elsewhere=True)
+        else:
+            self.session.request_stop()
 
     def finish(self, result: _Result) -> None:
         """Check the figures of a complete run, note why the run ended and close the file
@@ -303,6 +317,34 @@ class _Record:
             if self.writer.failure is not None and result.message:   # the reason is said: add the file's fate
                 result.message = f"{result.message}; {text}"
             result.fail(f"closing {self.path} failed: {text}")
+
+
+#: the runs in progress in this process (a Dask worker runs them in its threads, where no
+#: signal reaches them), for :func:`stop_runs_here`
+_RUNS: set[_Record] = set()
+_RUNS_LOCK = threading.Lock()
+
+
+def stop_runs_here(now: bool = False) -> int:
+    """Ask every run in progress in this process to end as a first Ctrl-C ends a ``pamrig
+    run`` (the experiment ends gracefully, its run-out recorded, ``aborted``), or with
+    ``now`` as a second one (the rig's safe state at once, the file closed ``aborted``).
+    Returns how many were asked. What a Dask client calls on its workers on Ctrl-C."""
+    with _RUNS_LOCK:
+        for record in _RUNS:
+            record.ask("abort" if now else "stop")
+        return len(_RUNS)
+
+
+def runs_here() -> int:
+    """How many runs are in progress in this process (their files not yet closed)."""
+    with _RUNS_LOCK:
+        return len(_RUNS)
+
+
+def _forget(record: _Record) -> None:
+    with _RUNS_LOCK:
+        _RUNS.discard(record)
 
 
 def unfinished(kind: Kind, values: dict, path: Path) -> str | None:
@@ -462,7 +504,10 @@ def _experiment(plan: Plan, rig: Rig, record: _Record, request: RunRequest, seed
         record.writer, described = _open_writer(plan, rig, seed, explicit=parse(request.name).version is not None)
         record.path = plan.path
         session = Session(rig, _DescribedSink(record.writer, described, rig), progress)
-    record.session = session
+    with _RUNS_LOCK:
+        record.session = session
+        if record.asked:   # asked to end while it set up
+            record.ask(record.asked)
     creating.check()
     plan.experiment.run(session)
     session.event("end", f"{session.samples - session.record_origin} samples acquired")
@@ -509,6 +554,9 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         rig = _open_rig(plan, options)
         result = _Result()
         record = _Record(plan.path, kind=plan.kind, values=plan.values)
+        with _RUNS_LOCK:
+            _RUNS.add(record)
+        stack.callback(_forget, record)   # once its file is closed
         stack.callback(record.finish, result)
         stack.callback(_close_rig, rig, result)
         stack.enter_context(_signal_handlers(record, echo))

@@ -11,6 +11,7 @@ from pathlib import Path
 import h5py
 import pytest
 
+from drivers.rigs.motor import RUNOUT_FIGURES_S
 from pamrig.executors import TERMINATE_GRACE_S
 from pamrig.resume import Wanted, plan_runs
 from pamrig.runfile import RunFile
@@ -194,3 +195,40 @@ def test_a_closed_stdout_never_fails_a_run(tmp_path):
     assert p.wait(timeout=120) == 0
     with RunFile(tmp_path / "o" / "p8a20v1.h5") as r:
         assert r.status == "complete"
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("presses", [1, 2])
+def test_ctrl_c_ends_a_sweep_on_a_local_dask_cluster_in_one_line(tmp_path, presses):
+    """The terminal sends Ctrl-C to every process of the group, Dask's worker processes too:
+    they used to die printing their asyncio tracebacks, leaving the runs in progress
+    ``running``. Now they ignore it; the sweep asks them to end their runs as with ``-j``
+    (once: the ``pamrig run`` way, run-out recorded; twice: at once), and closes them."""
+    pytest.importorskip("distributed")
+    out = tmp_path / "c"
+    # a first Ctrl-C records the run-out (faster than real time: 3 s of it take a tenth of a
+    # second here), so the second comes in a 120 s one
+    runout = ["--runout-s", "120"] if presses == 2 else []
+    sweep = pamrig_process(["sweep", "p{7,8}a05sp{57,100}", "-j", "2", "--seed", "1", "--steady-s", "300",
+                            *runout, "--scheduler", "local", "--out", str(out), "--no-report"], tmp_path,
+                           start_new_session=True)
+    assert _wait_for(lambda: len(list(out.glob("*.h5"))) >= 2, 120), list(out.glob("*"))
+    time.sleep(1.0)
+    for _ in range(presses):
+        os.killpg(sweep.pid, signal.SIGINT)
+        time.sleep(0.3)
+    _out, err = sweep.communicate(timeout=90)
+    assert sweep.returncode == 130, err
+    assert err.strip().splitlines() == ["interrupted"], err
+    assert _wait_for(lambda: not _alive_in_group(sweep.pid), 10), _alive_in_group(sweep.pid)
+    files = statuses(out)
+    assert sorted(files) == ["p7a05sp100v1.h5", "p7a05sp57v1.h5"] and set(files.values()) == {"aborted"}, files
+    for name in files:
+        with RunFile(out / name) as rf:
+            events = {e.kind: e for e in rf.events}
+            recorded_s = rf.n_samples() / rf.sample_rate("tacho_v")
+            if presses == 1:   # the run-out recorded, as long as its figures need
+                assert recorded_s - events["switch_off"].t_s >= RUNOUT_FIGURES_S, (name, recorded_s, events)
+            else:
+                assert events["abort"].detail == "interrupted: the sweep was stopped", (name, rf.events)
+                assert recorded_s - events["switch_off"].t_s < 60, (name, recorded_s, rf.events)

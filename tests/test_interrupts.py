@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from pamrig.interrupts import deferred, held
+from pamrig.interrupts import deferred, held, unseen_by_children
 
 
 def _deliver_sigint() -> None:
@@ -80,3 +80,51 @@ def test_a_held_block_only_notes_every_ctrl_c_and_sigterm():
             block.check()
     finally:
         signal.signal(signal.SIGTERM, before[signal.SIGTERM])
+
+
+SCENARIO = """
+import multiprocessing, os, signal, time
+from pamrig.interrupts import unseen_by_children
+
+def disposition(answer):
+    answer.put(signal.getsignal(signal.SIGINT) is signal.SIG_IGN)
+
+if __name__ == "__main__":
+    spawn = multiprocessing.get_context("spawn")
+    answer = spawn.Queue()
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        with unseen_by_children():
+            child = spawn.Process(target=disposition, args=(answer,))
+            child.start()
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)
+            print("the block ran to its end", flush=True)
+    except KeyboardInterrupt:
+        print("raised after the block", flush=True)
+    print("child ignores it:", answer.get(timeout=60), flush=True)
+    child.join(30)
+    print("handler back:", signal.getsignal(signal.SIGINT) is before, flush=True)
+    outside = spawn.Process(target=disposition, args=(answer,))
+    outside.start()
+    print("a child started after it ignores it:", answer.get(timeout=60), flush=True)
+    outside.join(30)
+"""
+
+
+@pytest.mark.timeout(120)
+def test_processes_started_in_the_block_ignore_ctrl_c_and_one_that_came_is_raised_after_it(tmp_path):
+    """A Dask worker started in the block must not die of the terminal's Ctrl-C (it used to
+    print its tracebacks); this process still gets the one that came, once the block ends.
+    In a process of its own: with other threads (a test run's), one of them may take it."""
+    import subprocess
+    import sys
+
+    from .conftest import tree_env
+
+    (tmp_path / "scenario.py").write_text(SCENARIO)
+    res = subprocess.run([sys.executable, "scenario.py"], cwd=tmp_path, env=tree_env(tmp_path),
+                         capture_output=True, text=True, timeout=120)
+    assert res.stdout.splitlines() == ["the block ran to its end", "raised after the block", "child ignores it: True",
+                                       "handler back: True", "a child started after it ignores it: False"], \
+        res.stdout + res.stderr
