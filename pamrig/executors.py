@@ -493,13 +493,19 @@ class DaskExecutor(_Common):
                 from .interrupts import unseen_by_children
 
                 with unseen_by_children():   # this process stops them, in order, on Ctrl-C
+                    # its HTTP server on a free port of this machine: without one, the scheduler
+                    # takes 8787 and warns whenever another cluster holds it (two sweeps at once)
                     self._cluster = distributed.LocalCluster(n_workers=max(1, jobs), threads_per_worker=1,
-                                                             processes=True, dashboard_address=None,
+                                                             processes=True, dashboard_address="127.0.0.1:0",
                                                              silence_logs=logging.ERROR)
                 address = self._cluster.scheduler_address
             else:
                 address = scheduler if kind == "address" else scheduler_address(Path(scheduler))
             self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+            if self._cluster is not None:
+                from .dask_plugins import IgnoreCtrlC
+
+                self.client.register_plugin(IgnoreCtrlC())
         except (ExecutorError, KeyboardInterrupt):   # a Ctrl-C while the cluster started comes here
             self._close_cluster()
             raise

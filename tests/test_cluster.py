@@ -177,6 +177,56 @@ def test_unreachable_scheduler_is_one_line(tmp_path):
     assert bad.returncode == 2 and "allowed: local" in bad.stderr
 
 
+SIGINT_IGNORED = """
+import signal
+from pamrig.executors import DaskExecutor
+
+def ignored():
+    return signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+if __name__ == "__main__":
+    ex = DaskExecutor("local", 2, say=lambda message: None)
+    print("at the start:", sorted(ex.run_on_workers(ignored).values()), flush=True)
+    ex.client.restart_workers(ex.workers())
+    ex.wait_for_workers(2, timeout=60)
+    print("started again:", sorted(ex.run_on_workers(ignored).values()), flush=True)
+    ex.close()
+"""
+
+
+@pytest.mark.timeout(150)
+def test_a_local_clusters_workers_ignore_ctrl_c_also_when_started_again(tmp_path):
+    """The terminal's Ctrl-C reaches every process of the sweep: the local cluster's workers
+    leave it to the sweep, which ends their runs and closes them in order; so does a worker
+    the cluster starts in place of one that died."""
+    pytest.importorskip("distributed")
+    (tmp_path / "probe.py").write_text(SIGINT_IGNORED)
+    res = subprocess.run([sys.executable, "probe.py"], cwd=tmp_path, env=tree_env(tmp_path),
+                         capture_output=True, text=True, timeout=140)
+    assert res.stdout.splitlines() == ["at the start: [True, True]", "started again: [True, True]"], \
+        res.stdout + res.stderr
+
+
+@pytest.mark.timeout(120)
+def test_a_sweep_on_a_local_cluster_says_nothing_of_a_port_another_cluster_holds(tmp_path):
+    """Two sweeps at once (or a test's cluster still closing): the scheduler's HTTP server
+    used to take port 8787 and print Dask's warning when it was taken."""
+    import socket
+
+    pytest.importorskip("distributed")
+    with socket.socket() as holder:
+        holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            holder.bind(("0.0.0.0", 8787))
+            holder.listen()
+        except OSError:   # already held by another process: the case to test
+            pass
+        res = run_pamrig(["sweep", "p6a20", "--out", "c", "--scheduler", "local", "-j", "1", "--seed", "3",
+                          "--ringdown-s", "0.3", "--no-report"], tmp_path, timeout=110)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == "", res.stderr
+
+
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
     """A real ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1, ephemeral
