@@ -239,10 +239,10 @@ class Free:
     @classmethod
     def of(cls, spec: Spec, start: float) -> "Free":
         low, high = spec.limits
-        if start == spec.off:
+        if spec.floor is not None and start == low:
             raise CalibrationInput(f"--free: {spec.dotted} is {start:g} ({spec.off_means}) in the start set, and "
                                    f"a fit does not switch it on; start from a --params file that gives it a "
-                                   f"value within {low:g} .. {high:g} {spec.unit}")
+                                   f"value within {spec.floor:g} .. {high:g} {spec.unit}")
         if not low <= start <= high:
             raise CalibrationInput(f"--free: {spec.dotted} starts at {start:g}, outside the fit's bounds "
                                    f"({spec.bounds_text()})")
@@ -253,6 +253,8 @@ class Free:
     def value(self, z: float) -> float:
         low, high = self.spec.limits
         v = self.start * math.exp(z) if self.log else self.start + z * self.scale
+        if self.spec.floor is not None:   # never into the gap above an element switched off
+            low = self.spec.floor
         return min(max(v, low), high)
 
     def bounds(self) -> tuple[float, float]:

@@ -77,9 +77,9 @@ class Spec:
     fit: bool | tuple[str, ...] = False
     #: the throttle models (``throttle.model``) that use it; () for a parameter every model uses
     models: tuple[str, ...] = ()
-    #: a value outside ``low .. high`` that is also allowed because it switches the element off
-    #: (``supply.line_volume_m3`` = 0: no line); a fit never varies a value into or out of it
-    off: float | None = None
+    #: the smallest value above ``low`` that is allowed: ``low`` itself switches the element off
+    #: (``supply.line_volume_m3`` = 0: no line, ``off_means``), values between are refused
+    floor: float | None = None
     off_means: str = ""
 
     @property
@@ -114,9 +114,13 @@ class Spec:
     def bounds_text(self) -> str:
         if self.choices:
             return "one of: " + ", ".join(self.choices)
+        return f"{self.unit}; {self._range(' .. ')}"
+
+    def _range(self, to: str) -> str:
         low, high = self.limits
-        off = "" if self.off is None else f"{_num(self.off)} ({self.off_means}) or "
-        return f"{self.unit}; {off}{_num(low)} .. {_num(high)}"
+        if self.floor is None:
+            return f"{_num(low)}{to}{_num(high)}"
+        return f"{_num(low)} ({self.off_means}) or {_num(self.floor)}{to}{_num(high)}"
 
     def check(self, value, source: str = "parameters"):
         """The value as stored (a float, or one of the choices); one line if it is wrong."""
@@ -131,26 +135,22 @@ class Spec:
             raise ParameterError(f"{where} must be a number in {self.unit}, got {value!r}")
         v = float(value)
         low, high = self.limits
-        if v == self.off:
-            return v
-        if not math.isfinite(v) or not low <= v <= high:
+        if not math.isfinite(v) or not low <= v <= high or (self.floor is not None and low < v < self.floor):
             unit = "" if self.unit == "1" else f" {self.unit}"
-            off = "" if self.off is None else f"{_num(self.off)} ({self.off_means}) or "
-            raise ParameterError(f"{where} = {value!r} is out of its bounds; allowed: "
-                                 f"{off}{_num(low)} to {_num(high)}{unit}")
+            raise ParameterError(f"{where} = {value!r} is out of its bounds; allowed: {self._range(' to ')}{unit}")
         return v
 
 
 def declare(section: str, unit: str, low: float, high: float, kind: str, doc: str,
             default: float | None = None, fit: bool | tuple[str, ...] = False, models: tuple[str, ...] = (),
-            off: tuple[float, str] | None = None):
+            floor: tuple[float, str] | None = None):
     """A dataclass field declaring a numeric parameter: TOML table, unit, physical
     bounds (inclusive), provenance kind, one line of meaning. ``default``: the value a
     file without this key gets (for keys added after files were written). ``fit``: in
     the default list of ``pamrig calibrate --free`` (True: whenever the set uses it; a
     tuple: for sets with those throttle models). ``models``: the throttle models that
-    use it (none given: every one). ``off``: ``(value, what it means)``, a value outside the
-    bounds that is allowed too because it switches the element off (``(0.0, "no line")``)."""
+    use it (none given: every one). ``floor``: ``(value, what low means)``, the smallest value
+    allowed above ``low``, which switches the element off (``(1e-6, "no line")``)."""
     if kind not in KINDS:
         raise ValueError(f"provenance kind {kind!r}; allowed: {', '.join(KINDS)}")
     if not low <= high:
@@ -160,12 +160,12 @@ def declare(section: str, unit: str, low: float, high: float, kind: str, doc: st
         raise ValueError(f"throttle models {sorted(named)}; allowed: {', '.join(THROTTLE_MODELS)}")
     if isinstance(fit, tuple) and models and not set(fit) <= set(models):
         raise ValueError(f"fit for {fit}: a model that does not use it (used by {models})")
-    if off is not None and low <= off[0] <= high:
-        raise ValueError(f"off value {off[0]} inside the bounds {low} .. {high}")
-    off_value, off_means = (None, "") if off is None else (float(off[0]), off[1])
+    if floor is not None and not low < floor[0] < high:
+        raise ValueError(f"floor {floor[0]} outside the bounds {low} .. {high}")
+    floor_value, off_means = (None, "") if floor is None else (float(floor[0]), floor[1])
     return field(metadata={"spec": dict(section=section, unit=unit, low=float(low), high=float(high),
                                         kind=kind, doc=doc, default=default, fit=fit, models=tuple(models),
-                                        off=off_value, off_means=off_means)})
+                                        floor=floor_value, off_means=off_means)})
 
 
 def declare_choice(section: str, choices: tuple[str, ...], kind: str, doc: str, default: str | None = None):
@@ -296,10 +296,10 @@ class MotorParameters(_Parameters):
     # and its pneumatic mode needs steps far shorter than the sample interval (the lab set at
     # 7 bar: 0.12 s per simulated second at 1 cm^3, 1 s at 0.1 cm^3, 12 s at 0.01 cm^3). 0 is the
     # ideal supply.
-    line_volume_m3: float = declare("supply", "m^3", 1e-6, 5e-4, "chosen",
+    line_volume_m3: float = declare("supply", "m^3", 0.0, 5e-4, "chosen",
                                     "volume of the supply line from the pressure regulator to the 5/2 valve "
                                     "(0: an ideal supply, the set pressure at the valve)", default=0.0,
-                                    off=(0.0, "no line"))
+                                    floor=(1e-6, "no line"))
     regulator_conductance_m3_per_s_pa: float = declare("supply", "m^3/(s Pa)", 1e-10, 1e-6, "chosen",
                                                        "ISO 6358 sonic conductance of the regulator's main seat, "
                                                        "into the line", default=3e-8)
