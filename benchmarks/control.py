@@ -144,7 +144,7 @@ def motor_run(name: str, out: Path, params: Path | None = None, **options) -> di
 
 
 #: how long the strongest windows run before their speed is the top [s]: the flywheel is still
-#: coming up after the steady maps' 4 s (lab set, 7 bar, 86 %: 2162 rpm after 4 s, 2204 after 10 s)
+#: coming up after the steady maps' 4 s (lab set, 7 bar, 86 %: 2051 rpm after 4 s, 2088 after 10 s)
 TOP_S = 10.0
 
 

@@ -58,8 +58,8 @@ def sensitivity(params) -> None:
             b = simulate("running", parameters=p, supply_pressure_bar=8, spindle_pct=sp, beta_deg=16, on_s=0.0,
                          duration_s=0.2, derived=False)
             n.append(np.interp(0.16, b.t_s, b.speed_rpm))
-        e = a.edge_times_s
-        print(f"  {label:<46}{e[0]:>7.3f} /{e[1]:>6.3f}{n[0]:>9.0f} /{n[1]:>5.0f}")
+        e = [f"{t:.3f}" for t in a.edge_times_s[:2]] + ["-", "-"]   # "-": not within the 0.3 s simulated
+        print(f"  {label:<46}{e[0]:>7} /{e[1]:>6}{n[0]:>9.0f} /{n[1]:>5.0f}")
 
 
 def with_supply_line(params, bar: float, spindle_pct: float, beta_deg: float, line_volume_m3: float,

@@ -146,16 +146,16 @@ def windows_of(advance_deg: float, length_deg: float) -> Commutation:
 SHORT_FILL = WindowSchedule(
     ((-90.0, 30.0), (-60.0, 30.0), (-40.0, 30.0), (-20.0, 40.0), (0.0, 45.0), (20.0, 50.0), (35.0, 70.0),
      (50.0, 105.0)),
-    ((335.0, 0.0), (361.0, 0.0714), (386.0, 0.1429), (407.0, 0.2143), (440.0, 0.2857), (528.0, 0.3571),
-     (759.0, 0.4286), (984.0, 0.5), (1171.0, 0.5714), (1314.0, 0.6429), (1407.0, 0.7143), (1620.0, 0.7857),
-     (1800.0, 0.8571), (2042.0, 0.9286), (2162.0, 1.0)))
+    ((310.0, 0.0), (331.0, 0.0714), (352.0, 0.1429), (370.0, 0.2143), (398.0, 0.2857), (471.0, 0.3571),
+     (671.0, 0.4286), (883.0, 0.5), (1061.0, 0.5714), (1196.0, 0.6429), (1282.0, 0.7143), (1482.0, 0.7857),
+     (1658.0, 0.8571), (1909.0, 0.9286), (2051.0, 1.0)))
 #: what the 5/2 valve and the half-disc can do, for comparison: half-turn fills, ``u`` the
 #: pre-shift beta from 0 to 80 deg (the half-disc's range, a0 to a25); its map measured as
 #: :data:`SHORT_FILL`'s (5 s at each ``u``)
 HALF_DISC = WindowSchedule(
     ((0.0, 180.0), (80.0, 180.0)),
-    ((436.0, 0.0), (539.0, 0.125), (665.0, 0.25), (816.0, 0.375), (996.0, 0.5), (1183.0, 0.625),
-     (1342.0, 0.75), (1450.0, 0.875), (1489.0, 1.0)))
+    ((414.0, 0.0), (529.0, 0.125), (668.0, 0.25), (829.0, 0.375), (1016.0, 0.5), (1202.0, 0.625),
+     (1355.0, 0.75), (1451.0, 0.875), (1481.0, 1.0)))
 #: the window paths by name (``--windows``); the first is the default
 SCHEDULES = {"short-fill": SHORT_FILL, "half-disc": HALF_DISC}
 DEFAULT_SCHEDULE = SHORT_FILL
@@ -183,7 +183,7 @@ class SpeedController:
 
     setpoint_rpm: float
     #: chosen on the simulated rig (settled in 0.5-2 s from 300 to 1850 rpm at 7 bar, 86 %, with
-    #: the lab set before its refit; with the present one 1.0-1.8 s at 400-600 rpm, 4.0 s at 2180 rpm):
+    #: the lab set before its refit; with the present one 0.8-1.8 s at 400-600 rpm, 3.8 s at 2060 rpm):
     #: ``u`` per unit of relative speed error at :data:`GAIN_REF_RPM`; the gain used is
     #: ``kp n_set / GAIN_REF_RPM`` (:attr:`gain`)
     kp: float = 1.4

@@ -573,8 +573,8 @@ class MotorPlant(CrankPlant):
 
 
 #: the fastest the model turns the shaft, which sizes the stepper's edge logs: about four times the
-#: fastest any shipped parameter set reaches (the two-valve motor at 8 bar and 100 %, lab set: 2519
-#: rpm; the 5/2 motor: 1766 rpm at 8 bar, 57 %, beta 80 deg), and above all the tacho reads on its
+#: fastest any shipped parameter set reaches (the two-valve motor at 8 bar and 100 %, lab set: 2417
+#: rpm; the 5/2 motor: about 1700 rpm at 8 bar, 57-71 %, beta 80 deg), and above all the tacho reads on its
 #: largest range (10 V x 713 rpm/V) (chosen) [rpm]
 MAX_SPEED_RPM = 10_000.0
 #: optocoupler edges per turn of the 5/2 motor: the half-disc lights it for half a turn

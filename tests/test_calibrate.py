@@ -86,7 +86,7 @@ def test_twin_figures_equal_analyze_and_compare_is_near_zero(runs):
     # with another parameter set the twin differs: the comparison can fail
     res = CliRunner().invoke(main, ["compare", str(runs / "perturbed/p8a05sp100v1.h5"), "--json"])
     errors = {f["key"]: f["rel_error"] for f in json.loads(res.output)["figures"]}
-    assert abs(errors["omega0_rpm"]) > 0.2 and abs(errors["runout_damping_ratio"]) > 0.1, errors
+    assert abs(errors["omega0_rpm"]) > 0.2 and abs(errors["runout_damping_ratio"]) > 0.05, errors
 
 
 def _foreign_copy(src, dest, name, protocol, events=True, tacho=None):

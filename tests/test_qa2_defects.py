@@ -225,14 +225,14 @@ def test_a_serial_board_runs_at_its_own_rate_and_refuses_one_above_it(tmp_path):
 # -- the speed-controlled test starts a low set speed at the strongest windows, as docs/control.md says
 def test_a_low_set_speed_starts_the_motor_and_is_held_or_refused_for_what_it_is(tmp_path):
     (tmp_path / "m2v.toml").write_text("[motor-2v]\n")
-    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.7", "--runout-s", "0.5"]   # two turns at 180 rpm
+    short = ["--config", "m2v.toml", "--seed", "1", "--hold-s", "0.75", "--runout-s", "0.5"]   # two turns at 160 rpm
     held = run_pamrig(["run", "p5sp43n200", *short], tmp_path)
     assert held.returncode == 0, held.stderr               # before: "the motor did not start ... 0 rpm"
     assert held.stdout.splitlines()[1].startswith("set 200 rpm: error ")
-    low = run_pamrig(["run", "p7sp86n180", *short], tmp_path)   # the weakest windows hold 199 rpm there (docs/control.md)
+    low = run_pamrig(["run", "p7sp86n170", *short], tmp_path)   # the weakest windows hold 180 rpm there (docs/control.md)
     assert low.returncode == 1
     last = low.stderr.strip().splitlines()[-1]
-    assert "180 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 19" in last, last
+    assert "170 rpm is below what the weakest windows hold at 7 bar and 86 %: the motor stays at 18" in last, last
 
 
 

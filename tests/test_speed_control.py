@@ -235,8 +235,8 @@ def test_the_kind_declares_the_controllers_defaults():
     assert (run.kp, run.ti_s, run.tolerance, run.rig) == (ctl.kp, ctl.ti_s, 0.02, "motor-2v")
     assert KIND.parameter("windows").choices == tuple(SCHEDULES) and run.schedule is DEFAULT_SCHEDULE
     half = KIND.protocol(parse("p7sp86n600"), KIND.values(parse("p7sp86n600"), {"windows": "half-disc"}))
-    # the integrator starts at the half-disc map's u for 600 rpm: between 539 rpm (0.125) and 665 rpm (0.25)
-    assert half.schedule is HALF_DISC and half.controller().integral == pytest.approx(0.186, abs=0.001)
+    # the integrator starts at the half-disc map's u for 600 rpm: between 529 rpm (0.125) and 668 rpm (0.25)
+    assert half.schedule is HALF_DISC and half.controller().integral == pytest.approx(0.1888, abs=0.001)
 
 
 @pytest.mark.timeout(120)

@@ -33,8 +33,8 @@ _NAME = re.compile(rf"^p(?P<p>{NUM})sp(?P<sp>\d+)n(?P<n>\d+)(?:v(?P<v>\d+))?$", 
 
 #: chosen: the set speeds a name may ask for [rpm]; below 100 rpm a power stroke takes
 #: longer than six of the controller's blocks, and no pressure the muscles are rated for
-#: turns the motor at 3000 rpm (the simulated rig's strongest windows: 2204 rpm at 7 bar
-#: and 86 %, 2519 rpm at 8 bar and 100 %, lab set, steady)
+#: turns the motor at 3000 rpm (the simulated rig's strongest windows: 2088 rpm at 7 bar
+#: and 86 %, 2417 rpm at 8 bar and 100 %, lab set, steady)
 MIN_RPM, MAX_RPM = 100, 3000
 SETPOINT = Parameter("speed_setpoint_rpm", "rpm", None, "set speed", MIN_RPM, MAX_RPM, type="int", option=False,
                      legend="n{:g}")
