@@ -221,10 +221,11 @@ def _narrowed(s: Spec, text: str) -> Spec:
     except ValueError:
         raise CalibrationInput(f"--free: {s.dotted}={text}: give the fit's bounds as LOW..HIGH, within "
                                f"the declared bounds ({s.bounds_text()})") from None
-    if not (low <= a < b <= high):
+    if not (low <= a < b <= high) or (s.floor is not None and low < a < s.floor):
         raise CalibrationInput(f"--free: {s.dotted}={text}: the fit's bounds must lie within the declared "
                                f"bounds ({s.bounds_text()}), the lower below the upper")
-    return replace(s, low=a, high=b)
+    # from the floor up the fit's range has no gap left in it
+    return replace(s, low=a, high=b, floor=None if s.floor is not None and a >= s.floor else s.floor)
 
 
 @dataclass(frozen=True)

@@ -84,7 +84,6 @@ def held() -> Iterator[Deferred]:
             signal.signal(sig, handler)
 
 
-
 @contextmanager
 def unseen_by_children() -> Iterator[None]:
     """Processes started within the block ignore SIGINT. The terminal sends Ctrl-C to the

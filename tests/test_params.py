@@ -143,13 +143,18 @@ def test_a_line_smaller_than_a_cubic_centimetre_is_refused_and_none_is_allowed()
 
 
 def test_a_fit_does_not_switch_on_an_element_that_is_off():
-    from pamrig.calibrate import CalibrationInput, Free
+    from pamrig.calibrate import CalibrationInput, Free, _narrowed
 
     spec = spec_map(MotorParameters)["supply.line_volume_m3"]
     with pytest.raises(CalibrationInput, match=r"is 0 \(no line\) in the start set, and a fit does not switch it on"):
         Free.of(spec, 0.0)
     free = Free.of(spec, 2.5e-5)
     assert free.log and free.value(free.bounds()[0]) == pytest.approx(1e-6)
+    # a fit range of its own may start at the floor or above, not inside the gap
+    with pytest.raises(CalibrationInput, match=r"must lie within the declared bounds \(m\^3; 0 \(no line\) or 1e-06"):
+        _narrowed(spec, "1e-7..1e-4")
+    narrowed = _narrowed(spec, "2e-6..1e-4")
+    assert narrowed.floor is None and narrowed.bounds_text() == "m^3; 2e-06 .. 0.0001"
 
 
 def test_run_refuses_a_parameter_file_out_of_bounds(in_tmp):
