@@ -41,8 +41,8 @@ if TYPE_CHECKING:
 #: theta and lambda repeat D and the ripple)
 RUN_TARGET_KEYS = {
     "vibration": ("damping_ratio", "frequency_hz"),
-    "running": ("omega0_rpm", "ripple_rpm", "speed_rpm_at_0p16s", "first_switch_s", "runout_damping_ratio",
-                "runout_frequency_hz"),
+    "running": ("omega0_rpm", "ripple_rpm", "speed_rpm_at_0p16s", "first_switch_s", "half_turn_s",
+                "runout_damping_ratio", "runout_frequency_hz"),
     # the speed it holds and how closely are the controller's doing (and the settling time
     # steps with its blocks): the model shows in the ripple at the set speed and the run-out
     "speed": ("ripple_rpm", "runout_damping_ratio", "runout_frequency_hz"),

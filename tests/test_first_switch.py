@@ -44,6 +44,19 @@ def test_the_twins_first_switch_is_the_plants_first_optocoupler_edge():
     assert later["first_switch_s"] < fig["first_switch_s"]
 
 
+def test_the_twins_half_turn_is_when_the_plants_shaft_reaches_180_deg():
+    """``half_turn_s``, from the integrated tacho speed, within 2 ms of the true time the shaft
+    has turned 180 deg from its rest position; after the first switch, as the lab's example."""
+    params = load_motor_parameters("lab")
+    fig = twin_figures(setup_from_name("p8a15sp100"), params)
+    run = simulate("running", parameters=params, supply_pressure_bar=8, spindle_pct=100, beta_deg=48.0,
+                   on_s=0.0, duration_s=0.3, derived=False)
+    turned = run.alpha_rad - run.alpha_rad[0]
+    t_true = float(run.t_s[np.flatnonzero(turned >= math.pi)[0]])
+    assert fig["half_turn_s"] == pytest.approx(t_true, abs=0.002)
+    assert fig["first_switch_s"] < fig["half_turn_s"] < fig["first_switch_s"] + 0.05
+
+
 @pytest.mark.timeout(120)
 def test_calibrate_recovers_the_crank_phase_error_from_a_first_switch(tmp_path):
     """The lab set's e is fitted to the report's first switch: a table target of the twin's

@@ -44,7 +44,7 @@ def _compare(path, *args):
 HELD_TOL = 0.03
 
 
-@pytest.mark.parametrize("name,n_figures,tol", [("p7a15sp86v1", 9, 0.01), ("p7sp86n600v1", 9, HELD_TOL),
+@pytest.mark.parametrize("name,n_figures,tol", [("p7a15sp86v1", 10, 0.01), ("p7sp86n600v1", 9, HELD_TOL),
                                                 ("p7a20v1", 3, 0.01)])
 def test_compare_on_a_two_valve_run_is_near_zero_and_its_figures_are_analyzes(runs, name, n_figures, tol):
     doc = _compare(runs / f"{name}.h5")

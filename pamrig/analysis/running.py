@@ -139,6 +139,7 @@ class Acceleration:
     t_to_500rpm_s: float | None
     speed_rpm_at_0p16s: float | None
     first_switch_s: float | None = None
+    half_turn_s: float | None = None
 
 
 def first_switch_s(ts: np.ndarray, ys: np.ndarray, switch_angle_deg: float | None) -> float | None:
@@ -172,7 +173,8 @@ def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float
                  target_rpm: float = 500.0, at_s: float = 0.16,
                  switch_angle_deg: float | None = None) -> Acceleration:
     """Half-turns before ``target_rpm`` is first reached, the speed ``at_s`` after the start,
-    and (given the half-disc's first switch point ``switch_angle_deg``) the first switch.
+    (given the half-disc's first switch point ``switch_angle_deg``) the first switch, and the
+    time the shaft has turned half a turn from its rest position.
 
     Half-turns come from the optocoupler's edges when they are given, else from
     the angle integrated from the speed.
@@ -184,16 +186,17 @@ def acceleration(t: np.ndarray, speed_rpm: np.ndarray, t_start: float, fs: float
     speed_at = float(np.interp(at, ts, ys)) if len(ts) and ts[-1] >= at else None
     angle = _angle_rad(ts, ys)
     t_switch = _first_reach_s(ts, angle, switch_angle_deg)
+    t_half = _first_reach_s(ts, angle, 180.0)
     reach = np.flatnonzero(ys >= target_rpm)
     if not reach.size:
-        return Acceleration(None, None, speed_at, t_switch)
+        return Acceleration(None, None, speed_at, t_switch, t_half)
     t_reach = float(ts[reach[0]])
     if half_turn_times_s is not None and len(half_turn_times_s):
         edges = np.asarray(half_turn_times_s)
         cycles = int(np.sum((edges > t_start) & (edges <= t_reach)))
     else:
         cycles = switch_points_passed(abs(float(angle[reach[0]])), switch_angle_deg)
-    return Acceleration(cycles, t_reach - t_start, speed_at, t_switch)
+    return Acceleration(cycles, t_reach - t_start, speed_at, t_switch, t_half)
 
 
 def switch_points_passed(angle_rad: float, switch_angle_deg: float | None) -> int:

@@ -124,6 +124,7 @@ class RunningKind(Kind):
         "omega0_rpm": "omega0 [rpm]", "ripple_rpm": "delta-omega [rpm]", "non_uniformity": "lambda",
         "cycles_to_500rpm": "cycles to 500 rpm", "speed_rpm_at_0p16s": "n at 0.16 s [rpm]",
         "first_switch_s": "first switch after the start [s]",
+        "half_turn_s": "shaft at 180 deg after the start [s]",
         "runout_theta": "run-out theta", "runout_damping_ratio": "run-out D",
         "runout_frequency_hz": "run-out f [Hz]",
         "air_per_rev_nl": "air per revolution [NL], --source sim",
@@ -255,7 +256,7 @@ def commutation_of(rig: str, values: dict):
 
 
 # ---------------------------------------------------------------- the analysis, section by section
-ACC_KEYS = ("cycles_to_500rpm", "speed_rpm_at_0p16s", "first_switch_s")
+ACC_KEYS = ("cycles_to_500rpm", "speed_rpm_at_0p16s", "first_switch_s", "half_turn_s")
 SS_KEYS = ("omega0_rpm", "ripple_rpm", "non_uniformity")
 RO_KEYS = ("runout_theta", "runout_damping_ratio", "runout_frequency_hz")
 
@@ -285,12 +286,14 @@ def _acceleration(run, src, ins, fig) -> None:
             acc = replace(acc, cycles_to_500rpm=None, t_to_500rpm_s=None)
             fig.why(("cycles_to_500rpm",), "no forward start to count" + back + " before it reached 500 rpm")
         fig.metrics.update(cycles_to_500rpm=acc.cycles_to_500rpm, speed_rpm_at_0p16s=acc.speed_rpm_at_0p16s,
-                           first_switch_s=acc.first_switch_s)
+                           first_switch_s=acc.first_switch_s, half_turn_s=acc.half_turn_s)
         fig.details["acceleration"] = acc
         fig.why(("cycles_to_500rpm",), "the speed never reached 500 rpm" + back)
         fig.why(("speed_rpm_at_0p16s",), "the recording ends before 0.16 s after the start")
         fig.why(("first_switch_s",), no_switch or f"the shaft never turned {switch_deg:g} deg forwards "
                                                   f"within {t_end - t_start:.2g} s of the start" + back)
+        fig.why(("half_turn_s",), f"the shaft never turned 180 deg forwards within {t_end - t_start:.2g} s "
+                                  f"of the start" + back)
     fig.attempt(ACC_KEYS, accel)
 
 
