@@ -140,6 +140,20 @@ def _near(value: float, target: float) -> bool:
     return math.isfinite(value) and abs(value / target - 1) <= SWITCH_TOL
 
 
+#: the pre-shift settings of the check on the steady speed against the pre-shift, and the one nearest
+#: the lab's best, "beta near 17 degrees" (a = 0.5: 16 deg), at the throttle's best, 57 %
+PRESHIFT_SETTINGS, PRESHIFT_BEST = ("0", "05", "1", "15", "2", "25"), "05"
+
+
+def preshift_check(fig) -> tuple[str, str, str, bool]:
+    """The lab's "the steady-state speed is highest near ... beta near 17 degrees", at 8 bar and 57 %."""
+    omega = {a: fig(f"p8a{a}sp57")["omega0_rpm"] for a in PRESHIFT_SETTINGS}
+    best = max((a for a in omega if omega[a] is not None), key=lambda a: omega[a], default=None)
+    label = "/".join(a if len(a) == 1 else f"{a[0]}.{a[1:]}" for a in PRESHIFT_SETTINGS)
+    return (f"omega0 at p8 a{label} sp57 [rpm]", "highest at a0.5 (beta 16 deg)",
+            _slash([omega[a] for a in PRESHIFT_SETTINGS]), best == PRESHIFT_BEST)
+
+
 def qualitative_checks(params) -> list[tuple[str, str, str, bool | None]]:
     """The lab's qualitative findings and the report's analysed example (docs/model.md), none fitted to:
     ``(check, what the rig does, what this set gives, pass)``; pass None: shown, not counted."""
@@ -175,6 +189,7 @@ def qualitative_checks(params) -> list[tuple[str, str, str, bool | None]]:
          _slash(cycles57, "{:.0f}") + (" (as the rig)" if one_more(cycles57) else ""), None),
         ("smoothest (least lambda) at p8a05, sp43..100", "between 57 and 71 %",
          "n/a" if smoothest is None else f"{smoothest} %", smoothest in (57, 71)),
+        preshift_check(fig),
         ("example: first switch, at p8a15sp100 [s]", f"{EXAMPLE_SWITCH_S:.3f} (+-{SWITCH_TOL:.0%})",
          f"{t1:.3f}", _near(t1, EXAMPLE_SWITCH_S)),
         ("example: 180 deg reached, at p8a15sp100 [s]", f"{EXAMPLE_180_S:.4f} (+-{SWITCH_TOL:.0%})",
@@ -189,12 +204,13 @@ def not_fitted(sets=("report", "lab")) -> dict:
     from sim_backend.params import load_motor_parameters
 
     checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
-    head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{n:<26}" for n in sets) + "pass"
+    w = max(26, 2 + max(len(c[2]) for n in sets for c in checks[n]))
+    head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{n:<{w}}" for n in sets) + "pass"
     print("\n" + head)
     print("-" * len(head))
     last = checks[sets[-1]]
     for i, (label, rig, _v, ok) in enumerate(last):
-        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<26}" for n in sets)
+        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<{w}}" for n in sets)
               + ("info" if ok is None else "yes" if ok else "NO"))
     print("-" * len(head))
     counted = [ok for *_r, ok in last if ok is not None]

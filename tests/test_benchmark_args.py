@@ -13,6 +13,8 @@ BAD = [
     ("first_stroke.py", ["--params", "nosuch.toml"], "cannot read the parameter file nosuch.toml"),
     ("start_physics.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
     ("runout_bound.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
+    ("preshift.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
+    ("preshift.py", ["-j", "0"], "'0' is not a whole number of 1 or more"),
     ("sim_speed.py", ["--repeats", "0"], "'0' is not a whole number of 1 or more"),
     ("motor2v.py", ["--duration", "-1"], "'-1' is not a number above 0"),
     ("analysis_speed.py", ["--minutes", "nan"], "'nan' is not a number above 0"),
@@ -25,7 +27,7 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("script,args,says", BAD, ids=[b[0] for b in BAD])
+@pytest.mark.parametrize("script,args,says", BAD, ids=[f"{b[0]} {b[1][0]}" for b in BAD])
 def test_a_benchmark_says_a_bad_option_in_one_line(script, args, says, tmp_path):
     res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args], cwd=tmp_path,
                          env=tree_env(tmp_path), capture_output=True, text=True, timeout=60)
