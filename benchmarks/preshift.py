@@ -121,6 +121,9 @@ def what_ifs(pool, source: str) -> None:
         throttle, preshift = optima(s)
         print(f"{label:<46}" + _row(s[f"p8a05sp{sp}"] for sp in (43, 57, 71, 100)) + " | "
               + _row(s[f"p8a{a}sp57"] for a in ("0", "1", "15")) + f"   {throttle:>5}, {preshift}", flush=True)
+    from pamrig.twin import TACHO_RANGE_V
+    print(f"({TACHO_RANGE_V * base.rpm_per_volt:.0f} rpm is the tacho's full scale, {TACHO_RANGE_V:g} V x "
+          f"{base.rpm_per_volt:g} rpm/V: a faster shaft reads as that, and its optimum is not one)")
 
 
 def main(argv=None) -> None:
