@@ -92,7 +92,7 @@ TOLERANCE = {
     "non_uniformity": dict(rel=0.03, abs=0.001), "speed_rpm_at_0p16s": dict(rel=0.01),
     "runout_theta": dict(rel=0.04), "runout_damping_ratio": dict(rel=0.04), "runout_frequency_hz": dict(rel=0.01),
     "theta": dict(rel=0.04), "damping_ratio": dict(rel=0.04), "frequency_hz": dict(rel=0.01),
-    "cycles_to_500rpm": dict(abs=0),
+    "cycles_to_500rpm": dict(abs=0), "first_switch_s": dict(abs=0.001), "half_turn_s": dict(abs=0.001),
 }
 
 

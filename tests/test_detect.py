@@ -139,4 +139,6 @@ def test_pamrig_file_without_any_event(sim_run, tmp_path):
             continue
         if key == "speed_rpm_at_0p16s":
             tol = dict(rel=0.3)
+        if key in ("first_switch_s", "half_turn_s"):   # timed from the later, detected start
+            want -= bare.detected["start"] - 0.2   # the runner's start: its 0.2 s rest
         assert bare.metrics[key] == pytest.approx(want, **tol), key

@@ -118,6 +118,9 @@ def test_its_analysis_says_backwards_not_only_that_500_rpm_was_never_reached(bac
     assert out["cycles_to_500rpm"] is None and out["speed_rpm_at_0p16s"] < 0
     assert "the shaft turned backwards (negative speed, down to -" in out["reasons"]["cycles_to_500rpm"]
     assert "backwards" in out["reasons"]["omega0_rpm"]
+    assert out["half_turn_s"] is None
+    assert "never turned 180 deg forwards" in out["reasons"]["half_turn_s"], out["reasons"]["half_turn_s"]
+    assert "the shaft turned backwards (negative speed" in out["reasons"]["half_turn_s"]
 
 
 def test_a_recording_of_it_without_events_says_backwards_and_counts_no_cycles(backwards_run):

@@ -15,6 +15,8 @@ Definitions (docs/cli.md "Analyzing"):
 - first switch: the time from the start until the angle integrated from the speed reaches
   the half-disc's first switch point, 180 deg - beta from the rest position (the lab's
   way of finding it in a recording of the tacho alone);
+- half-turn: the time from the start until that angle reaches 180 deg (the report's example:
+  the first switch at 0.155 s, 180 deg at 0.1795 s);
 - run-out: the ring-down after the switch-off, from the first reversal of the shaft.
 """
 

@@ -262,7 +262,7 @@ RO_KEYS = ("runout_theta", "runout_damping_ratio", "runout_frequency_hz")
 
 
 def _acceleration(run, src, ins, fig) -> None:
-    """Section I: cycles to 500 rpm, the speed 0.16 s after the start, the first switch."""
+    """Section I: cycles to 500 rpm, the speed 0.16 s after the start, the first switch, the first half-turn."""
     from dataclasses import replace
 
     from pamrig import analysis as an
