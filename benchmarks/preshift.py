@@ -7,36 +7,58 @@ none of it fitted to:
 
 1. the steady speed (the twin's ``omega0_rpm``, as ``pamrig calibrate`` computes it) at 8 bar
    against the pre-shift a = 0 .. 2.5 at 57 % and 100 %, and against the throttle at a0.5;
+   then the fastest pre-shift at every pressure (5-8 bar) and opening (43-100 %);
 2. the muscles' pressures over one steady revolution at p8a05sp57 and p8a05sp100 (how far a
    muscle vents in its half-turn off supply);
 3. one what-if per fitted value, no refit: the value halved and doubled (and the valve's
    switching delay at datasheet-like 2 and 5 ms), with the throttle's optimum and the
    pre-shift's beside the set itself, measured in the same run; then pneumatics ten times
-   faster, alone and with a viscous loss thirty times the fitted one.
+   faster (every conductance of the air's path: the regulator, the inlet, the throttle's
+   needle, the outlet), alone and with a viscous loss thirty times the fitted one;
+4. with ``--scan``, the fastest opening and pre-shift over a grid of the needle (x0.5 .. x8),
+   the inlet (x1, x4), the outlet (x0.5 .. x2) and the switching delay (x1 .. x30): 90 sets,
+   about 3 minutes with -j 2.
 
-    PYTHONPATH=. nice -n 5 python benchmarks/preshift.py [--params NAME|FILE] [-j N]
+A speed that is still rising when the twin's steady window is taken (a2 and a2.5 at 8 bar and
+57 %) is given as the window measures it.
+
+    PYTHONPATH=. nice -n 5 python benchmarks/preshift.py [--params NAME|FILE] [-j N] [--scan]
 """
 
 from __future__ import annotations
 
+import csv
+import itertools
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
 from bench_args import Parser, count, motor_parameters
+from fidelity import PRESHIFT_SETTINGS as PRESHIFT  # benchmarks/, beside this script
 
-PRESHIFT = ("0", "05", "1", "15", "2", "25")
 THROTTLE = (43, 57, 71, 86, 100)
-RIG_THROTTLE = (359, 819, 689, 639, 548)   # the lab's table at p8a05 (sim_backend/data/lab_targets.csv)
+TARGETS = Path(__file__).resolve().parents[1] / "sim_backend" / "data" / "lab_targets.csv"
 #: the fitted values of the lab set, by field name, and the switching delays of the what-if
 FITTED = ("attached_kg_m2", "viscous_n_m_s_per_rad", "coulomb_n_m", "braid_friction_n_per_pa", "hose_volume_m3",
           "inlet_conductance_m3_per_s_pa", "outlet_conductance_m3_per_s_pa", "switching_delay_s",
           "needle_conductance_max_m3_per_s_pa", "spindle_dead_opening", "crank_phase_error_deg", "line_volume_m3")
 DELAYS_S = (0.002, 0.005)
-#: pneumatics ten times faster: the inlet, the outlet and the throttle's largest conductance
-CONDUCTANCES = ("inlet_conductance_m3_per_s_pa", "outlet_conductance_m3_per_s_pa", "needle_conductance_max_m3_per_s_pa")
+#: pneumatics ten times faster: every conductance on the air's path, supply to muscle to ambient
+CONDUCTANCES = ("regulator_conductance_m3_per_s_pa", "inlet_conductance_m3_per_s_pa",
+                "needle_conductance_max_m3_per_s_pa", "outlet_conductance_m3_per_s_pa")
+#: the scan's factors: the needle, the inlet, the outlet, the switching delay
+SCAN = ((0.5, 1, 2, 4, 8), (1, 4), (0.5, 1, 2), (1, 10, 30))
+
+
+def rig_throttle() -> list[float]:
+    """The lab's steady speeds against the throttle at p8a05 (the ``lab`` set's targets file)."""
+    with TARGETS.open() as f:
+        rows = [r for r in csv.reader(line for line in f if not line.startswith("#")) if len(r) >= 3]
+    speeds = {r[0]: float(r[2]) for r in rows if r[1] == "omega0_rpm"}
+    return [speeds[f"p8a05sp{sp}"] for sp in THROTTLE]
 
 
 def _params(source: str, changes: dict):
@@ -62,16 +84,32 @@ def table(pool, source: str, changes: dict) -> dict:
     return dict(zip(names, pool.map(omega0, [(source, changes, n) for n in names])))
 
 
-def _best(values: dict):
+#: the tacho's full scale with the set's ``rpm_per_volt`` (main() sets it): a faster shaft reads as this
+FULL_SCALE = {"rpm": math.inf}
+
+
+def full_scale_rpm(source: str) -> float:
+    from pamrig.twin import TACHO_RANGE_V
+    return TACHO_RANGE_V * _params(source, {}).rpm_per_volt
+
+
+def _best(values: dict) -> str | None:
+    """The key of the largest value; marked ``(n/a beside)`` when some values are missing, and
+    none when the largest is the tacho's full scale (no optimum: the shaft is faster than it reads)."""
     known = {k: v for k, v in values.items() if v is not None}
-    return max(known, key=known.get) if known else None
+    if not known:
+        return None
+    best = max(known, key=known.get)
+    if known[best] >= 0.999 * FULL_SCALE["rpm"]:
+        return "none (full scale)"
+    return f"{best}{'' if len(known) == len(values) else ' (n/a beside)'}"
 
 
 def optima(speeds: dict) -> tuple[str, str]:
     """(the throttle opening and the pre-shift at sp57 where ``speeds`` is fastest)."""
-    throttle = _best({sp: speeds[f"p8a05sp{sp}"] for sp in THROTTLE})
-    preshift = _best({a: speeds[f"p8a{a}sp57"] for a in PRESHIFT})
-    return f"{throttle} %", "n/a" if preshift is None else f"a{_setting(preshift)}"
+    throttle = _best({f"{sp} %": speeds[f"p8a05sp{sp}"] for sp in THROTTLE})
+    preshift = _best({f"a{_setting(a)}": speeds[f"p8a{a}sp57"] for a in PRESHIFT})
+    return throttle or "n/a", preshift or "n/a"
 
 
 def _row(values) -> str:
@@ -84,16 +122,27 @@ def print_speeds(speeds: dict) -> None:
         print(f"{f'  against the pre-shift, sp{sp}':<34}" + _row(speeds[f"p8a{a}sp{sp}"] for a in PRESHIFT))
     print(f"{'':<34}" + " ".join(f"{f'sp{sp}':>5}" for sp in THROTTLE))
     print(f"{'  against the throttle, a0.5':<34}" + _row(speeds[f"p8a05sp{sp}"] for sp in THROTTLE))
-    print(f"{'  the rig (the lab table)':<34}" + _row(RIG_THROTTLE))
+    print(f"{'  the rig (the lab table)':<34}" + _row(rig_throttle()))
     throttle, preshift = optima(speeds)
     print(f"fastest: throttle {throttle} (rig 57 %), pre-shift {preshift} at sp57 (rig near a0.5, beta 16-17 deg)")
+
+
+def print_grid(pool, source: str) -> None:
+    """The fastest pre-shift at every pressure and opening the lab used."""
+    settings = list(itertools.product((5, 6, 7, 8), THROTTLE))
+    names = [f"p{bar}a{a}sp{sp}" for bar, sp in settings for a in PRESHIFT]
+    speeds = dict(zip(names, pool.map(omega0, [(source, {}, n) for n in names])))
+    print(f"\nfastest pre-shift at{'':<26}" + " ".join(f"{f'sp{sp}':>12}" for sp in THROTTLE))
+    for bar in (5, 6, 7, 8):
+        best = [_best({f"a{_setting(a)}": speeds[f"p{bar}a{a}sp{sp}"] for a in PRESHIFT}) for sp in THROTTLE]
+        print(f"{f'  {bar} bar':<46}" + " ".join(f"{b or 'n/a':>12}" for b in best))
 
 
 def print_venting(source: str) -> None:
     """How far the muscles vent: their pressures over one steady revolution."""
     from sim_backend.motor import simulate
     params = _params(source, {})
-    print("\nmuscle pressures over one steady revolution, 2-3 s after the start [bar, relative]")
+    print("\nmuscle pressures over the last whole revolution before 3 s after the start [bar, relative]")
     for sp in (57, 100):
         run = simulate("running", parameters=params, supply_pressure_bar=8, spindle_pct=sp, beta_deg=16.0,
                        on_s=0.0, duration_s=3.0, sample_rate_hz=20000, derived=False)
@@ -113,31 +162,47 @@ def what_ifs(pool, source: str) -> None:
     fast = {k: getattr(base, k) * 10 for k in CONDUCTANCES}
     variants += [("conductances x10", fast),
                  ("conductances x10, viscous x30", {**fast, "viscous_n_m_s_per_rad": base.viscous_n_m_s_per_rad * 30})]
-    print("\nwhat-ifs, no refit (omega0 at 8 bar, rpm)")
-    print(f"{'':<46}{'sp43':>5} {'sp57':>5} {'sp71':>5} {'sp100':>5} | {'a0':>5} {'a1':>5} {'a1.5':>5}"
-          f"   fastest: throttle, pre-shift")
+    print("\nwhat-ifs, no refit (omega0 at 8 bar, rpm: against the throttle at a0.5 | the pre-shift at sp57)")
+    print(f"{'':<46}" + " ".join(f"{f'sp{sp}':>5}" for sp in THROTTLE) + " | "
+          + " ".join(f"{'a' + _setting(a):>5}" for a in PRESHIFT) + "   fastest: throttle, pre-shift")
     for label, changes in variants:
-        s = table(pool, source, changes)
-        throttle, preshift = optima(s)
-        print(f"{label:<46}" + _row(s[f"p8a05sp{sp}"] for sp in (43, 57, 71, 100)) + " | "
-              + _row(s[f"p8a{a}sp57"] for a in ("0", "1", "15")) + f"   {throttle:>5}, {preshift}", flush=True)
-    from pamrig.twin import TACHO_RANGE_V
-    print(f"({TACHO_RANGE_V * base.rpm_per_volt:.0f} rpm is the tacho's full scale, {TACHO_RANGE_V:g} V x "
-          f"{base.rpm_per_volt:g} rpm/V: a faster shaft reads as that, and its optimum is not one)")
+        print_what_if(label, table(pool, source, changes))
+    print(f"({FULL_SCALE['rpm']:.0f} rpm is the tacho's full scale: a faster shaft reads as that)")
+
+
+def print_what_if(label: str, s: dict) -> None:
+    throttle, preshift = optima(s)
+    print(f"{label:<46}" + _row(s[f"p8a05sp{sp}"] for sp in THROTTLE) + " | "
+          + _row(s[f"p8a{a}sp57"] for a in PRESHIFT) + f"   {throttle}, {preshift}", flush=True)
+
+
+def scan(pool, source: str) -> None:
+    base = _params(source, {})
+    keys = ("needle_conductance_max_m3_per_s_pa", "inlet_conductance_m3_per_s_pa",
+            "outlet_conductance_m3_per_s_pa", "switching_delay_s")
+    print(f"\nscan: {np.prod([len(f) for f in SCAN])} sets (needle, inlet, outlet, delay)")
+    for factors in itertools.product(*SCAN):
+        label = " ".join(f"{k.split('_')[0]} x{f:g}" for k, f in zip(keys, factors))
+        print_what_if(label, table(pool, source, {k: getattr(base, k) * f for k, f in zip(keys, factors)}))
 
 
 def main(argv=None) -> None:
     ap = Parser(prog="preshift.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", default="lab", help="a shipped set's name or a TOML file (default: lab)")
     ap.add_argument("-j", "--jobs", type=count, default=2, help="simulations at a time (default 2)")
+    ap.add_argument("--scan", action="store_true", help="also the 90-set scan of the conductances and the delay")
     args = ap.parse_args(argv)
     motor_parameters(args.params, ap.prog)   # a set that does not load is one line, before the pool starts
+    FULL_SCALE["rpm"] = full_scale_rpm(args.params)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
         print(f"set: {args.params}\n")
         print_speeds(table(pool, args.params, {}))
+        print_grid(pool, args.params)
         print_venting(args.params)
         what_ifs(pool, args.params)
+        if args.scan:
+            scan(pool, args.params)
     print(f"\n({time.perf_counter() - t0:.0f} s with -j {args.jobs})")
 
 
