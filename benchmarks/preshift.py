@@ -17,7 +17,7 @@ none of it fitted to:
    needle, the outlet), alone and with a viscous loss thirty times the fitted one;
 4. with ``--scan``, the fastest opening and pre-shift over a grid of the needle (x0.5 .. x8),
    the inlet (x1, x4), the outlet (x0.5 .. x2) and the switching delay (x1 .. x30): 90 sets,
-   about 3 minutes with -j 2.
+   about 100 s with -j 2 on a 2-core machine.
 
 A speed that is still rising when the twin's steady window is taken (a2 and a2.5 at 8 bar and
 57 %) is given as the window measures it.
