@@ -27,20 +27,17 @@ A speed that is still rising when the twin's steady window is taken (a2 and a2.5
 
 from __future__ import annotations
 
-import csv
 import itertools
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
 from bench_args import Parser, count, motor_parameters
-from fidelity import PRESHIFT_SETTINGS as PRESHIFT  # benchmarks/, beside this script
+from fidelity import PRESHIFT_SETTINGS as PRESHIFT, TARGETS  # benchmarks/, beside this script
 
 THROTTLE = (43, 57, 71, 86, 100)
-TARGETS = Path(__file__).resolve().parents[1] / "sim_backend" / "data" / "lab_targets.csv"
 #: the fitted values of the lab set, by field name, and the switching delays of the what-if
 FITTED = ("attached_kg_m2", "viscous_n_m_s_per_rad", "coulomb_n_m", "braid_friction_n_per_pa", "hose_volume_m3",
           "inlet_conductance_m3_per_s_pa", "outlet_conductance_m3_per_s_pa", "switching_delay_s",
@@ -55,9 +52,8 @@ SCAN = ((0.5, 1, 2, 4, 8), (1, 4), (0.5, 1, 2), (1, 10, 30))
 
 def rig_throttle() -> list[float]:
     """The lab's steady speeds against the throttle at p8a05 (the ``lab`` set's targets file)."""
-    with TARGETS.open() as f:
-        rows = [r for r in csv.reader(line for line in f if not line.startswith("#")) if len(r) >= 3]
-    speeds = {r[0]: float(r[2]) for r in rows if r[1] == "omega0_rpm"}
+    from pamrig.calibrate import read_targets
+    speeds = {t.name: t.measured for t in read_targets([TARGETS]) if t.key == "omega0_rpm"}
     return [speeds[f"p8a05sp{sp}"] for sp in THROTTLE]
 
 
