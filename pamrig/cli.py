@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -531,7 +532,7 @@ class _RunHere:
         from .sweep import taken_options
 
         click.echo(f"--- {name}")
-        request = dict(self.request, durations=taken_options(name, self.request["durations"]))
+        request: dict[str, Any] = {**self.request, "durations": taken_options(name, self.request["durations"])}
         try:
             outcome = run_experiment(RunRequest(name=name, **request), echo=lambda m: click.echo(m, err=True),
                                      confirm=_confirm)
