@@ -12,8 +12,10 @@ observed on the rig": the qualitative findings and the report's analysed start),
 with pass/fail for the lab set, and, with ``--calibrate``, the wall time of the
 documented calibration that produces the lab set (``-j 2``, or each of ``--jobs 2,1``),
 with the machine's load average, and how far its result is from the shipped values.
+``--sets`` compares other sets (shipped names or .toml files), the last one judged: for
+example ``--sets lab,benchmarks/first_stroke_sets/motor_force075.toml``.
 
-    nice -n 5 python benchmarks/fidelity.py [--calibrate [--jobs 2,1]]
+    nice -n 5 python benchmarks/fidelity.py [--sets report,lab] [--calibrate [--jobs 2,1]]
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_args import Parser, counts  # benchmarks/, beside this script
+from bench_args import Parser, counts, motor_parameters  # benchmarks/, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ROOT / "sim_backend" / "data" / "lab_targets.csv"
@@ -59,12 +61,17 @@ def fidelity_table(sets=("report", "lab")):
     return rows
 
 
+def label(name: str) -> str:
+    """A set's column heading: its name, or a file's stem without ``motor_``."""
+    return Path(name).stem.removeprefix("motor_") if name.endswith(".toml") else name
+
+
 def _rel(v, m):
     return None if v is None else (v - m) / abs(m)
 
 
 def print_table(rows, sets=("report", "lab")) -> dict:
-    head = f"{'run':<14}{'figure':<22}{'measured':>10}" + "".join(f"{n:>12}{'err':>8}" for n in sets) + "  within"
+    head = f"{'run':<14}{'figure':<22}{'measured':>10}" + "".join(f"{label(n):>12}{'err':>8}" for n in sets) + "  within"
     print(head)
     print("-" * len(head))
     errs = {n: [] for n in sets}
@@ -83,14 +90,14 @@ def print_table(rows, sets=("report", "lab")) -> dict:
     print("-" * len(head))
     print(f"{'mean |relative error|':<46}" + "".join(f"{np.mean(errs[n]):>12.1%}{'':>8}" for n in sets)
           + "  (a figure the set cannot produce, n/a, counts as 100 %)")
-    print(f"lab set outside its tolerance: {', '.join(misses) if misses else 'none'}")
+    print(f"{label(sets[-1])} set outside its tolerance: {', '.join(misses) if misses else 'none'}")
     return {n: float(np.mean(errs[n])) for n in sets}
 
 
-def throttle_optimum(rows) -> None:
+def throttle_optimum(rows, name: str = "lab") -> None:
     speeds = {int(name.split("sp")[1]): vals[-1] for name, key, _m, *vals in rows if key == "omega0_rpm"}
     best = max(speeds, key=lambda k: speeds[k] or -1)
-    print(f"steady state against the throttle at p8a05, lab set: optimum at {best} % "
+    print(f"steady state against the throttle at p8a05, {label(name)} set: optimum at {best} % "
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
@@ -205,16 +212,16 @@ def not_fitted(sets=("report", "lab")) -> dict:
 
     checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
     w = max(26, 2 + max(len(c[2]) for n in sets for c in checks[n]))
-    head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{n:<{w}}" for n in sets) + "pass"
+    head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{label(n):<{w}}" for n in sets) + "pass"
     print("\n" + head)
     print("-" * len(head))
     last = checks[sets[-1]]
-    for i, (label, rig, _v, ok) in enumerate(last):
-        print(f"{label:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<{w}}" for n in sets)
+    for i, (what, rig, _v, ok) in enumerate(last):
+        print(f"{what:<46}{rig:<34}" + "".join(f"{checks[n][i][2]:<{w}}" for n in sets)
               + ("info" if ok is None else "yes" if ok else "NO"))
     print("-" * len(head))
     counted = [ok for *_r, ok in last if ok is not None]
-    print(f"{sets[-1]} set: {sum(counted)} of {len(counted)} qualitative checks pass ('info': shown, not counted)")
+    print(f"{label(sets[-1])} set: {sum(counted)} of {len(counted)} qualitative checks pass ('info': shown, not counted)")
     return checks
 
 
@@ -257,12 +264,17 @@ def main() -> None:
     ap = Parser(description=__doc__.splitlines()[0])
     ap.add_argument("--calibrate", action="store_true", help="also run the lab calibration and time it")
     ap.add_argument("--jobs", type=counts, default=[2], help="with --calibrate: the -j values to time it with, e.g. 2,1")
+    ap.add_argument("--sets", default="report,lab",
+                    help="the sets to compare, separated by commas (shipped names or .toml files); the last is judged")
     args = ap.parse_args()
+    sets = tuple(n.strip() for n in args.sets.split(","))
+    for name in sets:
+        motor_parameters(name, "fidelity")   # a set that does not load: one line, exit 2, before any work
     t0 = time.perf_counter()
-    rows = fidelity_table()
-    print_table(rows)
-    throttle_optimum(rows)
-    not_fitted()
+    rows = fidelity_table(sets)
+    print_table(rows, sets)
+    throttle_optimum(rows, sets[-1])
+    not_fitted(sets)
     print(f"\n(table and checks: {time.perf_counter() - t0:.0f} s)")
     if args.calibrate:
         for jobs in args.jobs:

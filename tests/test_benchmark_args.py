@@ -10,6 +10,7 @@ from tests.conftest import ROOT, tree_env
 #: (script, a bad option, what the one line must say)
 BAD = [
     ("fidelity.py", ["--jobs", "2,x"], "'2,x' is not whole numbers of 1 or more"),
+    ("fidelity.py", ["--sets", "report,nosuch"], "no parameter set 'nosuch'"),
     ("first_stroke.py", ["--params", "nosuch.toml"], "cannot read the parameter file nosuch.toml"),
     ("start_physics.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
     ("runout_bound.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
