@@ -25,7 +25,8 @@ tau))``, and a spool that opens slowly on its first stroke (the valve's conducta
 ``1 - exp(-t / tau)`` until the first optocoupler edge). None of them is part of the model; the
 dead time before the first energisation is (``valve.start_latency_s``, off in every shipped set).
 The sets of ``benchmarks/first_stroke_sets`` are refits with the crank phase error free or held
-(``--params benchmarks/first_stroke_sets/motor_e18_latency.toml``).
+(``--params benchmarks/first_stroke_sets/motor_e18_latency.toml``), or with a weaker muscle
+(``motor_force075.toml``: ``muscle.force_scale`` free, started from 0.6).
 
     PYTHONPATH=. nice -n 5 python benchmarks/first_stroke.py [--params NAME|FILE] [--quick]
 """
@@ -157,6 +158,8 @@ ROWS = (
     ("outlet C x 0.5 (slow venting)", {"outlet_conductance_m3_per_s_pa": 0.5}, dict(), True),
     ("viscous x 14 (rate-dependent loss)", {"viscous_n_m_s_per_rad": 14.0}, dict(), True),
     ("braid friction x 3 (force-proportional)", {"braid_friction_n_per_pa": 3.0}, dict(), True),
+    ("muscle force x 0.75 (weaker than MuscleSim)", {"force_scale": 0.75}, dict(), True),
+    ("muscle force x 0.5", {"force_scale": 0.5}, dict(), True),
     ("start latency 70 ms", {"start_latency_s": 0.07}, dict(), False),
     ("e = 18 deg, start latency 83 ms", {"crank_phase_error_deg": 18.0, "start_latency_s": 0.083}, dict(), False),
     ("supply rising, tau 0.1 s", {}, dict(tau_supply_s=0.1), False),

@@ -80,7 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
     p = motor_parameters(args.params, "runout_bound")
-    coefficients = fit_force().as_tuple()
+    coefficients = fit_force().scaled(p.force_scale).as_tuple()
     j_vib = ph.shaft_inertia(p.shaft_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 1.0)
     j_run = ph.shaft_inertia(p.running_kg_m2, p.attached_kg_m2, p.linkage_per_muscle_kg_m2, 2.0)
     print(f"parameter set {args.params!r}: inertia {j_vib * 1e4:.3f} kg cm^2 in the vibration test, "

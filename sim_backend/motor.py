@@ -136,7 +136,7 @@ def pack_parameters(p: MotorParameters, s: MotorSettings) -> np.ndarray:
     v[TD] = p.switching_delay_s
     v[BETA] = math.radians(s.beta_deg)
     v[M2] = 1.0 if s.configuration == "running" else 0.0
-    v[C12:C4 + 1] = fit_force().as_tuple()
+    v[C12:C4 + 1] = fit_force().scaled(p.force_scale).as_tuple()
     v[V1:V4 + 1] = fit_volume().as_tuple()
     v[COS_E] = math.cos(v[E])
     v[SIN_E] = math.sin(v[E])

@@ -65,6 +65,10 @@ class ForceFit:
     def as_tuple(self) -> tuple[float, ...]:
         return (self.c12, self.c11, self.c22, self.c21, self.c32, self.c31, self.c4)
 
+    def scaled(self, factor: float) -> "ForceFit":
+        """The force times ``factor`` (``muscle.force_scale``: a muscle weaker or stronger than MuscleSim's)."""
+        return ForceFit(*(c * factor for c in self.as_tuple()))
+
     def __call__(self, stroke_m, pressure_rel_pa):
         """Force [N], clipped at 0, for arrays or scalars."""
         s = np.asarray(stroke_m, dtype=float)

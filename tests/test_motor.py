@@ -187,19 +187,25 @@ def test_stable_step_bound_follows_the_conductance():
     assert ph.RHO0_KG_M3 == 1.185
 
 
-def test_logged_forces_and_flows_match_the_equations():
-    """The stepper's per-sample forces and flows against the interpreted functions."""
+@pytest.mark.parametrize("force_scale", [1.0, 0.6])
+def test_logged_forces_and_flows_match_the_equations(force_scale):
+    """The stepper's per-sample forces and flows against the interpreted functions; ``muscle.force_scale``
+    scales MuscleSim's force, not the braid friction."""
     from sim_backend.motor import muscle_flows, pack_parameters
     from sim_backend.muscle import fit_force
 
-    p = load_motor_parameters("default")
+    p = load_motor_parameters("default").replace(force_scale=force_scale)
     run = simulate("running", supply_pressure_bar=7, spindle_pct=86, beta_deg=48, on_s=0.05,
-                   duration_s=0.6)
+                   duration_s=0.6, parameters=p)
     P = pack_parameters(p, MotorSettings(supply_pressure_bar=7, spindle_pct=86, beta_deg=48))
     r, e = p.crank_radius_m, math.radians(p.crank_phase_error_deg)
     s1 = r + r * np.cos(run.alpha_rad - e)
     s2 = r - r * np.cos(run.alpha_rad)
     fit = fit_force()
+    if force_scale != 1.0:
+        unscaled = fit
+        fit = fit.scaled(force_scale)
+        assert fit(0.01, 5e5) == pytest.approx(force_scale * unscaled(0.01, 5e5), rel=1e-12)
     # the pull is MuscleSim's force less the braid friction at the stroke rate, clipped at 0
     friction = np.vectorize(lambda rate, p_rel: ph.braid_friction(rate, p_rel, p.braid_friction_n_per_pa,
                                                                    p.braid_friction_smoothing_m_per_s))
