@@ -1,15 +1,15 @@
 """How closely the simulated rig reproduces the lab's measured tables, set against set.
 
 Prints one table: run, figure, measured, the ``report`` set (the published model),
-the ``lab`` set (calibrated), each with its relative error, and the mean |relative
-error| per set, over the targets in ``sim_backend/data/lab_targets.csv`` (the lab's
+the ``lab`` set (calibrated) or the sets of ``--sets``, each with its relative error, whether
+the last set is within each tolerance, and the mean |relative error| per set, over the targets in ``sim_backend/data/lab_targets.csv`` (the lab's
 vibration, run-out and throttle tables and the first switch of p8a1sp100v1, docs/model.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
 Then a second table: the behaviour no set was fitted to (docs/model.md "What the lab
 observed on the rig": the qualitative findings and the report's analysed start), each
-with pass/fail for the lab set, and, with ``--calibrate``, the wall time of the
+with pass/fail for the last set, and, with ``--calibrate``, the wall time of the
 documented calibration that produces the lab set (``-j 2``, or each of ``--jobs 2,1``),
 with the machine's load average, and how far its result is from the shipped values.
 ``--sets`` compares other sets (shipped names or .toml files), the last one judged: for
@@ -71,7 +71,8 @@ def _rel(v, m):
 
 
 def print_table(rows, sets=("report", "lab")) -> dict:
-    head = f"{'run':<14}{'figure':<22}{'measured':>10}" + "".join(f"{label(n):>12}{'err':>8}" for n in sets) + "  within"
+    w = max(12, 2 + max(len(label(n)) for n in sets))
+    head = f"{'run':<14}{'figure':<22}{'measured':>10}" + "".join(f"{label(n):>{w}}{'err':>8}" for n in sets) + "  within"
     print(head)
     print("-" * len(head))
     errs = {n: [] for n in sets}
@@ -81,14 +82,14 @@ def print_table(rows, sets=("report", "lab")) -> dict:
         for n, v in zip(sets, vals):
             e = _rel(v, meas)
             errs[n].append(1.0 if e is None else abs(e))
-            line += f"{'n/a' if v is None else format(v, '.4g'):>12}{'n/a' if e is None else format(e, '+.1%'):>8}"
-        e_lab = _rel(vals[-1], meas)
-        ok = e_lab is not None and abs(e_lab) <= TOLERANCE[key]
+            line += f"{'n/a' if v is None else format(v, '.4g'):>{w}}{'n/a' if e is None else format(e, '+.1%'):>8}"
+        e_last = _rel(vals[-1], meas)
+        ok = e_last is not None and abs(e_last) <= TOLERANCE[key]
         if not ok:
             misses.append(f"{name} {key}")
         print(line + f"  {'yes' if ok else 'NO'} (+-{TOLERANCE[key]:.0%})")
     print("-" * len(head))
-    print(f"{'mean |relative error|':<46}" + "".join(f"{np.mean(errs[n]):>12.1%}{'':>8}" for n in sets)
+    print(f"{'mean |relative error|':<46}" + "".join(f"{np.mean(errs[n]):>{w}.1%}{'':>8}" for n in sets)
           + "  (a figure the set cannot produce, n/a, counts as 100 %)")
     print(f"{label(sets[-1])} set outside its tolerance: {', '.join(misses) if misses else 'none'}")
     return {n: float(np.mean(errs[n])) for n in sets}
@@ -211,7 +212,7 @@ def not_fitted(sets=("report", "lab")) -> dict:
     from sim_backend.params import load_motor_parameters
 
     checks = {n: qualitative_checks(load_motor_parameters(n)) for n in sets}
-    w = max(26, 2 + max(len(c[2]) for n in sets for c in checks[n]))
+    w = max(26, 2 + max(len(c[2]) for n in sets for c in checks[n]), 2 + max(len(label(n)) for n in sets))
     head = f"{'not fitted to (the lab, the report)':<46}{'the rig':<34}" + "".join(f"{label(n):<{w}}" for n in sets) + "pass"
     print("\n" + head)
     print("-" * len(head))
@@ -268,6 +269,8 @@ def main() -> None:
                     help="the sets to compare, separated by commas (shipped names or .toml files); the last is judged")
     args = ap.parse_args()
     sets = tuple(n.strip() for n in args.sets.split(","))
+    if "" in sets:
+        ap.error(f"--sets {args.sets!r}: a set's name is empty (names or .toml files, separated by commas)")
     for name in sets:
         motor_parameters(name, "fidelity")   # a set that does not load: one line, exit 2, before any work
     t0 = time.perf_counter()

@@ -158,7 +158,7 @@ ROWS = (
     ("outlet C x 0.5 (slow venting)", {"outlet_conductance_m3_per_s_pa": 0.5}, dict(), True),
     ("viscous x 14 (rate-dependent loss)", {"viscous_n_m_s_per_rad": 14.0}, dict(), True),
     ("braid friction x 3 (force-proportional)", {"braid_friction_n_per_pa": 3.0}, dict(), True),
-    ("muscle force x 0.75 (weaker than MuscleSim)", {"force_scale": 0.75}, dict(), True),
+    ("muscle force x 0.75", {"force_scale": 0.75}, dict(), True),
     ("muscle force x 0.5", {"force_scale": 0.5}, dict(), True),
     ("start latency 70 ms", {"start_latency_s": 0.07}, dict(), False),
     ("e = 18 deg, start latency 83 ms", {"crank_phase_error_deg": 18.0, "start_latency_s": 0.083}, dict(), False),

@@ -11,6 +11,7 @@ from tests.conftest import ROOT, tree_env
 BAD = [
     ("fidelity.py", ["--jobs", "2,x"], "'2,x' is not whole numbers of 1 or more"),
     ("fidelity.py", ["--sets", "report,nosuch"], "no parameter set 'nosuch'"),
+    ("fidelity.py", ["--sets", "lab,"], "a set's name is empty"),
     ("first_stroke.py", ["--params", "nosuch.toml"], "cannot read the parameter file nosuch.toml"),
     ("start_physics.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
     ("runout_bound.py", ["--params", "nosuch"], "no parameter set 'nosuch'"),
