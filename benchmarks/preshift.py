@@ -9,15 +9,15 @@ none of it fitted to:
    against the pre-shift a = 0 .. 2.5 at 57 % and 100 %, and against the throttle at a0.5;
    then the fastest pre-shift at every pressure (5-8 bar) and opening (43-100 %);
 2. the muscles' pressures over one steady revolution at p8a05sp57 and p8a05sp100 (how far a
-   muscle vents in its half-turn off supply);
+   muscle vents in its half-turn off supply), with the set's outlet and with one ten times wider;
 3. one what-if per fitted value, no refit: the value halved and doubled (and the valve's
    switching delay at datasheet-like 2 and 5 ms), with the throttle's optimum and the
    pre-shift's beside the set itself, measured in the same run; then pneumatics ten times
    faster (every conductance of the air's path: the regulator, the inlet, the throttle's
    needle, the outlet), alone and with a viscous loss thirty times the fitted one;
 4. with ``--scan``, the fastest opening and pre-shift over a grid of the needle (x0.5 .. x8),
-   the inlet (x1, x4), the outlet (x0.5 .. x2) and the switching delay (x1 .. x30): 90 sets,
-   about 100 s with -j 2 on a 2-core machine.
+   the inlet (x1, x4), the outlet (x0.5 .. x10) and the switching delay (x1 .. x30): 150 sets,
+   about 160 s with -j 2 on a 2-core machine.
 
 A speed that is still rising when the twin's steady window is taken (a2 and a2.5 at 8 bar and
 57 %) is given as the window measures it.
@@ -47,7 +47,7 @@ DELAYS_S = (0.002, 0.005)
 CONDUCTANCES = ("regulator_conductance_m3_per_s_pa", "inlet_conductance_m3_per_s_pa",
                 "needle_conductance_max_m3_per_s_pa", "outlet_conductance_m3_per_s_pa")
 #: the scan's factors: the needle, the inlet, the outlet, the switching delay
-SCAN = ((0.5, 1, 2, 4, 8), (1, 4), (0.5, 1, 2), (1, 10, 30))
+SCAN = ((0.5, 1, 2, 4, 8), (1, 4), (0.5, 1, 2, 5, 10), (1, 10, 30))
 
 
 def rig_throttle() -> list[float]:
@@ -135,19 +135,22 @@ def print_grid(pool, source: str) -> None:
 
 
 def print_venting(source: str) -> None:
-    """How far the muscles vent: their pressures over one steady revolution."""
+    """How far the muscles vent: their pressures over one steady revolution, with the set's outlet
+    and with one ten times wider (which vents them, and still leaves the model fastest at a2.5)."""
     from sim_backend.motor import simulate
-    params = _params(source, {})
+    base = _params(source, {})
     print("\nmuscle pressures over the last whole revolution before 3 s after the start [bar, relative]")
-    for sp in (57, 100):
-        run = simulate("running", parameters=params, supply_pressure_bar=8, spindle_pct=sp, beta_deg=16.0,
-                       on_s=0.0, duration_s=3.0, sample_rate_hz=20000, derived=False)
-        turns = run.alpha_rad / (2 * math.pi)
-        last = (turns >= math.floor(turns[-1]) - 1) & (turns < math.floor(turns[-1]))
-        p1 = (run.p1_pa[last] - params.ambient_pa) / 1e5
-        p2 = (run.p2_pa[last] - params.ambient_pa) / 1e5
-        print(f"  p8a05sp{sp}: muscle 1 {p1.min():.1f} .. {p1.max():.1f}, muscle 2 {p2.min():.1f} .. {p2.max():.1f} "
-              f"(supply 8.0; {np.mean(run.omega_rad_s[last]) * 30 / math.pi:.0f} rpm)")
+    for label, factor in (("", 1.0), (", outlet x10", 10.0)):
+        params = base.replace(outlet_conductance_m3_per_s_pa=base.outlet_conductance_m3_per_s_pa * factor)
+        for sp in (57, 100):
+            run = simulate("running", parameters=params, supply_pressure_bar=8, spindle_pct=sp, beta_deg=16.0,
+                           on_s=0.0, duration_s=3.0, sample_rate_hz=20000, derived=False)
+            turns = run.alpha_rad / (2 * math.pi)
+            last = (turns >= math.floor(turns[-1]) - 1) & (turns < math.floor(turns[-1]))
+            p1 = (run.p1_pa[last] - params.ambient_pa) / 1e5
+            p2 = (run.p2_pa[last] - params.ambient_pa) / 1e5
+            print(f"  p8a05sp{sp}{label}: muscle 1 {p1.min():.1f} .. {p1.max():.1f}, muscle 2 {p2.min():.1f} .. "
+                  f"{p2.max():.1f} (supply 8.0; {np.mean(run.omega_rad_s[last]) * 30 / math.pi:.0f} rpm)")
 
 
 def what_ifs(pool, source: str) -> None:
@@ -186,7 +189,7 @@ def main(argv=None) -> None:
     ap = Parser(prog="preshift.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", default="lab", help="a shipped set's name or a TOML file (default: lab)")
     ap.add_argument("-j", "--jobs", type=count, default=2, help="simulations at a time (default 2)")
-    ap.add_argument("--scan", action="store_true", help="also the 90-set scan of the conductances and the delay")
+    ap.add_argument("--scan", action="store_true", help="also the 150-set scan of the conductances and the delay")
     args = ap.parse_args(argv)
     motor_parameters(args.params, ap.prog)   # a set that does not load is one line, before the pool starts
     FULL_SCALE["rpm"] = full_scale_rpm(args.params)
