@@ -550,6 +550,9 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         # outside the run's own handlers (before and after them) a first Ctrl-C is only noted
         held = stack.enter_context(deferred())
         plan = prepare(request)
+        if plan.cfg.backend == "sim":
+            for note in plan.kind.simulated_notes(plan.values, plan.rig):
+                echo(f"{request.name}: note: {note}")
         options = _run_options(request, plan.cfg)
         rig = _open_rig(plan, options)
         result = _Result()

@@ -294,6 +294,11 @@ class Kind(ABC):
         """Checks across the parameters of a run on the simulated rig (its simulated operator's
         timing, say): :class:`ParameterError` with one line. By default none."""
 
+    def simulated_notes(self, values: dict, rig: str = "") -> list[str]:
+        """What the simulated rig is known to get wrong in this run on ``rig`` (docs/model.md,
+        "What the model leaves out"): one line each, said before a run on it. By default none."""
+        return []
+
     def prompts(self, values: dict, rig: str = "") -> list[str]:
         """What the operator sets by hand on real hardware for a run on ``rig`` (by default
         the kind's own), from the declarations."""

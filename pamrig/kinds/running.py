@@ -93,6 +93,10 @@ WINDOWS = tuple(Parameter(k, "deg", None, f"motor-2v: {_WINDOW_HELP[k]} at this 
                 for k in WINDOW_KEYS)
 
 
+#: the half-disc setting of the lab's throttle table, which the ``lab`` set is calibrated to
+PRESHIFT_CALIBRATED = 0.5
+
+
 class RunningKind(Kind):
     name = "running"
     rig = "motor"
@@ -189,6 +193,14 @@ class RunningKind(Kind):
         steady_figures(run, src, ins, fig)
         air_figures(run, source, ins, fig)
         runout_figures(src, ins.switch_off_s, fig)
+
+    def simulated_notes(self, values: dict, rig: str = "") -> list[str]:
+        """The crank motor's model is faster with every step of pre-shift (docs/model.md): said at
+        any half-disc setting but the lab's a05, where it is calibrated."""
+        if (rig or self.rig) != "motor" or values["setting"] == PRESHIFT_CALIBRATED:
+            return []
+        return ["the simulated rig's speed against the pre-shift is the model's, not the rig's: it is "
+                "fastest at a25, the real rig near a05 (docs/model.md)"]
 
     def headline(self, f: "Formatter") -> str:
         return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "

@@ -1,0 +1,44 @@
+"""``pamrig run`` on the simulated rig says, before the run, what its model is known to get wrong
+for that run (docs/model.md "What the model leaves out"): the crank motor's speed against the
+pre-shift, at any half-disc setting but the lab's a05."""
+
+import pytest
+
+from pamrig.kinds import kind_of
+from pamrig.runner import prepare_name
+from tests.conftest import run_pamrig
+
+NOTE = "note: the simulated rig's speed against the pre-shift is the model's, not the rig's"
+
+
+def _notes(name: str, rig: str = "motor") -> list[str]:
+    parsed = prepare_name(name)
+    kind = kind_of(parsed)
+    return kind.simulated_notes(kind.values(parsed, {}), rig)
+
+
+@pytest.mark.parametrize("name,noted", [("p7a15sp86", True), ("p8a0sp57", True), ("p8a25sp100", True),
+                                        ("p8a05sp57", False), ("p5a05sp100v3", False)])
+def test_the_running_test_notes_the_pre_shift_away_from_a05(name, noted):
+    notes = _notes(name)
+    assert bool(notes) == noted, notes
+    assert all(len(n.splitlines()) == 1 and "docs/model.md" in n for n in notes)
+
+
+def test_no_note_where_the_model_is_not_known_to_part_from_a_rig():
+    assert _notes("p7a15sp86", rig="motor-2v") == []   # no real two-valve motor to part from
+    assert _notes("p8a40") == []                         # a vibration test
+
+
+@pytest.mark.timeout(180)
+def test_pamrig_run_says_the_note_once_before_the_run(tmp_path):
+    short = ["--seed", "1", "--steady-s", "0.5", "--runout-s", "0.5", "--out", "runs"]
+    noted = run_pamrig(["run", "p8a1sp57", *short], tmp_path)
+    assert noted.returncode == 0, noted.stderr
+    lines = noted.stderr.splitlines()
+    said = [i for i, ln in enumerate(lines) if NOTE in ln]
+    assert [lines[i] for i in said] == [f"p8a1sp57: {NOTE}: it is fastest at a25, the real rig near a05 (docs/model.md)"]
+    assert said[0] < min(i for i, ln in enumerate(lines) if " at t = " in ln)   # before the run's first phase
+    plain = run_pamrig(["run", "p8a05sp57", *short], tmp_path)
+    assert plain.returncode == 0, plain.stderr
+    assert NOTE not in plain.stderr
