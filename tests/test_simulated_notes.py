@@ -37,7 +37,8 @@ def test_pamrig_run_says_the_note_once_before_the_run(tmp_path):
     assert noted.returncode == 0, noted.stderr
     lines = noted.stderr.splitlines()
     said = [i for i, ln in enumerate(lines) if NOTE in ln]
-    assert [lines[i] for i in said] == [f"p8a1sp57: {NOTE}: it is fastest at a25, the real rig near a05 (docs/model.md)"]
+    whole = f"p8a1sp57: {NOTE}: it is fastest at a25, the real rig near a05 (docs/model.md)"
+    assert [lines[i] for i in said] == [whole]
     assert said[0] < min(i for i, ln in enumerate(lines) if " at t = " in ln)   # before the run's first phase
     plain = run_pamrig(["run", "p8a05sp57", *short], tmp_path)
     assert plain.returncode == 0, plain.stderr
