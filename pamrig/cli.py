@@ -332,6 +332,8 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
         _check_scheduler(scheduler, chosen)
     todo = campaign.todo
     _echo_sweep_plan(campaign, redo_set, out_dir)
+    if chosen == "sim":
+        _echo_sweep_notes(campaign.todo, config)
     if len(todo) > LARGE_CAMPAIGN and not yes:
         _confirm_large(todo, given, chosen, jobs or os.cpu_count() or 1)
     progress = _SweepProgress()
@@ -501,6 +503,17 @@ def _echo_sweep_plan(campaign, redo_set: tuple, out_dir: Path) -> None:
     for n, why in campaign.kept.items():
         _echo_err(f"kept: {n}: {why}")
 
+
+
+def _echo_sweep_notes(todo: list[str], config) -> None:
+    """Once for the sweep, on stderr: what the simulated rig is known to get wrong in its runs
+    (a run on workers says nothing itself)."""
+    from .config import load_config
+    from .runner import simulated_notes
+
+    for note, names in simulated_notes(todo, load_config(config)).items():
+        which = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        _echo_err(f"note: {which}: {note}")
 
 
 class _SweepProgress:

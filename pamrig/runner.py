@@ -171,6 +171,18 @@ def mounted_rig(cfg: Config, kind: Kind, text: str) -> str:
     return rig
 
 
+def simulated_notes(names: list[str], cfg: Config) -> dict[str, list[str]]:
+    """What the simulated rig is known to get wrong in these runs (:meth:`Kind.simulated_notes`
+    on the rig each runs on under ``cfg``): each note, with the names of the runs it is for."""
+    said: dict[str, list[str]] = {}
+    for text in names:
+        name = parse(text)
+        kind = kind_of(name)
+        for note in kind.simulated_notes(kind.values(name, {}), cfg.rig_for(kind.runs_on) or kind.rig):
+            said.setdefault(note, []).append(text)
+    return said
+
+
 def prepare(request: RunRequest) -> Plan:
     """Check everything that can be checked before the rig is touched."""
     name = prepare_name(request.name)

@@ -8,7 +8,8 @@ from pamrig.kinds import kind_of
 from pamrig.runner import prepare_name
 from tests.conftest import run_pamrig
 
-NOTE = "note: the simulated rig's speed against the pre-shift is the model's, not the rig's"
+NOTE = ("the simulated rig runs faster with every step of pre-shift up to a25, the real rig is fastest near a05: "
+        "speeds away from a05 are the model's, not the real rig's (docs/model.md)")
 
 
 def _notes(name: str, rig: str = "motor") -> list[str]:
@@ -37,9 +38,17 @@ def test_pamrig_run_says_the_note_once_before_the_run(tmp_path):
     assert noted.returncode == 0, noted.stderr
     lines = noted.stderr.splitlines()
     said = [i for i, ln in enumerate(lines) if NOTE in ln]
-    whole = f"p8a1sp57: {NOTE}: it is fastest at a25, the real rig near a05 (docs/model.md)"
-    assert [lines[i] for i in said] == [whole]
+    assert [lines[i] for i in said] == [f"p8a1sp57: note: {NOTE}"]
     assert said[0] < min(i for i, ln in enumerate(lines) if " at t = " in ln)   # before the run's first phase
     plain = run_pamrig(["run", "p8a05sp57", *short], tmp_path)
     assert plain.returncode == 0, plain.stderr
     assert NOTE not in plain.stderr
+
+
+@pytest.mark.timeout(180)
+def test_a_simulated_sweep_says_each_note_once_naming_its_runs(tmp_path):
+    """Its runs go to workers, which print nothing of their own: the sweep says the note for them."""
+    res = run_pamrig(["sweep", "p8a{05,1,15}sp57", "--seed", "1", "--steady-s", "0.3", "--runout-s", "0.3",
+                      "--no-report", "--out", "c"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert [ln for ln in res.stderr.splitlines() if NOTE in ln] == [f"note: p8a1sp57, p8a15sp57: {NOTE}"]

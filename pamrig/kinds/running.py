@@ -199,8 +199,8 @@ class RunningKind(Kind):
         any half-disc setting but the lab's a05, where it is calibrated."""
         if (rig or self.rig) != "motor" or values["setting"] == PRESHIFT_CALIBRATED:
             return []
-        return ["the simulated rig's speed against the pre-shift is the model's, not the rig's: it is "
-                "fastest at a25, the real rig near a05 (docs/model.md)"]
+        return ["the simulated rig runs faster with every step of pre-shift up to a25, the real rig is "
+                "fastest near a05: speeds away from a05 are the model's, not the real rig's (docs/model.md)"]
 
     def headline(self, f: "Formatter") -> str:
         return (f"omega0 {f('omega0_rpm', '.1f')} rpm, ripple {f('ripple_rpm', '.1f')} rpm, "
