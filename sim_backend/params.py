@@ -284,7 +284,7 @@ class MotorParameters(_Parameters):
                                                       "tanh regularisation speed of the braid friction",
                                                       default=0.005)
     force_scale: float = declare("muscle", "1", 0.2, 1.5, "chosen",
-                                 "factor on MuscleSim's static force of a new muscle (1: the table as is)", default=1.0)
+                                 "factor on MuscleSim's static force (1: its table as it is)", default=1.0)
     hose_volume_m3: float = declare("muscle", "m^3", 0.0, 1e-4, "chosen",
                                     "dead volume of each muscle's hose and fittings (valve to muscle)", default=0.0)
     # gas
