@@ -227,8 +227,9 @@ def run(name, backend, out_dir, config, yes, realtime, seed, parameters, port, w
 
 
 def _say_outcome(outcome, interrupted: bool) -> int:
-    """The recorded run's file line, its note and its figures; the exit status. A closed
-    stdout or stderr changes nothing; after a Ctrl-C (or one now) the figures are left out."""
+    """The recorded run's file line, its note and its figures (with what the simulated rig is known
+    to get wrong in them, on stderr); the exit status. A closed stdout or stderr changes nothing;
+    after a Ctrl-C (or one now) the figures are left out."""
     _echo_out(f"{outcome.path}  ({outcome.status})")
     if outcome.message:
         _echo_err(f"{'Error' if outcome.status == 'failed' else 'Note'}: {one_line(outcome.message)}")
@@ -236,6 +237,8 @@ def _say_outcome(outcome, interrupted: bool) -> int:
         try:
             from .analyze import analyze_path, headline
             _echo_out(headline(analyze_path(outcome.path)))
+            for note in outcome.notes if outcome.status == "complete" else ():
+                _echo_err(f"note: {note}")   # what the simulated rig is known to get wrong in these figures
         except KeyboardInterrupt:
             interrupted = True
         except Exception as exc:  # the run is recorded; the figures are a bonus

@@ -68,6 +68,8 @@ class RunOutcome:
     status: str
     exit_code: int
     message: str = ""
+    #: what the simulated rig is known to get wrong in this run (:meth:`Kind.simulated_notes`)
+    notes: list[str] = field(default_factory=list)
 
 
 class InterruptedAfterRun(KeyboardInterrupt):
@@ -562,9 +564,6 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         # outside the run's own handlers (before and after them) a first Ctrl-C is only noted
         held = stack.enter_context(deferred())
         plan = prepare(request)
-        if plan.cfg.backend == "sim":
-            for note in plan.kind.simulated_notes(plan.values, plan.rig):
-                echo(f"{request.name}: note: {note}")
         options = _run_options(request, plan.cfg)
         rig = _open_rig(plan, options)
         result = _Result()
@@ -586,7 +585,8 @@ def run(request: RunRequest, *, echo: Callable[[str], None] = print,
         if result.code == EXIT_INTERRUPTED:   # Ctrl-C before the file existed: nothing recorded
             raise KeyboardInterrupt
         raise RunFailed(result.message or "the run could not start")
-    outcome = RunOutcome(plan.path, plan.name.format(), result.status, result.code, result.message)
+    notes = plan.kind.simulated_notes(plan.values, plan.rig) if plan.cfg.backend == "sim" else []
+    outcome = RunOutcome(plan.path, plan.name.format(), result.status, result.code, result.message, notes)
     if held.noted:   # a Ctrl-C while the rig and the file were closed
         raise InterruptedAfterRun(outcome)
     return outcome

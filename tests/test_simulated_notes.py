@@ -1,5 +1,5 @@
-"""``pamrig run`` on the simulated rig says, before the run, what its model is known to get wrong
-for that run (docs/model.md "What the model leaves out"): the crank motor's speed against the
+"""``pamrig run`` on the simulated rig says, after the run's figures, what its model is known to
+get wrong in them (docs/model.md "What the model leaves out"): the crank motor's speed against the
 pre-shift, at any half-disc setting but the lab's a05."""
 
 import pytest
@@ -32,17 +32,19 @@ def test_no_note_where_the_model_is_not_known_to_part_from_a_rig():
 
 
 @pytest.mark.timeout(180)
-def test_pamrig_run_says_the_note_once_before_the_run(tmp_path):
+def test_pamrig_run_says_the_note_once_after_the_figures(tmp_path):
     short = ["--seed", "1", "--steady-s", "0.5", "--runout-s", "0.5", "--out", "runs"]
     noted = run_pamrig(["run", "p8a1sp57", *short], tmp_path)
     assert noted.returncode == 0, noted.stderr
-    lines = noted.stderr.splitlines()
-    said = [i for i, ln in enumerate(lines) if NOTE in ln]
-    assert [lines[i] for i in said] == [f"p8a1sp57: note: {NOTE}"]
-    assert said[0] < min(i for i, ln in enumerate(lines) if " at t = " in ln)   # before the run's first phase
+    assert noted.stdout.splitlines()[1].startswith("omega0 ")   # the figures it qualifies
+    assert [ln for ln in noted.stderr.splitlines() if NOTE in ln] == [f"note: {NOTE}"]
+    assert noted.stderr.splitlines()[-1] == f"note: {NOTE}"      # after the run's own lines
     plain = run_pamrig(["run", "p8a05sp57", *short], tmp_path)
     assert plain.returncode == 0, plain.stderr
     assert NOTE not in plain.stderr
+    failed = run_pamrig(["run", "p8a1sp57", "--max-accel-s", "0.1", *short], tmp_path)
+    assert failed.returncode == 1 and "no steady state within 0.1 s" in failed.stderr, failed.stderr
+    assert NOTE not in failed.stderr                              # no figures, nothing to qualify
 
 
 @pytest.mark.timeout(180)

@@ -296,7 +296,7 @@ class Kind(ABC):
 
     def simulated_notes(self, values: dict, rig: str = "") -> list[str]:
         """What the simulated rig is known to get wrong in this run on ``rig`` (docs/model.md,
-        "What the model leaves out"): one line each, said before a run on it. By default none."""
+        "What the model leaves out"): one line each, said with the run's figures. By default none."""
         return []
 
     def prompts(self, values: dict, rig: str = "") -> list[str]:
