@@ -2,8 +2,9 @@
 
 Prints one table: run, figure, measured, the ``report`` set (the published model),
 the ``lab`` set (calibrated) or the sets of ``--sets``, each with its relative error, whether
-the last set is within each tolerance, and the mean |relative error| per set, over the targets in ``sim_backend/data/lab_targets.csv`` (the lab's
-vibration, run-out and throttle tables and the first switch of p8a1sp100v1, docs/model.md). Each figure is what
+the last set is within each tolerance, and the mean |relative error| per set, over the
+targets in ``sim_backend/data/lab_targets.csv`` (the lab's vibration, run-out and throttle
+tables and the first switch of p8a1sp100v1, docs/model.md). Each figure is what
 ``pamrig analyze`` computes from the simulated twin of the experiment, timed as
 ``pamrig run`` runs it (``pamrig.twin``, the same path ``pamrig calibrate`` fits on).
 
@@ -95,10 +96,10 @@ def print_table(rows, sets=("report", "lab")) -> dict:
     return {n: float(np.mean(errs[n])) for n in sets}
 
 
-def throttle_optimum(rows, name: str = "lab") -> None:
+def throttle_optimum(rows, judged: str = "lab") -> None:
     speeds = {int(name.split("sp")[1]): vals[-1] for name, key, _m, *vals in rows if key == "omega0_rpm"}
     best = max(speeds, key=lambda k: speeds[k] or -1)
-    print(f"steady state against the throttle at p8a05, {label(name)} set: optimum at {best} % "
+    print(f"steady state against the throttle at p8a05, {label(judged)} set: optimum at {best} % "
           f"({', '.join(f'{k} %: {v:.0f}' for k, v in sorted(speeds.items()))} rpm; measured optimum 57 %)")
 
 
