@@ -286,6 +286,8 @@ def file_report_html(path: Path) -> str:
                          ("signals", esc(", ".join(run.signal_names)))])]
         kind = get(run.protocol)
         parts.append("<h2>Figures</h2>" + _figures_table(run.protocol, fa))
+        if kind is not None and run.backend == "sim":   # what the simulated rig is known to get wrong here
+            parts.extend(f"<p><b>Note:</b> {esc(note)}</p>" for note in kind.simulated_notes(run.parameters, run.rig))
         if fa.detected:
             parts.append("<p>Found in the signal (the file's events lack them): "
                          f"{esc(describe_detected(fa.detected))}</p>")

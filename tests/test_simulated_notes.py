@@ -2,6 +2,8 @@
 get wrong in them (docs/model.md "What the model leaves out"): the crank motor's speed against the
 pre-shift, at any half-disc setting but the lab's a05."""
 
+import html
+
 import pytest
 
 from pamrig.kinds import kind_of
@@ -42,6 +44,10 @@ def test_pamrig_run_says_the_note_once_after_the_figures(tmp_path):
     plain = run_pamrig(["run", "p8a05sp57", *short], tmp_path)
     assert plain.returncode == 0, plain.stderr
     assert NOTE not in plain.stderr
+    for name, noted in (("p8a1sp57v1", True), ("p8a05sp57v1", False)):   # the run's page says it too
+        page = run_pamrig(["report", f"runs/{name}.h5", "-o", f"{name}.html"], tmp_path)
+        assert page.returncode == 0, page.stderr
+        assert (f"<b>Note:</b> {html.escape(NOTE)}" in (tmp_path / f"{name}.html").read_text()) == noted
     failed = run_pamrig(["run", "p8a1sp57", "--max-accel-s", "0.1", *short], tmp_path)
     assert failed.returncode == 1 and "no steady state within 0.1 s" in failed.stderr, failed.stderr
     assert NOTE not in failed.stderr                              # no figures, nothing to qualify

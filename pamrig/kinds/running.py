@@ -197,7 +197,7 @@ class RunningKind(Kind):
     def simulated_notes(self, values: dict, rig: str = "") -> list[str]:
         """The crank motor's model is faster with every step of pre-shift (docs/model.md): said at
         any half-disc setting but the lab's a05, where it is calibrated."""
-        if (rig or self.rig) != "motor" or values["setting"] == PRESHIFT_CALIBRATED:
+        if (rig or self.rig) != "motor" or values.get("setting", PRESHIFT_CALIBRATED) == PRESHIFT_CALIBRATED:
             return []
         return ["the simulated rig runs faster with every step of pre-shift up to a25, the real rig is "
                 "fastest near a05: speeds away from a05 are the model's, not the real rig's (docs/model.md)"]
