@@ -330,13 +330,13 @@ def sweep(patterns, jobs, out_dir, config, backend, seed, parameters, yes, redo,
     _interrupt_on_terminate()
     redo_set = _redo_choices(redo)
     given = {k: v for k, v in durations.items() if v is not None}
-    campaign, chosen = _plan_sweep(patterns, out_dir, config, backend, seed, parameters, given, redo_set)
+    campaign, chosen, cfg = _plan_sweep(patterns, out_dir, config, backend, seed, parameters, given, redo_set)
     if scheduler is not None:
         _check_scheduler(scheduler, chosen)
     todo = campaign.todo
     _echo_sweep_plan(campaign, redo_set, out_dir)
     if chosen == "sim":
-        _echo_sweep_notes(campaign.todo, config)
+        _echo_sweep_notes(campaign.todo, cfg)
     if len(todo) > LARGE_CAMPAIGN and not yes:
         _confirm_large(todo, given, chosen, jobs or os.cpu_count() or 1)
     progress = _SweepProgress()
@@ -439,7 +439,7 @@ def _redo_choices(redo: str) -> tuple[str, ...]:
 
 
 def _plan_sweep(patterns, out_dir: Path, config, backend, seed, parameters, given: dict, redo_set: tuple):
-    """The campaign (runs done, to do and kept) and the backend it runs on, or one line."""
+    """The campaign (runs done, to do and kept), the backend it runs on and the configuration, or one line."""
     from .config import ConfigError, load_config
     from .resume import plan_runs
     from .runner import RunRequest, UsageProblem, check_backend_options, check_out_dir
@@ -459,7 +459,7 @@ def _plan_sweep(patterns, out_dir: Path, config, backend, seed, parameters, give
         campaign = plan_runs(names, out_dir, campaign_wanted(cfg, chosen, seed, parameters, given), redo_set)
     except (PatternError, ConfigError, UsageProblem) as exc:
         raise click.UsageError(one_line(str(exc))) from None
-    return campaign, chosen
+    return campaign, chosen, cfg
 
 
 def _check_options_apply(names: list[str], given: dict) -> None:
@@ -508,13 +508,12 @@ def _echo_sweep_plan(campaign, redo_set: tuple, out_dir: Path) -> None:
 
 
 
-def _echo_sweep_notes(todo: list[str], config) -> None:
+def _echo_sweep_notes(todo: list[str], cfg) -> None:
     """Once for the sweep, on stderr: what the simulated rig is known to get wrong in its runs
     (a run on workers says nothing itself)."""
-    from .config import load_config
     from .runner import simulated_notes
 
-    for note, names in simulated_notes(todo, load_config(config)).items():
+    for note, names in simulated_notes(todo, cfg).items():
         which = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
         _echo_err(f"note: {which}: {note}")
 
